@@ -5,7 +5,11 @@
     uni6d data export-gt PATH [--split S] --out FILE.json
     uni6d data export-coco PATH [--split S] --out FILE.json [--image-root DIR] [--full-masks]
     uni6d train --step seg --config PRESET_OR_YAML --out DIR [--data PATH] [--set k=v ...] [--resume]
+    uni6d train --step pose [--method uni6dv2|uni6d] --config PRESET_OR_YAML --out DIR [--data PATH]
+                [--seg-checkpoint FILE] [--set k=v ...] [--resume]
     uni6d evaluate --step seg --checkpoint FILE --out DIR [--data PATH] [--split S] [--max-frames N]
+    uni6d evaluate --step pose --checkpoint FILE --out DIR [--seg-checkpoint FILE] [--oracle none|masks|depth]
+                [--data PATH] [--split S] [--max-frames N]
     uni6d synth [--preset {tiny,lite}] --out DIR [--models DIR --unit mm] [--workers N] [--seed S]
 
 Every sub-command is a thin shell over a library call; user mistakes exit with status 2 and a
@@ -51,8 +55,11 @@ def build_parser() -> argparse.ArgumentParser:
     coco.add_argument("--full-masks", action="store_true", help="segment full silhouettes, not visible masks")
     coco.add_argument("--min-visib-fract", type=float, default=0.0, help="skip instances less visible than this")
 
-    train = sub.add_parser("train", help="train step 1 (seg); runs under torchrun for DDP")
-    train.add_argument("--step", choices=("seg",), required=True, help="which step to train")
+    train = sub.add_parser("train", help="train step 1 (seg) or step 2 (pose); runs under torchrun for DDP")
+    train.add_argument("--step", choices=("seg", "pose"), required=True, help="which step to train")
+    train.add_argument("--method", choices=("uni6dv2", "uni6d"),
+                       help="pose: Uni6Dv2 step 2 or the one-network Uni6D baseline (default: the config's)")
+    train.add_argument("--seg-checkpoint", help="pose: the step-1 checkpoint the pose model is paired with")
     train.add_argument("--config", required=True, help="preset name (tiny, lite, ycbv, lm) or a YAML file")
     train.add_argument("--out", required=True, help="run folder: checkpoints, logs, resolved config")
     train.add_argument("--data", help="dataset folder (default: the config's data.path; tiny generates its own)")
@@ -60,8 +67,12 @@ def build_parser() -> argparse.ArgumentParser:
                        help="override a config value, e.g. --set optim.lr=0.01 (repeatable)")
     train.add_argument("--resume", action="store_true", help="continue the run in --out exactly")
 
-    evaluate = sub.add_parser("evaluate", help="evaluate a trained step (seg: COCO box/mask AP and mIoU)")
-    evaluate.add_argument("--step", choices=("seg",), required=True, help="which step to evaluate")
+    evaluate = sub.add_parser("evaluate", help="evaluate a trained step (seg: COCO box/mask AP and mIoU; "
+                              "pose: ADD-S / ADD(S) AUC and accuracy)")
+    evaluate.add_argument("--step", choices=("seg", "pose"), required=True, help="which step to evaluate")
+    evaluate.add_argument("--seg-checkpoint", help="pose: the step-1 checkpoint (Uni6Dv2 without an oracle)")
+    evaluate.add_argument("--oracle", choices=("none", "masks", "depth"), default="none",
+                          help="pose: 'masks' = GT boxes and masks, 'depth' = also the noiseless depth (default none)")
     evaluate.add_argument("--checkpoint", required=True, help="a checkpoint written by uni6d train")
     evaluate.add_argument("--out", required=True, help="output folder for the tables")
     evaluate.add_argument("--data", help="dataset folder (default: the one the checkpoint was trained on)")
@@ -113,13 +124,28 @@ def _run_demo(args: argparse.Namespace) -> int:
 
 
 def _run_train(args: argparse.Namespace) -> int:
-    from uni6d.config import SegConfig, load_config
+    from uni6d.config import PoseConfig, SegConfig, load_config
     from uni6d.engine.distributed import cleanup
-    from uni6d.engine.seg_task import run_seg_training
 
-    cfg = load_config(SegConfig, args.step, args.config, args.overrides)
+    if args.step == "seg":
+        from uni6d.engine.seg_task import run_seg_training as run
+
+        if args.method or args.seg_checkpoint:
+            raise ValueError("--method and --seg-checkpoint belong to --step pose")
+        cfg = load_config(SegConfig, "seg", args.config, args.overrides)
+    else:
+        from uni6d.engine.pose_task import run_pose_training as run
+
+        overrides = list(args.overrides)
+        if args.method:
+            overrides.insert(0, f"method={args.method}")
+        if args.seg_checkpoint:
+            if not os.path.isfile(args.seg_checkpoint):
+                raise ValueError(f"--seg-checkpoint {args.seg_checkpoint}: no such file")
+            overrides.insert(0, f"seg_checkpoint={os.path.abspath(args.seg_checkpoint)}")
+        cfg = load_config(PoseConfig, "pose", args.config, overrides)
     try:
-        result = run_seg_training(cfg, args.out, data_path=args.data, resume=args.resume, progress=sys.stderr.isatty())
+        result = run(cfg, args.out, data_path=args.data, resume=args.resume, progress=sys.stderr.isatty())
     finally:
         cleanup()
     if result.final_checkpoint and os.environ.get("RANK", "0") == "0":  # rank 0 reports under torchrun
@@ -132,6 +158,20 @@ def _run_train(args: argparse.Namespace) -> int:
 def _run_evaluate(args: argparse.Namespace) -> int:
     from uni6d.engine.seg_task import evaluate_seg_checkpoint
 
+    if args.step == "pose":
+        from uni6d.engine.pose_task import evaluate_pose_checkpoint
+
+        record = evaluate_pose_checkpoint(args.checkpoint, args.out, data_path=args.data, split=args.split,
+                                          seg_checkpoint=args.seg_checkpoint, oracle=args.oracle,
+                                          max_frames=args.max_frames, progress=sys.stderr.isatty())
+        p, m = record["pooled"], record["mean_of_objects"]
+        print(f"{p['n_instances']} instances ({p['n_missed']} missed), oracle {args.oracle}: ADD-S AUC "
+              f"{p['add_s_auc']:.1f}, ADD(S) AUC {p['add_or_add_s_auc']:.1f} (pooled); "
+              f"ADD(S) < 0.1d {m['add_or_add_s_acc']:.1f} (mean of objects)")
+        print(f"wrote {args.out}/pose_results.md and pose_results.json")
+        return 0
+    if args.seg_checkpoint or args.oracle != "none":
+        raise ValueError("--seg-checkpoint and --oracle belong to --step pose")
     record = evaluate_seg_checkpoint(args.checkpoint, args.out, data_path=args.data, split=args.split,
                                      max_frames=args.max_frames, progress=sys.stderr.isatty())
     s = record["summary"]

@@ -2,7 +2,7 @@
 
 from .common import DataConfig, InputConfig, OptimConfig, TrainConfig
 from .core import ConfigError, apply_overrides, from_dict, load_config, preset_names, save_config, to_dict
-from .pose import PoseModelConfig
+from .pose import PoseAugConfig, PoseConfig, PoseInstanceConfig, PoseLossConfig, PoseModelConfig
 from .seg import SegAugConfig, SegConfig, SegModelConfig
 
 __all__ = [
@@ -21,4 +21,8 @@ __all__ = [
     "SegModelConfig",
     "SegAugConfig",
     "PoseModelConfig",
+    "PoseConfig",
+    "PoseInstanceConfig",
+    "PoseAugConfig",
+    "PoseLossConfig",
 ]

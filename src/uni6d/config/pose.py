@@ -1,11 +1,43 @@
-"""Step-2 configuration: the pose network (SPEC §2.3, §2.6 ablations)."""
+"""Step-2 configuration: the pose network, its data, losses and the ablation switches
+(SPEC §2.3, §2.4, §2.6).
+
+Every ablation of the paper's tables is a config value, not a code edit:
+
+| switch | key | paper |
+|---|---|---|
+| method | ``method: uni6dv2`` / ``uni6d`` | Tables 1-3 |
+| box crop | ``model.denoising_level: image`` (crop) / ``feature`` (full image, RoIAlign crops the features) | Tables 5, 6 |
+| mask | ``instance.apply_mask`` (inputs at image level, RoI features at feature level) | Table 5 |
+| depth denoiser | ``model.denoiser`` | Table 5 |
+| auxiliary targets | ``model.aux_targets``: [depth], [depth, xy], [depth, nrm], [depth, xy, nrm] | Table 6 |
+| translation | ``model.translation: absolute`` / ``centroid_residual`` | [ours] |
+| input groups | ``input.rgb / depth / uv / xy / nrm / pe`` | Table 8 |
+| real data share | ``data.real_share`` | Table 9 |
+| oracle boxes / masks / depth | ``uni6d evaluate --step pose --oracle masks|depth`` (test time) | Table 5 "based on GT" |
+"""
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Literal
 
-__all__ = ["AUX_TARGETS", "POSE_BACKBONES", "PoseModelConfig"]
+from .common import DataConfig, InputConfig, OptimConfig, TrainConfig
+from .seg import SegModelConfig
+
+__all__ = [
+    "AUX_TARGETS",
+    "POSE_BACKBONES",
+    "METHODS",
+    "PoseModelConfig",
+    "PoseInstanceConfig",
+    "PoseAugConfig",
+    "PoseLossConfig",
+    "PoseConfig",
+]
+
+METHODS = ("uni6dv2", "uni6d")
+"""``uni6dv2``: step 2 on image-level instance crops behind a frozen step 1 (the default);
+``uni6d``: the single-network baseline (SPEC §2.6)."""
 
 AUX_TARGETS = ("depth", "xy", "nrm")
 """The auxiliary reconstruction targets, in the head's channel order (D; X, Y; nx, ny, nz)."""
@@ -91,3 +123,116 @@ class PoseModelConfig:
         if len(set(targets)) != len(targets):
             raise ValueError(f"aux_targets must not repeat a target, got {targets}")
         object.__setattr__(self, "aux_targets", tuple(t for t in AUX_TARGETS if t in targets))
+
+
+@dataclass(frozen=True)
+class PoseInstanceConfig:
+    """How an instance becomes a step-2 input (SPEC §2.2-2.4; see
+    :class:`uni6d.data.InstanceCropConfig`, which this becomes).
+
+    Attributes:
+        short_sides: candidate crop short sides at train time, px (one drawn per frame).
+        test_short_side: crop short side at test time, px.
+        max_long: largest crop long side, px.
+        expand: relative enlargement of the instance box (0.3).
+        apply_mask: zero the input groups outside the instance mask ("Mask" of Table 5); at
+            feature level, multiply the RoI features by the RoI-aligned mask instead.
+        mask_jitter_p, mask_jitter_kernels: training mask dilation / erosion (p = 0.75; 3, 5, 7).
+    """
+
+    short_sides: tuple[int, ...] = (180, 200, 224, 250, 270)
+    test_short_side: int = 224
+    max_long: int = 360
+    expand: float = 0.3
+    apply_mask: bool = True
+    mask_jitter_p: float = 0.75
+    mask_jitter_kernels: tuple[int, ...] = (3, 5, 7)
+
+
+@dataclass(frozen=True)
+class PoseAugConfig:
+    """Frame-level step-2 augmentations (SPEC §2.4): background replacement of synthetic frames
+    (a folder of real RGB images, optional ``*_depth.png`` beside them, mm), and [ours] synthetic
+    depth holes and photometric noise (0 in the paper presets)."""
+
+    background_dir: str = ""
+    depth_holes_p: float = 0.0
+    photometric_p: float = 0.0
+
+
+@dataclass(frozen=True)
+class PoseLossConfig:
+    """Eq. 5 weights and the targets (SPEC §2.4).
+
+    Attributes:
+        lambda0_milestones, lambda0_values: the λ0 schedule over 0-based epochs (supplement:
+            15/25/35 and 1/5/10/20; main text: 19/29/37 and 1/5/20/50). In an iteration-based
+            run (``optim.max_iters`` > 0) the milestones count iterations, like the lr's.
+        lambda_abc, lambda_depth: λ1, λ2 (1, 1).
+        n_points: model points of L_rt per object.
+        visib_mode: the targets' visible mask: ``"render"`` (z-test among the annotated
+            instances; synthetic and fully annotated data) or ``"dataset"`` (that AND the
+            dataset's mask_visib; real data with unannotated occluders).
+        normals: NRM* from the noiseless depth (``"depth"``, the input's operator) or the mesh.
+        target_cache: folder of the re-projected target cache; ``""`` = ``<data>/targets_cache``.
+    """
+
+    lambda0_milestones: tuple[int, ...] = (15, 25, 35)
+    lambda0_values: tuple[float, ...] = (1.0, 5.0, 10.0, 20.0)
+    lambda_abc: float = 1.0
+    lambda_depth: float = 1.0
+    n_points: int = 500
+    visib_mode: Literal["render", "dataset"] = "render"
+    normals: Literal["depth", "mesh"] = "depth"
+    target_cache: str = ""
+
+    def __post_init__(self) -> None:
+        ms = list(self.lambda0_milestones)
+        if any(m < 0 for m in ms) or any(b <= a for a, b in zip(ms, ms[1:])):
+            raise ValueError(f"lambda0_milestones must be strictly increasing ints >= 0, got {ms}")
+        if len(self.lambda0_values) != len(ms) + 1:
+            raise ValueError(f"lambda0_values must hold len(lambda0_milestones) + 1 = {len(ms) + 1} weights, "
+                             f"got {list(self.lambda0_values)}")  # fmt: skip
+        if self.lambda_abc < 0 or self.lambda_depth < 0:
+            raise ValueError(f"lambda_abc and lambda_depth must be >= 0, got {self.lambda_abc}, {self.lambda_depth}")
+        if self.n_points < 3:
+            raise ValueError(f"n_points must be >= 3, got {self.n_points}")
+
+
+def _all_groups() -> InputConfig:
+    return InputConfig(rgb=True, depth=True, uv=True, xy=True, nrm=True, pe=True)
+
+
+@dataclass(frozen=True)
+class PoseConfig:
+    """Everything a step-2 run needs; saved inside every checkpoint.
+
+    Attributes:
+        method: ``"uni6dv2"`` (step 2 behind a frozen step 1) or ``"uni6d"`` (one network).
+        seg_checkpoint: the step-1 checkpoint the pose model is paired with (recorded for the
+            pipeline; step 2 trains on GT boxes and masks with mask noise, so training does not
+            run it). Unused by ``uni6d``.
+        input: the step-2 input groups (all six by default, SPEC §2.1).
+        model: the pose network; for ``uni6d`` only its head settings (roi_size,
+            roi_canonical_scale, rt_*, abc*, translation) are used.
+        detector: the Mask R-CNN of the ``uni6d`` baseline (its backbone is the one network's);
+            unused by ``uni6dv2``, whose detector is step 1.
+    """
+
+    name: str = "pose"
+    method: Literal["uni6dv2", "uni6d"] = "uni6dv2"
+    seg_checkpoint: str = ""
+    data: DataConfig = field(default_factory=DataConfig)
+    input: InputConfig = field(default_factory=_all_groups)
+    model: PoseModelConfig = field(default_factory=PoseModelConfig)
+    detector: SegModelConfig = field(default_factory=SegModelConfig)
+    instance: PoseInstanceConfig = field(default_factory=PoseInstanceConfig)
+    aug: PoseAugConfig = field(default_factory=PoseAugConfig)
+    loss: PoseLossConfig = field(default_factory=PoseLossConfig)
+    optim: OptimConfig = field(default_factory=OptimConfig)
+    train: TrainConfig = field(default_factory=TrainConfig)
+
+    def __post_init__(self) -> None:
+        if self.method == "uni6d" and self.model.denoising_level != "image":
+            raise ValueError("model.denoising_level applies to uni6dv2 only (uni6d is feature level by design); "
+                             "leave it at 'image' for method uni6d")  # fmt: skip

@@ -69,12 +69,14 @@ __all__ = [
     "SEG_GROUPS",
     "BACKGROUND_DEPTH_SUFFIX",
     "SegSample",
+    "SeededTrainingSet",
     "SegTrainingSet",
     "seg_input_spec",
     "stack_seg_input",
     "warped_uv_map",
     "frame_to_input",
     "collate_fn",
+    "list_backgrounds",
 ]
 
 SEG_GROUPS = ("rgb", "depth", "uv")
@@ -197,7 +199,62 @@ class SegSample:
     frame: RGBDFrame
 
 
-class SegTrainingSet(Dataset):
+class SeededTrainingSet(Dataset):
+    """What the step-1 and step-2 training sets share: the frame ids, the per-(seed, epoch, index)
+    random generator and the frame-level augmentations (background replacement of synthetic
+    frames, depth holes, photometric noise; ``cfg.aug``).
+
+    Subclasses call :meth:`_setup` in ``__init__`` and implement ``__getitem__``.
+    """
+
+    def _setup(self, dataset: PoseDataset, cfg, seed: int | None) -> None:
+        self.dataset = dataset
+        self.seed = int(cfg.train.seed if seed is None else seed)
+        self.epoch = 0
+        ids = list(dataset.frame_ids())
+        if cfg.data.max_frames > 0:
+            ids = ids[: cfg.data.max_frames]
+        if not ids:
+            raise ValueError(f"dataset {dataset!r} has no frames")
+        self._ids = ids
+        self._aug = cfg.aug
+        self.backgrounds = list_backgrounds(cfg.aug.background_dir) if cfg.aug.background_dir else []
+
+    def __len__(self) -> int:
+        return len(self._ids)
+
+    def set_epoch(self, epoch: int) -> None:
+        """Select the epoch's augmentations (the rng of item i is seeded by (seed, epoch, i))."""
+        if isinstance(epoch, bool) or not isinstance(epoch, int) or epoch < 0:
+            raise ValueError(f"epoch must be an int >= 0, got {epoch!r}")
+        self.epoch = epoch
+
+    def rng(self, index: int) -> np.random.Generator:
+        """The generator of item ``index`` in the current epoch."""
+        return np.random.default_rng((self.seed, self.epoch, int(index)))
+
+    def _check_index(self, index) -> str:
+        if isinstance(index, bool) or not isinstance(index, (int, np.integer)) or not 0 <= index < len(self._ids):
+            raise IndexError(f"index must be an int in [0, {len(self._ids)}), got {index!r}")
+        return self._ids[index]
+
+    def augment_frame(self, frame_id: str, frame: RGBDFrame, rng: np.random.Generator) -> RGBDFrame:
+        """Background replacement (synthetic frames only: those a :class:`MixedDataset` marks
+        real keep theirs), depth holes (``depth_holes_p``), photometric noise (``photometric_p``)."""
+        aug = self._aug
+        real = isinstance(self.dataset, MixedDataset) and self.dataset.is_real(frame_id)
+        if self.backgrounds and not real:
+            rgb_path, depth_path = self.backgrounds[int(rng.integers(len(self.backgrounds)))]
+            background_depth = None if depth_path is None else read_depth_m(depth_path, 1e-3)
+            frame = replace_background(frame, read_rgb(rgb_path), rng, background_depth_m=background_depth)
+        if rng.random() < aug.depth_holes_p:
+            frame = dataclasses.replace(frame, depth_m=random_depth_holes(frame.depth_m, rng))
+        if rng.random() < aug.photometric_p:
+            frame = dataclasses.replace(frame, rgb=photometric_noise(frame.rgb, rng))
+        return frame
+
+
+class SegTrainingSet(SeededTrainingSet):
     """Step-1 training samples of a :class:`PoseDataset` (or a :class:`MixedDataset`).
 
     Args:
@@ -236,28 +293,7 @@ class SegTrainingSet(Dataset):
         self.class_ids = class_ids
         self._label_of = {obj_id: k + 1 for k, obj_id in enumerate(class_ids)}
         self.train = bool(train)
-        self.seed = int(cfg.train.seed if seed is None else seed)
-        self.epoch = 0
-        ids = list(dataset.frame_ids())
-        if cfg.data.max_frames > 0:
-            ids = ids[: cfg.data.max_frames]
-        if not ids:
-            raise ValueError(f"dataset {dataset!r} has no frames")
-        self._ids = ids
-        self.backgrounds = _list_backgrounds(cfg.aug.background_dir) if cfg.aug.background_dir else []
-
-    def __len__(self) -> int:
-        return len(self._ids)
-
-    def set_epoch(self, epoch: int) -> None:
-        """Select the epoch's augmentations (the rng of item i is seeded by (seed, epoch, i))."""
-        if isinstance(epoch, bool) or not isinstance(epoch, int) or epoch < 0:
-            raise ValueError(f"epoch must be an int >= 0, got {epoch!r}")
-        self.epoch = epoch
-
-    def rng(self, index: int) -> np.random.Generator:
-        """The generator of item ``index`` in the current epoch."""
-        return np.random.default_rng((self.seed, self.epoch, int(index)))
+        self._setup(dataset, cfg, seed)
 
     def __getitem__(self, index: int) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
         sample = self.prepare(index)
@@ -265,9 +301,7 @@ class SegTrainingSet(Dataset):
 
     def prepare(self, index: int) -> SegSample:
         """The sample of frame ``index`` with its transform and augmented frame (module docstring)."""
-        if isinstance(index, bool) or not isinstance(index, (int, np.integer)) or not 0 <= index < len(self._ids):
-            raise IndexError(f"index must be an int in [0, {len(self._ids)}), got {index!r}")
-        frame_id = self._ids[index]
+        frame_id = self._check_index(index)
         frame = self.dataset.load_frame(frame_id)
         for inst in frame.instances:
             if inst.mask_visib is None:
@@ -276,18 +310,8 @@ class SegTrainingSet(Dataset):
                     "step-1 training needs visible masks"
                 )
         rng = self.rng(index)
-        aug = self.cfg.aug
         if self.train:
-            real = isinstance(self.dataset, MixedDataset) and self.dataset.is_real(frame_id)
-            if self.backgrounds and not real:
-                rgb_path, depth_path = self.backgrounds[int(rng.integers(len(self.backgrounds)))]
-                background = read_rgb(rgb_path)
-                background_depth = None if depth_path is None else read_depth_m(depth_path, 1e-3)
-                frame = replace_background(frame, background, rng, background_depth_m=background_depth)
-            if rng.random() < aug.depth_holes_p:
-                frame = dataclasses.replace(frame, depth_m=random_depth_holes(frame.depth_m, rng))
-            if rng.random() < aug.photometric_p:
-                frame = dataclasses.replace(frame, rgb=photometric_noise(frame.rgb, rng))
+            frame = self.augment_frame(frame_id, frame, rng)
         if self.spec.depth:
             frame = dataclasses.replace(frame, depth_m=fill_depth_holes(frame.depth_m, method=self.cfg.input.fill))
         transform = self._draw_transform(frame, rng)
@@ -348,7 +372,7 @@ def _is_identity(transform: GeometricTransform, frame: RGBDFrame) -> bool:
     return transform.out_size == (frame.width, frame.height) and np.allclose(transform.matrix, np.eye(3))
 
 
-def _list_backgrounds(folder: str) -> list[tuple[Path, Path | None]]:
+def list_backgrounds(folder: str) -> list[tuple[Path, Path | None]]:
     """(rgb path, depth path or None) of every background image of ``folder``, sorted."""
     root = Path(folder)
     if not root.is_dir():

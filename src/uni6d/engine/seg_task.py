@@ -32,6 +32,7 @@ from uni6d.structures import Detections
 
 __all__ = [
     "SegCheckpoint",
+    "prepare_run",
     "seg_training_frames",
     "seg_loss",
     "run_seg_training",
@@ -54,8 +55,30 @@ def _generated_tiny_data(out_dir: Path, seed: int) -> Path:
     return root
 
 
-def seg_training_frames(cfg: SegConfig, data_path: str | Path) -> PoseDataset:
-    """The training frames of a config: ``train_split``, mixed with ``real_split`` by ``real_share``."""
+def prepare_run(cfg, out_dir: Path, data_path: str | None):
+    """The process set-up of a training run (both steps), and ``cfg`` with its resolved data path.
+
+    Sets flush-denormal on CPU (denormals slow CPU training 2-10x after a few steps) and the
+    thread count; an empty data path generates the ``tiny`` frames into ``out_dir/data`` (under
+    torchrun rank 0 generates them while the others wait).
+    """
+    if cfg.train.device != "cuda":
+        torch.set_flush_denormal(True)
+    if cfg.train.threads > 0:
+        torch.set_num_threads(cfg.train.threads)
+    path = data_path or cfg.data.path
+    if not path:
+        info = init_distributed(cfg.train.device)
+        if info.is_main:
+            _generated_tiny_data(out_dir, cfg.train.seed)
+        barrier()
+        path = str(out_dir / "data")
+    return from_dict(type(cfg), {**to_dict(cfg), "data": {**to_dict(cfg.data), "path": str(path)}})
+
+
+def seg_training_frames(cfg, data_path: str | Path) -> PoseDataset:
+    """The training frames of a config (either step): ``train_split``, mixed with ``real_split``
+    by ``real_share``."""
     synthetic = open_dataset(data_path, split=cfg.data.train_split)
     if not cfg.data.real_split:
         return synthetic
@@ -81,20 +104,8 @@ def run_seg_training(cfg: SegConfig, out_dir: str | Path, data_path: str | None 
         resume: continue the run in ``out_dir`` exactly.
     """
     out_dir = Path(out_dir)
-    if cfg.train.device != "cuda":
-        torch.set_flush_denormal(True)  # denormals slow CPU training 2-10x after a few steps
-    if cfg.train.threads > 0:
-        torch.set_num_threads(cfg.train.threads)
-    path = data_path or cfg.data.path
-    if not path:
-        # under torchrun only rank 0 generates the frames; the others wait for them
-        info = init_distributed(cfg.train.device)
-        if info.is_main:
-            _generated_tiny_data(out_dir, cfg.train.seed)
-        barrier()
-        path = str(out_dir / "data")
-    cfg = from_dict(SegConfig, {**to_dict(cfg), "data": {**to_dict(cfg.data), "path": str(path)}})
-    frames = seg_training_frames(cfg, path)
+    cfg = prepare_run(cfg, out_dir, data_path)
+    frames = seg_training_frames(cfg, cfg.data.path)
     train_set = SegTrainingSet(frames, cfg, train=True)
     model = build_seg_model(cfg, num_classes=len(train_set.class_ids))
     if init_distributed(cfg.train.device).is_main:

@@ -1,7 +1,8 @@
 """The one place a config becomes modules (STYLE: composition).
 
 Sections: shared parts (normalisation layers, local pretrained weights), step 1
-(:func:`build_seg_model`, SPEC §2.2), step 2 (:func:`build_pose_model`, SPEC §2.3). The model
+(:func:`build_seg_model`, SPEC §2.2), step 2 (:func:`build_pose_model`, SPEC §2.3), the Uni6D
+baseline (:func:`build_uni6d_model`, SPEC §2.6). The model
 classes themselves never read files; the one file this module reads is the local ``.pth`` a
 config names as ``pretrained``.
 """
@@ -21,11 +22,12 @@ from torchvision.ops import FrozenBatchNorm2d
 
 from uni6d.config.common import InputConfig
 from uni6d.config.pose import PoseModelConfig
-from uni6d.config.seg import SegConfig
+from uni6d.config.seg import SegConfig, SegModelConfig
 from uni6d.geometry.input_maps import InputSpec
 
 from .pose.heads import AbcHead, AuxReconstructionHead, DepthDenoiser, RTHead
 from .pose.network import ChannelNormalisation, MultiLevelRoIAlign, PoseNet, pose_channel_normalisation
+from .pose.uni6d_net import Uni6DNet
 from .segmentation.maskrcnn import (
     PretrainedReport,
     RGBDMaskRCNN,
@@ -41,6 +43,7 @@ from .segmentation.maskrcnn import (
 
 __all__ = [
     "NORMS", "SEG_BACKBONES", "SEG_GROUPS", "norm_layer", "load_pretrained", "build_seg_model", "build_pose_model",
+    "build_uni6d_model",
 ]  # fmt: skip
 
 logger = logging.getLogger(__name__)
@@ -95,9 +98,68 @@ def load_pretrained(module: nn.Module, path: str | os.PathLike) -> PretrainedRep
     return report
 
 
+def _channels_of(input_spec_or_channels: InputSpec | InputConfig | Sequence[str]) -> tuple[str, ...]:
+    """The input channel names of an ``InputSpec``, an ``InputConfig`` or the names themselves."""
+    if isinstance(input_spec_or_channels, InputConfig):
+        return input_spec_or_channels.spec().channels
+    if isinstance(input_spec_or_channels, InputSpec):
+        return input_spec_or_channels.channels
+    if isinstance(input_spec_or_channels, Sequence) and not isinstance(input_spec_or_channels, str):
+        return tuple(input_spec_or_channels)
+    raise TypeError(
+        "input_spec_or_channels must be an InputSpec, an InputConfig or a sequence of channel names, "
+        f"got {type(input_spec_or_channels).__name__}"
+    )
+
+
+def _check_num_classes(num_classes: object) -> int:
+    if isinstance(num_classes, bool) or not isinstance(num_classes, int) or num_classes < 1:
+        raise ValueError(f"num_classes must be an int >= 1 (object classes, labels 1..K), got {num_classes!r}")
+    return num_classes
+
+
+def _backbone(m: SegModelConfig | PoseModelConfig, in_channels: int) -> nn.Module:
+    """The C-channel backbone + FPN of a step-1 or step-2 model config (``weights=None``;
+    ``m.backbone`` checked by the caller)."""
+    if m.backbone == "mobilenet_v3_large":
+        net = torchvision.models.mobilenet_v3_large(weights=None, norm_layer=norm_layer(m.norm, eps=1e-3))
+        return mobilenet_fpn(net, in_channels, trainable_layers=m.trainable_layers, out_channels=m.fpn_channels)
+    net = getattr(torchvision.models, m.backbone)(weights=None, norm_layer=norm_layer(m.norm))
+    return resnet_fpn(net, in_channels, trainable_layers=m.trainable_layers, out_channels=m.fpn_channels)
+
+
 # --------------------------------------------------------------------------------------------
 # step 1: RGB-D Mask R-CNN
 # --------------------------------------------------------------------------------------------
+def _detector(
+    m: SegModelConfig, channels: tuple[str, ...], normalisation: tuple[Sequence[float], Sequence[float]],
+    num_classes: int,
+) -> RGBDMaskRCNN:
+    """The Mask R-CNN of a detector config over ``channels`` normalised by ``(mean, std)``, with
+    ``m.pretrained`` loaded (shared by :func:`build_seg_model` and :func:`build_uni6d_model`)."""
+    backbone = _backbone(m, len(channels))
+    mean, std = normalisation
+    model = RGBDMaskRCNN(
+        transform=RGBDTransform(mean, std, min_size=m.min_size, max_size=m.max_size),
+        backbone=backbone,
+        rpn=build_rpn(
+            backbone.out_channels, anchor_sizes=m.anchor_sizes, batch_size_per_image=m.rpn_batch_size,
+            pre_nms_top_n=(m.rpn_pre_nms_train, m.rpn_pre_nms_test),
+            post_nms_top_n=(m.rpn_post_nms_train, m.rpn_post_nms_test),
+        ),
+        roi_heads=build_roi_heads(
+            backbone.out_channels, num_classes, representation_size=m.representation_size,
+            mask_head_layers=m.mask_head_layers, mask_head_channels=m.mask_head_channels,
+            batch_size_per_image=m.box_batch_size, score_thresh=m.box_score_thresh,
+            detections_per_img=m.box_detections_per_img,
+        ),  # fmt: skip
+        channels=channels,
+    )
+    if m.pretrained:
+        load_pretrained(model, m.pretrained)
+    return model
+
+
 def build_seg_model(cfg: SegConfig, num_classes: int) -> RGBDMaskRCNN:
     """The step-1 detector of a config (SPEC §2.2), with ``cfg.model.pretrained`` loaded.
 
@@ -121,50 +183,15 @@ def build_seg_model(cfg: SegConfig, num_classes: int) -> RGBDMaskRCNN:
             f"cfg.input: the step-1 detector takes only {SEG_GROUPS} channels (SPEC §2.2), but "
             f"{', '.join(extra)} {'is' if len(extra) == 1 else 'are'} switched on"
         )
+    if cfg.model.backbone not in SEG_BACKBONES:
+        raise ValueError(f"cfg.model.backbone must be one of {SEG_BACKBONES}, got {cfg.model.backbone!r}")
     channels = spec.channels
-    m = cfg.model
-    if m.backbone not in SEG_BACKBONES:
-        raise ValueError(f"cfg.model.backbone must be one of {SEG_BACKBONES}, got {m.backbone!r}")
-    if m.backbone == "mobilenet_v3_large":
-        net = torchvision.models.mobilenet_v3_large(weights=None, norm_layer=norm_layer(m.norm, eps=1e-3))
-        backbone = mobilenet_fpn(net, len(channels), trainable_layers=m.trainable_layers, out_channels=m.fpn_channels)
-    else:
-        net = getattr(torchvision.models, m.backbone)(weights=None, norm_layer=norm_layer(m.norm))
-        backbone = resnet_fpn(net, len(channels), trainable_layers=m.trainable_layers, out_channels=m.fpn_channels)
-    mean, std = channel_normalisation(channels)
-    model = RGBDMaskRCNN(
-        transform=RGBDTransform(mean, std, min_size=m.min_size, max_size=m.max_size),
-        backbone=backbone,
-        rpn=build_rpn(
-            backbone.out_channels, anchor_sizes=m.anchor_sizes, batch_size_per_image=m.rpn_batch_size,
-            pre_nms_top_n=(m.rpn_pre_nms_train, m.rpn_pre_nms_test),
-            post_nms_top_n=(m.rpn_post_nms_train, m.rpn_post_nms_test),
-        ),
-        roi_heads=build_roi_heads(
-            backbone.out_channels, num_classes, representation_size=m.representation_size,
-            mask_head_layers=m.mask_head_layers, mask_head_channels=m.mask_head_channels,
-            batch_size_per_image=m.box_batch_size, score_thresh=m.box_score_thresh,
-            detections_per_img=m.box_detections_per_img,
-        ),  # fmt: skip
-        channels=channels,
-    )
-    if m.pretrained:
-        load_pretrained(model, m.pretrained)
-    return model
+    return _detector(cfg.model, channels, channel_normalisation(channels), num_classes)
 
 
 # --------------------------------------------------------------------------------------------
 # step 2: the pose network
 # --------------------------------------------------------------------------------------------
-def _pose_backbone(m: PoseModelConfig, in_channels: int) -> nn.Module:
-    """The C-channel backbone + FPN of a step-2 config (built with ``weights=None``)."""
-    if m.backbone == "mobilenet_v3_large":
-        net = torchvision.models.mobilenet_v3_large(weights=None, norm_layer=norm_layer(m.norm, eps=1e-3))
-        return mobilenet_fpn(net, in_channels, trainable_layers=m.trainable_layers, out_channels=m.fpn_channels)
-    net = getattr(torchvision.models, m.backbone)(weights=None, norm_layer=norm_layer(m.norm))
-    return resnet_fpn(net, in_channels, trainable_layers=m.trainable_layers, out_channels=m.fpn_channels)
-
-
 def build_pose_model(
     model_cfg: PoseModelConfig, input_spec_or_channels: InputSpec | InputConfig | Sequence[str], num_classes: int
 ) -> PoseNet:
@@ -187,26 +214,15 @@ def build_pose_model(
     """
     if not isinstance(model_cfg, PoseModelConfig):
         raise TypeError(f"model_cfg must be a PoseModelConfig, got {type(model_cfg).__name__}")
-    if isinstance(input_spec_or_channels, InputConfig):
-        channels = input_spec_or_channels.spec().channels
-    elif isinstance(input_spec_or_channels, InputSpec):
-        channels = input_spec_or_channels.channels
-    elif isinstance(input_spec_or_channels, Sequence) and not isinstance(input_spec_or_channels, str):
-        channels = tuple(input_spec_or_channels)
-    else:
-        raise TypeError(
-            "input_spec_or_channels must be an InputSpec, an InputConfig or a sequence of channel names, "
-            f"got {type(input_spec_or_channels).__name__}"
-        )
-    if isinstance(num_classes, bool) or not isinstance(num_classes, int) or num_classes < 1:
-        raise ValueError(f"num_classes must be an int >= 1 (object classes, labels 1..K), got {num_classes!r}")
+    channels = _channels_of(input_spec_or_channels)
+    _check_num_classes(num_classes)
     m = model_cfg
     if m.pretrained and tuple(channels[:3]) != ("r", "g", "b"):
         raise ValueError(
             f"model_cfg.pretrained needs an input starting with r, g, b (its RGB first-conv weights), got {channels}"
         )
     mean, std = pose_channel_normalisation(channels)
-    backbone = _pose_backbone(m, len(channels))
+    backbone = _backbone(m, len(channels))
     if m.denoiser:
         denoiser: nn.Module = DepthDenoiser(m.fpn_channels, m.denoiser_blocks, m.denoiser_channels or m.fpn_channels)
         width = denoiser.out_channels
@@ -227,3 +243,54 @@ def build_pose_model(
     if m.pretrained:
         load_pretrained(model.backbone, m.pretrained)
     return model
+
+
+# --------------------------------------------------------------------------------------------
+# the Uni6D baseline
+# --------------------------------------------------------------------------------------------
+def build_uni6d_model(
+    detector_cfg: SegModelConfig,
+    pose_cfg: PoseModelConfig,
+    input_spec_or_channels: InputSpec | InputConfig | Sequence[str],
+    num_classes: int,
+) -> Uni6DNet:
+    """The Uni6D baseline (SPEC §2.6): one Mask R-CNN over ALL input channels plus the RT and
+    abc heads on its RoIAlign features, with ``detector_cfg.pretrained`` loaded.
+
+    The detector (backbone, FPN, RPN, RoI heads, sizes) is built from ``detector_cfg`` exactly as
+    :func:`build_seg_model` builds it, but over every input channel (rgb, d, uv, xy, nrm, pe),
+    normalised with :func:`pose_channel_normalisation`. From ``pose_cfg`` come the pose parts:
+    ``roi_size``, ``roi_canonical_scale``, ``rt_conv_channels``, ``rt_fc_channels``, ``abc``,
+    ``abc_head_layers``, ``abc_head_channels`` and ``translation``; their width is
+    ``detector_cfg.fpn_channels``. Ignored, since Uni6D has one shared backbone and neither a depth
+    denoiser nor an auxiliary reconstruction head: ``pose_cfg.denoiser*``, ``aux_targets``,
+    ``denoising_level`` and the backbone fields ``backbone``, ``norm``, ``pretrained``,
+    ``trainable_layers``, ``fpn_channels`` (the detector config's are used).
+
+    Args:
+        detector_cfg: the Mask R-CNN part (a step-1 model config).
+        pose_cfg: the pose heads (a step-2 model config).
+        input_spec_or_channels: the input channels: an ``InputSpec``, an ``InputConfig`` or the
+            channel names themselves (``InputSpec.channels``).
+        num_classes: K object classes (labels 1..K; background is added for the detector).
+
+    Returns:
+        A :class:`Uni6DNet` in training mode.
+    """
+    if not isinstance(detector_cfg, SegModelConfig):
+        raise TypeError(f"detector_cfg must be a SegModelConfig, got {type(detector_cfg).__name__}")
+    if not isinstance(pose_cfg, PoseModelConfig):
+        raise TypeError(f"pose_cfg must be a PoseModelConfig, got {type(pose_cfg).__name__}")
+    channels = _channels_of(input_spec_or_channels)
+    _check_num_classes(num_classes)
+    if detector_cfg.backbone not in SEG_BACKBONES:
+        raise ValueError(f"detector_cfg.backbone must be one of {SEG_BACKBONES}, got {detector_cfg.backbone!r}")
+    detector = _detector(detector_cfg, channels, pose_channel_normalisation(channels), num_classes)
+    p, width = pose_cfg, detector_cfg.fpn_channels
+    return Uni6DNet(
+        detector=detector,
+        roi_pool=MultiLevelRoIAlign(output_size=p.roi_size, sampling_ratio=2, canonical_scale=p.roi_canonical_scale),
+        rt_head=RTHead(width, num_classes, p.roi_size, conv_channels=p.rt_conv_channels, fc_channels=p.rt_fc_channels),
+        abc_head=AbcHead(width, num_classes, p.abc_head_layers, p.abc_head_channels) if p.abc else None,
+        translation_mode=p.translation,
+    )

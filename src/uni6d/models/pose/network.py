@@ -72,6 +72,9 @@ __all__ = [
     "MultiLevelRoIAlign",
     "PoseOutput",
     "PoseNet",
+    "roi_masks",
+    "check_boxes_and_labels",
+    "check_extra_state",
 ]
 
 DENOISING_LEVELS = ("image", "feature")
@@ -231,6 +234,36 @@ class MultiLevelRoIAlign(nn.Module):
         )
 
 
+def roi_masks(masks: Sequence[Tensor], boxes: Sequence[Tensor], output_size: int) -> Tensor:
+    """The instance masks RoI-aligned to the pooled features: feature-level masking.
+
+    Args:
+        masks: per image a (k_i, H, W) mask stack (bool / uint8 / float), one per box.
+        boxes: per image the (k_i, 4) boxes (``aligned=True`` pixel convention).
+        output_size: s, the RoIAlign side.
+
+    Returns:
+        (sum k_i, 1, s, s) float32 in [0, 1]: bin j of RoI r is the mean of mask r over the bin
+        (each RoI reads its own instance's mask, so a neighbour inside the box stays masked).
+    """
+    if len(masks) != len(boxes):
+        raise ValueError(f"masks and boxes must have one entry per image, got {len(masks)} and {len(boxes)}")
+    out = []
+    for m, b in zip(masks, boxes):
+        if m.shape[0] != b.shape[0]:
+            raise ValueError(f"each image needs one mask per box, got {m.shape[0]} masks for {b.shape[0]} boxes")
+        if m.shape[0] == 0:
+            continue
+        index = torch.arange(m.shape[0], device=b.device, dtype=torch.float32)[:, None]
+        rois = torch.cat([index, b.to(torch.float32)], dim=1)
+        out.append(roi_align(m[:, None].to(torch.float32), rois, (output_size, output_size), spatial_scale=1.0,
+                             sampling_ratio=2, aligned=True))  # fmt: skip
+    if not out:
+        device = boxes[0].device if boxes else None
+        return torch.zeros((0, 1, output_size, output_size), device=device)
+    return torch.cat(out)
+
+
 # --------------------------------------------------------------------------------------------
 # output
 # --------------------------------------------------------------------------------------------
@@ -264,6 +297,16 @@ class PoseOutput:
     def __len__(self) -> int:
         return int(self.rot6d.shape[0])
 
+    @classmethod
+    def from_heads(cls, rot6d: Tensor, t_out: Tensor, translation_mode: str, features: Tensor,
+                   aux: Tensor | None = None, aux_channels: Sequence[str] = (),
+                   abc: Tensor | None = None) -> "PoseOutput":  # fmt: skip
+        """The output of the heads, with ``R`` the Gram-Schmidt of ``rot6d`` in at least float32
+        (under bf16 / fp16 autocast the heads' outputs are half)."""
+        R = rotation_6d_to_matrix(rot6d.to(torch.promote_types(rot6d.dtype, torch.float32)))
+        return cls(rot6d=rot6d, R=R, t_out=t_out, translation_mode=translation_mode, aux=aux,
+                   aux_channels=tuple(aux_channels), abc=abc, features=features)  # fmt: skip
+
     def translation(self, centroids: Tensor | None = None) -> Tensor:
         """(R, 3) t_m2c, metres, camera frame (:func:`uni6d.losses.decode_translation`).
 
@@ -272,6 +315,58 @@ class PoseOutput:
                 ``"centroid_residual"``, ignored for ``"absolute"``.
         """
         return decode_translation(self.translation_mode, self.t_out, centroids)
+
+
+def check_boxes_and_labels(boxes: Sequence[Tensor], labels: Tensor, n_images: int, num_classes: int, *,
+                           one_per_image: bool = False) -> None:  # fmt: skip
+    """Validate the boxes and labels of a pose-head call (one error message for every network).
+
+    Args:
+        boxes: ``n_images`` tensors (k_i, 4) float, xyxy pixels, x_max > x_min, y_max > y_min.
+        labels: (sum k_i,) int64 in 1..``num_classes``.
+        one_per_image: image-level denoising (k_i = 1).
+    """
+    n = n_images
+    if not isinstance(boxes, (list, tuple)) or len(boxes) != n:
+        got = f"{len(boxes)} entries" if isinstance(boxes, (list, tuple)) else type(boxes).__name__
+        raise ValueError(f"boxes must be a list of {n} (k_i, 4) tensors (one per image), got {got}")
+    for i, b in enumerate(boxes):
+        if not (isinstance(b, Tensor) and b.ndim == 2 and b.shape[1] == 4 and b.is_floating_point()):
+            got = f"{tuple(b.shape)} {b.dtype}" if isinstance(b, Tensor) else type(b).__name__
+            raise ValueError(f"boxes[{i}] must be a (k, 4) float tensor of pixel boxes, got {got}")
+        if one_per_image and b.shape[0] != 1:
+            raise ValueError(
+                f"boxes[{i}] holds {b.shape[0]} boxes, but image-level denoising takes one instance crop per "
+                "image with one box (InstanceBatch.boxes_crop[i:i+1]); build the model with "
+                "denoising_level='feature' to pool several boxes from a full image"
+            )
+    r = sum(int(b.shape[0]) for b in boxes)
+    if not (isinstance(labels, Tensor) and labels.dtype == torch.int64 and tuple(labels.shape) == (r,)):
+        got = f"{tuple(labels.shape)} {labels.dtype}" if isinstance(labels, Tensor) else type(labels).__name__
+        raise ValueError(f"labels must be an ({r},) int64 tensor (one class 1..K per box), got {got}")
+    if r == 0:
+        return
+    all_boxes = torch.cat(list(boxes))
+    # both value checks in one device sync
+    bad = torch.stack([((labels < 1) | (labels > num_classes)).any(),
+                       ~(all_boxes[:, 2:] > all_boxes[:, :2]).all()])  # fmt: skip
+    bad_labels, bad_boxes = bad.tolist()
+    if bad_labels:
+        raise ValueError(f"labels must lie in 1..{num_classes} (0 is background), got {labels.tolist()}")
+    if bad_boxes:
+        raise ValueError(f"boxes must have x_max > x_min and y_max > y_min, got {all_boxes.tolist()}")
+
+
+def check_extra_state(network: str, state: Any, mine: Mapping[str, Any], keys: Sequence[str]) -> None:
+    """Refuse a state dict whose extra state (channels, classes, ...) differs from the model's."""
+    if not isinstance(state, Mapping) or "channels" not in state:
+        raise ValueError(f"{network} extra state must be a dict with 'channels', got {state!r}")
+    for key in keys:
+        if key in state and (list(state[key]) if isinstance(mine[key], list) else state[key]) != mine[key]:
+            raise ValueError(
+                f"the state dict is of a {network} with {key} {state[key]!r}, this model has {mine[key]!r}: "
+                "build the model with the checkpoint's config"
+            )
 
 
 # --------------------------------------------------------------------------------------------
@@ -350,7 +445,14 @@ class PoseNet(nn.Module):
         """The channel names of ``PoseOutput.aux`` (empty without an aux head)."""
         return () if self.aux_head is None else self.aux_head.channels
 
-    def forward(self, images: Tensor, boxes: Sequence[Tensor], labels: Tensor) -> PoseOutput:
+    def forward(
+        self,
+        images: Tensor,
+        boxes: Sequence[Tensor],
+        labels: Tensor,
+        roi_masks: Tensor | None = None,
+        with_aux: bool = True,
+    ) -> PoseOutput:
         """Poses (and auxiliary maps) of every box.
 
         Args:
@@ -360,6 +462,11 @@ class PoseNet(nn.Module):
                 ``roi_align(aligned=True)`` convention; image level: k_i = 1
                 (``InstanceBatch.boxes_crop[i:i+1]``).
             labels: (sum k_i,) int64 classes in 1..K, in the order of the boxes.
+            roi_masks: None, or (R, 1, s, s) weights multiplied into the pooled RoI features
+                before the denoiser: feature-level masking (the Table-6 ablation; see
+                :func:`roi_masks`). Image-level inputs are masked already.
+            with_aux: run the auxiliary and abc heads (training losses); inference passes
+                False (their outputs are then None; the pose does not depend on them).
 
         Returns:
             A :class:`PoseOutput` of R = sum k_i RoIs.
@@ -367,19 +474,21 @@ class PoseNet(nn.Module):
         self._check_inputs(images, boxes, labels)
         x = self.normalise(images)
         pyramid = self.backbone(x)
-        features = self.denoiser(self.roi_pool(pyramid, boxes))
+        pooled = self.roi_pool(pyramid, boxes)
+        if roi_masks is not None:
+            s = self.roi_pool.output_size
+            if not isinstance(roi_masks, Tensor) or tuple(roi_masks.shape) != (pooled.shape[0], 1, s, s):
+                got = tuple(roi_masks.shape) if isinstance(roi_masks, Tensor) else type(roi_masks).__name__
+                raise ValueError(f"roi_masks must be ({pooled.shape[0]}, 1, {s}, {s}) (one per box), got {got}")
+            pooled = pooled * roi_masks.to(pooled.dtype)
+        features = self.denoiser(pooled)
         rot6d, t_out = self.rt_head(features, labels)
-        return PoseOutput(
-            rot6d=rot6d,
-            # Gram-Schmidt in at least float32: under bf16 / fp16 autocast the head's outputs are half
-            R=rotation_6d_to_matrix(rot6d.to(torch.promote_types(rot6d.dtype, torch.float32))),
-            t_out=t_out,
-            translation_mode=self.translation_mode,
-            aux=None if self.aux_head is None else self.aux_head(features),
+        return PoseOutput.from_heads(
+            rot6d, t_out, self.translation_mode, features,
+            aux=None if self.aux_head is None or not with_aux else self.aux_head(features),
             aux_channels=self.aux_channels,
-            abc=None if self.abc_head is None else self.abc_head(features, labels),
-            features=features,
-        )
+            abc=None if self.abc_head is None or not with_aux else self.abc_head(features, labels),
+        )  # fmt: skip
 
     def _check_inputs(self, images: Tensor, boxes: Sequence[Tensor], labels: Tensor) -> None:
         if (not isinstance(images, Tensor) or images.ndim != 4 or images.shape[1] != self.in_channels
@@ -389,35 +498,8 @@ class PoseNet(nn.Module):
                              f"(channels {self.channels}), got {got}")  # fmt: skip
         if not images.is_floating_point():
             raise TypeError(f"images must be float in natural units (rgb / 255, depth / divisor), got {images.dtype}")
-        n = images.shape[0]
-        if not isinstance(boxes, (list, tuple)) or len(boxes) != n:
-            got = f"{len(boxes)} entries" if isinstance(boxes, (list, tuple)) else type(boxes).__name__
-            raise ValueError(f"boxes must be a list of {n} (k_i, 4) tensors (one per image), got {got}")
-        for i, b in enumerate(boxes):
-            if not (isinstance(b, Tensor) and b.ndim == 2 and b.shape[1] == 4 and b.is_floating_point()):
-                got = f"{tuple(b.shape)} {b.dtype}" if isinstance(b, Tensor) else type(b).__name__
-                raise ValueError(f"boxes[{i}] must be a (k, 4) float tensor of pixel boxes, got {got}")
-            if self.denoising_level == "image" and b.shape[0] != 1:
-                raise ValueError(
-                    f"boxes[{i}] holds {b.shape[0]} boxes, but image-level denoising takes one instance crop per "
-                    "image with one box (InstanceBatch.boxes_crop[i:i+1]); build the model with "
-                    "denoising_level='feature' to pool several boxes from a full image"
-                )
-        r = sum(int(b.shape[0]) for b in boxes)
-        if not (isinstance(labels, Tensor) and labels.dtype == torch.int64 and tuple(labels.shape) == (r,)):
-            got = f"{tuple(labels.shape)} {labels.dtype}" if isinstance(labels, Tensor) else type(labels).__name__
-            raise ValueError(f"labels must be an ({r},) int64 tensor (one class 1..K per box), got {got}")
-        if r == 0:
-            return
-        all_boxes = torch.cat(list(boxes))
-        # both value checks in one device sync
-        bad = torch.stack([((labels < 1) | (labels > self.num_classes)).any(),
-                           ~(all_boxes[:, 2:] > all_boxes[:, :2]).all()])  # fmt: skip
-        bad_labels, bad_boxes = bad.tolist()
-        if bad_labels:
-            raise ValueError(f"labels must lie in 1..{self.num_classes} (0 is background), got {labels.tolist()}")
-        if bad_boxes:
-            raise ValueError(f"boxes must have x_max > x_min and y_max > y_min, got {all_boxes.tolist()}")
+        check_boxes_and_labels(boxes, labels, images.shape[0], self.num_classes,
+                               one_per_image=self.denoising_level == "image")  # fmt: skip
 
     # ---------------------------------------------------------------- state
     def get_extra_state(self) -> dict[str, Any]:
@@ -432,12 +514,5 @@ class PoseNet(nn.Module):
         }
 
     def set_extra_state(self, state: Any) -> None:
-        if not isinstance(state, Mapping) or "channels" not in state:
-            raise ValueError(f"PoseNet extra state must be a dict with 'channels', got {state!r}")
-        mine = self.get_extra_state()
-        for key in ("channels", "num_classes", "aux_channels", "translation_mode"):
-            if key in state and (list(state[key]) if isinstance(mine[key], list) else state[key]) != mine[key]:
-                raise ValueError(
-                    f"the state dict is of a PoseNet with {key} {state[key]!r}, this model has {mine[key]!r}: "
-                    "build the model with the checkpoint's config"
-                )
+        check_extra_state("PoseNet", state, self.get_extra_state(),
+                          ("channels", "num_classes", "aux_channels", "translation_mode"))  # fmt: skip

@@ -1,0 +1,501 @@
+"""Step 2 (and the Uni6D baseline) as a task of the engine: data, model, loss, checkpoints,
+inference on a frame and evaluation.
+
+``run_pose_training`` is what ``uni6d train --step pose`` runs; ``evaluate_pose_checkpoint`` is
+``uni6d evaluate --step pose``. A checkpoint's ``extra`` holds what inference needs besides the
+weights (method, object ids of the labels, input channels, crop settings), so a checkpoint alone
+rebuilds the network (:func:`load_pose_checkpoint`).
+
+Loss (Uni6Dv2 Eq. 5, :mod:`uni6d.losses`): ``λ0 L_rt + λ1 L_abc + λ2 L_depth`` with λ0 from the
+schedule of ``cfg.loss`` (0-based epochs; iterations in an iteration-based run). The Uni6D
+baseline optimises the Mask R-CNN losses plus ``λ0 L_rt + λ1 L_abc`` (no auxiliary head).
+
+Step 1 is not run while step 2 trains: step 2 learns from the GT boxes and masks with the mask
+noise of SPEC §2.4 (which stands in for step 1's errors), so a frozen step 1 is only needed at
+test time (``uni6d evaluate --step pose --seg-checkpoint``), and one step-1 model serves every
+step-2 variant.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import torch
+from torch import nn
+from tqdm import tqdm
+
+from uni6d.config import PoseConfig, from_dict, save_config, to_dict
+from uni6d.data.base import PoseDataset
+from uni6d.data.detect import detect_format, open_dataset
+from uni6d.data.instance_inputs import InstanceCropConfig, build_instance_batch
+from uni6d.data.pose_dataset import PoseBatch, PoseTrainingSet, instance_crop_config, pose_collate
+from uni6d.engine.checkpoint import load_checkpoint, load_model_weights
+from uni6d.engine.distributed import init_distributed
+from uni6d.engine.seg_task import SegCheckpoint, detect_frame, load_seg_checkpoint, prepare_run, seg_training_frames
+from uni6d.engine.train import StepContext, TrainResult, train
+from uni6d.files import write_json_atomic, write_text_atomic
+from uni6d.geometry import InputStack, build_input_stack, fill_depth_holes
+from uni6d.losses import abc_loss, depth_loss, lambda0_schedule, normals_valid, pad_symmetries, rt_loss, total_loss
+from uni6d.metrics.evaluator import PoseEvaluator
+from uni6d.models.build import build_pose_model, build_uni6d_model
+from uni6d.models.pose.network import PoseNet, roi_masks
+from uni6d.models.pose.uni6d_net import Uni6DNet
+from uni6d.models3d import ObjectModel, farthest_point_sampling, symmetry_transformations
+from uni6d.structures import Detections, RGBDFrame
+
+__all__ = [
+    "ORACLE_MODES",
+    "PoseObjects",
+    "PoseCheckpoint",
+    "pose_loss",
+    "run_pose_training",
+    "load_pose_checkpoint",
+    "gt_detections",
+    "FramePoses",
+    "build_pose_network",
+    "estimate_frame",
+    "match_estimates",
+    "evaluate_pose",
+    "evaluate_pose_checkpoint",
+]
+
+TASK = "pose"
+ORACLE_MODES = ("none", "masks", "depth")
+"""Test-time inputs: ``none`` = step-1 detections; ``masks`` = GT boxes and masks ("based on
+GT", paper Table 5); ``depth`` = GT boxes and masks and the noiseless re-projected depth D* on
+the objects."""
+
+
+# --------------------------------------------------------------------------------------------
+# the objects of the loss
+# --------------------------------------------------------------------------------------------
+@dataclass(frozen=True)
+class PoseObjects:
+    """Per-class constants of L_rt, indexed by ``label - 1``.
+
+    Attributes:
+        points: (K, N, 3) float32 model points (farthest-point sample), metres, model frame.
+        sym_R: (K, S, 3, 3), sym_t: (K, S, 3) the BOP symmetry transformations of each class,
+            padded with the identity (continuous symmetries discretised, SPEC §2.4).
+        use_nearest: (K,) bool, ADD-S-style nearest points: objects the protocol lists as
+            symmetric but whose model lists no symmetry.
+    """
+
+    points: torch.Tensor
+    sym_R: torch.Tensor
+    sym_t: torch.Tensor
+    use_nearest: torch.Tensor
+
+    @classmethod
+    def from_models(cls, models: Mapping[int, ObjectModel], class_ids: Sequence[int], n_points: int,
+                    symmetric_ids: Sequence[int] = ()) -> "PoseObjects":  # fmt: skip
+        points, sym_R, sym_t, nearest = [], [], [], []
+        for obj_id in class_ids:
+            model = models[obj_id]
+            pts = np.asarray(model.points, np.float64)
+            points.append(pts[farthest_point_sampling(pts, n_points)] if len(pts) > n_points else pts)
+            R_s, t_s = symmetry_transformations({
+                "diameter": model.diameter,
+                "symmetries_discrete": [np.asarray(T) for T in model.symmetries_discrete],
+                "symmetries_continuous": [dict(c) for c in model.symmetries_continuous],
+            })  # fmt: skip
+            sym_R.append(torch.as_tensor(R_s, dtype=torch.float32))
+            sym_t.append(torch.as_tensor(t_s, dtype=torch.float32))
+            nearest.append(obj_id in set(symmetric_ids) and len(R_s) == 1)
+        n = min(len(p) for p in points)
+        R, t = pad_symmetries(sym_R, sym_t)
+        return cls(
+            points=torch.as_tensor(np.stack([p[:n] for p in points]), dtype=torch.float32),
+            sym_R=R,
+            sym_t=t,
+            use_nearest=torch.tensor(nearest, dtype=torch.bool),
+        )
+
+    def to(self, device: torch.device | str) -> "PoseObjects":
+        return PoseObjects(*(getattr(self, f.name).to(device) for f in dataclasses.fields(self)))
+
+
+# --------------------------------------------------------------------------------------------
+# the loss
+# --------------------------------------------------------------------------------------------
+def _lambda0(cfg: PoseConfig, ctx: StepContext) -> float:
+    step = ctx.iteration if cfg.optim.max_iters > 0 else ctx.epoch
+    return lambda0_schedule(step, cfg.loss.lambda0_milestones, cfg.loss.lambda0_values)
+
+
+def _zero_loss(model: nn.Module) -> torch.Tensor:
+    """0 attached to every trainable parameter (a batch without instances still steps under DDP)."""
+    return sum((p.sum() * 0.0 for p in model.parameters() if p.requires_grad), torch.zeros(()))
+
+
+def _aux_target(out_channels: Sequence[str], targets: Mapping[str, torch.Tensor]) -> tuple[torch.Tensor, torch.Tensor]:
+    """The aux head's target maps in its channel order, and their validity (normals: not 0)."""
+    maps, valid = [], []
+    for group, names in (("depth", ("d",)), ("xy", ("x", "y")), ("nrm", ("nx", "ny", "nz"))):
+        if names[0] not in out_channels:
+            continue
+        t = targets[group]
+        maps.append(t)
+        valid.append(normals_valid(t) if group == "nrm" else torch.ones_like(t, dtype=torch.bool))
+    return torch.cat(maps, dim=1), torch.cat(valid, dim=1)
+
+
+def _pose_terms(out, batch: PoseBatch, objects: PoseObjects, cfg: PoseConfig) -> dict[str, torch.Tensor]:
+    k = batch.labels - 1
+    t_pred = out.translation(batch.batch.centroids)
+    terms = {"rt": rt_loss(objects.points[k], out.R, t_pred, batch.R_gt, batch.t_gt, objects.sym_R[k],
+                           objects.sym_t[k], use_nearest=objects.use_nearest[k])}  # fmt: skip
+    if out.abc is not None:
+        terms["abc"] = abc_loss(out.abc, batch.targets["abc"], batch.targets["mask"])
+    if out.aux is not None:
+        target, valid = _aux_target(out.aux_channels, batch.targets)
+        terms["depth"] = depth_loss(out.aux, target, batch.targets["mask"], valid=valid)
+    return terms
+
+
+def pose_loss(model: nn.Module, batch: PoseBatch, ctx: StepContext, *, cfg: PoseConfig,
+              objects: PoseObjects) -> dict[str, torch.Tensor]:  # fmt: skip
+    """The engine's loss function of step 2 (bind ``cfg`` and ``objects`` with functools.partial)."""
+    lambdas = {"rt": _lambda0(cfg, ctx), "abc": cfg.loss.lambda_abc, "depth": cfg.loss.lambda_depth}
+    objects = objects.to(ctx.device)
+    if cfg.method == "uni6d":
+        return _uni6d_loss(model, batch, cfg, objects, lambdas)
+    names = ["rt"] + (["abc"] if cfg.model.abc else []) + (["depth"] if cfg.model.aux_targets else [])
+    if len(batch) == 0:
+        zero = _zero_loss(model)
+        return {"loss": zero, **{n: zero.detach() for n in names}}
+    if batch.images:  # feature level: full images, all boxes of a frame pooled from it
+        images = _pad_images(batch.images)
+        masks = roi_masks(batch.masks_full, batch.boxes, cfg.model.roi_size) if cfg.instance.apply_mask else None
+        out = model(images, batch.boxes, batch.labels, roi_masks=masks)
+    else:
+        out = model(batch.batch.inputs, batch.boxes, batch.labels)
+    return total_loss(_pose_terms(out, batch, objects, cfg), lambdas)[1]
+
+
+def _uni6d_loss(model, batch: PoseBatch, cfg: PoseConfig, objects: PoseObjects, lambdas) -> dict[str, torch.Tensor]:
+    per_frame = torch.bincount(batch.frame_index, minlength=len(batch.images)).tolist()
+    labels = torch.split(batch.labels, per_frame)
+    targets = [{"boxes": b, "labels": lab, "masks": m} for b, lab, m in zip(batch.boxes, labels, batch.masks_full)]
+    det_losses, out = model(batch.images, targets)
+    det_total = sum(det_losses.values())
+    if len(batch) == 0:
+        terms = {"rt": _zero_loss(model)} | ({"abc": _zero_loss(model)} if cfg.model.abc else {})
+    else:
+        terms = _pose_terms(out, batch, objects, cfg)
+    pose_total, logged = total_loss(terms, lambdas)
+    return {**logged, **{k: v.detach() for k, v in det_losses.items()}, "loss": det_total + pose_total}
+
+
+def _pad_images(images: Sequence[torch.Tensor]) -> torch.Tensor:
+    """(C, H_i, W_i) images -> (N, C, H, W), zero padded right / bottom (coordinates unchanged)."""
+    h = max(x.shape[-2] for x in images)
+    w = max(x.shape[-1] for x in images)
+    return torch.stack([nn.functional.pad(x, (0, w - x.shape[-1], 0, h - x.shape[-2])) for x in images])
+
+
+# --------------------------------------------------------------------------------------------
+# training
+# --------------------------------------------------------------------------------------------
+def build_pose_network(cfg: PoseConfig, num_classes: int) -> nn.Module:
+    """The network of a step-2 config: a :class:`PoseNet` (uni6dv2) or a :class:`Uni6DNet`."""
+    if cfg.method == "uni6d":
+        return build_uni6d_model(cfg.detector, cfg.model, cfg.input, num_classes)
+    return build_pose_model(cfg.model, cfg.input, num_classes)
+
+
+def run_pose_training(cfg: PoseConfig, out_dir: str | Path, data_path: str | None = None, resume: bool = False,
+                      progress: bool = True) -> TrainResult:  # fmt: skip
+    """Train step 2 (or the Uni6D baseline, ``cfg.method``) into ``out_dir``.
+
+    Args:
+        cfg: the step-2 config; ``data_path`` (or ``cfg.data.path``) names the dataset, and an
+            empty path generates the ``tiny`` synthetic frames into ``out_dir/data``.
+        out_dir: run folder (``last.pth``, ``final.pth``, ``log.jsonl``, ``tb/``, ``config.yaml``).
+        resume: continue the run in ``out_dir`` exactly.
+    """
+    import functools
+
+    out_dir = Path(out_dir)
+    cfg = prepare_run(cfg, out_dir, data_path)
+    frames = seg_training_frames(cfg, cfg.data.path)
+    train_set = PoseTrainingSet(frames, cfg, train=True)
+    symmetric = frames.info.symmetric() if frames.info.symmetric_ids else ()
+    objects = PoseObjects.from_models(train_set.models, train_set.class_ids, cfg.loss.n_points, symmetric)
+    model = build_pose_network(cfg, len(train_set.class_ids))
+    if init_distributed(cfg.train.device).is_main:
+        out_dir.mkdir(parents=True, exist_ok=True)
+        save_config(cfg, out_dir / "config.yaml")
+    extra = {
+        "task": TASK,
+        "method": cfg.method,
+        "class_ids": list(train_set.class_ids),
+        "channels": list(model.channels),
+        "dataset": frames.info.name,
+        "seg_checkpoint": cfg.seg_checkpoint,
+    }
+    loss_fn = functools.partial(pose_loss, cfg=cfg, objects=objects)
+    # at image level the FPN rule pools every crop box from one or two levels, and a frame
+    # without instances has no pose term: some parameters may get no gradient in a step
+    return train(model, train_set, pose_collate, loss_fn, cfg.optim, cfg.train, out_dir, to_dict(cfg),
+                 extra_state=extra, resume=resume, progress=progress, num_workers=cfg.data.num_workers,
+                 find_unused_parameters=True)  # fmt: skip
+
+
+# --------------------------------------------------------------------------------------------
+# inference
+# --------------------------------------------------------------------------------------------
+@dataclass(frozen=True)
+class PoseCheckpoint:
+    """A loaded step-2 network (eval mode), its config and the obj_id of each label."""
+
+    model: nn.Module
+    cfg: PoseConfig
+    class_ids: tuple[int, ...]
+    crop_cfg: InstanceCropConfig
+
+    @property
+    def method(self) -> str:
+        return self.cfg.method
+
+
+def load_pose_checkpoint(path: str | Path, device: str | torch.device = "cpu") -> PoseCheckpoint:
+    """Rebuild the network of a step-2 checkpoint (``weights_only`` loading) in eval mode."""
+    ckpt = load_checkpoint(path, map_location="cpu")
+    extra = ckpt.get("extra_state") or {}
+    if extra.get("task") != TASK:
+        raise ValueError(f"{path} is not a step-2 (pose) checkpoint (task {extra.get('task')!r}); "
+                         "a step-1 checkpoint goes to --seg-checkpoint")  # fmt: skip
+    cfg = from_dict(PoseConfig, ckpt["config"])
+    no_pretrained = {"model": {**to_dict(cfg.model), "pretrained": ""},
+                     "detector": {**to_dict(cfg.detector), "pretrained": ""}}  # fmt: skip
+    cfg = from_dict(PoseConfig, {**to_dict(cfg), **no_pretrained})
+    class_ids = tuple(int(c) for c in extra["class_ids"])
+    model = build_pose_network(cfg, len(class_ids))
+    load_model_weights(model, ckpt["model"])
+    return PoseCheckpoint(model=model.to(device).eval(), cfg=cfg, class_ids=class_ids,
+                          crop_cfg=instance_crop_config(cfg, str(extra.get("dataset", ""))))  # fmt: skip
+
+
+def gt_detections(frame: RGBDFrame) -> Detections:
+    """The frame's GT instances as detections (score 1): the "based on GT" oracle."""
+    insts = [i for i in frame.instances if i.mask_visib is not None and i.mask_visib.any()]
+    hw = (frame.height, frame.width)
+    return Detections(
+        obj_ids=np.array([i.obj_id for i in insts], np.int64),
+        scores=np.ones(len(insts)),
+        boxes=np.array([i.box for i in insts], np.float64).reshape(-1, 4),
+        masks=np.array([i.mask_visib for i in insts], bool).reshape(-1, *hw),
+    )
+
+
+@dataclass
+class FramePoses:
+    """Step-2 output for one frame: one row per kept detection."""
+
+    obj_ids: np.ndarray
+    scores: np.ndarray
+    R: np.ndarray
+    t: np.ndarray
+    boxes: np.ndarray
+    det_index: np.ndarray
+
+
+def _empty_poses() -> FramePoses:
+    return FramePoses(np.zeros(0, np.int64), np.zeros(0), np.zeros((0, 3, 3)), np.zeros((0, 3)), np.zeros((0, 4)),
+                      np.zeros(0, np.int64))  # fmt: skip
+
+
+@torch.inference_mode()
+def estimate_frame(pose: PoseCheckpoint, frame: RGBDFrame, detections: Detections | None = None,
+                   device: str | torch.device = "cpu") -> FramePoses:  # fmt: skip
+    """Poses of one frame: step 2 on ``detections`` (Uni6Dv2), or the Uni6D network's own.
+
+    Args:
+        pose: the loaded step-2 checkpoint.
+        frame: the frame (raw depth; it is hole-completed with the config's method).
+        detections: step-1 detections or :func:`gt_detections` (Uni6Dv2 needs them; for Uni6D
+            None runs its own detector, given ones are pooled as oracle boxes).
+    """
+    cfg = pose.cfg
+    filled = fill_depth_holes(frame.depth_m, method=cfg.input.fill)
+    frame = dataclasses.replace(frame, depth_m=filled)
+    stack = build_input_stack(frame.rgb, filled, frame.K, cfg.input.spec())
+    label_of = {obj_id: k + 1 for k, obj_id in enumerate(pose.class_ids)}
+    if cfg.method == "uni6d" and detections is None:
+        image = torch.from_numpy(stack.data).to(device)
+        out = pose.model.detect([image])[0]
+        n = len(out["labels"])
+        if n == 0:
+            return _empty_poses()
+        masks = (out["masks"] > 0.5).cpu().numpy()
+        dets = Detections(obj_ids=np.asarray(pose.class_ids)[out["labels"].cpu().numpy() - 1],
+                          scores=out["scores"].cpu().numpy(), boxes=out["boxes"].cpu().numpy(), masks=masks)  # fmt: skip
+        R = out["R"].float().cpu().numpy()
+        t_out = out["t_out"].float()
+        if pose.model.translation_mode == "centroid_residual":
+            batch = build_instance_batch(InputStack(stack.data[:1], stack.channels[:1]), frame, pose.crop_cfg,
+                                         detections=dets)  # fmt: skip
+            t_out = t_out + batch.centroids.to(t_out)  # every detection has a box: none is skipped
+        return FramePoses(dets.obj_ids, dets.scores, R, t_out.cpu().numpy(), dets.boxes, np.arange(n))
+    if detections is None:
+        raise ValueError("Uni6Dv2 needs detections: pass step-1 detections (detect_frame) or gt_detections(frame)")
+    keep = np.array([int(o) in label_of for o in detections.obj_ids], bool)
+    dets = Detections(obj_ids=detections.obj_ids[keep], scores=detections.scores[keep],
+                      boxes=detections.boxes[keep], masks=detections.masks[keep])  # fmt: skip
+    kept_index = np.flatnonzero(keep)
+    full_image = not pose.crop_cfg.crop
+    source = InputStack(stack.data[:1], stack.channels[:1]) if full_image else stack
+    batch = build_instance_batch(source, frame, pose.crop_cfg, detections=dets)
+    if len(batch) == 0:
+        return _empty_poses()
+    labels = torch.tensor([label_of[int(o)] for o in batch.obj_ids], dtype=torch.int64, device=device)
+    batch = batch.to(device)
+    if cfg.method == "uni6d":
+        out = pose.model.pose_of_boxes([torch.from_numpy(stack.data).to(device)], [batch.boxes_crop], labels,
+                                        with_aux=False)
+    elif full_image:
+        masks = (roi_masks([batch.masks_crop], [batch.boxes_crop], cfg.model.roi_size)
+                 if cfg.instance.apply_mask else None)  # fmt: skip
+        out = pose.model(torch.from_numpy(stack.data)[None].to(device), [batch.boxes_crop], labels, roi_masks=masks,
+                         with_aux=False)
+    else:
+        out = pose.model(batch.inputs, [batch.boxes_crop[i : i + 1] for i in range(len(batch))], labels, with_aux=False)
+    t = out.translation(batch.centroids)
+    idx = batch.indices.cpu().numpy()
+    return FramePoses(
+        obj_ids=batch.obj_ids.cpu().numpy(), scores=batch.scores.cpu().numpy(), R=out.R.float().cpu().numpy(),
+        t=t.float().cpu().numpy(), boxes=batch.boxes_image.cpu().numpy(), det_index=kept_index[idx],
+    )  # fmt: skip
+
+
+def _box_iou(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    lt = np.maximum(a[:, None, :2], b[None, :, :2])
+    rb = np.minimum(a[:, None, 2:], b[None, :, 2:])
+    inter = np.prod(np.clip(rb - lt, 0, None), axis=2)
+    area = lambda x: np.prod(x[:, 2:] - x[:, :2], axis=1)  # noqa: E731
+    return inter / np.maximum(area(a)[:, None] + area(b)[None] - inter, 1e-9)
+
+
+def match_estimates(frame: RGBDFrame, poses: FramePoses) -> list[int | None]:
+    """For each GT instance of ``frame``, the row of ``poses`` scored against it, or None (missed).
+
+    Per object, estimates in decreasing score take the unmatched GT instance of that object
+    whose box overlaps theirs most (YCB-V / LineMOD scenes hold one instance per object, where
+    this is simply the best-scored estimate of the object).
+    """
+    match: list[int | None] = [None] * len(frame.instances)
+    for obj_id in sorted({i.obj_id for i in frame.instances}):
+        gts = [k for k, i in enumerate(frame.instances) if i.obj_id == obj_id]
+        rows = [r for r in np.argsort(-poses.scores, kind="stable") if poses.obj_ids[r] == obj_id]
+        if not rows:
+            continue
+        iou = _box_iou(poses.boxes[rows], np.array([frame.instances[k].box for k in gts], float))
+        free = set(range(len(gts)))
+        for j, row in enumerate(rows):
+            if not free:
+                break
+            best = max(free, key=lambda g: iou[j, g])
+            match[gts[best]] = int(row)
+            free.discard(best)
+    return match
+
+
+def _oracle_depth(frame: RGBDFrame, targets) -> RGBDFrame:
+    """The frame with the noiseless re-projected depth D* on every instance's visible pixels."""
+    depth = np.array(frame.depth_m, np.float32, copy=True)
+    for t in targets:
+        depth[t.mask_visib] = t.depth_m[t.mask_visib]
+    return dataclasses.replace(frame, depth_m=depth)
+
+
+def evaluate_pose(pose: PoseCheckpoint, dataset: PoseDataset, seg: SegCheckpoint | None = None,
+                  oracle: str = "none", max_frames: int = 0, progress: bool = True,
+                  device: str | torch.device = "cpu", protocol: str | None = None,
+                  cache_root: str | Path | None = None) -> PoseEvaluator:  # fmt: skip
+    """ADD-S / ADD(S) of the pipeline on a split (every GT instance of a known object counts;
+    a missed one has infinite error).
+
+    Args:
+        pose: the step-2 checkpoint.
+        dataset: the evaluated split.
+        seg: the step-1 checkpoint (Uni6Dv2 with ``oracle="none"``).
+        oracle: one of :data:`ORACLE_MODES`.
+        protocol: the symmetric-object list (``dataset.info`` key; default its own).
+    """
+    if oracle not in ORACLE_MODES:
+        raise ValueError(f"oracle must be one of {ORACLE_MODES}, got {oracle!r}")
+    if pose.method == "uni6dv2" and oracle == "none" and seg is None:
+        raise ValueError("Uni6Dv2 without an oracle needs the step-1 checkpoint (--seg-checkpoint)")
+    models = dataset.models()
+    ids = [c for c in pose.class_ids if c in models]
+    symmetric = [o for o in (dataset.info.symmetric(protocol) if dataset.info.symmetric_ids else ()) if o in ids]
+    evaluator = PoseEvaluator({o: models[o].points for o in ids}, {o: models[o].diameter for o in ids},
+                              symmetric_ids=symmetric, names={o: dataset.info.name_of(o) for o in ids})  # fmt: skip
+    cache = renderer = None
+    if oracle == "depth":
+        from uni6d.data.targets import TargetCache
+        from uni6d.render import PybulletRenderer
+
+        root = Path(cache_root or Path(getattr(dataset, "root", ".")) / "targets_cache")
+        cache = TargetCache(root, f"{dataset.info.name}-{dataset.split}".replace("/", "_"))
+        renderer = PybulletRenderer()
+    frame_ids = dataset.frame_ids()
+    if max_frames and len(frame_ids) > max_frames:
+        frame_ids = [frame_ids[i] for i in np.linspace(0, len(frame_ids) - 1, max_frames).round().astype(int)]
+    try:
+        for frame_id in tqdm(frame_ids, desc=f"evaluate pose ({oracle})", disable=not progress):
+            frame = dataset.load_frame(frame_id)
+            if cache is not None:
+                frame = _oracle_depth(frame, cache.get_or_compute(frame, models, renderer))
+            frame = dataclasses.replace(frame, instances=[i for i in frame.instances if i.obj_id in ids])
+            if oracle != "none":
+                dets = gt_detections(frame)
+            elif pose.method == "uni6d":
+                dets = None
+            else:
+                dets = detect_frame(seg, frame, device)
+            poses = estimate_frame(pose, frame, dets, device)
+            for k, (inst, row) in enumerate(zip(frame.instances, match_estimates(frame, poses))):
+                key = (frame_id, inst.gt_id if inst.gt_id is not None else k)
+                if row is None:
+                    evaluator.add_miss(inst.obj_id, key=key)
+                else:
+                    evaluator.add_estimate(inst.obj_id, poses.R[row], poses.t[row], inst.R_m2c, inst.t_m2c, key=key)
+    finally:
+        if renderer is not None:
+            renderer.close()
+    return evaluator
+
+
+def evaluate_pose_checkpoint(checkpoint: str | Path, out_dir: str | Path, data_path: str | None = None,
+                             split: str | None = None, seg_checkpoint: str | None = None, oracle: str = "none",
+                             max_frames: int = 0, progress: bool = True) -> dict:  # fmt: skip
+    """``uni6d evaluate --step pose``: writes ``pose_results.md`` and ``pose_results.json`` to ``out_dir``."""
+    torch.set_flush_denormal(True)
+    pose = load_pose_checkpoint(checkpoint)
+    seg_path = seg_checkpoint or (pose.cfg.seg_checkpoint if pose.method == "uni6dv2" and oracle == "none" else "")
+    seg = load_seg_checkpoint(seg_path) if seg_path else None
+    path = data_path or pose.cfg.data.path
+    split = split or pose.cfg.data.val_split
+    fmt = detect_format(path)[0]
+    kwargs = {"min_visib_fract": pose.cfg.data.min_visib_fract} if fmt == "bop" else {}
+    dataset = open_dataset(path, split=split, **kwargs)
+    evaluator = evaluate_pose(pose, dataset, seg, oracle=oracle, max_frames=max_frames, progress=progress)
+    pooled, mean = evaluator.pooled(), evaluator.mean_of_objects()
+    out_dir = Path(out_dir)
+    inputs = {"none": "step-1 detections", "masks": "GT boxes and masks", "depth": "GT boxes, masks and D*"}[oracle]
+    header = (f"# Step 2 ({pose.method}): {Path(checkpoint).name} on {path} [{split}]\n\n"
+              f"Inputs: {inputs}. {pooled['n_instances']} instances, {pooled['n_missed']} missed. "
+              "AUC (VOCap, 0-0.1 m) and accuracy in percent; symmetric objects in bold.\n\n")  # fmt: skip
+    write_text_atomic(out_dir / "pose_results.md", header + evaluator.to_markdown())
+    record = {"checkpoint": str(checkpoint), "seg_checkpoint": seg_path, "data": str(path), "split": split,
+              "oracle": oracle, "max_frames": max_frames, "pooled": pooled, "mean_of_objects": mean,
+              "per_object": evaluator.per_object(), "config": to_dict(pose.cfg)}  # fmt: skip
+    write_json_atomic(out_dir / "pose_results.json", json.loads(json.dumps(record, default=float)))
+    return record

@@ -1,0 +1,328 @@
+"""Step 2 end to end on generated tiny frames: samples, every ablation switch, overfitting both
+methods, the CLI's train / evaluate --step pose."""
+
+import dataclasses
+import functools
+import json
+
+import numpy as np
+import pytest
+import torch
+
+from uni6d.cli import main
+from uni6d.config import PoseConfig, apply_overrides, load_config, to_dict
+from uni6d.data import open_dataset
+from uni6d.data.pose_dataset import PoseTrainingSet, pose_collate
+from uni6d.engine.checkpoint import load_checkpoint
+from uni6d.engine.pose_task import (
+    PoseCheckpoint,
+    PoseObjects,
+    build_pose_network,
+    estimate_frame,
+    gt_detections,
+    match_estimates,
+    pose_loss,
+)
+from uni6d.engine.train import StepContext
+from uni6d.metrics.pose_errors import add, add_s
+from uni6d.structures import Instance, RGBDFrame
+
+# a tiny network that still has every part (fast on one core)
+SMALL = [
+    "model.fpn_channels=16", "model.roi_size=7", "model.rt_conv_channels=16", "model.rt_fc_channels=64",
+    "model.abc_head_channels=16", "detector.fpn_channels=16", "detector.representation_size=32",
+    "detector.mask_head_channels=16", "detector.rpn_batch_size=32", "detector.box_batch_size=32",
+    "instance.short_sides=[64]", "instance.test_short_side=64", "instance.max_long=96", "loss.n_points=100",
+]  # fmt: skip
+
+
+@pytest.fixture(scope="module")
+def tiny_data(tmp_path_factory):
+    from uni6d.synth.generate import generate_dataset, synth_preset
+
+    root = tmp_path_factory.mktemp("pose_tiny_data")
+    generate_dataset(root, synth_preset("tiny", seed=0), workers=1, progress=False)
+    return root
+
+
+def _cfg(tiny_data, *overrides) -> PoseConfig:
+    base = load_config(PoseConfig, "pose", "tiny")
+    data = to_dict(base)
+    data["data"]["path"] = str(tiny_data)
+    data["loss"]["target_cache"] = str(tiny_data / "targets_cache")
+    return apply_overrides(PoseConfig, data, SMALL + list(overrides))
+
+
+def _dataset(tiny_data, cfg, **kwargs):
+    return PoseTrainingSet(open_dataset(tiny_data, split="train_pbr"), cfg, **kwargs)
+
+
+def _ctx(epoch=0, iteration=0):
+    return StepContext(epoch=epoch, iteration=iteration, iters_per_epoch=1, total_iters=1, device=torch.device("cpu"))
+
+
+# --------------------------------------------------------------------------------------------
+# samples
+# --------------------------------------------------------------------------------------------
+def test_sample_holds_the_frames_gt_instances_and_targets(tiny_data):
+    cfg = _cfg(tiny_data)
+    ds = _dataset(tiny_data, cfg, train=False)
+    frame = ds.dataset.load_frame(ds._ids[0])
+    sample = ds[0]
+    kept = [i for i in frame.instances if i.visib_fract >= cfg.data.min_visib_fract and i.mask_visib.any()]
+    assert len(sample.labels) == len(kept) > 0
+    for b, inst in enumerate(kept):
+        assert sample.labels[b] == ds.class_ids.index(inst.obj_id) + 1
+        np.testing.assert_allclose(sample.R_gt[b].numpy(), inst.R_m2c, atol=1e-6)
+        np.testing.assert_allclose(sample.t_gt[b].numpy(), inst.t_m2c, atol=1e-6)
+    s = 2 * cfg.model.roi_size
+    assert sample.targets["mask"].shape == (len(kept), s, s) and sample.targets["mask"].any()
+    assert set(sample.targets) == {"mask", "depth", "xy", "nrm", "abc"}
+    abc = sample.targets["abc"].permute(0, 2, 3, 1)[sample.targets["mask"]]
+    assert abc.min() >= -0.01 and abc.max() <= 1.01  # normalised by the model box (SPEC §2.3)
+    depth = sample.targets["depth"][:, 0][sample.targets["mask"]]
+    assert depth.min() > 0.2 and depth.max() < 2.0  # metres: the tiny scenes are 0.3-1 m away
+    # image level: the network's input is the masked crop, zero outside the instance mask
+    assert sample.image is None and sample.batch.inputs.shape[1] == 27
+    outside = ~sample.batch.masks_crop[:, None].expand_as(sample.batch.inputs)
+    assert float(sample.batch.inputs[outside].abs().max()) == 0.0
+
+
+def test_samples_are_deterministic_per_epoch(tiny_data):
+    ds = _dataset(tiny_data, _cfg(tiny_data))
+    a, b = ds[1], ds[1]
+    torch.testing.assert_close(a.batch.inputs, b.batch.inputs)
+    ds.set_epoch(1)
+    c = ds[1]
+    assert a.batch.inputs.shape != c.batch.inputs.shape or not torch.equal(a.batch.inputs, c.batch.inputs)
+
+
+def test_feature_level_and_uni6d_samples_keep_the_full_image(tiny_data):
+    for overrides in (["model.denoising_level=feature"], ["method=uni6d"]):
+        ds = _dataset(tiny_data, _cfg(tiny_data, *overrides), train=False)
+        sample = ds[0]
+        frame = ds.dataset.load_frame(ds._ids[0])
+        assert sample.image.shape == (27, frame.height, frame.width)
+        assert sample.batch.inputs.shape[1] == 1  # no per-instance image copies
+        np.testing.assert_array_equal(sample.masks_full.shape, (len(sample.labels), frame.height, frame.width))
+        batch = pose_collate([ds[0], ds[1]])
+        assert len(batch.images) == 2 and [len(b) for b in batch.boxes] == torch.bincount(batch.frame_index).tolist()
+
+
+def test_collate_joins_frames_in_order(tiny_data):
+    ds = _dataset(tiny_data, _cfg(tiny_data), train=False)
+    a, b = ds[0], ds[1]
+    batch = pose_collate([a, b])
+    assert len(batch) == len(a.labels) + len(b.labels)
+    assert batch.frame_index.tolist() == [0] * len(a.labels) + [1] * len(b.labels)
+    torch.testing.assert_close(batch.t_gt, torch.cat([a.t_gt, b.t_gt]))
+    assert all(box.shape == (1, 4) for box in batch.boxes)
+
+
+# --------------------------------------------------------------------------------------------
+# objects of the loss
+# --------------------------------------------------------------------------------------------
+def test_pose_objects_pad_symmetries_and_flag_nearest(tiny_data):
+    ds = _dataset(tiny_data, _cfg(tiny_data))
+    models = ds.models
+    objects = PoseObjects.from_models(models, ds.class_ids, 50, symmetric_ids=ds.class_ids)
+    assert objects.points.shape == (len(ds.class_ids), 50, 3)
+    n_sym = [len(models[o].symmetries_discrete) + len(models[o].symmetries_continuous) for o in ds.class_ids]
+    # nearest points only where the model lists no symmetry
+    assert objects.use_nearest.tolist() == [n == 0 for n in n_sym]
+    eye = torch.eye(3).expand_as(objects.sym_R[0, 0])
+    torch.testing.assert_close(objects.sym_R[:, 0], eye.expand(len(ds.class_ids), 3, 3))  # entry 0 = identity
+    assert objects.sym_R.shape[1] > 1  # the tiny objects include symmetric ones
+
+
+# --------------------------------------------------------------------------------------------
+# every ablation switch builds and trains a step
+# --------------------------------------------------------------------------------------------
+SWITCHES = {
+    "default": [],
+    "no_denoiser": ["model.denoiser=false"],
+    "box_only": ["instance.apply_mask=false"],
+    "feature_level": ["model.denoising_level=feature"],
+    "feature_level_no_mask": ["model.denoising_level=feature", "instance.apply_mask=false"],
+    "aux_d": ["model.aux_targets=[depth]"],
+    "aux_d_xy": ["model.aux_targets=[depth, xy]"],
+    "aux_d_nrm": ["model.aux_targets=[depth, nrm]"],
+    "no_aux": ["model.aux_targets=[]"],
+    "absolute_t": ["model.translation=absolute"],
+    "no_abc": ["model.abc=false"],
+    "rgbd_only": ["input.uv=false", "input.xy=false", "input.nrm=false", "input.pe=false"],
+    "no_pe_no_nrm": ["input.pe=false", "input.nrm=false"],
+    "uni6d": ["method=uni6d"],
+    "uni6d_no_abc": ["method=uni6d", "model.abc=false"],
+}
+
+
+@pytest.mark.parametrize("name", sorted(SWITCHES))
+def test_every_switch_builds_and_trains_a_step(tiny_data, name):
+    torch.manual_seed(0)
+    cfg = _cfg(tiny_data, *SWITCHES[name])
+    ds = _dataset(tiny_data, cfg)
+    batch = pose_collate([ds[0], ds[1]])
+    model = build_pose_network(cfg, len(ds.class_ids))
+    objects = PoseObjects.from_models(ds.models, ds.class_ids, cfg.loss.n_points)
+    out = pose_loss(model, batch, _ctx(), cfg=cfg, objects=objects)
+    expected = {"loss", "rt"} | ({"abc"} if cfg.model.abc else set())
+    if cfg.method == "uni6dv2" and cfg.model.aux_targets:
+        expected.add("depth")
+    if cfg.method == "uni6d":
+        expected |= {"loss_objectness", "loss_rpn_box_reg", "loss_classifier", "loss_box_reg", "loss_mask"}
+    assert set(out) == expected
+    assert all(torch.isfinite(v) for v in out.values())
+    assert float(out["rt"]) > 0.0
+    out["loss"].backward()
+    # every head the switches keep gets a gradient; the input conv sees every switched-on channel
+    heads = ("rt_head", "abc_head", "aux_head", "denoiser")
+    for pname, p in model.named_parameters():
+        if p.requires_grad and pname.split(".")[0] in heads:
+            assert p.grad is not None and p.grad.abs().sum() > 0, pname
+    first = next(p for n, p in model.named_parameters() if p.ndim == 4)
+    assert first.shape[1] == cfg.input.spec().num_channels
+    assert first.grad.abs().sum(dim=(0, 2, 3)).gt(0).all()
+    if cfg.model.denoiser and cfg.method == "uni6dv2":
+        assert any(n.startswith("denoiser") for n, _ in model.named_parameters())
+    if not cfg.model.denoiser:
+        assert not any(n.startswith("denoiser") for n, _ in model.named_parameters())
+
+
+def test_lambda0_counts_iterations_in_an_iteration_based_run(tiny_data):
+    cfg = _cfg(tiny_data, "loss.lambda0_milestones=[3]", "loss.lambda0_values=[1.0, 7.0]", "model.aux_targets=[]",
+               "model.abc=false")  # fmt: skip
+    ds = _dataset(tiny_data, cfg, train=False)
+    batch = pose_collate([ds[0]])
+    torch.manual_seed(0)
+    model = build_pose_network(cfg, len(ds.class_ids)).eval()
+    objects = PoseObjects.from_models(ds.models, ds.class_ids, cfg.loss.n_points)
+    early = pose_loss(model, batch, _ctx(iteration=2), cfg=cfg, objects=objects)
+    late = pose_loss(model, batch, _ctx(iteration=3), cfg=cfg, objects=objects)
+    torch.testing.assert_close(early["loss"], early["rt"])
+    torch.testing.assert_close(late["loss"], 7.0 * late["rt"])
+
+
+# --------------------------------------------------------------------------------------------
+# both methods overfit a handful of instances
+# --------------------------------------------------------------------------------------------
+def _overfit(tiny_data, method: str, steps: int, frames: int) -> tuple[float, float]:
+    torch.manual_seed(0)
+    overrides = [f"method={method}", "aug.depth_holes_p=0.0", "aug.photometric_p=0.0", f"data.max_frames={frames}"]
+    cfg = _cfg(tiny_data, *overrides)
+    ds = _dataset(tiny_data, cfg, train=False)  # test-time crops: deterministic inputs
+    batch = pose_collate([ds[i] for i in range(frames)])
+    model = build_pose_network(cfg, len(ds.class_ids))
+    objects = PoseObjects.from_models(ds.models, ds.class_ids, cfg.loss.n_points)
+    opt = torch.optim.Adam(model.parameters(), lr=3e-3)
+    for step in range(steps):
+        opt.zero_grad()
+        out = pose_loss(model, batch, _ctx(), cfg=cfg, objects=objects)
+        out["loss"].backward()
+        opt.step()
+    model.eval()
+    pose = PoseCheckpoint(model=model, cfg=cfg, class_ids=ds.class_ids, crop_cfg=ds.crop_cfg)
+    ratios = []
+    for frame_id in ds._ids:
+        frame = ds.dataset.load_frame(frame_id)
+        frame = dataclasses.replace(frame, instances=[i for i in frame.instances if ds._usable(i)])
+        poses = estimate_frame(pose, frame, gt_detections(frame))
+        for inst, row in zip(frame.instances, match_estimates(frame, poses)):
+            model3d = ds.models[inst.obj_id]
+            # ADD(S): ADD-S for the objects with symmetries (ADD of a symmetric object counts its
+            # symmetric equivalents as errors; L_rt does not)
+            symmetric = bool(model3d.symmetries_discrete or model3d.symmetries_continuous)
+            err = (add_s if symmetric else add)(model3d.points, poses.R[row], poses.t[row], inst.R_m2c, inst.t_m2c)
+            ratios.append(err / model3d.diameter)
+    return float(np.mean(ratios)), len(ratios)
+
+
+@pytest.mark.parametrize("method,steps,frames", [("uni6dv2", 100, 2), ("uni6d", 150, 1)])
+def test_a_tiny_model_overfits_a_handful_of_instances(tiny_data, method, steps, frames):
+    mean_ratio, n = _overfit(tiny_data, method, steps, frames)
+    assert n >= 4
+    assert mean_ratio < 0.10, f"mean ADD {mean_ratio:.3f} x diameter after {steps} steps"
+
+
+# --------------------------------------------------------------------------------------------
+# matching estimates to GT
+# --------------------------------------------------------------------------------------------
+def test_match_estimates_per_object_by_score_and_box_overlap():
+    def inst(obj_id, box):
+        return Instance(obj_id=obj_id, R_m2c=np.eye(3), t_m2c=np.array([0, 0, 1.0]), box=np.array(box, float))
+
+    frame = RGBDFrame(rgb=np.zeros((20, 20, 3), np.uint8), depth_m=np.zeros((20, 20), np.float32),
+                      K=np.array([[10, 0, 10], [0, 10, 10], [0, 0, 1.0]]),
+                      instances=[inst(1, [0, 0, 5, 5]), inst(1, [10, 10, 15, 15]), inst(2, [0, 0, 4, 4])])  # fmt: skip
+    from uni6d.engine.pose_task import FramePoses
+
+    poses = FramePoses(obj_ids=np.array([1, 1, 3]), scores=np.array([0.5, 0.9, 0.99]), R=np.zeros((3, 3, 3)),
+                       t=np.zeros((3, 3)), boxes=np.array([[0, 0, 5, 5], [9, 9, 15, 15], [0, 0, 4, 4.0]]),
+                       det_index=np.arange(3))  # fmt: skip
+    assert match_estimates(frame, poses) == [0, 1, None]  # obj 2 has no estimate: missed
+
+
+# --------------------------------------------------------------------------------------------
+# the CLI
+# --------------------------------------------------------------------------------------------
+@pytest.fixture(scope="module")
+def cli_runs(tiny_data, tmp_path_factory):
+    runs = {}
+    for method in ("uni6dv2", "uni6d"):
+        out = tmp_path_factory.mktemp(f"pose_{method}")
+        args = ["train", "--step", "pose", "--method", method, "--config", "tiny", "--data", str(tiny_data),
+                "--out", str(out), "--set", "optim.max_iters=4", "--set", "train.checkpoint_every=2"]
+        args += [a for o in SMALL for a in ("--set", o)]
+        assert main(args) == 0
+        runs[method] = out
+    return runs
+
+
+def test_cli_train_writes_checkpoints_with_method_and_classes(cli_runs):
+    for method, out in cli_runs.items():
+        for name in ("final.pth", "last.pth", "config.yaml", "log.jsonl"):
+            assert (out / name).stat().st_size > 0
+        ckpt = load_checkpoint(out / "final.pth")
+        assert ckpt["extra_state"]["task"] == "pose" and ckpt["extra_state"]["method"] == method
+        assert ckpt["extra_state"]["class_ids"] == [1, 2, 3, 4, 5, 6, 7]
+        assert ckpt["config"]["method"] == method
+        assert len(ckpt["extra_state"]["channels"]) == 27
+        steps = [json.loads(line) for line in (out / "log.jsonl").read_text().splitlines()]
+        assert max(r["iteration"] for r in steps if r.get("event") == "train") == 3
+
+
+@pytest.mark.parametrize("oracle", ["masks", "depth"])
+def test_cli_evaluate_with_an_oracle_writes_tables(cli_runs, tmp_path, oracle, capsys):
+    for method, run in cli_runs.items():
+        out = tmp_path / method
+        assert main(["evaluate", "--step", "pose", "--checkpoint", str(run / "final.pth"), "--out", str(out),
+                     "--oracle", oracle]) == 0  # fmt: skip
+        record = json.loads((out / "pose_results.json").read_text())
+        assert record["oracle"] == oracle and record["pooled"]["n_instances"] > 0
+        assert record["pooled"]["n_missed"] == 0  # GT boxes: every instance gets an estimate
+        assert 0.0 <= record["pooled"]["add_s_auc"] <= 100.0
+        table = (out / "pose_results.md").read_text()
+        assert "| ALL (pooled) |" in table and "ADD-S AUC" in table
+        assert f"oracle {oracle}" in capsys.readouterr().out
+
+
+def test_cli_uni6d_evaluates_with_its_own_detector(cli_runs, tmp_path):
+    assert main(["evaluate", "--step", "pose", "--checkpoint", str(cli_runs["uni6d"] / "final.pth"),
+                 "--out", str(tmp_path), "--max-frames", "2"]) == 0  # fmt: skip
+    record = json.loads((tmp_path / "pose_results.json").read_text())
+    # an untrained detector misses instances; each miss counts with infinite error
+    assert record["pooled"]["n_instances"] >= record["pooled"]["n_missed"] >= 0
+
+
+def test_cli_pose_errors_are_one_line(cli_runs, tmp_path, capsys):
+    ckpt = str(cli_runs["uni6dv2"] / "final.pth")
+    assert main(["evaluate", "--step", "pose", "--checkpoint", ckpt, "--out", str(tmp_path)]) == 2
+    assert "--seg-checkpoint" in capsys.readouterr().err
+    assert main(["evaluate", "--step", "seg", "--checkpoint", ckpt, "--out", str(tmp_path)]) == 2
+    assert "not a step-1" in capsys.readouterr().err or "seg" in capsys.readouterr().err
+    assert main(["train", "--step", "pose", "--config", "tiny", "--out", str(tmp_path / "x"),
+                 "--seg-checkpoint", str(tmp_path / "missing.pth")]) == 2  # fmt: skip
+    assert "missing.pth" in capsys.readouterr().err
+    assert main(["train", "--step", "pose", "--config", "tiny", "--out", str(tmp_path / "y"),
+                 "--set", "model.denoising_level=sideways"]) == 2  # fmt: skip
+    assert "denoising_level" in capsys.readouterr().err
