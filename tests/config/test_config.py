@@ -72,3 +72,31 @@ def test_load_config_from_file_and_save(tmp_path):
     (tmp_path / "bad.yaml").write_text("model: [unclosed\n")
     with pytest.raises(ConfigError, match="not valid YAML"):
         load_config(SegConfig, "seg", str(tmp_path / "bad.yaml"))
+
+
+@pytest.mark.parametrize("preset", ["tiny", "lite", "ycbv", "lm"])
+def test_pose_presets_load_and_round_trip(preset):
+    from uni6d.config import PoseConfig
+
+    cfg = load_config(PoseConfig, "pose", preset)
+    assert cfg.name == f"pose_{preset}" and cfg.method == "uni6dv2"
+    assert cfg.input.spec().num_channels == 27  # all six groups (SPEC §2.1)
+    assert from_dict(PoseConfig, to_dict(cfg)) == cfg
+    if preset in ("ycbv", "lm"):  # the paper's settings
+        assert cfg.model.backbone == "resnet50" and cfg.model.translation == "absolute"
+        assert cfg.instance.short_sides == (180, 200, 224, 250, 270) and cfg.instance.test_short_side == 224
+        assert cfg.loss.lambda0_milestones == (15, 25, 35) and cfg.loss.lambda0_values == (1.0, 5.0, 10.0, 20.0)
+        assert cfg.optim.epochs == 40 and cfg.optim.milestones == (15, 25, 35) and cfg.optim.lr == 0.005
+
+
+def test_pose_config_validation():
+    from uni6d.config import PoseConfig
+
+    with pytest.raises(ConfigError, match="denoising_level applies to uni6dv2 only"):
+        load_config(PoseConfig, "pose", "tiny", ["method=uni6d", "model.denoising_level=feature"])
+    with pytest.raises(ConfigError, match="lambda0_values must hold"):
+        load_config(PoseConfig, "pose", "tiny", ["loss.lambda0_values=[1.0]"])
+    with pytest.raises(ConfigError, match=r"model.aux_targets\[1\] must be one of"):
+        load_config(PoseConfig, "pose", "tiny", ["model.aux_targets=[depth, uv]"])
+    with pytest.raises(ConfigError, match="method must be one of"):
+        load_config(PoseConfig, "pose", "tiny", ["method=uni6dv3"])

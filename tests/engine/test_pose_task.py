@@ -326,3 +326,28 @@ def test_cli_pose_errors_are_one_line(cli_runs, tmp_path, capsys):
     assert main(["train", "--step", "pose", "--config", "tiny", "--out", str(tmp_path / "y"),
                  "--set", "model.denoising_level=sideways"]) == 2  # fmt: skip
     assert "denoising_level" in capsys.readouterr().err
+
+
+def test_torchrun_two_processes_train_step_2(tiny_data, tmp_path):
+    """`torchrun --no-python uni6d train --step pose`: 2 gloo processes (DDP), rank 0 writes."""
+    import os
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    uni6d = Path(sys.executable).parent / "uni6d"
+    if not uni6d.exists():
+        pytest.skip(f"the uni6d console script is not installed beside {sys.executable}")
+    out = tmp_path / "ddp"
+    env = {**os.environ, "OMP_NUM_THREADS": "1"}
+    args = [a for o in SMALL + ["optim.max_iters=2", "train.checkpoint_every=0"] for a in ("--set", o)]
+    proc = subprocess.run(
+        [sys.executable, "-m", "torch.distributed.run", "--standalone", "--nproc_per_node=2", "--no-python",
+         str(uni6d), "train", "--step", "pose", "--config", "tiny", "--data", str(tiny_data), "--out", str(out),
+         *args],
+        capture_output=True, text=True, env=env, timeout=300,
+    )  # fmt: skip
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    assert proc.stdout.count("trained 2 iterations") == 1
+    ckpt = load_checkpoint(out / "final.pth")
+    assert ckpt["world_size"] == 2 and ckpt["iteration"] == 2 and ckpt["extra_state"]["task"] == "pose"
