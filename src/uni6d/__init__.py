@@ -8,4 +8,13 @@ from .structures import Detections, Instance, PoseEstimate, RGBDFrame
 
 __version__ = "0.1.0"
 
-__all__ = ["__version__", "RGBDFrame", "Instance", "Detections", "PoseEstimate"]
+__all__ = ["__version__", "RGBDFrame", "Instance", "Detections", "PoseEstimate", "PoseEstimator"]
+
+
+def __getattr__(name: str):
+    # PoseEstimator imports torch and the models: loaded on first use, so `import uni6d` stays light
+    if name == "PoseEstimator":
+        from .estimator import PoseEstimator
+
+        return PoseEstimator
+    raise AttributeError(f"module 'uni6d' has no attribute {name!r}")

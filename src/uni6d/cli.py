@@ -10,6 +10,8 @@
     uni6d evaluate --step seg --checkpoint FILE --out DIR [--data PATH] [--split S] [--max-frames N]
     uni6d evaluate --step pose --checkpoint FILE --out DIR [--seg-checkpoint FILE] [--oracle none|masks|depth]
                 [--data PATH] [--split S] [--max-frames N]
+    uni6d predict --checkpoint FILE [--seg-checkpoint FILE] --out DIR
+                  (--data PATH [--split S] [--max-frames N] | --rgb F|DIR --depth F|DIR --camera JSON)
     uni6d synth [--preset {tiny,lite}] --out DIR [--models DIR --unit mm] [--workers N] [--seed S]
 
 Every sub-command is a thin shell over a library call; user mistakes exit with status 2 and a
@@ -73,11 +75,30 @@ def build_parser() -> argparse.ArgumentParser:
     evaluate.add_argument("--seg-checkpoint", help="pose: the step-1 checkpoint (Uni6Dv2 without an oracle)")
     evaluate.add_argument("--oracle", choices=("none", "masks", "depth"), default="none",
                           help="pose: 'masks' = GT boxes and masks, 'depth' = also the noiseless depth (default none)")
+    evaluate.add_argument("--device", default="cpu", help="pose: cpu, cuda or auto (default cpu)")
+    evaluate.add_argument("--precision", choices=("fp32", "bf16", "fp16"), default="fp32", help="pose: default fp32")
     evaluate.add_argument("--checkpoint", required=True, help="a checkpoint written by uni6d train")
     evaluate.add_argument("--out", required=True, help="output folder for the tables")
     evaluate.add_argument("--data", help="dataset folder (default: the one the checkpoint was trained on)")
     evaluate.add_argument("--split", help="split (default: the config's data.val_split)")
     evaluate.add_argument("--max-frames", type=int, default=0, help="evaluate N evenly spaced frames (0 = all)")
+
+    predict = sub.add_parser("predict", help="poses of a frame, a folder of frames or a dataset split: JSON + overlays")
+    predict.add_argument("--checkpoint", required=True, help="the step-2 (or Uni6D) checkpoint")
+    predict.add_argument("--seg-checkpoint", help="the step-1 checkpoint (Uni6Dv2; default: the one it was trained with)")
+    predict.add_argument("--out", required=True, help="output folder: predictions.json and overlays/")
+    predict.add_argument("--data", help="a dataset folder (any supported format)")
+    predict.add_argument("--split", help="its split (default: the reader's default)")
+    predict.add_argument("--max-frames", type=int, default=0, help="N evenly spaced frames of the split (0 = all)")
+    predict.add_argument("--rgb", help="an RGB image or a folder of them")
+    predict.add_argument("--depth", help="the matching 16-bit depth PNG or folder (paired by file name)")
+    predict.add_argument("--camera", help="camera JSON: 'K' (3x3) or fx, fy, cx, cy")
+    predict.add_argument("--depth-scale", type=float, default=0.001, help="metres per depth unit (default 0.001 = mm)")
+    predict.add_argument("--models", help="BOP models folder for the overlays (default: the training dataset's)")
+    predict.add_argument("--device", default="cpu", help="cpu, cuda or auto (default cpu)")
+    predict.add_argument("--precision", choices=("fp32", "bf16", "fp16"), default="fp32", help="default fp32")
+    predict.add_argument("--min-score", type=float, default=0.5, help="keep estimates scored this or more (default 0.5)")
+    predict.add_argument("--no-overlays", action="store_true", help="write only predictions.json")
 
     synth = sub.add_parser("synth", help="generate the synthetic RGB-D benchmark (BOP format; resumes an interrupted run)")
     # the names of uni6d.synth.generate.SYNTH_PRESETS, spelled out so `uni6d --help` imports nothing heavy
@@ -159,16 +180,16 @@ def _run_evaluate(args: argparse.Namespace) -> int:
     from uni6d.engine.seg_task import evaluate_seg_checkpoint
 
     if args.step == "pose":
-        from uni6d.engine.pose_task import evaluate_pose_checkpoint
+        from uni6d.evaluation import evaluate_checkpoint
 
-        record = evaluate_pose_checkpoint(args.checkpoint, args.out, data_path=args.data, split=args.split,
-                                          seg_checkpoint=args.seg_checkpoint, oracle=args.oracle,
-                                          max_frames=args.max_frames, progress=sys.stderr.isatty())
+        record = evaluate_checkpoint(args.checkpoint, args.out, data_path=args.data, split=args.split,
+                                     seg_checkpoint=args.seg_checkpoint, oracle=args.oracle, max_frames=args.max_frames,
+                                     device=args.device, precision=args.precision, progress=sys.stderr.isatty())
         p, m = record["pooled"], record["mean_of_objects"]
         print(f"{p['n_instances']} instances ({p['n_missed']} missed), oracle {args.oracle}: ADD-S AUC "
               f"{p['add_s_auc']:.1f}, ADD(S) AUC {p['add_or_add_s_auc']:.1f} (pooled); "
               f"ADD(S) < 0.1d {m['add_or_add_s_acc']:.1f} (mean of objects)")
-        print(f"wrote {args.out}/pose_results.md and pose_results.json")
+        print(f"wrote {args.out}/tables.md, tables.csv, results.json, {record['bop_results']} and curves.png")
         return 0
     if args.seg_checkpoint or args.oracle != "none":
         raise ValueError("--seg-checkpoint and --oracle belong to --step pose")
@@ -178,6 +199,51 @@ def _run_evaluate(args: argparse.Namespace) -> int:
     print(f"{s['n_images']} images: box AP {s['box_ap']:.1f}, mask AP {s['mask_ap']:.1f}, mask AP50 "
           f"{s['mask_ap50']:.1f}, mIoU {s['miou_mean_of_objects']:.1f} (mean of objects)")
     print(f"wrote {args.out}/seg_results.md and seg_results.json")
+    return 0
+
+
+def _run_predict(args: argparse.Namespace) -> int:
+    import numpy as np
+
+    from uni6d.data.detect import open_dataset
+    from uni6d.estimator import PoseEstimator
+    from uni6d.predict import frames_from_files, predict_frames
+
+    from_files = [args.rgb, args.depth, args.camera]
+    if (args.data is None) == all(v is None for v in from_files) or (args.data is None and None in from_files):
+        raise ValueError("give either --data PATH, or --rgb, --depth and --camera together")
+    from uni6d.engine.pose_task import load_pose_checkpoint
+
+    pose = load_pose_checkpoint(args.checkpoint)
+    seg_path = args.seg_checkpoint or (pose.cfg.seg_checkpoint if pose.method == "uni6dv2" else None)
+    if pose.method == "uni6dv2" and not seg_path:
+        raise ValueError(f"{args.checkpoint} is a Uni6Dv2 step-2 checkpoint: give its step-1 --seg-checkpoint")
+    estimator = PoseEstimator.from_checkpoints(seg_path, args.checkpoint, device=args.device, precision=args.precision)
+    models, names, total = {}, {}, None
+    if args.data is not None:
+        dataset = open_dataset(args.data, split=args.split)
+        ids = dataset.frame_ids()
+        if args.max_frames and len(ids) > args.max_frames:
+            ids = [ids[i] for i in np.linspace(0, len(ids) - 1, args.max_frames).round().astype(int)]
+        frames = (dataset.load_frame(i) for i in ids)
+        total = len(ids)
+        models, names = dataset.models(), dict(dataset.info.obj_names)
+    else:
+        frames = frames_from_files(args.rgb, args.depth, args.camera, depth_scale=args.depth_scale)
+    if args.models:
+        from uni6d.models3d import load_bop_models
+
+        models = load_bop_models(args.models)
+    elif not models and pose.cfg.data.path:
+        try:
+            models = open_dataset(pose.cfg.data.path, split=pose.cfg.data.train_split).models()
+        except (ValueError, OSError):
+            models = {}  # overlays then show labels only
+    record = predict_frames(estimator, frames, args.out, models=models, names=names, overlays=not args.no_overlays,
+                            total=total, progress=sys.stderr.isatty(), min_score=args.min_score)
+    n = sum(len(f["poses"]) for f in record["frames"])
+    print(f"{record['n_frames']} frames, {n} poses ({estimator.method}, {args.precision}); wrote "
+          f"{args.out}/predictions.json" + ("" if args.no_overlays else f" and {args.out}/overlays/"))
     return 0
 
 
@@ -206,7 +272,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     """Entry point of the ``uni6d`` command; returns the exit status."""
     args = build_parser().parse_args(argv)
     handlers = {"demo": _run_demo, "data": _run_data, "train": _run_train, "evaluate": _run_evaluate,
-                "synth": _run_synth}
+                "predict": _run_predict, "synth": _run_synth}
     try:
         return handlers[args.command](args)
     except (ValueError, TypeError, OSError) as exc:  # user mistakes; DatasetError is a ValueError

@@ -2,8 +2,8 @@
 methods, the CLI's train / evaluate --step pose."""
 
 import dataclasses
-import functools
 import json
+import types
 
 import numpy as np
 import pytest
@@ -18,12 +18,12 @@ from uni6d.engine.pose_task import (
     PoseCheckpoint,
     PoseObjects,
     build_pose_network,
-    estimate_frame,
     gt_detections,
     match_estimates,
     pose_loss,
 )
 from uni6d.engine.train import StepContext
+from uni6d.estimator import PoseEstimator
 from uni6d.metrics.pose_errors import add, add_s
 from uni6d.structures import Instance, RGBDFrame
 
@@ -221,18 +221,23 @@ def _overfit(tiny_data, method: str, steps: int, frames: int) -> tuple[float, fl
         out["loss"].backward()
         opt.step()
     model.eval()
-    pose = PoseCheckpoint(model=model, cfg=cfg, class_ids=ds.class_ids, crop_cfg=ds.crop_cfg)
+    # the user-facing API on the trained model, given the GT boxes and masks
+    estimator = PoseEstimator(PoseCheckpoint(model=model, cfg=cfg, class_ids=ds.class_ids, crop_cfg=ds.crop_cfg))
     ratios = []
     for frame_id in ds._ids:
         frame = ds.dataset.load_frame(frame_id)
         frame = dataclasses.replace(frame, instances=[i for i in frame.instances if ds._usable(i)])
-        poses = estimate_frame(pose, frame, gt_detections(frame))
-        for inst, row in zip(frame.instances, match_estimates(frame, poses)):
+        estimates = estimator.predict(frame.rgb, frame.depth_m, frame.K, detections=gt_detections(frame))
+        assert len(estimates) == len(frame.instances)
+        assert set(estimates[0].timings_ms) >= {"preprocess", "crop_mask", "step2", "total"}
+        for inst in frame.instances:
+            (est,) = [e for e in estimates if e.obj_id == inst.obj_id and np.allclose(e.box, inst.box)]
+            row = types.SimpleNamespace(R=est.R_m2c, t=est.t_m2c)
             model3d = ds.models[inst.obj_id]
             # ADD(S): ADD-S for the objects with symmetries (ADD of a symmetric object counts its
             # symmetric equivalents as errors; L_rt does not)
             symmetric = bool(model3d.symmetries_discrete or model3d.symmetries_continuous)
-            err = (add_s if symmetric else add)(model3d.points, poses.R[row], poses.t[row], inst.R_m2c, inst.t_m2c)
+            err = (add_s if symmetric else add)(model3d.points, row.R, row.t, inst.R_m2c, inst.t_m2c)
             ratios.append(err / model3d.diameter)
     return float(np.mean(ratios)), len(ratios)
 
@@ -293,25 +298,58 @@ def test_cli_train_writes_checkpoints_with_method_and_classes(cli_runs):
 
 @pytest.mark.parametrize("oracle", ["masks", "depth"])
 def test_cli_evaluate_with_an_oracle_writes_tables(cli_runs, tmp_path, oracle, capsys):
+    from uni6d.data.bop import read_bop_results
+    from uni6d.metrics.accuracy import auc
+
     for method, run in cli_runs.items():
         out = tmp_path / method
         assert main(["evaluate", "--step", "pose", "--checkpoint", str(run / "final.pth"), "--out", str(out),
                      "--oracle", oracle]) == 0  # fmt: skip
-        record = json.loads((out / "pose_results.json").read_text())
+        record = json.loads((out / "results.json").read_text())
         assert record["oracle"] == oracle and record["pooled"]["n_instances"] > 0
         assert record["pooled"]["n_missed"] == 0  # GT boxes: every instance gets an estimate
-        assert 0.0 <= record["pooled"]["add_s_auc"] <= 100.0
-        table = (out / "pose_results.md").read_text()
-        assert "| ALL (pooled) |" in table and "ADD-S AUC" in table
+        # the tables are the metrics of the per-instance errors in results.json
+        errors = [i["add_s_m"] for i in record["instances"]]
+        assert record["pooled"]["add_s_auc"] == pytest.approx(auc(np.array(errors, float), 0.1))
+        table = (out / "tables.md").read_text()
+        assert f"| ALL (pooled) | {record['pooled']['add_s_auc']:.2f} |" in table
+        assert "## Accuracy of ADD(S) < 0.1 d" in table  # a synthetic dataset: both layouts
+        assert "| step2 |" in table if method == "uni6dv2" else "| network |" in table
+        rows = read_bop_results(out / record["bop_results"])
+        assert record["bop_results"].startswith(f"{method}_") and record["bop_results"].endswith("-test.csv")
+        assert len(rows) == record["pooled"]["n_instances"]  # one estimate per GT box
+        assert all(r.time_s > 0 for r in rows)
+        assert (out / "curves.png").stat().st_size > 1000 and (out / "tables.csv").read_text().count("\n") > 2
         assert f"oracle {oracle}" in capsys.readouterr().out
 
 
 def test_cli_uni6d_evaluates_with_its_own_detector(cli_runs, tmp_path):
     assert main(["evaluate", "--step", "pose", "--checkpoint", str(cli_runs["uni6d"] / "final.pth"),
                  "--out", str(tmp_path), "--max-frames", "2"]) == 0  # fmt: skip
-    record = json.loads((tmp_path / "pose_results.json").read_text())
-    # an untrained detector misses instances; each miss counts with infinite error
-    assert record["pooled"]["n_instances"] >= record["pooled"]["n_missed"] >= 0
+    record = json.loads((tmp_path / "results.json").read_text())
+    # an untrained detector misses instances; each miss counts with infinite error (null in JSON)
+    missed = [i for i in record["instances"] if i["missed"]]
+    assert len(missed) == record["pooled"]["n_missed"]
+    assert all(i["add_s_m"] is None for i in missed)
+
+
+def test_cli_predict_writes_json_and_overlays(cli_runs, tiny_data, tmp_path):
+    out = tmp_path / "pred"
+    assert main(["predict", "--checkpoint", str(cli_runs["uni6d"] / "final.pth"), "--data", str(tiny_data),
+                 "--split", "test", "--max-frames", "2", "--min-score", "0", "--out", str(out)]) == 0  # fmt: skip
+    record = json.loads((out / "predictions.json").read_text())
+    assert record["n_frames"] == 2 and record["method"] == "uni6d"
+    for frame in record["frames"]:
+        for pose in frame["poses"]:
+            R = np.array(pose["R"]).reshape(3, 3)
+            np.testing.assert_allclose(R @ R.T, np.eye(3), atol=1e-4)
+            assert len(pose["t_m"]) == 3 and 0 <= pose["score"] <= 1
+    pngs = sorted((out / "overlays").glob("*.png"))
+    assert len(pngs) == 2
+    import cv2
+
+    image = cv2.imread(str(pngs[0]))
+    assert image.shape == (480, 640, 3)  # 320x240 frames are drawn at 2x
 
 
 def test_cli_pose_errors_are_one_line(cli_runs, tmp_path, capsys):
@@ -351,3 +389,31 @@ def test_torchrun_two_processes_train_step_2(tiny_data, tmp_path):
     assert proc.stdout.count("trained 2 iterations") == 1
     ckpt = load_checkpoint(out / "final.pth")
     assert ckpt["world_size"] == 2 and ckpt["iteration"] == 2 and ckpt["extra_state"]["task"] == "pose"
+
+
+def test_estimator_checks_its_inputs(cli_runs, tiny_data):
+    import uni6d
+
+    est = uni6d.PoseEstimator.from_checkpoints(None, cli_runs["uni6d"] / "final.pth")
+    assert est.method == "uni6d" and est.obj_ids == tuple(range(1, 8))
+    frame = open_dataset(tiny_data, split="test")[0]
+    estimates = est.predict(frame.rgb, frame.depth_m, frame.K)  # its own detector
+    assert all(e.mask is not None and e.mask.shape == frame.depth_m.shape for e in estimates)
+    assert [e.score for e in estimates] == sorted((e.score for e in estimates), reverse=True)
+    with pytest.raises(TypeError, match="rgb must be uint8"):
+        est.predict(frame.rgb.astype(np.float32), frame.depth_m, frame.K)
+    with pytest.raises(ValueError, match="millimetres"):
+        est.predict(frame.rgb, frame.depth_m * 1000, frame.K)
+    with pytest.raises(TypeError, match="divide by 1000"):
+        est.predict(frame.rgb, (frame.depth_m * 1000).astype(np.uint16), frame.K)
+    with pytest.raises(ValueError, match="depth_m must be an"):
+        est.predict(frame.rgb, frame.depth_m[1:], frame.K)
+    with pytest.raises(ValueError, match="K must be a"):
+        est.predict(frame.rgb, frame.depth_m, np.eye(4))
+    v2 = uni6d.PoseEstimator.from_checkpoints(None, cli_runs["uni6dv2"] / "final.pth")
+    with pytest.raises(ValueError, match="no step-1 checkpoint"):
+        v2.predict(frame.rgb, frame.depth_m, frame.K)
+    with pytest.raises(FileNotFoundError, match="missing.pth"):
+        uni6d.PoseEstimator.from_checkpoints(None, tiny_data / "missing.pth")
+    with pytest.raises(ValueError, match="one network"):
+        uni6d.PoseEstimator(est.pose, seg=object())

@@ -115,6 +115,9 @@ def test_build_optimizer_param_groups():
     assert decay["momentum"] == 0.8 and decay["lr"] == 0.01
     (single,) = build_optimizer(model, cfg, decay_norm_and_bias=True).param_groups
     assert single["weight_decay"] == 1e-3 and len(single["params"]) == 4
+    adamw = build_optimizer(model, OptimConfig(optimizer="adamw", lr=0.002, weight_decay=1e-3))
+    assert isinstance(adamw, torch.optim.AdamW)
+    assert [g["weight_decay"] for g in adamw.param_groups] == [1e-3, 0.0] and adamw.param_groups[0]["lr"] == 0.002
     model.requires_grad_(False)
     with pytest.raises(ValueError, match="no trainable parameter"):
         build_optimizer(model, cfg)

@@ -67,9 +67,12 @@ class OptimConfig:
     """SGD with momentum, linear warm-up and MultiStepLR (SPEC §2.4).
 
     ``epochs`` counts passes over the training set; when ``max_iters`` > 0 the run is
-    iteration-based instead and ``warmup``/``milestones`` count iterations.
+    iteration-based instead and ``warmup``/``milestones`` count iterations. ``optimizer:
+    adamw`` (``momentum`` then unused; betas 0.9, 0.999) is for short CPU runs from random
+    weights [ours]; SGD is the paper's.
     """
 
+    optimizer: Literal["sgd", "adamw"] = "sgd"
     lr: float = 0.005
     momentum: float = 0.9
     weight_decay: float = 1e-4

@@ -1,8 +1,9 @@
 """Step 2 (and the Uni6D baseline) as a task of the engine: data, model, loss, checkpoints,
 inference on a frame and evaluation.
 
-``run_pose_training`` is what ``uni6d train --step pose`` runs; ``evaluate_pose_checkpoint`` is
-``uni6d evaluate --step pose``. A checkpoint's ``extra`` holds what inference needs besides the
+``run_pose_training`` is what ``uni6d train --step pose`` runs; :func:`estimate_frame` is the
+inference of one frame that :class:`uni6d.PoseEstimator` and ``uni6d evaluate --step pose``
+(:mod:`uni6d.evaluation`) build on. A checkpoint's ``extra`` holds what inference needs besides the
 weights (method, object ids of the labels, input channels, crop settings), so a checkpoint alone
 rebuilds the network (:func:`load_pose_checkpoint`).
 
@@ -19,7 +20,7 @@ step-2 variant.
 from __future__ import annotations
 
 import dataclasses
-import json
+import time
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -27,21 +28,16 @@ from pathlib import Path
 import numpy as np
 import torch
 from torch import nn
-from tqdm import tqdm
 
 from uni6d.config import PoseConfig, from_dict, save_config, to_dict
-from uni6d.data.base import PoseDataset
-from uni6d.data.detect import detect_format, open_dataset
 from uni6d.data.instance_inputs import InstanceCropConfig, build_instance_batch
 from uni6d.data.pose_dataset import PoseBatch, PoseTrainingSet, instance_crop_config, pose_collate
 from uni6d.engine.checkpoint import load_checkpoint, load_model_weights
 from uni6d.engine.distributed import init_distributed
-from uni6d.engine.seg_task import SegCheckpoint, detect_frame, load_seg_checkpoint, prepare_run, seg_training_frames
+from uni6d.engine.seg_task import prepare_run, seg_training_frames
 from uni6d.engine.train import StepContext, TrainResult, train
-from uni6d.files import write_json_atomic, write_text_atomic
 from uni6d.geometry import InputStack, build_input_stack, fill_depth_holes
 from uni6d.losses import abc_loss, depth_loss, lambda0_schedule, normals_valid, pad_symmetries, rt_loss, total_loss
-from uni6d.metrics.evaluator import PoseEvaluator
 from uni6d.models.build import build_pose_model, build_uni6d_model
 from uni6d.models.pose.network import PoseNet, roi_masks
 from uni6d.models.pose.uni6d_net import Uni6DNet
@@ -60,8 +56,6 @@ __all__ = [
     "build_pose_network",
     "estimate_frame",
     "match_estimates",
-    "evaluate_pose",
-    "evaluate_pose_checkpoint",
 ]
 
 TASK = "pose"
@@ -311,9 +305,27 @@ def _empty_poses() -> FramePoses:
                       np.zeros(0, np.int64))  # fmt: skip
 
 
+class _Stopwatch:
+    """Wall time per stage in ms into ``timings`` (CUDA synchronised around each stage)."""
+
+    def __init__(self, timings: dict[str, float] | None, device: str | torch.device) -> None:
+        self.timings = timings
+        self.cuda = torch.device(device).type == "cuda"
+        self.t = time.perf_counter()
+
+    def lap(self, stage: str) -> None:
+        if self.timings is None:
+            return
+        if self.cuda:
+            torch.cuda.synchronize()
+        now = time.perf_counter()
+        self.timings[stage] = self.timings.get(stage, 0.0) + (now - self.t) * 1e3
+        self.t = now
+
+
 @torch.inference_mode()
 def estimate_frame(pose: PoseCheckpoint, frame: RGBDFrame, detections: Detections | None = None,
-                   device: str | torch.device = "cpu") -> FramePoses:  # fmt: skip
+                   device: str | torch.device = "cpu", timings: dict[str, float] | None = None) -> FramePoses:  # fmt: skip
     """Poses of one frame: step 2 on ``detections`` (Uni6Dv2), or the Uni6D network's own.
 
     Args:
@@ -321,21 +333,28 @@ def estimate_frame(pose: PoseCheckpoint, frame: RGBDFrame, detections: Detection
         frame: the frame (raw depth; it is hole-completed with the config's method).
         detections: step-1 detections or :func:`gt_detections` (Uni6Dv2 needs them; for Uni6D
             None runs its own detector, given ones are pooled as oracle boxes).
+        timings: when given, ms per stage are added to it: ``preprocess`` (hole completion and
+            input stack), ``crop_mask`` (instance inputs), ``step2`` (the network; Uni6D with its
+            own detector: ``network``, detection and pose in one).
     """
     cfg = pose.cfg
+    watch = _Stopwatch(timings, device)
     filled = fill_depth_holes(frame.depth_m, method=cfg.input.fill)
     frame = dataclasses.replace(frame, depth_m=filled)
     stack = build_input_stack(frame.rgb, filled, frame.K, cfg.input.spec())
+    watch.lap("preprocess")
     label_of = {obj_id: k + 1 for k, obj_id in enumerate(pose.class_ids)}
     if cfg.method == "uni6d" and detections is None:
         image = torch.from_numpy(stack.data).to(device)
         out = pose.model.detect([image])[0]
+        watch.lap("network")
         n = len(out["labels"])
         if n == 0:
             return _empty_poses()
-        masks = (out["masks"] > 0.5).cpu().numpy()
+        masks = (out["masks"].float() > 0.5).cpu().numpy()
         dets = Detections(obj_ids=np.asarray(pose.class_ids)[out["labels"].cpu().numpy() - 1],
-                          scores=out["scores"].cpu().numpy(), boxes=out["boxes"].cpu().numpy(), masks=masks)  # fmt: skip
+                          scores=out["scores"].float().cpu().numpy(), boxes=out["boxes"].float().cpu().numpy(),
+                          masks=masks)  # fmt: skip
         R = out["R"].float().cpu().numpy()
         t_out = out["t_out"].float()
         if pose.model.translation_mode == "centroid_residual":
@@ -356,6 +375,7 @@ def estimate_frame(pose: PoseCheckpoint, frame: RGBDFrame, detections: Detection
         return _empty_poses()
     labels = torch.tensor([label_of[int(o)] for o in batch.obj_ids], dtype=torch.int64, device=device)
     batch = batch.to(device)
+    watch.lap("crop_mask")
     if cfg.method == "uni6d":
         out = pose.model.pose_of_boxes([torch.from_numpy(stack.data).to(device)], [batch.boxes_crop], labels,
                                         with_aux=False)
@@ -367,9 +387,10 @@ def estimate_frame(pose: PoseCheckpoint, frame: RGBDFrame, detections: Detection
     else:
         out = pose.model(batch.inputs, [batch.boxes_crop[i : i + 1] for i in range(len(batch))], labels, with_aux=False)
     t = out.translation(batch.centroids)
+    watch.lap("step2")
     idx = batch.indices.cpu().numpy()
     return FramePoses(
-        obj_ids=batch.obj_ids.cpu().numpy(), scores=batch.scores.cpu().numpy(), R=out.R.float().cpu().numpy(),
+        obj_ids=batch.obj_ids.cpu().numpy(), scores=batch.scores.float().cpu().numpy(), R=out.R.float().cpu().numpy(),
         t=t.float().cpu().numpy(), boxes=batch.boxes_image.cpu().numpy(), det_index=kept_index[idx],
     )  # fmt: skip
 
@@ -412,90 +433,3 @@ def _oracle_depth(frame: RGBDFrame, targets) -> RGBDFrame:
     for t in targets:
         depth[t.mask_visib] = t.depth_m[t.mask_visib]
     return dataclasses.replace(frame, depth_m=depth)
-
-
-def evaluate_pose(pose: PoseCheckpoint, dataset: PoseDataset, seg: SegCheckpoint | None = None,
-                  oracle: str = "none", max_frames: int = 0, progress: bool = True,
-                  device: str | torch.device = "cpu", protocol: str | None = None,
-                  cache_root: str | Path | None = None) -> PoseEvaluator:  # fmt: skip
-    """ADD-S / ADD(S) of the pipeline on a split (every GT instance of a known object counts;
-    a missed one has infinite error).
-
-    Args:
-        pose: the step-2 checkpoint.
-        dataset: the evaluated split.
-        seg: the step-1 checkpoint (Uni6Dv2 with ``oracle="none"``).
-        oracle: one of :data:`ORACLE_MODES`.
-        protocol: the symmetric-object list (``dataset.info`` key; default its own).
-    """
-    if oracle not in ORACLE_MODES:
-        raise ValueError(f"oracle must be one of {ORACLE_MODES}, got {oracle!r}")
-    if pose.method == "uni6dv2" and oracle == "none" and seg is None:
-        raise ValueError("Uni6Dv2 without an oracle needs the step-1 checkpoint (--seg-checkpoint)")
-    models = dataset.models()
-    ids = [c for c in pose.class_ids if c in models]
-    symmetric = [o for o in (dataset.info.symmetric(protocol) if dataset.info.symmetric_ids else ()) if o in ids]
-    evaluator = PoseEvaluator({o: models[o].points for o in ids}, {o: models[o].diameter for o in ids},
-                              symmetric_ids=symmetric, names={o: dataset.info.name_of(o) for o in ids})  # fmt: skip
-    cache = renderer = None
-    if oracle == "depth":
-        from uni6d.data.targets import TargetCache
-        from uni6d.render import PybulletRenderer
-
-        root = Path(cache_root or Path(getattr(dataset, "root", ".")) / "targets_cache")
-        cache = TargetCache(root, f"{dataset.info.name}-{dataset.split}".replace("/", "_"))
-        renderer = PybulletRenderer()
-    frame_ids = dataset.frame_ids()
-    if max_frames and len(frame_ids) > max_frames:
-        frame_ids = [frame_ids[i] for i in np.linspace(0, len(frame_ids) - 1, max_frames).round().astype(int)]
-    try:
-        for frame_id in tqdm(frame_ids, desc=f"evaluate pose ({oracle})", disable=not progress):
-            frame = dataset.load_frame(frame_id)
-            if cache is not None:
-                frame = _oracle_depth(frame, cache.get_or_compute(frame, models, renderer))
-            frame = dataclasses.replace(frame, instances=[i for i in frame.instances if i.obj_id in ids])
-            if oracle != "none":
-                dets = gt_detections(frame)
-            elif pose.method == "uni6d":
-                dets = None
-            else:
-                dets = detect_frame(seg, frame, device)
-            poses = estimate_frame(pose, frame, dets, device)
-            for k, (inst, row) in enumerate(zip(frame.instances, match_estimates(frame, poses))):
-                key = (frame_id, inst.gt_id if inst.gt_id is not None else k)
-                if row is None:
-                    evaluator.add_miss(inst.obj_id, key=key)
-                else:
-                    evaluator.add_estimate(inst.obj_id, poses.R[row], poses.t[row], inst.R_m2c, inst.t_m2c, key=key)
-    finally:
-        if renderer is not None:
-            renderer.close()
-    return evaluator
-
-
-def evaluate_pose_checkpoint(checkpoint: str | Path, out_dir: str | Path, data_path: str | None = None,
-                             split: str | None = None, seg_checkpoint: str | None = None, oracle: str = "none",
-                             max_frames: int = 0, progress: bool = True) -> dict:  # fmt: skip
-    """``uni6d evaluate --step pose``: writes ``pose_results.md`` and ``pose_results.json`` to ``out_dir``."""
-    torch.set_flush_denormal(True)
-    pose = load_pose_checkpoint(checkpoint)
-    seg_path = seg_checkpoint or (pose.cfg.seg_checkpoint if pose.method == "uni6dv2" and oracle == "none" else "")
-    seg = load_seg_checkpoint(seg_path) if seg_path else None
-    path = data_path or pose.cfg.data.path
-    split = split or pose.cfg.data.val_split
-    fmt = detect_format(path)[0]
-    kwargs = {"min_visib_fract": pose.cfg.data.min_visib_fract} if fmt == "bop" else {}
-    dataset = open_dataset(path, split=split, **kwargs)
-    evaluator = evaluate_pose(pose, dataset, seg, oracle=oracle, max_frames=max_frames, progress=progress)
-    pooled, mean = evaluator.pooled(), evaluator.mean_of_objects()
-    out_dir = Path(out_dir)
-    inputs = {"none": "step-1 detections", "masks": "GT boxes and masks", "depth": "GT boxes, masks and D*"}[oracle]
-    header = (f"# Step 2 ({pose.method}): {Path(checkpoint).name} on {path} [{split}]\n\n"
-              f"Inputs: {inputs}. {pooled['n_instances']} instances, {pooled['n_missed']} missed. "
-              "AUC (VOCap, 0-0.1 m) and accuracy in percent; symmetric objects in bold.\n\n")  # fmt: skip
-    write_text_atomic(out_dir / "pose_results.md", header + evaluator.to_markdown())
-    record = {"checkpoint": str(checkpoint), "seg_checkpoint": seg_path, "data": str(path), "split": split,
-              "oracle": oracle, "max_frames": max_frames, "pooled": pooled, "mean_of_objects": mean,
-              "per_object": evaluator.per_object(), "config": to_dict(pose.cfg)}  # fmt: skip
-    write_json_atomic(out_dir / "pose_results.json", json.loads(json.dumps(record, default=float)))
-    return record

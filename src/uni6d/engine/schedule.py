@@ -1,6 +1,6 @@
 """Optimiser and learning-rate schedule of both training steps (SPEC §2.4).
 
-SGD with momentum; the learning rate rises linearly from ``warmup_factor * lr`` to ``lr`` over
+SGD with momentum (AdamW as an option); the learning rate rises linearly from ``warmup_factor * lr`` to ``lr`` over
 the warm-up, then is multiplied by ``gamma`` at each milestone. The scheduler steps once per
 optimiser iteration, so warm-up and milestones given in epochs are converted to iterations
 (``epochs * iters_per_epoch``): a milestone at epoch 15 lowers the rate from the first
@@ -64,8 +64,10 @@ def _factor(iteration: int, warmup: int, warmup_factor: float, milestones: tuple
     return warm * gamma ** bisect.bisect_right(milestones, iteration)
 
 
-def build_optimizer(model: nn.Module, optim_cfg: OptimConfig, decay_norm_and_bias: bool = False) -> torch.optim.SGD:
-    """SGD with momentum over the trainable parameters of ``model``.
+def build_optimizer(
+    model: nn.Module, optim_cfg: OptimConfig, decay_norm_and_bias: bool = False
+) -> torch.optim.Optimizer:
+    """SGD with momentum (or AdamW, ``optim_cfg.optimizer``) over the trainable parameters of ``model``.
 
     Parameters with fewer than two dimensions (biases, norm-layer scales and shifts) get no
     weight decay by default: decaying them only pulls normalisation towards zero and does not
@@ -86,6 +88,8 @@ def build_optimizer(model: nn.Module, optim_cfg: OptimConfig, decay_norm_and_bia
     if not decay and not no_decay:
         raise ValueError(f"model {type(model).__name__} has no trainable parameter (all requires_grad=False)")
     groups = [{"params": p, "weight_decay": wd} for p, wd in ((decay, optim_cfg.weight_decay), (no_decay, 0.0)) if p]
+    if optim_cfg.optimizer == "adamw":
+        return torch.optim.AdamW(groups, lr=optim_cfg.lr)
     return torch.optim.SGD(groups, lr=optim_cfg.lr, momentum=optim_cfg.momentum)
 
 

@@ -153,9 +153,9 @@ def to_detections(output: dict[str, torch.Tensor], class_ids: tuple[int, ...], m
     lookup = np.asarray(class_ids, dtype=np.int64)
     return Detections(
         obj_ids=lookup[labels - 1],
-        scores=output["scores"].cpu().numpy(),
-        boxes=output["boxes"].cpu().numpy(),
-        masks=(output["masks"].cpu().numpy() > mask_threshold).reshape(len(labels), *output["masks"].shape[-2:]),
+        scores=output["scores"].float().cpu().numpy(),  # float(): bf16 under autocast
+        boxes=output["boxes"].float().cpu().numpy(),
+        masks=(output["masks"].float().cpu().numpy() > mask_threshold).reshape(len(labels), *output["masks"].shape[-2:]),
     )
 
 

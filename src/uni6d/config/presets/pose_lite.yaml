@@ -2,6 +2,8 @@
 # 64-wide FPN with GroupNorm from random weights, slim heads, instance crops of short side
 # 80-112 px (the objects are 30-120 px in the 320x240 frames). --method uni6d trains the
 # one-network baseline on the full frames with the `detector` section (step-1 lite sizes).
+# AdamW [ours]: from random weights, SGD at lr 0.02 left the RT and abc heads at their start
+# (mean pose, mean abc) for 1200 iterations here; AdamW moves them (docs/benchmarks.md).
 name: pose_lite
 method: uni6dv2
 data: {path: "", train_split: train_pbr, real_split: train_real, real_share: 1.0, val_split: test, min_visib_fract: 0.1}
@@ -40,5 +42,5 @@ detector:
 instance: {short_sides: [80, 96, 112], test_short_side: 96, max_long: 160, expand: 0.3, apply_mask: true, mask_jitter_p: 0.75}
 aug: {depth_holes_p: 0.5, photometric_p: 0.5}
 loss: {lambda0_milestones: [500, 800, 1050], lambda0_values: [1.0, 5.0, 10.0, 20.0], n_points: 500}
-optim: {lr: 0.02, batch_size: 4, max_iters: 1200, warmup: 100, milestones: [900, 1100], grad_clip_norm: 10.0}
+optim: {optimizer: adamw, lr: 0.001, weight_decay: 0.0001, batch_size: 4, max_iters: 1200, warmup: 50, milestones: [900, 1100], grad_clip_norm: 10.0}
 train: {seed: 0, device: auto, log_every: 20, checkpoint_every: 100}

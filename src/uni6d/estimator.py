@@ -1,0 +1,176 @@
+"""The user-facing pose estimator: trained checkpoints in, poses of one RGB-D frame out.
+
+    est = uni6d.PoseEstimator.from_checkpoints("runs/seg/final.pth", "runs/pose/final.pth")
+    for p in est.predict(rgb, depth_m, K):
+        print(p.obj_id, p.score, p.R_m2c, p.t_m2c, p.timings_ms)
+
+Uni6Dv2 needs its two checkpoints (step 1, step 2); the Uni6D baseline is one network and one
+checkpoint (``PoseEstimator.from_checkpoints(None, "runs/uni6d/final.pth")``). Poses come straight
+from the network, batched over the frame's instances, with no post-processing (SPEC §2.3).
+
+Precision: ``"fp32"`` (the numerical reference), ``"bf16"`` (CPU autocast, with channels_last:
+several times faster on CPUs with AVX-512 / AMX) or ``"fp16"`` (CUDA autocast).
+"""
+
+from __future__ import annotations
+
+import contextlib
+import time
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from uni6d.engine.pose_task import PoseCheckpoint, estimate_frame, load_pose_checkpoint
+from uni6d.engine.seg_task import SegCheckpoint, detect_frame, load_seg_checkpoint
+from uni6d.structures import Detections, PoseEstimate, RGBDFrame
+
+__all__ = ["PRECISIONS", "PoseEstimator"]
+
+PRECISIONS = ("fp32", "bf16", "fp16")
+_MAX_PLAUSIBLE_DEPTH_M = 20.0  # beyond this a depth map is in millimetres, not metres
+
+
+def _resolve_device(device: str | torch.device) -> torch.device:
+    if str(device) == "auto":
+        return torch.device("cuda" if torch.cuda.is_available() else "cpu")
+    device = torch.device(device)
+    if device.type == "cuda" and not torch.cuda.is_available():
+        raise ValueError("device 'cuda' was asked for, but CUDA is not available here; use device='cpu'")
+    return device
+
+
+class PoseEstimator:
+    """Uni6Dv2 (step 1 + step 2) or the Uni6D baseline (one network) on single frames.
+
+    Args:
+        pose: the loaded step-2 checkpoint (:func:`~uni6d.engine.pose_task.load_pose_checkpoint`).
+        seg: the loaded step-1 checkpoint (Uni6Dv2); None for Uni6D, or for a Uni6Dv2 that is
+            always given its detections (another detector's boxes and masks).
+        device: where the networks run.
+        precision: one of :data:`PRECISIONS`.
+    """
+
+    def __init__(self, pose: PoseCheckpoint, seg: SegCheckpoint | None = None, device: str | torch.device = "cpu",
+                 precision: str = "fp32") -> None:  # fmt: skip
+        if not isinstance(pose, PoseCheckpoint):
+            raise TypeError(f"pose must be a PoseCheckpoint (load_pose_checkpoint), got {type(pose).__name__}")
+        if pose.method == "uni6d" and seg is not None:
+            raise ValueError("the Uni6D baseline is one network: give no step-1 checkpoint")
+        if precision not in PRECISIONS:
+            raise ValueError(f"precision must be one of {PRECISIONS}, got {precision!r}")
+        self.device = _resolve_device(device)
+        if precision == "fp16" and self.device.type != "cuda":
+            raise ValueError("precision 'fp16' needs a CUDA device; on CPU use 'bf16' (or 'fp32')")
+        self.pose = pose
+        self.seg = seg
+        self.precision = precision
+        self.pose.model.to(self.device).eval()
+        if seg is not None:
+            seg.model.to(self.device).eval()
+        if precision == "bf16":
+            for model in (pose.model, None if seg is None else seg.model):
+                if model is not None:
+                    model.to(memory_format=torch.channels_last)
+
+    @classmethod
+    def from_checkpoints(cls, seg_checkpoint: str | Path | None, pose_checkpoint: str | Path,
+                         device: str | torch.device = "cpu", precision: str = "fp32") -> "PoseEstimator":  # fmt: skip
+        """Load the checkpoints written by ``uni6d train`` (``seg_checkpoint`` None for Uni6D)."""
+        for name, path in (("pose_checkpoint", pose_checkpoint), ("seg_checkpoint", seg_checkpoint)):
+            if path is not None and not Path(path).is_file():
+                raise FileNotFoundError(f"{name} {path}: no such file")
+        pose = load_pose_checkpoint(pose_checkpoint)
+        seg = None if seg_checkpoint is None else load_seg_checkpoint(seg_checkpoint)
+        return cls(pose, seg, device=device, precision=precision)
+
+    @property
+    def method(self) -> str:
+        """``"uni6dv2"`` or ``"uni6d"``."""
+        return self.pose.method
+
+    @property
+    def obj_ids(self) -> tuple[int, ...]:
+        """The objects the pose network knows."""
+        return self.pose.class_ids
+
+    def _autocast(self):
+        if self.precision == "fp32":
+            return contextlib.nullcontext()
+        dtype = torch.bfloat16 if self.precision == "bf16" else torch.float16
+        return torch.autocast(self.device.type, dtype=dtype)
+
+    def predict(self, rgb: np.ndarray, depth_m: np.ndarray, K: np.ndarray,
+                detections: Detections | None = None) -> list[PoseEstimate]:  # fmt: skip
+        """The poses of the known objects in one RGB-D frame, highest score first.
+
+        Args:
+            rgb: (H, W, 3) uint8.
+            depth_m: (H, W) float depth in METRES, 0 = missing (raw sensor depth: the holes are
+                completed as the model was trained).
+            K: (3, 3) intrinsics, pixels.
+            detections: optional boxes and masks to use instead of step 1 (e.g. another
+                detector's, or the GT for an oracle run).
+
+        Returns:
+            One :class:`~uni6d.structures.PoseEstimate` per detection: obj_id, R_m2c, t_m2c
+            (metres), score, box, mask, and ``timings_ms`` of the frame (``preprocess``,
+            ``step1``, ``crop_mask``, ``step2``, ``total``; Uni6D: ``preprocess``, ``network``,
+            ``total``), the same dict for every estimate of the frame.
+        """
+        if detections is None and self.seg is None and self.method == "uni6dv2":
+            raise ValueError("this Uni6Dv2 estimator has no step-1 checkpoint: pass detections=..., or build it with "
+                             "PoseEstimator.from_checkpoints(seg_checkpoint, pose_checkpoint)")  # fmt: skip
+        if detections is not None and not isinstance(detections, Detections):
+            raise TypeError(f"detections must be a uni6d.Detections, got {type(detections).__name__}")
+        frame = self._frame(rgb, depth_m, K)
+        timings: dict[str, float] = {}
+        start = time.perf_counter()
+        with self._autocast():
+            if detections is None and self.seg is not None:
+                t0 = time.perf_counter()
+                detections = detect_frame(self.seg, frame, self.device)
+                if self.device.type == "cuda":
+                    torch.cuda.synchronize()
+                timings["step1"] = (time.perf_counter() - t0) * 1e3
+            poses = estimate_frame(self.pose, frame, detections, self.device, timings=timings)
+        timings["total"] = (time.perf_counter() - start) * 1e3
+        masks = None
+        if detections is not None:
+            masks = detections.masks
+        out = []
+        for row in np.argsort(-poses.scores, kind="stable"):
+            mask = None if masks is None else masks[int(poses.det_index[row])]
+            out.append(PoseEstimate(obj_id=int(poses.obj_ids[row]), R_m2c=poses.R[row], t_m2c=poses.t[row],
+                                    score=float(poses.scores[row]), box=poses.boxes[row], mask=mask,
+                                    timings_ms=timings))  # fmt: skip
+        return out
+
+    # ---------------------------------------------------------------- input checks
+    @staticmethod
+    def _frame(rgb, depth_m, K) -> RGBDFrame:
+        if not isinstance(rgb, np.ndarray) or rgb.ndim != 3 or rgb.shape[2] != 3:
+            got = f"{rgb.shape} {rgb.dtype}" if isinstance(rgb, np.ndarray) else type(rgb).__name__
+            raise ValueError(f"rgb must be an (H, W, 3) uint8 array, got {got}")
+        if rgb.dtype != np.uint8:
+            raise TypeError(f"rgb must be uint8 (0-255), got {rgb.dtype}; convert with (x * 255).astype(np.uint8)")
+        if not isinstance(depth_m, np.ndarray) or depth_m.shape != rgb.shape[:2]:
+            got = depth_m.shape if isinstance(depth_m, np.ndarray) else type(depth_m).__name__
+            raise ValueError(f"depth_m must be an (H, W) = {rgb.shape[:2]} array (the rgb's size), got {got}")
+        if not np.issubdtype(depth_m.dtype, np.floating):
+            raise TypeError(f"depth_m must be float metres, got {depth_m.dtype} (a uint16 PNG is usually millimetres: "
+                            "divide by 1000)")  # fmt: skip
+        finite = depth_m[np.isfinite(depth_m)]
+        if finite.size != depth_m.size:
+            raise ValueError("depth_m holds NaN or inf; use 0 for missing depth")
+        if finite.size and (finite.min() < 0 or finite.max() > _MAX_PLAUSIBLE_DEPTH_M):
+            raise ValueError(
+                f"depth_m must be metres in [0, {_MAX_PLAUSIBLE_DEPTH_M:g}] (0 = missing), got values in "
+                f"[{finite.min():g}, {finite.max():g}]" + (" -- millimetres? divide by 1000" if finite.max() > 100 else "")
+            )
+        K = np.asarray(K, dtype=np.float64)
+        valid = K.shape == (3, 3) and np.isfinite(K).all() and K[0, 0] > 0 and K[1, 1] > 0 and np.allclose(K[2], [0, 0, 1])
+        if not valid:
+            raise ValueError(f"K must be a (3, 3) intrinsic matrix [[fx, 0, cx], [0, fy, cy], [0, 0, 1]] with fx, "
+                             f"fy > 0, got {K.tolist() if K.size == 9 else K.shape}")  # fmt: skip
+        return RGBDFrame(rgb=rgb, depth_m=depth_m.astype(np.float32, copy=False), K=K)
