@@ -6,22 +6,11 @@ its plain name.
 
 from __future__ import annotations
 
-import platform
 import time
 from pathlib import Path
 
+from uni6d.benchmark import cpu_name  # noqa: F401  (re-exported for the scripts)
 from uni6d.files import write_text_atomic
-
-
-def cpu_name() -> str:
-    """The CPU model from /proc/cpuinfo (Linux), else what ``platform`` knows."""
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                return line.split(":", 1)[1].strip()
-    except OSError:
-        pass
-    return platform.processor() or "unknown CPU"
 
 
 def append_section(path: Path, text: str, title: str = "# Benchmarks") -> None:

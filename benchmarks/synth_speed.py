@@ -26,6 +26,7 @@ from pathlib import Path
 
 import numpy as np
 
+from _report import cpu_name
 from uni6d.data.bop import BopDataset
 from uni6d.synth.generate import SynthConfig, SynthSummary, generate_dataset, synth_preset
 from uni6d.synth.objects import default_object_set
@@ -40,14 +41,7 @@ def sampled(config: SynthConfig, n_scenes: int | None) -> SynthConfig:
 
 
 def machine() -> str:
-    cpu = "unknown CPU"
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                cpu = line.split(":", 1)[1].strip()
-                break
-    except OSError:
-        pass
+    cpu = cpu_name()
     cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count()
     load = f", load average {os.getloadavg()[0]:.1f} at the start (the cores are shared)" if hasattr(os, "getloadavg") else ""
     return (f"{cpu}, {cores} cores visible{load}; Python {platform.python_version()}, numpy {np.__version__}, "

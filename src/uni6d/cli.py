@@ -12,6 +12,8 @@
                 [--data PATH] [--split S] [--max-frames N]
     uni6d predict --checkpoint FILE [--seg-checkpoint FILE] --out DIR
                   (--data PATH [--split S] [--max-frames N] | --rgb F|DIR --depth F|DIR --camera JSON)
+    uni6d benchmark --checkpoint FILE [--seg-checkpoint FILE] [--uni6d-checkpoint FILE] --data PATH
+                    [--split S] [--frames N] [--size H W] [--device D] [--precision P] [--write FILE.md]
     uni6d synth [--preset {tiny,lite}] --out DIR [--models DIR --unit mm] [--workers N] [--seed S]
 
 Every sub-command is a thin shell over a library call; user mistakes exit with status 2 and a
@@ -76,6 +78,7 @@ def build_parser() -> argparse.ArgumentParser:
     evaluate.add_argument("--oracle", choices=("none", "masks", "depth"), default="none",
                           help="pose: 'masks' = GT boxes and masks, 'depth' = also the noiseless depth (default none)")
     evaluate.add_argument("--device", default="cpu", help="pose: cpu, cuda or auto (default cpu)")
+    evaluate.add_argument("--min-score", type=float, default=0.3, help="pose: detections scored below are dropped")
     evaluate.add_argument("--precision", choices=("fp32", "bf16", "fp16"), default="fp32", help="pose: default fp32")
     evaluate.add_argument("--checkpoint", required=True, help="a checkpoint written by uni6d train")
     evaluate.add_argument("--out", required=True, help="output folder for the tables")
@@ -97,8 +100,22 @@ def build_parser() -> argparse.ArgumentParser:
     predict.add_argument("--models", help="BOP models folder for the overlays (default: the training dataset's)")
     predict.add_argument("--device", default="cpu", help="cpu, cuda or auto (default cpu)")
     predict.add_argument("--precision", choices=("fp32", "bf16", "fp16"), default="fp32", help="default fp32")
-    predict.add_argument("--min-score", type=float, default=0.5, help="keep estimates scored this or more (default 0.5)")
+    predict.add_argument("--min-score", type=float, default=0.3, help="detections scored below are dropped (default 0.3)")
     predict.add_argument("--no-overlays", action="store_true", help="write only predictions.json")
+
+    bench = sub.add_parser("benchmark", help="speed per stage (SPEC §5) of Uni6Dv2 and the Uni6D baseline in one run")
+    bench.add_argument("--checkpoint", help="a step-2 checkpoint (Uni6Dv2, or a Uni6D one)")
+    bench.add_argument("--seg-checkpoint", help="its step-1 checkpoint (default: the one recorded at training time)")
+    bench.add_argument("--uni6d-checkpoint", help="a Uni6D checkpoint timed in the same run")
+    bench.add_argument("--data", required=True, help="dataset folder whose frames are timed")
+    bench.add_argument("--split", help="split (default: the reader's default)")
+    bench.add_argument("--frames", type=int, default=50, help="timed frames (default 50)")
+    bench.add_argument("--warmup", type=int, default=5, help="untimed warm-up calls (default 5)")
+    bench.add_argument("--size", nargs=2, type=int, metavar=("H", "W"), help="resize the frames (SPEC §5: 480 640)")
+    bench.add_argument("--device", default="cpu", help="cpu, cuda or auto (default cpu)")
+    bench.add_argument("--precision", choices=("fp32", "bf16", "fp16"), default="fp32", help="default fp32")
+    bench.add_argument("--min-score", type=float, default=0.3, help="detections scored below are dropped")
+    bench.add_argument("--write", help="append the report to this Markdown file (e.g. docs/benchmarks.md)")
 
     synth = sub.add_parser("synth", help="generate the synthetic RGB-D benchmark (BOP format; resumes an interrupted run)")
     # the names of uni6d.synth.generate.SYNTH_PRESETS, spelled out so `uni6d --help` imports nothing heavy
@@ -184,7 +201,8 @@ def _run_evaluate(args: argparse.Namespace) -> int:
 
         record = evaluate_checkpoint(args.checkpoint, args.out, data_path=args.data, split=args.split,
                                      seg_checkpoint=args.seg_checkpoint, oracle=args.oracle, max_frames=args.max_frames,
-                                     device=args.device, precision=args.precision, progress=sys.stderr.isatty())
+                                     device=args.device, precision=args.precision, min_score=args.min_score,
+                                     progress=sys.stderr.isatty())
         p, m = record["pooled"], record["mean_of_objects"]
         print(f"{p['n_instances']} instances ({p['n_missed']} missed), oracle {args.oracle}: ADD-S AUC "
               f"{p['add_s_auc']:.1f}, ADD(S) AUC {p['add_or_add_s_auc']:.1f} (pooled); "
@@ -218,7 +236,8 @@ def _run_predict(args: argparse.Namespace) -> int:
     seg_path = args.seg_checkpoint or (pose.cfg.seg_checkpoint if pose.method == "uni6dv2" else None)
     if pose.method == "uni6dv2" and not seg_path:
         raise ValueError(f"{args.checkpoint} is a Uni6Dv2 step-2 checkpoint: give its step-1 --seg-checkpoint")
-    estimator = PoseEstimator.from_checkpoints(seg_path, args.checkpoint, device=args.device, precision=args.precision)
+    estimator = PoseEstimator.from_checkpoints(seg_path, args.checkpoint, device=args.device, precision=args.precision,
+                                               min_score=args.min_score)  # fmt: skip
     models, names, total = {}, {}, None
     if args.data is not None:
         dataset = open_dataset(args.data, split=args.split)
@@ -240,10 +259,46 @@ def _run_predict(args: argparse.Namespace) -> int:
         except (ValueError, OSError):
             models = {}  # overlays then show labels only
     record = predict_frames(estimator, frames, args.out, models=models, names=names, overlays=not args.no_overlays,
-                            total=total, progress=sys.stderr.isatty(), min_score=args.min_score)
+                            total=total, progress=sys.stderr.isatty())
     n = sum(len(f["poses"]) for f in record["frames"])
     print(f"{record['n_frames']} frames, {n} poses ({estimator.method}, {args.precision}); wrote "
           f"{args.out}/predictions.json" + ("" if args.no_overlays else f" and {args.out}/overlays/"))
+    return 0
+
+
+def _run_benchmark(args: argparse.Namespace) -> int:
+    import numpy as np
+
+    from uni6d.benchmark import resize_frame, run_benchmark
+    from uni6d.data.detect import open_dataset
+    from uni6d.engine.pose_task import load_pose_checkpoint
+    from uni6d.estimator import PoseEstimator
+
+    if not args.checkpoint and not args.uni6d_checkpoint:
+        raise ValueError("give --checkpoint (Uni6Dv2 or Uni6D) and/or --uni6d-checkpoint")
+    estimators = {}
+    for path in (args.checkpoint, args.uni6d_checkpoint):
+        if not path:
+            continue
+        pose = load_pose_checkpoint(path)
+        seg = None
+        if pose.method == "uni6dv2":
+            seg = args.seg_checkpoint or pose.cfg.seg_checkpoint
+            if not seg:
+                raise ValueError(f"{path} is a Uni6Dv2 checkpoint: give its step-1 --seg-checkpoint")
+        estimators[pose.method] = PoseEstimator.from_checkpoints(seg, path, device=args.device, precision=args.precision,
+                                                                 min_score=args.min_score)  # fmt: skip
+    dataset = open_dataset(args.data, split=args.split)
+    ids = dataset.frame_ids()
+    ids = [ids[i] for i in np.linspace(0, len(ids) - 1, min(args.frames, len(ids))).round().astype(int)]
+    frames = [dataset.load_frame(i) for i in ids]
+    if args.size:
+        frames = [resize_frame(f, tuple(args.size)) for f in frames]
+    command = "uni6d " + " ".join(sys.argv[1:]) if sys.argv and sys.argv[0].endswith("uni6d") else ""
+    print(run_benchmark(estimators, frames, warmup=args.warmup, write=args.write, command=command,
+                        progress=sys.stderr.isatty()))
+    if args.write:
+        print(f"appended to {args.write}")
     return 0
 
 
@@ -272,7 +327,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     """Entry point of the ``uni6d`` command; returns the exit status."""
     args = build_parser().parse_args(argv)
     handlers = {"demo": _run_demo, "data": _run_data, "train": _run_train, "evaluate": _run_evaluate,
-                "predict": _run_predict, "synth": _run_synth}
+                "predict": _run_predict, "benchmark": _run_benchmark, "synth": _run_synth}
     try:
         return handlers[args.command](args)
     except (ValueError, TypeError, OSError) as exc:  # user mistakes; DatasetError is a ValueError

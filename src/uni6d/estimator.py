@@ -49,10 +49,13 @@ class PoseEstimator:
             always given its detections (another detector's boxes and masks).
         device: where the networks run.
         precision: one of :data:`PRECISIONS`.
+        min_score: step-1 detections scored below this are dropped before step 2 (the detector
+            keeps everything above its own 0.05; a pose per low-score box costs time and adds
+            false positives). Given ``detections`` are used as they are.
     """
 
     def __init__(self, pose: PoseCheckpoint, seg: SegCheckpoint | None = None, device: str | torch.device = "cpu",
-                 precision: str = "fp32") -> None:  # fmt: skip
+                 precision: str = "fp32", min_score: float = 0.3) -> None:  # fmt: skip
         if not isinstance(pose, PoseCheckpoint):
             raise TypeError(f"pose must be a PoseCheckpoint (load_pose_checkpoint), got {type(pose).__name__}")
         if pose.method == "uni6d" and seg is not None:
@@ -65,6 +68,9 @@ class PoseEstimator:
         self.pose = pose
         self.seg = seg
         self.precision = precision
+        if not 0.0 <= float(min_score) <= 1.0:
+            raise ValueError(f"min_score must lie in [0, 1], got {min_score!r}")
+        self.min_score = float(min_score)
         self.pose.model.to(self.device).eval()
         if seg is not None:
             seg.model.to(self.device).eval()
@@ -75,14 +81,15 @@ class PoseEstimator:
 
     @classmethod
     def from_checkpoints(cls, seg_checkpoint: str | Path | None, pose_checkpoint: str | Path,
-                         device: str | torch.device = "cpu", precision: str = "fp32") -> "PoseEstimator":  # fmt: skip
+                         device: str | torch.device = "cpu", precision: str = "fp32",
+                         min_score: float = 0.3) -> "PoseEstimator":  # fmt: skip
         """Load the checkpoints written by ``uni6d train`` (``seg_checkpoint`` None for Uni6D)."""
         for name, path in (("pose_checkpoint", pose_checkpoint), ("seg_checkpoint", seg_checkpoint)):
             if path is not None and not Path(path).is_file():
                 raise FileNotFoundError(f"{name} {path}: no such file")
         pose = load_pose_checkpoint(pose_checkpoint)
         seg = None if seg_checkpoint is None else load_seg_checkpoint(seg_checkpoint)
-        return cls(pose, seg, device=device, precision=precision)
+        return cls(pose, seg, device=device, precision=precision, min_score=min_score)
 
     @property
     def method(self) -> str:
@@ -130,17 +137,25 @@ class PoseEstimator:
             if detections is None and self.seg is not None:
                 t0 = time.perf_counter()
                 detections = detect_frame(self.seg, frame, self.device)
+                keep = detections.scores >= self.min_score
+                detections = Detections(obj_ids=detections.obj_ids[keep], scores=detections.scores[keep],
+                                        boxes=detections.boxes[keep], masks=detections.masks[keep])  # fmt: skip
                 if self.device.type == "cuda":
                     torch.cuda.synchronize()
                 timings["step1"] = (time.perf_counter() - t0) * 1e3
             poses = estimate_frame(self.pose, frame, detections, self.device, timings=timings)
+            if detections is None:  # Uni6D with its own detector
+                poses = poses.select(poses.scores >= self.min_score)
         timings["total"] = (time.perf_counter() - start) * 1e3
         masks = None
         if detections is not None:
             masks = detections.masks
         out = []
         for row in np.argsort(-poses.scores, kind="stable"):
-            mask = None if masks is None else masks[int(poses.det_index[row])]
+            if poses.masks is not None:
+                mask = poses.masks[row]
+            else:
+                mask = None if masks is None else masks[int(poses.det_index[row])]
             out.append(PoseEstimate(obj_id=int(poses.obj_ids[row]), R_m2c=poses.R[row], t_m2c=poses.t[row],
                                     score=float(poses.scores[row]), box=poses.boxes[row], mask=mask,
                                     timings_ms=timings))  # fmt: skip

@@ -86,10 +86,8 @@ def _safe_name(frame_id: str) -> str:
 
 def predict_frames(estimator, frames: Iterable[RGBDFrame], out_dir: str | Path,
                    models: Mapping[int, ObjectModel] | None = None, names: Mapping[int, str] | None = None,
-                   overlays: bool = True, total: int | None = None, progress: bool = True,
-                   min_score: float = 0.0) -> dict:  # fmt: skip
-    """Run ``estimator`` (:class:`uni6d.PoseEstimator`) on ``frames``; write the JSON and overlays
-    (of the estimates scored ``min_score`` or more).
+                   overlays: bool = True, total: int | None = None, progress: bool = True) -> dict:  # fmt: skip
+    """Run ``estimator`` (:class:`uni6d.PoseEstimator`) on ``frames``; write the JSON and overlays.
 
     Returns:
         The record written to ``predictions.json``.
@@ -98,7 +96,7 @@ def predict_frames(estimator, frames: Iterable[RGBDFrame], out_dir: str | Path,
     records = []
     for k, frame in enumerate(tqdm(frames, total=total, desc="predict", disable=not progress)):
         frame_id = frame.frame_id or f"{k:06d}"
-        estimates = [e for e in estimator.predict(frame.rgb, frame.depth_m, frame.K) if e.score >= min_score]
+        estimates = estimator.predict(frame.rgb, frame.depth_m, frame.K)
         records.append({
             "frame_id": frame_id,
             "timings_ms": estimates[0].timings_ms if estimates else {},
@@ -114,6 +112,6 @@ def predict_frames(estimator, frames: Iterable[RGBDFrame], out_dir: str | Path,
             with atomic_write(out_dir / "overlays" / f"{_safe_name(frame_id)}.png", "wb") as f:
                 f.write(png.tobytes())
     record = {"method": estimator.method, "precision": estimator.precision, "device": str(estimator.device),
-              "min_score": min_score, "n_frames": len(records), "frames": records}  # fmt: skip
+              "min_score": estimator.min_score, "n_frames": len(records), "frames": records}  # fmt: skip
     write_json_atomic(out_dir / "predictions.json", record)
     return record

@@ -314,7 +314,7 @@ def test_cli_evaluate_with_an_oracle_writes_tables(cli_runs, tmp_path, oracle, c
         table = (out / "tables.md").read_text()
         assert f"| ALL (pooled) | {record['pooled']['add_s_auc']:.2f} |" in table
         assert "## Accuracy of ADD(S) < 0.1 d" in table  # a synthetic dataset: both layouts
-        assert "| step2 |" in table if method == "uni6dv2" else "| network |" in table
+        assert "| step2 |" in table and "| total |" in table  # given boxes: both methods run the pose heads on them
         rows = read_bop_results(out / record["bop_results"])
         assert record["bop_results"].startswith(f"{method}_") and record["bop_results"].endswith("-test.csv")
         assert len(rows) == record["pooled"]["n_instances"]  # one estimate per GT box
@@ -337,6 +337,7 @@ def test_cli_predict_writes_json_and_overlays(cli_runs, tiny_data, tmp_path):
     out = tmp_path / "pred"
     assert main(["predict", "--checkpoint", str(cli_runs["uni6d"] / "final.pth"), "--data", str(tiny_data),
                  "--split", "test", "--max-frames", "2", "--min-score", "0", "--out", str(out)]) == 0  # fmt: skip
+    assert json.loads((out / "predictions.json").read_text())["min_score"] == 0.0
     record = json.loads((out / "predictions.json").read_text())
     assert record["n_frames"] == 2 and record["method"] == "uni6d"
     for frame in record["frames"]:
@@ -394,10 +395,11 @@ def test_torchrun_two_processes_train_step_2(tiny_data, tmp_path):
 def test_estimator_checks_its_inputs(cli_runs, tiny_data):
     import uni6d
 
-    est = uni6d.PoseEstimator.from_checkpoints(None, cli_runs["uni6d"] / "final.pth")
+    est = uni6d.PoseEstimator.from_checkpoints(None, cli_runs["uni6d"] / "final.pth", min_score=0.0)
     assert est.method == "uni6d" and est.obj_ids == tuple(range(1, 8))
     frame = open_dataset(tiny_data, split="test")[0]
     estimates = est.predict(frame.rgb, frame.depth_m, frame.K)  # its own detector
+    assert estimates  # an untrained detector still keeps boxes above its 0.05 threshold
     assert all(e.mask is not None and e.mask.shape == frame.depth_m.shape for e in estimates)
     assert [e.score for e in estimates] == sorted((e.score for e in estimates), reverse=True)
     with pytest.raises(TypeError, match="rgb must be uint8"):
@@ -417,3 +419,25 @@ def test_estimator_checks_its_inputs(cli_runs, tiny_data):
         uni6d.PoseEstimator.from_checkpoints(None, tiny_data / "missing.pth")
     with pytest.raises(ValueError, match="one network"):
         uni6d.PoseEstimator(est.pose, seg=object())
+
+
+@pytest.fixture(scope="module")
+def seg_run(tiny_data, tmp_path_factory):
+    out = tmp_path_factory.mktemp("seg_for_pose")
+    assert main(["train", "--step", "seg", "--config", "tiny", "--data", str(tiny_data), "--out", str(out),
+                 "--set", "optim.max_iters=1"]) == 0  # fmt: skip
+    return out / "final.pth"
+
+
+def test_cli_benchmark_times_both_methods_in_one_run(cli_runs, seg_run, tiny_data, tmp_path, capsys):
+    report = tmp_path / "bench.md"
+    assert main(["benchmark", "--checkpoint", str(cli_runs["uni6dv2"] / "final.pth"), "--seg-checkpoint", str(seg_run),
+                 "--uni6d-checkpoint", str(cli_runs["uni6d"] / "final.pth"), "--data", str(tiny_data), "--split",
+                 "test", "--frames", "2", "--warmup", "1", "--min-score", "0", "--size", "120", "160",
+                 "--write", str(report)]) == 0  # fmt: skip
+    text = report.read_text()
+    assert text.startswith("# Benchmarks") and "2 timed frames of 120x160" in text
+    for row in ("| uni6dv2 | preprocess |", "| uni6dv2 | step1 |", "| uni6dv2 | crop_mask |", "| uni6dv2 | step2 |",
+                "| uni6dv2 | total |", "| uni6d | network |", "| uni6d | total |"):  # fmt: skip
+        assert row in text, row
+    assert "threads" in text and "fp32" in text and "**FPS**" in capsys.readouterr().out

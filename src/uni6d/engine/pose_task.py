@@ -290,7 +290,11 @@ def gt_detections(frame: RGBDFrame) -> Detections:
 
 @dataclass
 class FramePoses:
-    """Step-2 output for one frame: one row per kept detection."""
+    """Step-2 output for one frame: one row per kept detection.
+
+    ``det_index`` is the row of the given detections each pose comes from; ``masks`` (N, H, W)
+    bool are set when the network detected the objects itself (Uni6D), else None.
+    """
 
     obj_ids: np.ndarray
     scores: np.ndarray
@@ -298,6 +302,12 @@ class FramePoses:
     t: np.ndarray
     boxes: np.ndarray
     det_index: np.ndarray
+    masks: np.ndarray | None = None
+
+    def select(self, keep: np.ndarray) -> "FramePoses":
+        """The rows where ``keep`` (bool (N,)) is True."""
+        return FramePoses(*(None if getattr(self, f.name) is None else getattr(self, f.name)[keep]
+                            for f in dataclasses.fields(self)))  # fmt: skip
 
 
 def _empty_poses() -> FramePoses:
@@ -361,7 +371,7 @@ def estimate_frame(pose: PoseCheckpoint, frame: RGBDFrame, detections: Detection
             batch = build_instance_batch(InputStack(stack.data[:1], stack.channels[:1]), frame, pose.crop_cfg,
                                          detections=dets)  # fmt: skip
             t_out = t_out + batch.centroids.to(t_out)  # every detection has a box: none is skipped
-        return FramePoses(dets.obj_ids, dets.scores, R, t_out.cpu().numpy(), dets.boxes, np.arange(n))
+        return FramePoses(dets.obj_ids, dets.scores, R, t_out.cpu().numpy(), dets.boxes, np.arange(n), masks=masks)
     if detections is None:
         raise ValueError("Uni6Dv2 needs detections: pass step-1 detections (detect_frame) or gt_detections(frame)")
     keep = np.array([int(o) in label_of for o in detections.obj_ids], bool)

@@ -1,0 +1,119 @@
+"""``uni6d benchmark``: the speed protocol of SPEC §5 for Uni6Dv2 and the Uni6D baseline in one run.
+
+Batch 1, frames of a dataset split (optionally resized to ``size``, K scaled with them), a
+warm-up, then per frame the wall time of each stage as :class:`uni6d.PoseEstimator` measures it
+(CUDA synchronised around every stage): preprocessing (hole completion + input groups), step 1,
+crop/mask, step 2, total; the median, p10 and p90 over the timed frames and the FPS of the median
+total. Uni6D is one network: its stages are preprocessing and the network (detection and pose).
+"""
+
+from __future__ import annotations
+
+import datetime as dt
+import os
+import platform
+import statistics
+from collections.abc import Sequence
+from pathlib import Path
+
+import cv2
+import numpy as np
+import torch
+from tqdm import tqdm
+
+from uni6d.estimator import PoseEstimator
+from uni6d.structures import RGBDFrame
+
+__all__ = ["cpu_name", "resize_frame", "time_estimator", "format_report", "run_benchmark"]
+
+STAGES = ("preprocess", "step1", "crop_mask", "step2", "network", "total")
+
+
+def cpu_name() -> str:
+    """The CPU model from /proc/cpuinfo (Linux), else what ``platform`` knows."""
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                return line.split(":", 1)[1].strip()
+    except OSError:
+        pass
+    return platform.processor() or "unknown CPU"
+
+
+def resize_frame(frame: RGBDFrame, size: tuple[int, int]) -> RGBDFrame:
+    """The frame resized to ``size`` = (H, W): rgb linear, depth nearest, K scaled (pixel centres
+    at integers: ``u' = s u + (s - 1) / 2``)."""
+    h, w = size
+    sy, sx = h / frame.height, w / frame.width
+    rgb = cv2.resize(frame.rgb, (w, h), interpolation=cv2.INTER_LINEAR)
+    depth = cv2.resize(frame.depth_m, (w, h), interpolation=cv2.INTER_NEAREST)
+    S = np.array([[sx, 0, (sx - 1) / 2], [0, sy, (sy - 1) / 2], [0, 0, 1.0]])
+    return RGBDFrame(rgb=rgb, depth_m=depth, K=S @ np.asarray(frame.K, float), frame_id=frame.frame_id)
+
+
+def time_estimator(estimator: PoseEstimator, frames: Sequence[RGBDFrame], warmup: int = 5,
+                   progress: bool = True, desc: str = "") -> dict[str, dict[str, float]]:  # fmt: skip
+    """Per stage ``{"median", "p10", "p90"}`` ms over ``frames`` after ``warmup`` untimed calls,
+    plus ``"n_poses"`` (mean estimates per frame)."""
+    for i in range(warmup):
+        f = frames[i % len(frames)]
+        estimator.predict(f.rgb, f.depth_m, f.K)
+    per_stage: dict[str, list[float]] = {}
+    n_poses = []
+    for f in tqdm(frames, desc=desc or estimator.method, disable=not progress):
+        estimates = estimator.predict(f.rgb, f.depth_m, f.K)
+        n_poses.append(len(estimates))
+        for stage, ms in (estimates[0].timings_ms if estimates else {}).items():
+            per_stage.setdefault(stage, []).append(ms)
+    out = {}
+    for stage in STAGES:
+        values = per_stage.get(stage)
+        if values:
+            p10, p90 = np.percentile(values, [10, 90])
+            out[stage] = {"median": float(statistics.median(values)), "p10": float(p10), "p90": float(p90)}
+    out["n_poses"] = {"mean": float(np.mean(n_poses)) if n_poses else 0.0}
+    return out
+
+
+def format_report(results: dict[str, dict], header: dict[str, str]) -> str:
+    """A Markdown section: the set-up lines, then one row per method and stage."""
+    lines = [f"## End-to-end speed, `uni6d benchmark` ({header['date']})", ""]
+    lines += [f"- {k}: {v}" for k, v in header.items() if k != "date"]
+    lines += ["", "| method | stage | median ms | p10 ms | p90 ms |", "|---|---|---:|---:|---:|"]
+    for method, stages in results.items():
+        for stage in STAGES:
+            if stage in stages:
+                s = stages[stage]
+                lines.append(f"| {method} | {stage} | {s['median']:.1f} | {s['p10']:.1f} | {s['p90']:.1f} |")
+        total = stages.get("total", {}).get("median")
+        if total:
+            lines.append(f"| {method} | **FPS** (1 / median total) | {1e3 / total:.2f} | | |")
+    return "\n".join(lines) + "\n"
+
+
+def run_benchmark(estimators: dict[str, PoseEstimator], frames: Sequence[RGBDFrame], *, warmup: int = 5,
+                  write: str | Path | None = None, command: str = "", progress: bool = True) -> str:  # fmt: skip
+    """Time every estimator on the same frames; return (and optionally append) the report."""
+    if not frames:
+        raise ValueError("the benchmark needs at least one frame")
+    results = {name: time_estimator(est, frames, warmup, progress, desc=name) for name, est in estimators.items()}
+    device = next(iter(estimators.values())).device
+    device_name = torch.cuda.get_device_name(device) if device.type == "cuda" else cpu_name()
+    h, w = frames[0].height, frames[0].width
+    header = {
+        "date": dt.date.today().isoformat(),
+        "Command": f"`{command}`" if command else "(library call)",
+        "Device": f"{device} ({device_name}), {os.cpu_count()} CPU cores, torch {torch.__version__} with "
+        f"{torch.get_num_threads()} threads",
+        "Precision": ", ".join(f"{n}: {e.precision}" for n, e in estimators.items()),
+        "Frames": f"{len(frames)} timed frames of {h}x{w} after {warmup} warm-up calls, batch 1; "
+        + ", ".join(f"{n}: {r['n_poses']['mean']:.1f} poses per frame" for n, r in results.items()),
+    }
+    text = format_report(results, header)
+    if write:
+        from uni6d.files import write_text_atomic
+
+        path = Path(write)
+        old = path.read_text() if path.exists() else "# Benchmarks\n\n"
+        write_text_atomic(path, old.rstrip("\n") + "\n\n" + text)
+    return text
