@@ -185,7 +185,7 @@ def test_bop19_targets_equal_the_file(ds, truth):
 
 
 def test_obj_ids_skip_empty_and_no_masks():
-    bricks = BopDataset(BOP_MINI, obj_ids=[4], load_masks=False)
+    bricks = BopDataset(_need(BOP_MINI), obj_ids=[4], load_masks=False)
     frame = bricks[0]
     assert [(i.gt_id, i.obj_id) for i in frame.instances] == [(3, 4), (4, 4)]
     assert all(i.mask_visib is None and i.mask_full is None for i in frame.instances)
