@@ -362,7 +362,10 @@ def test_cli_synth_tiny_then_data_check(tmp_path, capsys):
     assert "frames/s" in printed and "test_far" in printed
     assert json.loads((out / CONFIG_FILE).read_text())["config"]["seed"] == 3
     tiny = synth_preset("tiny")
-    assert len(BopDataset(out, split="train_pbr").frame_ids()) == tiny.split("train_pbr").n_frames
+    ds = BopDataset(out, split="train_pbr")
+    assert len(ds.frame_ids()) == tiny.split("train_pbr").n_frames
+    # the reader names the objects from synth_config.json (tables then read "duck", not obj_000002)
+    assert [ds.info.name_of(i) for i in (1, 2, 3)] == ["can", "duck", "mug"]
     assert main(["data", "check", str(out), "--split", "test_far"]) == 0
     assert main(["synth", "--out", str(tmp_path / "x"), "--models", str(tmp_path)]) == 2
     assert "--unit" in capsys.readouterr().err

@@ -389,10 +389,12 @@ class BopDataset(PoseDataset):
         symmetric = tuple(
             i for i in ids if infos[i].get("symmetries_discrete") or infos[i].get("symmetries_continuous")
         )
+        names = {i: f"obj_{i:06d}" for i in ids}
+        names.update(_synth_object_names(self.root, ids))
         return DatasetInfo(
             name=self.root.name,
             obj_ids=ids,
-            obj_names={i: f"obj_{i:06d}" for i in ids},
+            obj_names=names,
             symmetric_ids={"bop": symmetric},
             default_protocol="bop",
         )
@@ -984,3 +986,15 @@ def read_bop_results(path: str | Path, check_name: bool = True) -> list[BopResul
             rows.append(BopResult(scene_id, im_id, obj_id, score, R.reshape(3, 3), t_mm * M_PER_MM, time_s))
     _check_times(times, str(path))
     return rows
+
+
+def _synth_object_names(root: Path, ids: tuple[int, ...]) -> dict[int, str]:
+    """Object names of a dataset written by ``uni6d synth`` (its ``synth_config.json``), else {}."""
+    path = root / "synth_config.json"
+    if not path.is_file():
+        return {}
+    try:
+        objects = json.loads(path.read_text()).get("objects", [])
+        return {int(o["obj_id"]): str(o["name"]) for o in objects if int(o["obj_id"]) in ids and o.get("name")}
+    except (OSError, ValueError, TypeError, KeyError, AttributeError):
+        return {}  # a damaged side file only costs the names; `uni6d data check` reads the dataset itself
