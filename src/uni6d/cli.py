@@ -40,6 +40,9 @@ def build_parser() -> argparse.ArgumentParser:
     demo.add_argument("--size", nargs=2, type=int, default=(480, 640), metavar=("H", "W"), help="image size (default 480 640)")
     demo.add_argument("--seed", type=int, default=0, help="random seed (default 0)")
     demo.add_argument("--estimates", type=int, default=200, help="simulated estimates per object (default 200)")
+    demo.add_argument("--quick", action="store_true",
+                      help="the whole pipeline on generated tiny frames: train both steps, evaluate, overlays (minutes)")
+    demo.add_argument("--checkpoints", nargs=2, metavar=("SEG", "POSE"), help="--quick with these checkpoints (no training)")
 
     data = sub.add_parser("data", help="inspect and convert datasets (BOP, YCB-Video, LineMOD)")
     data_sub = data.add_subparsers(dest="data_command", required=True, metavar="DATA_COMMAND")
@@ -155,6 +158,19 @@ def _run_data(args: argparse.Namespace) -> int:
 
 def _run_demo(args: argparse.Namespace) -> int:
     from uni6d.demo import format_report, run_demo
+
+    if args.checkpoints and not args.quick:
+        raise ValueError("--checkpoints goes with --quick")
+    if args.quick:
+        from uni6d.pipeline_demo import run_pipeline_demo
+
+        summary = run_pipeline_demo(args.out, checkpoints=args.checkpoints, progress=sys.stderr.isatty())
+        p, m = summary["pooled"], summary["mean_of_objects"]
+        print(f"quick demo (tiny presets, step-1 detections): ADD-S AUC {p['add_s_auc']:.1f}, ADD(S) AUC "
+              f"{p['add_or_add_s_auc']:.1f} (pooled), ADD(S) < 0.1d {m['add_or_add_s_acc']:.1f} (mean of objects); "
+              f"{p['n_instances']} instances, {p['n_missed']} missed")
+        print(f"report: {summary['tables']}, {summary['grid']}")
+        return 0
 
     result = run_demo(args.out, height=args.size[0], width=args.size[1], seed=args.seed, n_estimates=args.estimates)
     print(format_report(result))
