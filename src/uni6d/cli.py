@@ -156,6 +156,13 @@ def _run_data(args: argparse.Namespace) -> int:
     return 0
 
 
+def _pose_summary(record: dict) -> str:
+    """One line of an evaluation record: pooled AUCs, mean accuracy, instances and misses."""
+    p, m = record["pooled"], record["mean_of_objects"]
+    return (f"ADD-S AUC {p['add_s_auc']:.1f}, ADD(S) AUC {p['add_or_add_s_auc']:.1f} (pooled); ADD(S) < 0.1d "
+            f"{m['add_or_add_s_acc']:.1f} (mean of objects); {p['n_instances']} instances, {p['n_missed']} missed")
+
+
 def _run_demo(args: argparse.Namespace) -> int:
     from uni6d.demo import format_report, run_demo
 
@@ -165,10 +172,7 @@ def _run_demo(args: argparse.Namespace) -> int:
         from uni6d.pipeline_demo import run_pipeline_demo
 
         summary = run_pipeline_demo(args.out, checkpoints=args.checkpoints, progress=sys.stderr.isatty())
-        p, m = summary["pooled"], summary["mean_of_objects"]
-        print(f"quick demo (tiny presets, step-1 detections): ADD-S AUC {p['add_s_auc']:.1f}, ADD(S) AUC "
-              f"{p['add_or_add_s_auc']:.1f} (pooled), ADD(S) < 0.1d {m['add_or_add_s_acc']:.1f} (mean of objects); "
-              f"{p['n_instances']} instances, {p['n_missed']} missed")
+        print("quick demo (tiny presets, step-1 detections): " + _pose_summary(summary))
         print(f"report: {summary['tables']}, {summary['grid']}")
         return 0
 
@@ -219,10 +223,7 @@ def _run_evaluate(args: argparse.Namespace) -> int:
                                      seg_checkpoint=args.seg_checkpoint, oracle=args.oracle, max_frames=args.max_frames,
                                      device=args.device, precision=args.precision, min_score=args.min_score,
                                      progress=sys.stderr.isatty())
-        p, m = record["pooled"], record["mean_of_objects"]
-        print(f"{p['n_instances']} instances ({p['n_missed']} missed), oracle {args.oracle}: ADD-S AUC "
-              f"{p['add_s_auc']:.1f}, ADD(S) AUC {p['add_or_add_s_auc']:.1f} (pooled); "
-              f"ADD(S) < 0.1d {m['add_or_add_s_acc']:.1f} (mean of objects)")
+        print(f"oracle {args.oracle}: " + _pose_summary(record))
         print(f"wrote {args.out}/tables.md, tables.csv, results.json, {record['bop_results']} and curves.png")
         return 0
     if args.seg_checkpoint or args.oracle != "none":
