@@ -24,7 +24,7 @@ from tqdm import tqdm
 from uni6d.estimator import PoseEstimator
 from uni6d.structures import RGBDFrame
 
-__all__ = ["cpu_name", "resize_frame", "time_estimator", "format_report", "run_benchmark"]
+__all__ = ["cpu_name", "timing_spread", "resize_frame", "time_estimator", "format_report", "run_benchmark"]
 
 STAGES = ("preprocess", "step1", "crop_mask", "step2", "network", "total")
 
@@ -40,6 +40,14 @@ def cpu_name() -> str:
     return platform.processor() or "unknown CPU"
 
 
+def timing_spread(values: Sequence[float]) -> dict[str, float]:
+    """``{"median", "p10", "p90", "n"}`` of a list of times (ms); {} for none."""
+    if not values:
+        return {}
+    p10, p90 = np.percentile(values, [10, 90])
+    return {"median": float(statistics.median(values)), "p10": float(p10), "p90": float(p90), "n": len(values)}
+
+
 def resize_frame(frame: RGBDFrame, size: tuple[int, int]) -> RGBDFrame:
     """The frame resized to ``size`` = (H, W): rgb linear, depth nearest, K scaled (pixel centres
     at integers: ``u' = s u + (s - 1) / 2``)."""
@@ -53,7 +61,7 @@ def resize_frame(frame: RGBDFrame, size: tuple[int, int]) -> RGBDFrame:
 
 def time_estimator(estimator: PoseEstimator, frames: Sequence[RGBDFrame], warmup: int = 5,
                    progress: bool = True, desc: str = "") -> dict[str, dict[str, float]]:  # fmt: skip
-    """Per stage ``{"median", "p10", "p90"}`` ms over ``frames`` after ``warmup`` untimed calls,
+    """Per stage :func:`timing_spread` (ms) over ``frames`` after ``warmup`` untimed calls,
     plus ``"n_poses"`` (mean estimates per frame)."""
     for i in range(warmup):
         f = frames[i % len(frames)]
@@ -65,12 +73,7 @@ def time_estimator(estimator: PoseEstimator, frames: Sequence[RGBDFrame], warmup
         n_poses.append(len(estimates))
         for stage, ms in (estimates[0].timings_ms if estimates else {}).items():
             per_stage.setdefault(stage, []).append(ms)
-    out = {}
-    for stage in STAGES:
-        values = per_stage.get(stage)
-        if values:
-            p10, p90 = np.percentile(values, [10, 90])
-            out[stage] = {"median": float(statistics.median(values)), "p10": float(p10), "p90": float(p90)}
+    out = {stage: timing_spread(per_stage[stage]) for stage in STAGES if per_stage.get(stage)}
     out["n_poses"] = {"mean": float(np.mean(n_poses)) if n_poses else 0.0}
     return out
 

@@ -23,6 +23,7 @@ import torch
 
 from uni6d.engine.pose_task import PoseCheckpoint, estimate_frame, load_pose_checkpoint
 from uni6d.engine.seg_task import SegCheckpoint, detect_frame, load_seg_checkpoint
+from uni6d.geometry import fill_depth_holes
 from uni6d.structures import Detections, PoseEstimate, RGBDFrame
 
 __all__ = ["PRECISIONS", "PoseEstimator"]
@@ -133,29 +134,28 @@ class PoseEstimator:
         frame = self._frame(rgb, depth_m, K)
         timings: dict[str, float] = {}
         start = time.perf_counter()
+        filled = None
         with self._autocast():
             if detections is None and self.seg is not None:
+                if self.seg.cfg.input.fill == self.pose.cfg.input.fill:  # complete the holes once for both steps
+                    filled = fill_depth_holes(frame.depth_m, method=self.pose.cfg.input.fill)
+                    timings["preprocess"] = (time.perf_counter() - start) * 1e3
                 t0 = time.perf_counter()
-                detections = detect_frame(self.seg, frame, self.device)
-                keep = detections.scores >= self.min_score
-                detections = Detections(obj_ids=detections.obj_ids[keep], scores=detections.scores[keep],
-                                        boxes=detections.boxes[keep], masks=detections.masks[keep])  # fmt: skip
+                detections = detect_frame(self.seg, frame, self.device, filled_depth_m=filled)
+                detections = detections.select(detections.scores >= self.min_score)
                 if self.device.type == "cuda":
                     torch.cuda.synchronize()
                 timings["step1"] = (time.perf_counter() - t0) * 1e3
-            poses = estimate_frame(self.pose, frame, detections, self.device, timings=timings)
+            poses = estimate_frame(self.pose, frame, detections, self.device, timings=timings, filled_depth_m=filled)
             if detections is None:  # Uni6D with its own detector
                 poses = poses.select(poses.scores >= self.min_score)
         timings["total"] = (time.perf_counter() - start) * 1e3
-        masks = None
-        if detections is not None:
-            masks = detections.masks
         out = []
         for row in np.argsort(-poses.scores, kind="stable"):
-            if poses.masks is not None:
+            if poses.masks is not None:  # Uni6D's own detections
                 mask = poses.masks[row]
             else:
-                mask = None if masks is None else masks[int(poses.det_index[row])]
+                mask = None if detections is None else detections.masks[int(poses.det_index[row])]
             out.append(PoseEstimate(obj_id=int(poses.obj_ids[row]), R_m2c=poses.R[row], t_m2c=poses.t[row],
                                     score=float(poses.scores[row]), box=poses.boxes[row], mask=mask,
                                     timings_ms=timings))  # fmt: skip

@@ -19,8 +19,9 @@ missed (infinite error). Matching: :func:`uni6d.engine.pose_task.match_estimates
 
 from __future__ import annotations
 
+import csv
 import dataclasses
-import statistics
+import io
 from pathlib import Path
 
 import numpy as np
@@ -30,13 +31,9 @@ from tqdm import tqdm
 from uni6d.config import to_dict
 from uni6d.data.base import PoseDataset
 from uni6d.data.bop import BopResult, bop_results_name, write_bop_results
-from uni6d.engine.pose_task import (
-    ORACLE_MODES,
-    FramePoses,
-    _oracle_depth,
-    gt_detections,
-    match_estimates,
-)
+from uni6d.benchmark import timing_spread
+from uni6d.data.pose_dataset import open_target_cache
+from uni6d.engine.pose_task import ORACLE_MODES, gt_detections, match_estimates, oracle_depth
 from uni6d.estimator import PoseEstimator
 from uni6d.files import atomic_write, write_json_atomic, write_text_atomic
 from uni6d.metrics.accuracy import accuracy_curve
@@ -83,12 +80,11 @@ def plot_curves(evaluator: PoseEvaluator, path: str | Path, title: str = "") -> 
     import matplotlib.pyplot as plt
 
     fig, axes = plt.subplots(1, 2, figsize=(10, 4), sharey=True)
+    rows = evaluator.per_object()  # the objects with instances, with their names
     for ax, key, label in zip(axes, ("add_s", "add_or_add_s"), ("ADD-S", "ADD(S)")):
-        for oid in evaluator.obj_ids:
-            d = evaluator.errors(oid)[key]
-            if d.size:
-                thr, acc = accuracy_curve(d, evaluator.max_distance, 201)
-                ax.plot(thr * 100, acc * 100, lw=1, alpha=0.7, label=evaluator._names[oid])
+        for row in rows:
+            thr, acc = accuracy_curve(evaluator.errors(row["obj_id"])[key], evaluator.max_distance, 201)
+            ax.plot(thr * 100, acc * 100, lw=1, alpha=0.7, label=row["name"])
         thr, acc = accuracy_curve(evaluator.errors()[key], evaluator.max_distance, 201)
         ax.plot(thr * 100, acc * 100, lw=2.5, color="black", label="all")
         ax.set_xlabel(f"{label} threshold (cm)")
@@ -105,13 +101,6 @@ def plot_curves(evaluator: PoseEvaluator, path: str | Path, title: str = "") -> 
         fig.savefig(f, format="png", dpi=110)
     plt.close(fig)
     return path
-
-
-def _spread(values: list[float]) -> dict[str, float]:
-    if not values:
-        return {}
-    q = np.percentile(values, [10, 90])
-    return {"median": float(statistics.median(values)), "p10": float(q[0]), "p90": float(q[1]), "n": len(values)}
 
 
 def evaluate_split(estimator: PoseEstimator, dataset: PoseDataset, out_dir: str | Path, *, oracle: str = "none",
@@ -145,11 +134,9 @@ def evaluate_split(estimator: PoseEstimator, dataset: PoseDataset, out_dir: str 
                               symmetric_ids=symmetric, names=names)  # fmt: skip
     cache = renderer = None
     if oracle == "depth":
-        from uni6d.data.targets import TargetCache
         from uni6d.render import PybulletRenderer
 
-        root = Path(cache_root or Path(getattr(dataset, "root", ".")) / "targets_cache")
-        cache = TargetCache(root, f"{dataset.info.name}-{dataset.split}".replace("/", "_"))
+        cache = open_target_cache(dataset, cache_root or "")
         renderer = PybulletRenderer()
     frame_ids = dataset.frame_ids()
     if max_frames and len(frame_ids) > max_frames:
@@ -161,34 +148,31 @@ def evaluate_split(estimator: PoseEstimator, dataset: PoseDataset, out_dir: str 
         for frame_id in tqdm(frame_ids, desc=f"evaluate ({oracle})", disable=not progress):
             frame = dataset.load_frame(frame_id)
             if cache is not None:
-                frame = _oracle_depth(frame, cache.get_or_compute(frame, models, renderer))
+                frame = oracle_depth(frame, cache.get_or_compute(frame, models, renderer))
             frame = dataclasses.replace(frame, instances=[i for i in frame.instances if i.obj_id in ids])
             dets = gt_detections(frame) if oracle != "none" else None
             estimates = estimator.predict(frame.rgb, frame.depth_m, frame.K, detections=dets)
             frame_timings = estimates[0].timings_ms if estimates else {}
             for stage, ms in frame_timings.items():
                 timings.setdefault(stage, []).append(ms)
-            poses = FramePoses(
-                obj_ids=np.array([e.obj_id for e in estimates], np.int64), scores=np.array([e.score for e in estimates]),
-                R=np.array([e.R_m2c for e in estimates]).reshape(-1, 3, 3), t=np.array([e.t_m2c for e in estimates]).reshape(-1, 3),
-                boxes=np.array([e.box for e in estimates], float).reshape(-1, 4), det_index=np.arange(len(estimates)),
-            )  # fmt: skip
+            matches = match_estimates(frame, [e.obj_id for e in estimates], [e.score for e in estimates],
+                                      [e.box for e in estimates])  # fmt: skip
             time_s = frame_timings.get("total", -1e3) / 1e3
             for e in estimates:
                 if e.obj_id in ids:
                     bop_rows.append(BopResult(scene_id=frame.scene_id, im_id=frame.im_id, obj_id=e.obj_id,
                                               score=e.score, R_m2c=e.R_m2c, t_m2c=e.t_m2c, time_s=time_s))  # fmt: skip
-            for k, (inst, row) in enumerate(zip(frame.instances, match_estimates(frame, poses))):
+            for k, (inst, row) in enumerate(zip(frame.instances, matches)):
                 key = (frame_id, inst.gt_id if inst.gt_id is not None else k)
                 if row is None:
                     rec = evaluator.add_miss(inst.obj_id, key=key)
                 else:
-                    rec = evaluator.add_estimate(inst.obj_id, poses.R[row], poses.t[row], inst.R_m2c, inst.t_m2c,
-                                                 key=key)  # fmt: skip
+                    est = estimates[row]
+                    rec = evaluator.add_estimate(inst.obj_id, est.R_m2c, est.t_m2c, inst.R_m2c, inst.t_m2c, key=key)
                 instances.append({"frame_id": frame_id, "scene_id": frame.scene_id, "im_id": frame.im_id,
                                   "gt_id": key[1], "obj_id": inst.obj_id, "missed": rec["missed"],
                                   "add_m": rec["add"], "add_s_m": rec["add_s"], "add_or_add_s_m": rec["add_or_add_s"],
-                                  "score": None if row is None else float(poses.scores[row])})  # fmt: skip
+                                  "score": None if row is None else estimates[row].score})  # fmt: skip
     finally:
         if renderer is not None:
             renderer.close()
@@ -207,15 +191,19 @@ def evaluate_split(estimator: PoseEstimator, dataset: PoseDataset, out_dir: str 
         parts += [f"## AUC (VOCap, 0-{evaluator.max_distance * 100:g} cm)\n\n", auc_table(evaluator), "\n"]
     if layout in ("acc", "both"):
         parts += [f"## Accuracy of ADD(S) < {evaluator.diameter_fraction:g} d\n\n", acc_table(evaluator), "\n"]
-    stage_rows = {stage: _spread(v) for stage, v in timings.items()}
+    stage_rows = {stage: timing_spread(v) for stage, v in timings.items()}
     parts += ["## Time per frame (ms)\n\n", "| stage | median | p10 | p90 |\n|---|---:|---:|---:|\n"]
     parts += [f"| {s} | {v['median']:.1f} | {v['p10']:.1f} | {v['p90']:.1f} |\n" for s, v in stage_rows.items()]
     write_text_atomic(out_dir / "tables.md", "".join(parts))
-    csv = ["object,obj_id,symmetric,n_instances,n_missed,add_s_auc,add_or_add_s_auc,add_or_add_s_acc"]
+    table = io.StringIO()
+    writer = csv.writer(table, lineterminator="\n")
+    writer.writerow(["object", "obj_id", "symmetric", "n_instances", "n_missed", "add_s_auc", "add_or_add_s_auc",
+                     "add_or_add_s_acc"])  # fmt: skip
     for r in evaluator.to_rows():
-        csv.append(f"{r['name']},{'' if r['obj_id'] is None else r['obj_id']},{'' if r['symmetric'] is None else int(r['symmetric'])},"
-                   f"{r['n_instances']},{r['n_missed']},{r['add_s_auc']:.4f},{r['add_or_add_s_auc']:.4f},{r['add_or_add_s_acc']:.4f}")  # fmt: skip
-    write_text_atomic(out_dir / "tables.csv", "\n".join(csv) + "\n")
+        writer.writerow([r["name"], "" if r["obj_id"] is None else r["obj_id"],
+                         "" if r["symmetric"] is None else int(r["symmetric"]), r["n_instances"], r["n_missed"],
+                         *(f"{r[k]:.4f}" for k in ("add_s_auc", "add_or_add_s_auc", "add_or_add_s_acc"))])  # fmt: skip
+    write_text_atomic(out_dir / "tables.csv", table.getvalue())
     method = (method_name or estimator.method).replace("_", "")
     # BOP names: no "_" anywhere, no "-" in DATASET (e.g. test_far -> testfar)
     bop_file = out_dir / bop_results_name(method, name.replace("-", "").replace("_", ""),

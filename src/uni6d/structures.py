@@ -223,6 +223,11 @@ class Detections:
     def __len__(self) -> int:
         return len(self.obj_ids)
 
+    def select(self, keep: np.ndarray) -> "Detections":
+        """The detections where ``keep`` ((N,) bool, or indices) selects them, in order."""
+        return Detections(obj_ids=self.obj_ids[keep], scores=self.scores[keep], boxes=self.boxes[keep],
+                          masks=self.masks[keep])  # fmt: skip
+
 
 @dataclass
 class PoseEstimate:

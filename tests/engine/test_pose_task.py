@@ -264,7 +264,7 @@ def test_match_estimates_per_object_by_score_and_box_overlap():
     poses = FramePoses(obj_ids=np.array([1, 1, 3]), scores=np.array([0.5, 0.9, 0.99]), R=np.zeros((3, 3, 3)),
                        t=np.zeros((3, 3)), boxes=np.array([[0, 0, 5, 5], [9, 9, 15, 15], [0, 0, 4, 4.0]]),
                        det_index=np.arange(3))  # fmt: skip
-    assert match_estimates(frame, poses) == [0, 1, None]  # obj 2 has no estimate: missed
+    assert match_estimates(frame, poses.obj_ids, poses.scores, poses.boxes) == [0, 1, None]  # obj 2: missed
 
 
 # --------------------------------------------------------------------------------------------

@@ -60,6 +60,7 @@ from uni6d.structures import RGBDFrame
 
 __all__ = [
     "LINEMOD_DATASETS",
+    "open_target_cache",
     "instance_crop_config",
     "target_groups",
     "PoseSample",
@@ -72,6 +73,15 @@ LINEMOD_DATASETS = ("lm", "lmo", "linemod")
 """Dataset names whose cat, eggbox and glue keep PE unmasked (the paper's LineMOD supplement)."""
 
 _UNSAFE = re.compile(r"[^A-Za-z0-9._-]")
+
+
+def open_target_cache(dataset: PoseDataset, root: str | Path = "", visib_mode: str = "render",
+                      normals: str = "depth") -> TargetCache:  # fmt: skip
+    """The :class:`TargetCache` of one dataset split: keyed ``<name>-<split>`` (made a plain name),
+    in ``root`` or, when it is empty, ``<dataset root>/targets_cache``."""
+    key = _UNSAFE.sub("_", f"{dataset.info.name}-{dataset.split}")
+    folder = Path(root) if root else Path(getattr(dataset, "root", ".")) / "targets_cache"
+    return TargetCache(folder, key, visib_mode=visib_mode, normals=normals)
 
 
 def instance_crop_config(cfg: PoseConfig, dataset_name: str = "") -> InstanceCropConfig:
@@ -184,8 +194,8 @@ class PoseTrainingSet(SeededTrainingSet):
             dataset's ``info.obj_ids`` when that is empty.
         train: augment (True) or build the test-time inputs from GT boxes and masks (False).
         seed: the augmentation seed (default ``cfg.train.seed``).
-        cache_root: folder of the target cache (default ``cfg.loss.target_cache``, or
-            ``<dataset root>/targets_cache``).
+        cache_root: folder of the target caches (default ``cfg.loss.target_cache``, or each
+            source dataset's ``<root>/targets_cache``; :func:`open_target_cache`).
 
     ``ds[i]`` is a :class:`PoseSample` (module docstring); frames without a usable instance
     give B = 0 (the loss then contributes 0).
@@ -206,7 +216,6 @@ class PoseTrainingSet(SeededTrainingSet):
         if not isinstance(cfg, PoseConfig):
             raise TypeError(f"cfg must be a PoseConfig, got {type(cfg).__name__}")
         self.cfg = cfg
-        self.dataset = dataset
         self.spec = cfg.input.spec()
         if class_ids is None:
             class_ids = cfg.data.obj_ids or dataset.info.obj_ids
@@ -225,10 +234,8 @@ class PoseTrainingSet(SeededTrainingSet):
         self.full_image = not self.crop_cfg.crop
         self.groups = target_groups(cfg)
         self.out_size = 2 * cfg.model.roi_size
-        if cache_root is None:
-            cache_root = cfg.loss.target_cache or Path(getattr(dataset, "root", ".")) / "targets_cache"
-        self.cache_root = Path(cache_root)
-        self._caches: dict[str, TargetCache] = {}
+        self.cache_root = str(cfg.loss.target_cache if cache_root is None else cache_root)
+        self._caches: dict[int, TargetCache] = {}  # id(source dataset) -> its cache
         self._renderer = None
 
     # ---------------------------------------------------------------- dataset protocol
@@ -292,11 +299,10 @@ class PoseTrainingSet(SeededTrainingSet):
         """Targets of every annotated instance of ``frame`` (the cache is keyed by source dataset)."""
         source, source_id = (self.dataset.source_of(frame_id) if isinstance(self.dataset, MixedDataset)
                              else (self.dataset, frame_id))  # fmt: skip
-        key = _UNSAFE.sub("_", f"{source.info.name}-{source.split}")
-        cache = self._caches.get(key)
+        cache = self._caches.get(id(source))
         if cache is None:
-            cache = self._caches[key] = TargetCache(self.cache_root, key, visib_mode=self.cfg.loss.visib_mode,
-                                                    normals=self.cfg.loss.normals)  # fmt: skip
+            cache = self._caches[id(source)] = open_target_cache(source, self.cache_root, self.cfg.loss.visib_mode,
+                                                                 self.cfg.loss.normals)  # fmt: skip
         if self._renderer is None:
             from uni6d.render import PybulletRenderer
 

@@ -160,13 +160,17 @@ def warped_uv_map(transform: GeometricTransform, image_size: tuple[int, int]) ->
     return out
 
 
-def frame_to_input(frame: RGBDFrame, cfg: SegConfig | InputConfig) -> torch.Tensor:
+def frame_to_input(
+    frame: RGBDFrame, cfg: SegConfig | InputConfig, filled_depth_m: np.ndarray | None = None
+) -> torch.Tensor:
     """The detector input of a full, un-augmented frame (inference): hole completion
     (``cfg.input.fill``), then the channels of the module docstring.
 
     Args:
         frame: the frame at its native resolution.
         cfg: a step-1 config (or its input section).
+        filled_depth_m: ``frame.depth_m`` already hole-completed with ``cfg``'s method (the
+            pipeline completes it once for both steps); None = complete it here.
 
     Returns:
         (C, H, W) float32 tensor for :meth:`~uni6d.models.RGBDMaskRCNN.detect`.
@@ -175,7 +179,10 @@ def frame_to_input(frame: RGBDFrame, cfg: SegConfig | InputConfig) -> torch.Tens
         raise TypeError(f"frame must be an RGBDFrame, got {type(frame).__name__}")
     spec = seg_input_spec(cfg)
     fill = (cfg.input if isinstance(cfg, SegConfig) else cfg).fill
-    depth = fill_depth_holes(frame.depth_m, method=fill) if spec.depth else frame.depth_m
+    if filled_depth_m is not None:
+        depth = filled_depth_m
+    else:
+        depth = fill_depth_holes(frame.depth_m, method=fill) if spec.depth else frame.depth_m
     uv = uv_map(frame.height, frame.width) if spec.uv else None
     return stack_seg_input(frame.rgb, depth, uv, spec)
 

@@ -28,6 +28,7 @@ from pathlib import Path
 import numpy as np
 import torch
 from torch import nn
+from torchvision.ops import box_iou
 
 from uni6d.config import PoseConfig, from_dict, save_config, to_dict
 from uni6d.data.instance_inputs import InstanceCropConfig, build_instance_batch
@@ -39,8 +40,7 @@ from uni6d.engine.train import StepContext, TrainResult, train
 from uni6d.geometry import InputStack, build_input_stack, fill_depth_holes
 from uni6d.losses import abc_loss, depth_loss, lambda0_schedule, normals_valid, pad_symmetries, rt_loss, total_loss
 from uni6d.models.build import build_pose_model, build_uni6d_model
-from uni6d.models.pose.network import PoseNet, roi_masks
-from uni6d.models.pose.uni6d_net import Uni6DNet
+from uni6d.models.pose.network import roi_masks
 from uni6d.models3d import ObjectModel, farthest_point_sampling, symmetry_transformations
 from uni6d.structures import Detections, RGBDFrame
 
@@ -56,6 +56,7 @@ __all__ = [
     "build_pose_network",
     "estimate_frame",
     "match_estimates",
+    "oracle_depth",
 ]
 
 TASK = "pose"
@@ -335,7 +336,8 @@ class _Stopwatch:
 
 @torch.inference_mode()
 def estimate_frame(pose: PoseCheckpoint, frame: RGBDFrame, detections: Detections | None = None,
-                   device: str | torch.device = "cpu", timings: dict[str, float] | None = None) -> FramePoses:  # fmt: skip
+                   device: str | torch.device = "cpu", timings: dict[str, float] | None = None,
+                   filled_depth_m: np.ndarray | None = None) -> FramePoses:  # fmt: skip
     """Poses of one frame: step 2 on ``detections`` (Uni6Dv2), or the Uni6D network's own.
 
     Args:
@@ -346,10 +348,12 @@ def estimate_frame(pose: PoseCheckpoint, frame: RGBDFrame, detections: Detection
         timings: when given, ms per stage are added to it: ``preprocess`` (hole completion and
             input stack), ``crop_mask`` (instance inputs), ``step2`` (the network; Uni6D with its
             own detector: ``network``, detection and pose in one).
+        filled_depth_m: ``frame.depth_m`` already hole-completed with the config's method
+            (shared with step 1); None = complete it here.
     """
     cfg = pose.cfg
     watch = _Stopwatch(timings, device)
-    filled = fill_depth_holes(frame.depth_m, method=cfg.input.fill)
+    filled = fill_depth_holes(frame.depth_m, method=cfg.input.fill) if filled_depth_m is None else filled_depth_m
     frame = dataclasses.replace(frame, depth_m=filled)
     stack = build_input_stack(frame.rgb, filled, frame.K, cfg.input.spec())
     watch.lap("preprocess")
@@ -375,8 +379,7 @@ def estimate_frame(pose: PoseCheckpoint, frame: RGBDFrame, detections: Detection
     if detections is None:
         raise ValueError("Uni6Dv2 needs detections: pass step-1 detections (detect_frame) or gt_detections(frame)")
     keep = np.array([int(o) in label_of for o in detections.obj_ids], bool)
-    dets = Detections(obj_ids=detections.obj_ids[keep], scores=detections.scores[keep],
-                      boxes=detections.boxes[keep], masks=detections.masks[keep])  # fmt: skip
+    dets = detections.select(keep)
     kept_index = np.flatnonzero(keep)
     full_image = not pose.crop_cfg.crop
     source = InputStack(stack.data[:1], stack.channels[:1]) if full_image else stack
@@ -405,28 +408,30 @@ def estimate_frame(pose: PoseCheckpoint, frame: RGBDFrame, detections: Detection
     )  # fmt: skip
 
 
-def _box_iou(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    lt = np.maximum(a[:, None, :2], b[None, :, :2])
-    rb = np.minimum(a[:, None, 2:], b[None, :, 2:])
-    inter = np.prod(np.clip(rb - lt, 0, None), axis=2)
-    area = lambda x: np.prod(x[:, 2:] - x[:, :2], axis=1)  # noqa: E731
-    return inter / np.maximum(area(a)[:, None] + area(b)[None] - inter, 1e-9)
-
-
-def match_estimates(frame: RGBDFrame, poses: FramePoses) -> list[int | None]:
-    """For each GT instance of ``frame``, the row of ``poses`` scored against it, or None (missed).
+def match_estimates(
+    frame: RGBDFrame, obj_ids: np.ndarray, scores: np.ndarray, boxes: np.ndarray
+) -> list[int | None]:
+    """For each GT instance of ``frame``, the index of the estimate scored against it, or None (missed).
 
     Per object, estimates in decreasing score take the unmatched GT instance of that object
     whose box overlaps theirs most (YCB-V / LineMOD scenes hold one instance per object, where
     this is simply the best-scored estimate of the object).
+
+    Args:
+        frame: the frame with its GT instances.
+        obj_ids, scores, boxes: (N,), (N,), (N, 4) of the N estimates (e.g. a :class:`FramePoses`'
+            fields, or those of a list of ``PoseEstimate``).
     """
+    obj_ids, scores = np.asarray(obj_ids), np.asarray(scores)
+    boxes = np.asarray(boxes, np.float64).reshape(-1, 4)
     match: list[int | None] = [None] * len(frame.instances)
     for obj_id in sorted({i.obj_id for i in frame.instances}):
         gts = [k for k, i in enumerate(frame.instances) if i.obj_id == obj_id]
-        rows = [r for r in np.argsort(-poses.scores, kind="stable") if poses.obj_ids[r] == obj_id]
+        rows = [r for r in np.argsort(-scores, kind="stable") if obj_ids[r] == obj_id]
         if not rows:
             continue
-        iou = _box_iou(poses.boxes[rows], np.array([frame.instances[k].box for k in gts], float))
+        gt_boxes = np.array([frame.instances[k].box for k in gts], np.float64)
+        iou = box_iou(torch.from_numpy(boxes[rows]), torch.from_numpy(gt_boxes)).numpy()
         free = set(range(len(gts)))
         for j, row in enumerate(rows):
             if not free:
@@ -437,7 +442,7 @@ def match_estimates(frame: RGBDFrame, poses: FramePoses) -> list[int | None]:
     return match
 
 
-def _oracle_depth(frame: RGBDFrame, targets) -> RGBDFrame:
+def oracle_depth(frame: RGBDFrame, targets) -> RGBDFrame:
     """The frame with the noiseless re-projected depth D* on every instance's visible pixels."""
     depth = np.array(frame.depth_m, np.float32, copy=True)
     for t in targets:

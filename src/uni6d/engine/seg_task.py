@@ -159,9 +159,11 @@ def to_detections(output: dict[str, torch.Tensor], class_ids: tuple[int, ...], m
     )
 
 
-def detect_frame(seg: SegCheckpoint, frame, device: str | torch.device = "cpu") -> Detections:
-    """Step 1 on one :class:`~uni6d.structures.RGBDFrame` at its native resolution."""
-    image = frame_to_input(frame, seg.cfg).to(device)
+def detect_frame(seg: SegCheckpoint, frame, device: str | torch.device = "cpu",
+                 filled_depth_m: np.ndarray | None = None) -> Detections:  # fmt: skip
+    """Step 1 on one :class:`~uni6d.structures.RGBDFrame` at its native resolution
+    (``filled_depth_m``: its depth already hole-completed with the step-1 config's method)."""
+    image = frame_to_input(frame, seg.cfg, filled_depth_m).to(device)
     with torch.inference_mode():
         out = seg.model.detect([image])[0]
     return to_detections(out, seg.class_ids)
