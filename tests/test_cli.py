@@ -3,9 +3,9 @@ import json
 from uni6d.cli import main
 
 
-def test_demo_end_to_end_writes_its_outputs(tmp_path, capsys):
+def test_geometry_demo_writes_its_outputs(tmp_path, capsys):
     out = tmp_path / "demo"
-    assert main(["demo", "--out", str(out), "--size", "240", "320", "--estimates", "30", "--seed", "3"]) == 0
+    assert main(["demo", "--geometry", "--out", str(out), "--size", "240", "320", "--estimates", "30", "--seed", "3"]) == 0
     printed = capsys.readouterr().out
     assert "ADD-S AUC" in printed and "simulated" in printed
     for name in ("inputs.png", "accuracy.png", "results.md", "summary.json"):
@@ -23,7 +23,7 @@ def test_demo_end_to_end_writes_its_outputs(tmp_path, capsys):
     assert all(0.0 < rows[n]["add_s_auc"] <= 100.0 for n in ("can_blue", "can_yellow"))
 
 
-def test_demo_bad_size_is_a_clean_error(tmp_path, capsys):
-    assert main(["demo", "--out", str(tmp_path), "--size", "10", "10"]) == 2
+def test_geometry_demo_bad_size_is_a_clean_error(tmp_path, capsys):
+    assert main(["demo", "--geometry", "--out", str(tmp_path), "--size", "10", "10"]) == 2
     err = capsys.readouterr().err
     assert "at least 64x64" in err and "Traceback" not in err

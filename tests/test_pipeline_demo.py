@@ -1,4 +1,5 @@
-"""`uni6d demo --quick`: the whole pipeline end to end on generated tiny frames (the CI demo)."""
+"""`uni6d demo --quick`: the whole pipeline end to end on generated tiny frames (the CI demo), and
+the demo's modes, flags and errors."""
 
 import json
 
@@ -11,19 +12,58 @@ def test_quick_demo_trains_evaluates_and_draws(tmp_path, capsys):
     out = tmp_path / "demo"
     assert main(["demo", "--quick", "--out", str(out)]) == 0
     printed = capsys.readouterr().out
-    assert "quick demo" in printed and "ADD-S AUC" in printed
+    assert "uni6d demo (quick" in printed and "ADD-S AUC" in printed and "mask AP" in printed
     for name in ("seg/final.pth", "pose/final.pth", "report/tables.md", "report/results.json", "report/curves.png",
-                 "report/predictions.json", "report/overlays_grid.png"):  # fmt: skip
+                 "report/predictions.json", "report/overlays_grid.png", "report/seg/seg_results.md",
+                 "report/summary.md", "report/summary.json"):  # fmt: skip
         assert (out / name).stat().st_size > 0, name
     record = json.loads((out / "report" / "results.json").read_text())
     assert record["method"] == "uni6dv2" and record["oracle"] == "none" and record["pooled"]["n_instances"] > 0
+    summary = json.loads((out / "report" / "summary.json").read_text())
+    # the summary repeats the evaluation's numbers, and times every stage it ran
+    assert summary["pooled"] == record["pooled"] and summary["presets"] == {"synth": "tiny", "seg": "tiny", "pose": "tiny"}
+    seg = json.loads((out / "report" / "seg" / "seg_results.json").read_text())["summary"]
+    assert summary["step1"]["mask_ap"] == seg["mask_ap"] and seg["n_images"] == 3
+    assert all(summary["seconds"][k] > 0 for k in ("generate", "train_seg", "train_pose", "evaluate_pose", "total"))
+    assert f"{record['pooled']['add_s_auc']:.1f}" in (out / "report" / "summary.md").read_text()
     grid = cv2.imread(str(out / "report" / "overlays_grid.png"))
     assert grid.shape[0] >= 480 and grid.shape[1] >= 3 * 640  # 320x240 frames drawn at 2x, 3 per row
-    # a second run reuses the trained steps and the report agrees
-    assert main(["demo", "--quick", "--out", str(out)]) == 0
-    assert json.loads((out / "report" / "results.json").read_text())["pooled"] == record["pooled"]
+    # a second run with --skip-train reuses the trained steps and the report agrees
+    assert main(["demo", "--quick", "--skip-train", "--out", str(out)]) == 0
+    assert "(reused)" in capsys.readouterr().out
+    again = json.loads((out / "report" / "summary.json").read_text())
+    assert again["pooled"] == record["pooled"] and again["seconds"]["train_seg"] is None
+    # and --checkpoints evaluates named weights into another folder (the data is generated there)
+    other = tmp_path / "other"
+    assert main(["demo", "--quick", "--out", str(other), "--checkpoints", str(out / "seg" / "final.pth"),
+                 str(out / "pose" / "final.pth")]) == 0  # fmt: skip
+    assert json.loads((other / "report" / "results.json").read_text())["pooled"] == record["pooled"]
+    assert not (other / "seg").exists()
 
 
-def test_demo_checkpoints_need_quick(tmp_path, capsys):
+def test_demo_flag_errors(tmp_path, capsys):
     assert main(["demo", "--checkpoints", "a.pth", "b.pth", "--out", str(tmp_path)]) == 2
-    assert "--checkpoints goes with --quick" in capsys.readouterr().err
+    assert "--checkpoints: a.pth is not a file" in capsys.readouterr().err
+    assert main(["demo", "--quick", "--skip-train", "--out", str(tmp_path)]) == 2
+    err = capsys.readouterr().err
+    assert "--skip-train" in err and "final.pth does not exist" in err and "Traceback" not in err
+    assert main(["demo", "--size", "240", "320", "--out", str(tmp_path)]) == 2
+    assert "--size goes with --geometry" in capsys.readouterr().err
+    assert main(["demo", "--geometry", "--quick", "--out", str(tmp_path)]) == 2
+    assert "--geometry runs no network" in capsys.readouterr().err
+    assert not any(tmp_path.iterdir())  # no error left anything behind
+
+
+def test_demo_presets_are_the_lite_networks_for_a_shorter_run():
+    from uni6d.config import PoseConfig, SegConfig, load_config, to_dict
+    from uni6d.pipeline_demo import DEMO_MODES
+
+    full = DEMO_MODES["full"]
+    for cls, kind, preset in ((SegConfig, "seg", full.seg_preset), (PoseConfig, "pose", full.pose_preset)):
+        demo, lite = to_dict(load_config(cls, kind, preset)), to_dict(load_config(cls, kind, "lite"))
+        assert demo["model"] == lite["model"] and demo["input"] == lite["input"] and demo["data"] == lite["data"]
+        assert demo["train"]["cpu_bf16"] and not lite["train"]["cpu_bf16"]
+        assert demo["optim"]["max_iters"] == 480 < lite["optim"]["max_iters"]
+        assert max(demo["optim"]["milestones"]) < 480
+    pose = load_config(PoseConfig, "pose", full.pose_preset)
+    assert pose.loss.lambda0_milestones[-1] < pose.optim.max_iters and pose.method == "uni6dv2"

@@ -1,6 +1,7 @@
 """The ``uni6d`` command line.
 
-    uni6d demo [--out DIR] [--size H W] [--seed N]
+    uni6d demo [--out DIR] [--quick] [--skip-train | --checkpoints SEG POSE]
+    uni6d demo --geometry [--out DIR] [--size H W] [--seed N] [--estimates N]
     uni6d data check PATH [--split S] [--max-frames N]
     uni6d data export-gt PATH [--split S] --out FILE.json
     uni6d data export-coco PATH [--split S] --out FILE.json [--image-root DIR] [--full-masks]
@@ -14,7 +15,7 @@
                   (--data PATH [--split S] [--max-frames N] | --rgb F|DIR --depth F|DIR --camera JSON)
     uni6d benchmark --checkpoint FILE [--seg-checkpoint FILE] [--uni6d-checkpoint FILE] --data PATH
                     [--split S] [--frames N] [--size H W] [--device D] [--precision P] [--write FILE.md]
-    uni6d synth [--preset {tiny,lite}] --out DIR [--models DIR --unit mm] [--workers N] [--seed S]
+    uni6d synth [--preset {tiny,demo,lite}] --out DIR [--models DIR --unit mm] [--workers N] [--seed S]
 
 Every sub-command is a thin shell over a library call; user mistakes exit with status 2 and a
 one-line message, never a traceback.
@@ -35,14 +36,19 @@ def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="uni6d", description="RGB-D 6D object pose estimation (Uni6Dv2, Uni6D).")
     sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
 
-    demo = sub.add_parser("demo", help="run the end-to-end demo on the embedded synthetic scene")
+    demo = sub.add_parser("demo", help="the README's main job: generate frames, train both steps, evaluate, report")
     demo.add_argument("--out", default="outputs/demo", help="output folder (default outputs/demo)")
-    demo.add_argument("--size", nargs=2, type=int, default=(480, 640), metavar=("H", "W"), help="image size (default 480 640)")
-    demo.add_argument("--seed", type=int, default=0, help="random seed (default 0)")
-    demo.add_argument("--estimates", type=int, default=200, help="simulated estimates per object (default 200)")
     demo.add_argument("--quick", action="store_true",
-                      help="the whole pipeline on generated tiny frames: train both steps, evaluate, overlays (minutes)")
-    demo.add_argument("--checkpoints", nargs=2, metavar=("SEG", "POSE"), help="--quick with these checkpoints (no training)")
+                      help="the same path on the tiny presets (about a minute; numbers mean nothing)")
+    demo.add_argument("--skip-train", action="store_true",
+                      help="evaluate OUT/seg/final.pth and OUT/pose/final.pth as they are (no training)")
+    demo.add_argument("--checkpoints", nargs=2, metavar=("SEG", "POSE"),
+                      help="evaluate these step-1 and step-2 checkpoints (no training)")
+    demo.add_argument("--geometry", action="store_true",
+                      help="instead: the preprocessing + metrics demo on an exact ray-cast scene (seconds)")
+    demo.add_argument("--size", nargs=2, type=int, metavar=("H", "W"), help="--geometry: image size (default 480 640)")
+    demo.add_argument("--seed", type=int, help="--geometry: random seed (default 0)")
+    demo.add_argument("--estimates", type=int, help="--geometry: simulated estimates per object (default 200)")
 
     data = sub.add_parser("data", help="inspect and convert datasets (BOP, YCB-Video, LineMOD)")
     data_sub = data.add_subparsers(dest="data_command", required=True, metavar="DATA_COMMAND")
@@ -122,7 +128,7 @@ def build_parser() -> argparse.ArgumentParser:
 
     synth = sub.add_parser("synth", help="generate the synthetic RGB-D benchmark (BOP format; resumes an interrupted run)")
     # the names of uni6d.synth.generate.SYNTH_PRESETS, spelled out so `uni6d --help` imports nothing heavy
-    synth.add_argument("--preset", choices=("tiny", "lite"), default="lite", help="dataset size (default lite)")
+    synth.add_argument("--preset", choices=("tiny", "demo", "lite"), default="lite", help="dataset size (default lite)")
     synth.add_argument("--out", required=True, help="output folder (new, empty, or an interrupted run to resume)")
     synth.add_argument("--models", help="folder of PLY/OBJ meshes to use instead of the default objects")
     synth.add_argument("--unit", choices=("m", "cm", "mm"), help="length unit of the --models meshes (required with it)")
@@ -164,20 +170,24 @@ def _pose_summary(record: dict) -> str:
 
 
 def _run_demo(args: argparse.Namespace) -> int:
-    from uni6d.demo import format_report, run_demo
+    if args.geometry:
+        from uni6d.demo import format_report, run_demo
 
-    if args.checkpoints and not args.quick:
-        raise ValueError("--checkpoints goes with --quick")
-    if args.quick:
-        from uni6d.pipeline_demo import run_pipeline_demo
-
-        summary = run_pipeline_demo(args.out, checkpoints=args.checkpoints, progress=sys.stderr.isatty())
-        print("quick demo (tiny presets, step-1 detections): " + _pose_summary(summary))
-        print(f"report: {summary['tables']}, {summary['grid']}")
+        if args.quick or args.skip_train or args.checkpoints:
+            raise ValueError("--geometry runs no network: --quick, --skip-train and --checkpoints do not apply")
+        size = args.size or (480, 640)
+        result = run_demo(args.out, height=size[0], width=size[1], seed=0 if args.seed is None else args.seed,
+                          n_estimates=200 if args.estimates is None else args.estimates)  # fmt: skip
+        print(format_report(result))
         return 0
+    from uni6d.pipeline_demo import format_summary, run_pipeline_demo
 
-    result = run_demo(args.out, height=args.size[0], width=args.size[1], seed=args.seed, n_estimates=args.estimates)
-    print(format_report(result))
+    for flag, value in (("--size", args.size), ("--seed", args.seed), ("--estimates", args.estimates)):
+        if value is not None:
+            raise ValueError(f"{flag} goes with --geometry")
+    summary = run_pipeline_demo(args.out, mode="quick" if args.quick else "full", checkpoints=args.checkpoints,
+                                skip_train=args.skip_train, progress=sys.stderr.isatty())  # fmt: skip
+    print(format_summary(summary))
     return 0
 
 

@@ -1,26 +1,56 @@
-"""``uni6d demo --quick``: the whole pipeline on generated frames, end to end, in a few minutes.
+"""``uni6d demo``: the whole pipeline on generated frames, end to end, on 2 CPU cores.
 
-1. generate the ``tiny`` synthetic frames into ``out/data`` (if absent);
-2. train step 1 (``seg`` preset ``tiny``) into ``out/seg`` and step 2 (``pose`` preset ``tiny``)
-   into ``out/pose`` (each skipped when its ``final.pth`` exists, or with ``checkpoints``);
-3. evaluate the pipeline (step-1 detections) on the ``test`` split into ``out/report``
-   (:func:`uni6d.evaluation.evaluate_split`: tables, results.json, BOP CSV, curves);
-4. predict a few test frames and tile their overlays into ``out/report/overlays_grid.png``.
+1. generate the synthetic frames into ``out/data`` (:func:`uni6d.synth.generate.generate_dataset`
+   resumes an interrupted run and does nothing when the data is complete);
+2. train step 1 into ``out/seg`` and step 2 (Uni6Dv2) into ``out/pose``, each skipped when its
+   ``final.pth`` exists and resumed from its ``last.pth`` after an interruption; ``--skip-train``
+   / ``checkpoints`` use trained weights instead;
+3. evaluate step 1 (mask AP) and the pipeline (step-1 detections) on the ``test`` split into
+   ``out/report`` (:func:`uni6d.evaluation.evaluate_split`: tables, results.json, BOP CSV, curves);
+4. predict a few test frames and tile their overlays into ``out/report/overlays_grid.png``;
+5. write ``out/report/summary.md`` and ``summary.json`` (stage times, the headline numbers, the
+   commands that rerun each stage).
 
-The tiny presets train for seconds, so the numbers of this run mean nothing: it checks the whole
-path (CI runs it); the estimator keeps every detection the detector reports (score >= 0.05).
-The full-size demo on the ``lite`` benchmark is not in yet; ``uni6d demo`` without
-``--quick`` still runs the geometry + metrics demo (:mod:`uni6d.demo`).
+Two modes (:data:`DEMO_MODES`):
+
+- ``full`` (``uni6d demo``, ``make demo``): synth preset ``demo`` (the first 700 frames of the
+  ``lite`` benchmark: 600 for training, 100 for test) and the ``seg_demo`` / ``pose_demo`` presets,
+  which are the ``lite`` networks trained for 480 iterations each with bf16 autocast on the CPU.
+  About 15 minutes on 2 cores; the numbers it reaches are in the README and docs/benchmarks.md.
+- ``quick`` (``uni6d demo --quick``, CI): the ``tiny`` presets, which train for seconds, so their
+  numbers mean nothing; the estimator keeps every detection (score >= 0.05) so that the path
+  from detections to poses is exercised.
 """
 
 from __future__ import annotations
 
+import json
+import os
+import time
+from dataclasses import dataclass
 from pathlib import Path
 
 import cv2
 import numpy as np
 
-__all__ = ["run_pipeline_demo", "overlay_grid"]
+__all__ = ["DEMO_MODES", "DemoMode", "format_summary", "overlay_grid", "run_pipeline_demo"]
+
+
+@dataclass(frozen=True)
+class DemoMode:
+    """What one demo mode runs: the synth preset, the two training presets, the score cut."""
+
+    name: str
+    synth_preset: str
+    seg_preset: str
+    pose_preset: str
+    min_score: float
+
+
+DEMO_MODES: dict[str, DemoMode] = {
+    "full": DemoMode("full", synth_preset="demo", seg_preset="demo", pose_preset="demo", min_score=0.3),
+    "quick": DemoMode("quick", synth_preset="tiny", seg_preset="tiny", pose_preset="tiny", min_score=0.05),
+}
 
 
 def overlay_grid(paths: list[Path], out: Path, columns: int = 3) -> Path:
@@ -46,43 +76,164 @@ def overlay_grid(paths: list[Path], out: Path, columns: int = 3) -> Path:
     return out
 
 
-def run_pipeline_demo(out_dir: str | Path, checkpoints: tuple[str, str] | None = None, n_overlays: int = 6,
-                      progress: bool = True) -> dict:  # fmt: skip
-    """Run the quick end-to-end demo (module docstring); returns a summary dict."""
-    from uni6d.config import PoseConfig, SegConfig, load_config
-    from uni6d.data.detect import open_dataset
-    from uni6d.engine.pose_task import run_pose_training
-    from uni6d.engine.seg_task import run_seg_training
-    from uni6d.estimator import PoseEstimator
-    from uni6d.evaluation import evaluate_split
-    from uni6d.predict import predict_frames
-    from uni6d.synth.generate import generate_dataset, synth_preset
-
-    out = Path(out_dir)
-    data = out / "data"
-    if not (data / "test").is_dir():
-        generate_dataset(data, synth_preset("tiny", seed=0), workers=1, progress=progress)
+def _checkpoints(out: Path, checkpoints: tuple[str, str] | None, skip_train: bool) -> tuple[Path, Path, bool]:
+    """The step-1 and step-2 checkpoints to use, and whether training may run."""
     if checkpoints is not None:
         seg_ckpt, pose_ckpt = (Path(p) for p in checkpoints)
         for p in (seg_ckpt, pose_ckpt):
             if not p.is_file():
                 raise ValueError(f"--checkpoints: {p} is not a file")
-    else:
-        seg_ckpt, pose_ckpt = out / "seg" / "final.pth", out / "pose" / "final.pth"
-        if not seg_ckpt.is_file():
-            run_seg_training(load_config(SegConfig, "seg", "tiny"), out / "seg", data_path=str(data), progress=progress)
-        if not pose_ckpt.is_file():
-            cfg = load_config(PoseConfig, "pose", "tiny", [f"seg_checkpoint={seg_ckpt.resolve()}"])
-            run_pose_training(cfg, out / "pose", data_path=str(data), progress=progress)
-    estimator = PoseEstimator.from_checkpoints(seg_ckpt, pose_ckpt, min_score=0.05)
-    test = open_dataset(data, split="test", min_visib_fract=estimator.pose.cfg.data.min_visib_fract)
+        return seg_ckpt, pose_ckpt, False
+    seg_ckpt, pose_ckpt = out / "seg" / "final.pth", out / "pose" / "final.pth"
+    if skip_train:
+        for p in (seg_ckpt, pose_ckpt):
+            if not p.is_file():
+                raise ValueError(f"--skip-train: {p} does not exist; train first (uni6d demo --out {out}) "
+                                 "or name the weights with --checkpoints SEG POSE")  # fmt: skip
+    return seg_ckpt, pose_ckpt, not skip_train
+
+
+def run_pipeline_demo(out_dir: str | Path, mode: str = "full", checkpoints: tuple[str, str] | None = None,
+                      skip_train: bool = False, n_overlays: int = 6, progress: bool = True) -> dict:  # fmt: skip
+    """Run the demo (module docstring) into ``out_dir``; returns the summary (also in summary.json).
+
+    Args:
+        mode: ``"full"`` or ``"quick"`` (:data:`DEMO_MODES`).
+        checkpoints: (step-1, step-2) checkpoint files to evaluate instead of training.
+        skip_train: use ``out_dir/seg/final.pth`` and ``out_dir/pose/final.pth`` as they are
+            (an error when absent) instead of training what is missing.
+    """
+    from uni6d.config import PoseConfig, SegConfig, load_config
+    from uni6d.data.detect import open_dataset
+    from uni6d.engine.pose_task import run_pose_training
+    from uni6d.engine.seg_task import evaluate_seg_checkpoint, run_seg_training
+    from uni6d.estimator import PoseEstimator
+    from uni6d.evaluation import evaluate_split
+    from uni6d.files import write_json_atomic, write_text_atomic
+    from uni6d.predict import predict_frames
+    from uni6d.synth.generate import generate_dataset, synth_preset
+
+    if mode not in DEMO_MODES:
+        raise ValueError(f"mode must be one of {sorted(DEMO_MODES)}, got {mode!r}")
+    demo = DEMO_MODES[mode]
+    out = Path(out_dir)
+    seg_ckpt, pose_ckpt, may_train = _checkpoints(out, checkpoints, skip_train)
+    start = time.perf_counter()
+    seconds: dict[str, float | None] = {}
+
+    def timed(name: str, fn, *args, **kwargs):
+        t = time.perf_counter()
+        result = fn(*args, **kwargs)
+        seconds[name] = round(time.perf_counter() - t, 1)
+        return result
+
+    data = out / "data"
+    timed("generate", generate_dataset, data, synth_preset(demo.synth_preset, seed=None),
+          workers=min(2, os.cpu_count() or 1), progress=progress)  # fmt: skip
+    for name, ckpt in (("train_seg", seg_ckpt), ("train_pose", pose_ckpt)):
+        seconds[name] = None  # reused weights
+        if not may_train or ckpt.is_file():
+            continue
+        resume = (ckpt.parent / "last.pth").is_file()
+        if name == "train_seg":
+            cfg = load_config(SegConfig, "seg", demo.seg_preset)
+            timed(name, run_seg_training, cfg, ckpt.parent, data_path=str(data), resume=resume, progress=progress)
+        else:
+            cfg = load_config(PoseConfig, "pose", demo.pose_preset, [f"seg_checkpoint={seg_ckpt.resolve()}"])
+            timed(name, run_pose_training, cfg, ckpt.parent, data_path=str(data), resume=resume, progress=progress)
+
     report = out / "report"
-    record = evaluate_split(estimator, test, report, progress=progress,
-                            extra_record={"seg_checkpoint": str(seg_ckpt), "checkpoint": str(pose_ckpt)})  # fmt: skip
+    seg_record = timed("evaluate_seg", evaluate_seg_checkpoint, seg_ckpt, report / "seg", data_path=str(data),
+                       split="test", progress=progress)  # fmt: skip
+    estimator = PoseEstimator.from_checkpoints(seg_ckpt, pose_ckpt, min_score=demo.min_score)
+    test = open_dataset(data, split="test", min_visib_fract=estimator.pose.cfg.data.min_visib_fract)
+    record = timed("evaluate_pose", evaluate_split, estimator, test, report, progress=progress,
+                   extra_record={"seg_checkpoint": str(seg_ckpt), "checkpoint": str(pose_ckpt)})  # fmt: skip
     ids = test.frame_ids()[:n_overlays]
-    predict_frames(estimator, (test.load_frame(i) for i in ids), report, models=test.models(),
-                   names=dict(test.info.obj_names), total=len(ids), progress=progress)  # fmt: skip
+    timed("overlays", predict_frames, estimator, (test.load_frame(i) for i in ids), report, models=test.models(),
+          names=dict(test.info.obj_names), total=len(ids), progress=progress)  # fmt: skip
     grid = overlay_grid(sorted((report / "overlays").glob("*.png")), report / "overlays_grid.png")
-    return {"report": str(report), "tables": str(report / "tables.md"), "grid": str(grid),
-            "pooled": record["pooled"], "mean_of_objects": record["mean_of_objects"],
-            "timings_ms": record["timings_ms"]}  # fmt: skip
+    seconds["total"] = round(time.perf_counter() - start, 1)
+
+    seg_summary = seg_record["summary"]
+    summary = {
+        "mode": demo.name,
+        "out": str(out),
+        "presets": {"synth": demo.synth_preset, "seg": demo.seg_preset, "pose": demo.pose_preset},
+        "data": str(data),
+        "seg_checkpoint": str(seg_ckpt),
+        "pose_checkpoint": str(pose_ckpt),
+        "report": str(report),
+        "tables": str(report / "tables.md"),
+        "grid": str(grid),
+        "min_score": demo.min_score,
+        "step1": {k: seg_summary[k] for k in ("mask_ap", "box_ap", "mask_ap50", "miou_mean_of_objects", "n_images")},
+        "pooled": record["pooled"],
+        "mean_of_objects": record["mean_of_objects"],
+        "timings_ms": record["timings_ms"],
+        "seconds": seconds,
+    }
+    write_json_atomic(report / "summary.json", json.loads(json.dumps(summary, default=float)))
+    write_text_atomic(report / "summary.md", _summary_markdown(summary))
+    return summary
+
+
+def format_summary(summary: dict) -> str:
+    """The lines ``uni6d demo`` prints: where everything went and the headline numbers."""
+    s, p, m = summary["seconds"], summary["pooled"], summary["mean_of_objects"]
+
+    def took(key: str) -> str:
+        return "reused" if s.get(key) is None else f"{s[key]:.0f} s"
+
+    s1 = summary["step1"]
+    total_ms = summary["timings_ms"].get("total", {}).get("median")
+    per_frame = f", {total_ms:.0f} ms per frame (median, CPU fp32)" if total_ms is not None else ""
+    lines = [
+        f"uni6d demo ({summary['mode']}: synth preset {summary['presets']['synth']}, training presets "
+        f"seg {summary['presets']['seg']} + pose {summary['presets']['pose']}, Uni6Dv2 on step-1 detections)",
+        f"  data     {summary['data']} ({took('generate')})",
+        f"  step 1   {summary['seg_checkpoint']} ({took('train_seg')}): mask AP {s1['mask_ap']:.1f}, "
+        f"box AP {s1['box_ap']:.1f} on {s1['n_images']} test frames",
+        f"  step 2   {summary['pose_checkpoint']} ({took('train_pose')})",
+        f"  pipeline ADD-S AUC {p['add_s_auc']:.1f}, ADD(S) AUC {p['add_or_add_s_auc']:.1f} (pooled); "
+        f"ADD(S) < 0.1d {m['add_or_add_s_acc']:.1f} (mean of objects); {p['n_instances']} instances, "
+        f"{p['n_missed']} missed{per_frame}",
+        f"  report   {summary['report']}/summary.md, tables.md, curves.png, overlays_grid.png",
+        f"  total    {s['total'] / 60:.1f} min",
+    ]
+    return "\n".join(lines)
+
+
+def _summary_markdown(summary: dict) -> str:
+    s, p, m, s1 = summary["seconds"], summary["pooled"], summary["mean_of_objects"], summary["step1"]
+    rows = [(k, "reused" if v is None else f"{v:.1f}") for k, v in s.items()]
+    out = summary["out"]
+    quick = " --quick" if summary["mode"] == "quick" else ""
+    return "\n".join([
+        f"# uni6d demo ({summary['mode']})",
+        "",
+        f"Synth preset `{summary['presets']['synth']}` in `{summary['data']}`; step 1 trained with preset "
+        f"`seg_{summary['presets']['seg']}`, step 2 (Uni6Dv2) with `pose_{summary['presets']['pose']}`; "
+        f"evaluated on the `test` split with step-1 detections (score >= {summary['min_score']}).",
+        "",
+        "| result | value |",
+        "|---|---:|",
+        f"| step 1 mask AP / box AP / mask AP50 (%) | {s1['mask_ap']:.1f} / {s1['box_ap']:.1f} / {s1['mask_ap50']:.1f} |",
+        f"| ADD-S AUC, pooled (%) | {p['add_s_auc']:.1f} |",
+        f"| ADD(S) AUC, pooled (%) | {p['add_or_add_s_auc']:.1f} |",
+        f"| ADD(S) < 0.1 d, mean of objects (%) | {m['add_or_add_s_acc']:.1f} |",
+        f"| instances / missed | {p['n_instances']} / {p['n_missed']} |",
+        "",
+        "| stage | seconds |",
+        "|---|---:|",
+        *[f"| {k} | {v} |" for k, v in rows],
+        "",
+        "Per-object tables: [tables.md](tables.md); step 1: [seg/seg_results.md](seg/seg_results.md); "
+        "curves: ![curves](curves.png)",
+        "",
+        "![overlays](overlays_grid.png)",
+        "",
+        "Rerun the evaluation on these weights: "
+        f"`uni6d demo{quick} --skip-train --out {out}`",
+        "",
+    ])

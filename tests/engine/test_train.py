@@ -166,6 +166,30 @@ def test_regression_converges_logs_every_term_and_writes_tensorboard(tmp_path):
     assert events.Scalars("train/mse")[5].value == pytest.approx(seen[5][0])
 
 
+def test_cpu_bf16_autocasts_the_forward_and_keeps_fp32_weights(tmp_path):
+    torch.manual_seed(0)
+    model = nn.Linear(3, 1)
+    seen: list[tuple[bool, torch.dtype]] = []
+
+    def loss_fn(model, batch, ctx):
+        x, y = batch
+        out = model(x).squeeze(-1)
+        seen.append((torch.is_autocast_enabled("cpu"), out.dtype))
+        return {"mse": ((out.float() - y) ** 2).mean()}
+
+    optim = OptimConfig(lr=0.1, momentum=0.5, batch_size=8, epochs=10, warmup=1, milestones=(8,), weight_decay=0.0)
+    cfg = TrainConfig(seed=0, device="cpu", log_every=1, cpu_bf16=True)
+    result = train(model, _regression(), None, loss_fn, optim, cfg, tmp_path, {"run": "bf16"}, progress=False)
+    assert set(seen) == {(True, torch.bfloat16)}  # the linear layer ran in bf16
+    assert model.weight.dtype == torch.float32  # the master weights and the optimiser stay fp32
+    # bf16 keeps ~3 significant digits: the fit is close, not exact
+    assert torch.allclose(model.weight.detach(), torch.tensor([[1.0, -2.0, 0.5]]), atol=0.05)
+    assert result.losses["mse"] < 1e-2
+    seen.clear()
+    train(nn.Linear(3, 1), _regression(), None, loss_fn, optim, CPU, tmp_path / "fp32", {}, progress=False)
+    assert set(seen) == {(False, torch.float32)}
+
+
 def test_log_every_averages_the_window(tmp_path):
     model = nn.Linear(3, 1)
     seen = {}

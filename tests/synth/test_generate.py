@@ -326,8 +326,8 @@ def test_fully_hidden_objects_are_dropped_from_the_frame(objects):
 # configs, presets, CLI
 # --------------------------------------------------------------------------------------
 def test_presets_and_config_errors():
-    assert SYNTH_PRESETS == ("tiny", "lite")
-    for name in SYNTH_PRESETS:
+    assert SYNTH_PRESETS == ("tiny", "demo", "lite")
+    for name in ("tiny", "lite"):
         config = synth_preset(name)
         assert [s.name for s in config.splits] == ["train_pbr", "train_real", "test", "test_far"]
         assert [s.domain for s in config.splits] == ["clean", "sensor", "sensor", "sensor"]
@@ -335,6 +335,13 @@ def test_presets_and_config_errors():
         assert far[0] > near[1] == config.split("train_pbr").view.distance_m[1]
     lite = synth_preset("lite")
     assert sum(s.n_frames for s in lite.splits) >= 1000 and lite.split("test").targets
+    # demo = the first scenes of lite: same seed, same scene ids and views, so the same frames
+    demo = synth_preset("demo")
+    assert demo.seed == lite.seed and [s.name for s in demo.splits] == ["train_pbr", "train_real", "test"]
+    assert [s.n_frames for s in demo.splits] == [400, 200, 100]
+    for split in demo.splits:
+        assert dataclasses.replace(split, n_scenes=lite.split(split.name).n_scenes) == lite.split(split.name)
+        assert split.scene_ids[0] == lite.split(split.name).scene_ids[0]
     assert synth_preset("tiny", seed=5).seed == 5 and synth_preset("tiny").seed != 5
     with pytest.raises(ValueError, match="preset"):
         synth_preset("huge")

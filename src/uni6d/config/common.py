@@ -98,7 +98,10 @@ class TrainConfig:
 
     Attributes:
         device: ``"auto"`` (CUDA when available), ``"cpu"`` or ``"cuda"``.
-        amp: mixed precision on CUDA (ignored on CPU).
+        amp: mixed precision (fp16 autocast + gradient scaling) on CUDA; ignored on CPU.
+        cpu_bf16: bf16 autocast on CPU [ours] (no scaler: bf16 has fp32's range). About 1.6-1.9x
+            faster training steps on a CPU with AVX-512 BF16 / AMX (docs/benchmarks.md), slower
+            on one without; fp32 stays the reference. Ignored on CUDA.
         log_every: iterations between TensorBoard scalars.
         checkpoint_every: iterations between checkpoints (0 = once per epoch / at the end).
         max_bad_steps: consecutive NaN/inf losses after which the run stops.
@@ -108,6 +111,7 @@ class TrainConfig:
     seed: int = 0
     device: Literal["auto", "cpu", "cuda"] = "auto"
     amp: bool = True
+    cpu_bf16: bool = False
     log_every: int = 20
     checkpoint_every: int = 0
     max_bad_steps: int = 10

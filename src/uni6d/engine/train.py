@@ -13,7 +13,7 @@ key, that is the total that is optimised (already weighted) and every other entr
 logged; otherwise the total is the sum of all entries (torchvision's Mask R-CNN loss dict
 plugs in as is) and is logged as ``"loss"``. The batch arrives on the training device (tensors
 inside dicts, lists, tuples and dataclasses are moved); the model's forward runs inside
-``loss_fn`` under autocast when AMP is on. Under DDP every rank must return the same keys at
+``loss_fn`` under autocast when AMP (CUDA fp16) or ``cpu_bf16`` is on. Under DDP every rank must return the same keys at
 every step (the logged values are averaged over the ranks in one collective).
 
 **Batch size and processes.** ``optim_cfg.batch_size`` is the *global* batch: each of ``N``
@@ -367,6 +367,7 @@ class _Run:
 
         self.device = self.info.device
         self.use_amp = bool(train_cfg.amp and self.device.type == "cuda")
+        self.use_cpu_bf16 = bool(train_cfg.cpu_bf16 and self.device.type == "cpu")
         self.model = wrap_model(model, self.info, find_unused_parameters)
         self.module = unwrap_model(self.model)
         # Built after the move to the device, so the optimiser state lives there too.
@@ -493,7 +494,8 @@ class _Run:
         """One optimiser step; returns the logged keys and their rank-mean values (None: skipped)."""
         self.optimizer.zero_grad(set_to_none=True)
         batch = move_to_device(batch, self.device, non_blocking=self.device.type == "cuda")
-        with torch.autocast(device_type=self.device.type, dtype=torch.float16, enabled=self.use_amp):
+        dtype = torch.bfloat16 if self.use_cpu_bf16 else torch.float16
+        with torch.autocast(device_type=self.device.type, dtype=dtype, enabled=self.use_amp or self.use_cpu_bf16):
             total, terms = _total_and_terms(self.loss_fn(self.model, batch, ctx))
         keys = sorted(terms)
         # One collective per step gives the logged means and the all-rank verdict on finiteness.

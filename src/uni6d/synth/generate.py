@@ -71,7 +71,7 @@ __all__ = [
 ]
 
 DOMAINS = ("clean", "sensor")
-SYNTH_PRESETS = ("tiny", "lite")
+SYNTH_PRESETS = ("tiny", "demo", "lite")
 CONFIG_FILE = "synth_config.json"
 _CONFIG_FORMAT = "uni6d-synth/1"
 
@@ -215,6 +215,9 @@ def synth_preset(name: str, seed: int | None = None) -> SynthConfig:
       ``test`` (sensor) at camera distances 0.45-0.85 m, and ``test_far`` (sensor) at
       0.95-1.25 m, outside the training range (translation generalisation). Sized to generate
       in a few minutes on 2 cores (figures in ``docs/synthetic.md``).
+    - ``demo``: the first scenes of ``lite`` (same seed, so the same frames): 400 ``train_pbr``,
+      200 ``train_real`` and 100 ``test`` frames, no ``test_far``; the full ``uni6d demo``
+      generates it in about a minute.
     """
     if name not in SYNTH_PRESETS:
         raise ValueError(f"preset must be one of {SYNTH_PRESETS}, got {name!r}")
@@ -235,6 +238,9 @@ def synth_preset(name: str, seed: int | None = None) -> SynthConfig:
             SplitConfig("test", "sensor", n_scenes=20, views_per_scene=10, first_scene_id=2000, view=near, targets=True),
             SplitConfig("test_far", "sensor", n_scenes=10, views_per_scene=10, first_scene_id=3000, view=far, targets=True),
         )
+        if name == "demo":
+            scenes = {"train_pbr": 40, "train_real": 20, "test": 10}
+            splits = tuple(dataclasses.replace(s, n_scenes=scenes[s.name]) for s in splits if s.name in scenes)
         config = SynthConfig(seed=2, splits=splits)
     return config if seed is None else dataclasses.replace(config, seed=seed)
 
