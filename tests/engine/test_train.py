@@ -219,6 +219,9 @@ def test_checkpoint_contents_and_config_round_trip(tmp_path):
 
     assert sorted(p.name for p in tmp_path.glob("*.pth")) == ["final.pth", "iter_0000005.pth",
                                                               "iter_0000010.pth", "last.pth"]
+    lean = TrainConfig(device="cpu", log_every=1, checkpoint_every=5, keep_checkpoints=False)
+    train(nn.Linear(3, 1), _regression(16), None, _mse, optim, lean, tmp_path / "lean", config, progress=False)
+    assert sorted(p.name for p in (tmp_path / "lean").glob("*.pth")) == ["final.pth", "last.pth"]
     assert result.final_checkpoint == tmp_path / "final.pth"
     raw = torch.load(tmp_path / "final.pth", weights_only=True)  # plain data, no code
     assert {"format", "version", "model", "optimizer", "scheduler", "scaler", "epoch", "iteration", "rng",

@@ -104,6 +104,8 @@ class TrainConfig:
             on one without; fp32 stays the reference. Ignored on CUDA.
         log_every: iterations between TensorBoard scalars.
         checkpoint_every: iterations between checkpoints (0 = once per epoch / at the end).
+        keep_checkpoints: also keep every periodic checkpoint as ``iter_NNNNNNN.pth`` (False:
+            only ``last.pth`` and ``final.pth``, for short runs where disk matters).
         max_bad_steps: consecutive NaN/inf losses after which the run stops.
         threads: torch intra-op threads on CPU (0 = torch's default).
     """
@@ -114,5 +116,6 @@ class TrainConfig:
     cpu_bf16: bool = False
     log_every: int = 20
     checkpoint_every: int = 0
+    keep_checkpoints: bool = True
     max_bad_steps: int = 10
     threads: int = 0

@@ -38,7 +38,7 @@ others wait in a collective (the process-group timeout, 30 min, bounds an evalua
 **Outputs** (rank 0 only): ``log.jsonl`` (one JSON object per line: ``event`` "train" every
 ``log_every`` steps with the window means of the losses, lr and images/s; "bad_step"; "eval"),
 TensorBoard scalars in ``tb/``, ``last.pth`` (every ``checkpoint_every`` iterations together with
-``iter_NNNNNNN.pth``, or at every epoch end when it is 0) and ``final.pth`` at the end. A logged
+``iter_NNNNNNN.pth`` unless ``keep_checkpoints`` is off, or at every epoch end when it is 0) and ``final.pth`` at the end. A logged
 ``iteration`` is the 0-based index of the step (``ctx.iteration``); a checkpoint's
 ``iteration`` counts the steps done. On resume, log lines and TensorBoard events past the
 checkpoint are dropped (they are redone), so the logs read like one uninterrupted run. See
@@ -180,6 +180,12 @@ def _rebuild(mapping: Mapping, items: dict) -> Mapping:
 
 # ---------------------------------------------------------------------------------------------
 # RNG states as plain data (so that torch.load(weights_only=True) reads them)
+
+
+def _cpu_has_bf16() -> bool:
+    """Whether the CPU computes bf16 natively (AVX-512 BF16 or AMX); torch only says so privately."""
+    checks = [getattr(torch.cpu, name, None) for name in ("_is_avx512_bf16_supported", "_is_amx_tile_supported")]
+    return any(check() for check in checks if check is not None)
 
 
 def _seed_all(seed: int) -> None:
@@ -368,6 +374,9 @@ class _Run:
         self.device = self.info.device
         self.use_amp = bool(train_cfg.amp and self.device.type == "cuda")
         self.use_cpu_bf16 = bool(train_cfg.cpu_bf16 and self.device.type == "cpu")
+        if self.use_cpu_bf16 and not _cpu_has_bf16():
+            warnings.warn("train.cpu_bf16 is on but this CPU has neither AVX-512 BF16 nor AMX: bf16 autocast "
+                          "may run slower than fp32 here (set train.cpu_bf16=false)", stacklevel=3)  # fmt: skip
         self.model = wrap_model(model, self.info, find_unused_parameters)
         self.module = unwrap_model(self.model)
         # Built after the move to the device, so the optimiser state lives there too.
@@ -672,7 +681,7 @@ class _Run:
             self.evaluate()
         names: list[str] = []
         if every and self.iteration % every == 0:
-            names = ["last.pth", f"iter_{self.iteration:07d}.pth"]
+            names = ["last.pth", f"iter_{self.iteration:07d}.pth"] if self.train_cfg.keep_checkpoints else ["last.pth"]
         elif not every and epoch_end:
             names = ["last.pth"]
         if done:
