@@ -441,3 +441,18 @@ def test_cli_benchmark_times_both_methods_in_one_run(cli_runs, seg_run, tiny_dat
                 "| uni6dv2 | total |", "| uni6d | network |", "| uni6d | total |"):  # fmt: skip
         assert row in text, row
     assert "threads" in text and "fp32" in text and "**FPS**" in capsys.readouterr().out
+
+
+def test_two_runs_of_one_config_start_and_end_with_the_same_weights(tiny_data, tmp_path):
+    def final_weights(step: str, name: str, seed: int) -> dict:
+        out = tmp_path / name
+        assert main(["train", "--step", step, "--config", "tiny", "--data", str(tiny_data), "--out", str(out),
+                     "--set", "optim.max_iters=1", "--set", f"train.seed={seed}"]) == 0  # fmt: skip
+        return load_checkpoint(out / "final.pth")["model"]
+
+    for step in ("seg", "pose"):
+        a, b, c = (final_weights(step, f"{step}_{k}", seed) for k, seed in (("a", 0), ("b", 0), ("c", 1)))
+        assert a.keys() == b.keys() == c.keys()
+        tensors = [k for k in a if isinstance(a[k], torch.Tensor)]
+        assert len(tensors) > 20 and all(torch.equal(a[k], b[k]) for k in tensors)  # the seed fixes the start too
+        assert not all(torch.equal(a[k], c[k]) for k in tensors if a[k].is_floating_point())

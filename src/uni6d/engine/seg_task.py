@@ -59,9 +59,12 @@ def prepare_run(cfg, out_dir: Path, data_path: str | None):
     """The process set-up of a training run (both steps), and ``cfg`` with its resolved data path.
 
     Sets flush-denormal on CPU (denormals slow CPU training 2-10x after a few steps) and the
-    thread count; an empty data path generates the ``tiny`` frames into ``out_dir/data`` (under
-    torchrun rank 0 generates them while the others wait).
+    thread count, and seeds torch's global RNG with ``cfg.train.seed`` so that the network built
+    next starts from the same weights in every run of the config (the engine reseeds for the
+    training itself); an empty data path generates the ``tiny`` frames into ``out_dir/data``
+    (under torchrun rank 0 generates them while the others wait).
     """
+    torch.manual_seed(cfg.train.seed)
     if cfg.train.device != "cuda":
         torch.set_flush_denormal(True)
     if cfg.train.threads > 0:
