@@ -1,0 +1,199 @@
+"""The tables and plots of docs/results.md from the finished runs of ``benchmarks/repro.py``.
+
+Every cell is read from a run's ``results.json`` (``uni6d evaluate``) or ``seg_results.json``;
+a run that is not finished shows "pending". The paper's own numbers (real YCB-Video, R50 networks
+from pretrained weights, 16 GPUs) stand beside ours (the synthetic ``lite`` benchmark, R18 from
+random weights, 2 CPU cores) for reference only. Cells are ADD-S AUC / ADD(S) AUC in percent,
+pooled over the test instances (misses count as infinite error).
+"""
+
+from __future__ import annotations
+
+import datetime as dt
+import json
+import statistics
+from pathlib import Path
+
+from uni6d.files import write_text_atomic
+
+__all__ = ["PAPER", "write_report"]
+
+# The paper's numbers (ADD-S AUC, ADD(S) AUC), YCB-Video, "based on DT" unless named.
+PAPER = {
+    "t5": {  # Table 5: (GT, DT)
+        "uni6d": (None, (95.18, 88.83)),
+        "v2_box": ((96.39, 90.58), (96.01, 89.80)),
+        "v2_box_mask": ((96.85, 91.55), (96.52, 91.27)),
+        "v2": ((97.67, 92.52), (96.77, 91.51)),
+    },
+    "t6": {"uni6d": (95.18, 88.83), "v2_feature": (96.25, 90.21), "v2_box_mask": (96.52, 91.27)},
+    "t7": {"seg_rgbd_uv": (78.15, 96.52, 91.28), "seg_rgbd": (80.43, 96.77, 91.51)},  # mIoU, ADD-S, ADD(S)
+    "t8": {"v2_box_mask": (96.52, 91.27), "v2_aux_d": (96.51, 90.30), "v2_aux_dxy": (96.74, 91.26),
+           "v2_aux_dnrm": (96.74, 91.23), "v2": (96.77, 91.51)},
+    "t9": {"uni6d": {100: (95.18, 88.83), 10: (91.84, 81.47), 1: (89.95, 77.98), 0: (73.52, 54.71)},
+           "v2": {100: (96.77, 91.51), 10: (95.60, 88.02), 1: (95.22, 86.41), 0: (93.63, 84.19)}},
+    "t4": {"uni6d": (39, 25.64), "v2": (47, 21.27)},  # network ms, FPS (one GPU)
+}  # fmt: skip
+
+PENDING = "pending"
+
+
+def _load(out: Path, run: str, ev: str) -> dict | None:
+    path = out / "runs" / run / f"eval_{ev}" / "results.json"
+    return json.loads(path.read_text()) if path.is_file() else None
+
+
+def _seg(out: Path, run: str) -> dict | None:
+    path = out / "runs" / run / "eval_test" / "seg_results.json"
+    return json.loads(path.read_text())["summary"] if path.is_file() else None
+
+
+def _pair(record: dict | None) -> str:
+    if record is None:
+        return PENDING
+    p = record["pooled"]
+    return f"{p['add_s_auc']:.1f} / {p['add_or_add_s_auc']:.1f}"
+
+
+def _paper(pair) -> str:
+    return "-" if pair is None else f"{pair[0]:.2f} / {pair[1]:.2f}"
+
+
+def _spread(out: Path, runs: list[str], ev: str) -> str:
+    records = [r for r in (_load(out, run, ev) for run in runs) if r is not None]
+    if len(records) < 2:
+        return PENDING
+    cells = []
+    for key in ("add_s_auc", "add_or_add_s_auc"):
+        values = [r["pooled"][key] for r in records]
+        cells.append(f"{statistics.mean(values):.1f} ± {statistics.stdev(values):.1f}")
+    return " / ".join(cells) + f" (n = {len(records)})"
+
+
+def _per_object(out: Path, runs: list[str], ev: str) -> list[str]:
+    records = {run: _load(out, run, ev) for run in runs}
+    done = {k: v for k, v in records.items() if v is not None}
+    if not done:
+        return []
+    first = next(iter(done.values()))
+    names = [(o["obj_id"], o["name"], o["symmetric"]) for o in first["per_object"]]
+    lines = [f"| Object | {' | '.join(done)} |", "|---|" + "---:|" * len(done)]
+    for obj_id, name, sym in names:
+        label = f"**{name}**" if sym else name
+        cells = []
+        for rec in done.values():
+            row = next(o for o in rec["per_object"] if o["obj_id"] == obj_id)
+            cells.append(f"{row['add_s_auc']:.1f} / {row['add_or_add_s_auc']:.1f}")
+        lines.append(f"| {label} | {' | '.join(cells)} |")
+    for key, label in (("pooled", "ALL (pooled)"), ("mean_of_objects", "MEAN (per object)")):
+        cells = [f"{r[key]['add_s_auc']:.1f} / {r[key]['add_or_add_s_auc']:.1f}" for r in done.values()]
+        lines.append(f"| {label} | {' | '.join(cells)} |")
+    return lines
+
+
+def _plot_real_share(out: Path, path: Path) -> Path | None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    shares = (0, 1, 10, 100)
+    fig, axes = plt.subplots(1, 2, figsize=(9, 3.5))
+    drawn = False
+    for method, label in (("v2", "Uni6Dv2"), ("uni6d", "Uni6D")):
+        points = []
+        for p in shares:
+            rec = _load(out, method if p == 100 else f"{method}_real{p}", "det")
+            if rec is not None:
+                points.append((p, rec["pooled"]["add_s_auc"], rec["pooled"]["add_or_add_s_auc"]))
+        if points:
+            drawn = True
+            xs = [max(p[0], 0.3) for p in points]  # 0 % drawn at 0.3 on the log axis
+            for ax, k in zip(axes, (1, 2)):
+                ax.plot(xs, [p[k] for p in points], "o-", label=label)
+    if not drawn:
+        plt.close(fig)
+        return None
+    for ax, title in zip(axes, ("ADD-S AUC", "ADD(S) AUC")):
+        ax.set_xscale("log")
+        ax.set_xticks([0.3, 1, 10, 100], ["0", "1", "10", "100"])
+        ax.set_xlabel("sensor-domain training frames, %")
+        ax.set_title(title)
+        ax.grid(alpha=0.3)
+        ax.legend()
+    fig.tight_layout()
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
+
+
+def write_report(out: Path, path: Path, runs) -> Path:
+    """Write the study's Markdown (tables in the paper's layouts) to ``path``."""
+    load = lambda run, ev="det": _load(out, run, ev)  # noqa: E731
+    lines = [
+        "# The paper's claims on the synthetic benchmark",
+        "",
+        f"Generated by `python benchmarks/repro.py --out {out} --report {path}` on {dt.date.today().isoformat()} "
+        "from the finished runs (`benchmarks/repro.py --list` shows their state).",
+        "",
+        "Cells: **ADD-S AUC / ADD(S) AUC**, percent, pooled over the test instances (VOCap, 0-10 cm; misses "
+        "count as infinite error). Ours: the synthetic `lite` benchmark (train on clean synthetic + sensor-domain "
+        "frames, test on sensor-domain frames), `lite` presets (R18-FPN 64 from random weights, 1200 step-2 "
+        "iterations, bf16 autocast on 2 CPU cores). Paper: real YCB-Video, R50 from pretrained weights, 40 "
+        "epochs on 16 GPUs, given for reference only: the two are not comparable in level, only in direction.",
+        "",
+        "## Table 5: noise elimination, step by step",
+        "",
+        "| Box | Mask | Depth | ours, based on GT | ours, based on DT | paper, GT | paper, DT |",
+        "|:-:|:-:|:-:|---:|---:|---:|---:|",
+    ]
+    for run, marks in (("uni6d", ("", "", "")), ("v2_box", ("x", "", "")), ("v2_box_mask", ("x", "x", "")),
+                       ("v2", ("x", "x", "x"))):  # fmt: skip
+        gt, det = PAPER["t5"][run]
+        lines.append(f"| {' | '.join(marks)} | {_pair(load(run, 'gt'))} | {_pair(load(run))} | {_paper(gt)} | "
+                     f"{_paper(det)} |")  # fmt: skip
+    lines += ["", "Seed spread (seeds 0, 1, 2; mean ± standard deviation):", "",
+              "| method | based on GT | based on DT |", "|---|---:|---:|"]  # fmt: skip
+    for name, method in (("Uni6Dv2", "v2"), ("Uni6D", "uni6d")):
+        seeds = [method, f"{method}_seed1", f"{method}_seed2"]
+        lines.append(f"| {name} | {_spread(out, seeds, 'gt')} | {_spread(out, seeds, 'det')} |")
+    lines += ["", "## Table 6: feature-level vs image-level instance-outside denoising (no depth denoiser)", "",
+              "| strategy | ours | paper |", "|---|---:|---:|"]  # fmt: skip
+    for run, name in (("uni6d", "no denoising (Uni6D)"), ("v2_feature", "feature-level"),
+                      ("v2_box_mask", "image-level")):  # fmt: skip
+        lines.append(f"| {name} | {_pair(load(run))} | {_paper(PAPER['t6'][run])} |")
+    lines += ["", "## Table 7: step-1 input, RGB-D vs RGB-D + UV", "",
+              "| step-1 input | ours: mIoU | ours: mask AP | ours: Uni6Dv2 on its detections | paper: mIoU | paper |",
+              "|---|---:|---:|---:|---:|---:|"]  # fmt: skip
+    for seg, ev, name in (("seg_rgbd_uv", "det_uv", "RGB-D with UV"), ("seg_rgbd", "det", "RGB-D")):
+        s = _seg(out, seg)
+        miou = f"{s['miou_mean_of_objects']:.1f}" if s else PENDING
+        ap = f"{s['mask_ap']:.1f}" if s else PENDING
+        p = PAPER["t7"][seg]
+        lines.append(f"| {name} | {miou} | {ap} | {_pair(load('v2', ev))} | {p[0]:.2f} | {_paper(p[1:])} |")
+    lines += ["", "## Table 8: auxiliary targets of the depth denoiser", "",
+              "| D | XY | NRM | ours | paper |", "|:-:|:-:|:-:|---:|---:|"]  # fmt: skip
+    for run, marks in (("v2_box_mask", ("", "", "")), ("v2_aux_d", ("x", "", "")), ("v2_aux_dxy", ("x", "x", "")),
+                       ("v2_aux_dnrm", ("x", "", "x")), ("v2", ("x", "x", "x"))):  # fmt: skip
+        lines.append(f"| {' | '.join(marks)} | {_pair(load(run))} | {_paper(PAPER['t8'][run])} |")
+    lines += ["", "## Table 9: share of sensor-domain (\"real\") training frames", "",
+              "| method | 100 % | 10 % | 1 % | 0 % |", "|---|---:|---:|---:|---:|"]  # fmt: skip
+    for method, name in (("uni6d", "Uni6D"), ("v2", "Uni6Dv2")):
+        ours = [_pair(load(method if p == 100 else f"{method}_real{p}")) for p in (100, 10, 1, 0)]
+        paper = [_paper(PAPER["t9"][method][p]) for p in (100, 10, 1, 0)]
+        lines.append(f"| {name}, ours | {' | '.join(ours)} |")
+        lines.append(f"| {name}, paper | {' | '.join(paper)} |")
+    plot = _plot_real_share(out, path.parent / "images" / "results_real_share.png")
+    if plot is not None:
+        lines += ["", f"![AUC vs share of sensor-domain frames](images/{plot.name})"]
+    lines += ["", "## Translation: absolute vs centroid residual, near and far test splits", "",
+              "`test`: camera distances 0.45-0.85 m, as in training; `test_far`: 0.95-1.25 m, outside it.", "",
+              "| translation | test, based on DT | test, based on GT | test_far, based on DT |", "|---|---:|---:|---:|"]
+    for run, name in (("v2", "centroid_residual [ours]"), ("v2_abs", "absolute (paper)")):
+        lines.append(f"| {name} | {_pair(load(run))} | {_pair(load(run, 'gt'))} | {_pair(load(run, 'far_det'))} |")
+    lines += ["", "## Per object, based on DT", ""]
+    lines += _per_object(out, [r.name for r in runs if r.step == "pose"], "det") or [PENDING]
+    lines.append("")
+    write_text_atomic(path, "\n".join(lines))
+    return path
