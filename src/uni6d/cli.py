@@ -92,7 +92,7 @@ def build_parser() -> argparse.ArgumentParser:
     evaluate.add_argument("--checkpoint", required=True, help="a checkpoint written by uni6d train")
     evaluate.add_argument("--out", required=True, help="output folder for the tables")
     evaluate.add_argument("--data", help="dataset folder (default: the one the checkpoint was trained on)")
-    evaluate.add_argument("--split", help="split (default: the config's data.val_split)")
+    evaluate.add_argument("--split", help="split (default: the config's data.val_split on its data, else the reader's default)")
     evaluate.add_argument("--max-frames", type=int, default=0, help="evaluate N evenly spaced frames (0 = all)")
 
     predict = sub.add_parser("predict", help="poses of a frame, a folder of frames or a dataset split: JSON + overlays")

@@ -229,7 +229,8 @@ def evaluate_checkpoint(checkpoint: str | Path, out_dir: str | Path, data_path: 
     """``uni6d evaluate --step pose``: load the checkpoints, open the split, :func:`evaluate_split`.
 
     Uni6Dv2 without an oracle needs its step-1 checkpoint (``seg_checkpoint``, default the one
-    recorded at training time); data and split default to the training config's.
+    recorded at training time); data defaults to the training config's, and the split to its
+    ``val_split`` on that data, else to the reader's default split of ``data_path``.
     """
     from uni6d.data.detect import detect_format, open_dataset
     from uni6d.engine.pose_task import load_pose_checkpoint
@@ -246,7 +247,8 @@ def evaluate_checkpoint(checkpoint: str | Path, out_dir: str | Path, data_path: 
     seg = load_seg_checkpoint(seg_path) if seg_path and pose.method == "uni6dv2" else None
     estimator = PoseEstimator(pose, seg, device=device, precision=precision, min_score=min_score)
     path = data_path or pose.cfg.data.path
-    split = split or pose.cfg.data.val_split
+    # the training data's val split; another dataset's own default split (keyframe for YCB-V)
+    split = split or (pose.cfg.data.val_split if Path(path) == Path(pose.cfg.data.path) else None)
     kwargs = {"min_visib_fract": pose.cfg.data.min_visib_fract} if detect_format(path)[0] == "bop" else {}
     dataset = open_dataset(path, split=split, **kwargs)
     extra = {"checkpoint": str(checkpoint), "seg_checkpoint": seg_path or None, "data": str(path),

@@ -16,7 +16,7 @@ Two modes (:data:`DEMO_MODES`):
 - ``full`` (``uni6d demo``, ``make demo``): synth preset ``demo`` (the first 700 frames of the
   ``lite`` benchmark: 600 for training, 100 for test) and the ``seg_demo`` / ``pose_demo`` presets,
   which are the ``lite`` networks trained for 480 iterations each with bf16 autocast on the CPU.
-  About 15 minutes on 2 cores; the numbers it reaches are in the README and docs/benchmarks.md.
+  About 16 minutes on 2 cores; the numbers it reaches are in the README and docs/benchmarks.md.
 - ``quick`` (``uni6d demo --quick``, CI): the ``tiny`` presets, which train for seconds, so their
   numbers mean nothing; the estimator keeps every detection (score >= 0.05) so that the path
   from detections to poses is exercised.

@@ -4,6 +4,7 @@ methods, the CLI's train / evaluate --step pose."""
 import dataclasses
 import json
 import types
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -456,3 +457,62 @@ def test_two_runs_of_one_config_start_and_end_with_the_same_weights(tiny_data, t
         tensors = [k for k in a if isinstance(a[k], torch.Tensor)]
         assert len(tensors) > 20 and all(torch.equal(a[k], b[k]) for k in tensors)  # the seed fixes the start too
         assert not all(torch.equal(a[k], c[k]) for k in tensors if a[k].is_floating_point())
+
+
+REFERENCE = Path(__file__).resolve().parents[2].parent / "shared" / "reference"
+
+
+def _relabelled(checkpoint: Path, obj_ids: list[int], out: Path) -> str:
+    """A copy of a tiny checkpoint whose classes are the given objects (unused ids pad the rest):
+    the networks are untrained for these objects, which is all these format tests need."""
+    from uni6d.engine.checkpoint import save_checkpoint
+
+    ckpt = load_checkpoint(checkpoint)
+    n = len(ckpt["extra_state"]["class_ids"])
+    ids = (list(obj_ids) + [900 + k for k in range(n)])[:n]
+    ckpt["extra_state"] = {**ckpt["extra_state"], "class_ids": ids}
+    save_checkpoint(out, ckpt)
+    return str(out)
+
+
+@pytest.mark.parametrize("name", ["bop_mini", "ycbv_orig_mini", "linemod_mini"])
+def test_evaluate_predict_and_benchmark_read_the_reference_datasets(name, cli_runs, seg_run, tmp_path, capsys):
+    from uni6d.data.bop import read_bop_results
+
+    root = REFERENCE / name
+    if not root.is_dir():
+        pytest.skip(f"reference data not found: {root} (expected shared/reference next to the repo)")
+    # the instances evaluate scores: BOP keeps those visible enough (min_visib_fract 0.1)
+    dataset = open_dataset(root, **({"min_visib_fract": 0.1} if name == "bop_mini" else {}))
+    ids = sorted(dataset.models())
+    pose = _relabelled(cli_runs["uni6dv2"] / "final.pth", ids, tmp_path / "pose.pth")
+    seg = _relabelled(seg_run, ids, tmp_path / "seg.pth")
+    # based on GT boxes: every annotated instance of the split is estimated once and scored
+    out = tmp_path / "eval"
+    assert main(["evaluate", "--step", "pose", "--checkpoint", pose, "--data", str(root), "--oracle", "masks",
+                 "--out", str(out)]) == 0  # fmt: skip
+    record = json.loads((out / "results.json").read_text())
+    n_gt = sum(len(dataset.load_frame(f).instances) for f in dataset.frame_ids())
+    assert record["pooled"]["n_instances"] == n_gt > 0 and record["pooled"]["n_missed"] == 0
+    assert record["n_frames"] == len(dataset.frame_ids())
+    table = (out / "tables.md").read_text()
+    if name == "linemod_mini":  # the LineMOD layout: ACC ADD(S)-0.1d only
+        assert "## Accuracy of ADD(S) < 0.1 d" in table and "AUC" not in table
+    else:  # YCB-V (and BOP): the AUC table with the pooled row
+        assert "## AUC (VOCap, 0-10 cm)" in table and "| ALL (pooled) |" in table
+    rows = read_bop_results(out / record["bop_results"])
+    assert len(rows) == n_gt and {r.obj_id for r in rows} <= set(ids)
+    # step-1 detections: predictions for every frame, one overlay each
+    pred = tmp_path / "pred"
+    assert main(["predict", "--checkpoint", pose, "--seg-checkpoint", seg, "--data", str(root), "--min-score", "0",
+                 "--out", str(pred)]) == 0  # fmt: skip
+    preds = json.loads((pred / "predictions.json").read_text())
+    assert preds["n_frames"] == len(dataset.frame_ids()) == len(list((pred / "overlays").glob("*.png")))
+    classes = set(load_checkpoint(seg)["extra_state"]["class_ids"])  # the objects and the padding ids
+    assert all(p["obj_id"] in classes for f in preds["frames"] for p in f["poses"])
+    # the speed protocol on the same frames
+    report = tmp_path / "bench.md"
+    assert main(["benchmark", "--checkpoint", pose, "--seg-checkpoint", seg, "--data", str(root), "--frames", "2",
+                 "--warmup", "1", "--min-score", "0", "--write", str(report)]) == 0  # fmt: skip
+    assert "| uni6dv2 | total |" in report.read_text()
+    assert "Traceback" not in capsys.readouterr().err

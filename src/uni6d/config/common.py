@@ -99,7 +99,7 @@ class TrainConfig:
     Attributes:
         device: ``"auto"`` (CUDA when available), ``"cpu"`` or ``"cuda"``.
         amp: mixed precision (fp16 autocast + gradient scaling) on CUDA; ignored on CPU.
-        cpu_bf16: bf16 autocast on CPU [ours] (no scaler: bf16 has fp32's range). About 1.6-1.9x
+        cpu_bf16: bf16 autocast on CPU [ours] (no scaler: bf16 has fp32's range). About 1.5-2x
             faster training steps on a CPU with AVX-512 BF16 / AMX (docs/benchmarks.md), slower
             on one without; fp32 stays the reference. Ignored on CUDA.
         log_every: iterations between TensorBoard scalars.

@@ -192,7 +192,8 @@ def evaluate_seg_checkpoint(checkpoint: str | Path, out_dir: str | Path, data_pa
     torch.set_flush_denormal(True)
     seg = load_seg_checkpoint(checkpoint)
     path = data_path or seg.cfg.data.path
-    split = split or seg.cfg.data.val_split
+    # the training data's val split; another dataset's own default split (keyframe for YCB-V)
+    split = split or (seg.cfg.data.val_split if Path(path) == Path(seg.cfg.data.path) else None)
     # the evaluated instances: those visible enough to be training targets (BOP stores visib_fract)
     fmt = detect_format(path)[0]
     kwargs = {"min_visib_fract": seg.cfg.data.min_visib_fract} if fmt == "bop" else {}

@@ -1,6 +1,6 @@
 # Step 2 of the full `uni6d demo` (synth preset demo: 600 training frames of lite): the lite
 # network and crops (pose_lite.yaml) for 480 batch-4 iterations (~3 epochs) with bf16
-# autocast on the CPU, ~6 min on 2 cores; λ0 and the lr steps scaled to the shorter run.
+# autocast on the CPU, ~7.5 min on 2 cores; λ0 and the lr steps scaled to the shorter run.
 name: pose_demo
 method: uni6dv2
 data: {path: "", train_split: train_pbr, real_split: train_real, real_share: 1.0, val_split: test, min_visib_fract: 0.1}

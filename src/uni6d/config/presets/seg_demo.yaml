@@ -1,6 +1,6 @@
 # Step 1 of the full `uni6d demo` (synth preset demo: 600 training frames of lite): the lite
 # network (ResNet-18 + 64-wide FPN with GroupNorm from random weights, slim heads, 320x240)
-# for 480 batch-4 iterations (~3 epochs) with bf16 autocast on the CPU, ~6 min on 2 cores.
+# for 480 batch-4 iterations (~3 epochs) with bf16 autocast on the CPU, ~7 min on 2 cores.
 name: seg_demo
 data:
   path: ""
