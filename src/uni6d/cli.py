@@ -15,6 +15,7 @@
                   (--data PATH [--split S] [--max-frames N] | --rgb F|DIR --depth F|DIR --camera JSON)
     uni6d benchmark --checkpoint FILE [--seg-checkpoint FILE] [--uni6d-checkpoint FILE] --data PATH
                     [--split S] [--frames N] [--size H W] [--device D] [--precision P] [--write FILE.md]
+    uni6d export --checkpoint FILE --out FILE.pth [--half]
     uni6d synth [--preset {tiny,demo,lite}] --out DIR [--models DIR --unit mm] [--workers N] [--seed S]
 
 Every sub-command is a thin shell over a library call; user mistakes exit with status 2 and a
@@ -27,6 +28,7 @@ import argparse
 import os
 import sys
 from collections.abc import Sequence
+from pathlib import Path
 
 __all__ = ["main", "build_parser"]
 
@@ -125,6 +127,12 @@ def build_parser() -> argparse.ArgumentParser:
     bench.add_argument("--precision", choices=("fp32", "bf16", "fp16"), default="fp32", help="default fp32")
     bench.add_argument("--min-score", type=float, default=0.3, help="detections scored below are dropped")
     bench.add_argument("--write", help="append the report to this Markdown file (e.g. docs/benchmarks.md)")
+
+    export = sub.add_parser("export", help="write a trained checkpoint for inference only (weights, config, classes)")
+    export.add_argument("--checkpoint", required=True, help="a step-1, step-2 or Uni6D training checkpoint")
+    export.add_argument("--out", required=True, help="the exported file (.pth)")
+    export.add_argument("--format", choices=("pth",), default="pth", help="pth: a uni6d checkpoint without training state")
+    export.add_argument("--half", action="store_true", help="store the weights as fp16 (half the size; fp32 on load)")
 
     synth = sub.add_parser("synth", help="generate the synthetic RGB-D benchmark (BOP format; resumes an interrupted run)")
     # the names of uni6d.synth.generate.SYNTH_PRESETS, spelled out so `uni6d --help` imports nothing heavy
@@ -329,6 +337,15 @@ def _run_benchmark(args: argparse.Namespace) -> int:
     return 0
 
 
+def _run_export(args: argparse.Namespace) -> int:
+    from uni6d.engine.checkpoint import export_weights
+
+    out = export_weights(args.checkpoint, args.out, half=args.half)
+    before, after = Path(args.checkpoint).stat().st_size, out.stat().st_size
+    print(f"wrote {out} ({after / 1e6:.1f} MB; {args.checkpoint}: {before / 1e6:.1f} MB)")
+    return 0
+
+
 def _run_synth(args: argparse.Namespace) -> int:
     from uni6d.synth.generate import CONFIG_FILE, generate_dataset, synth_preset
 
@@ -354,7 +371,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     """Entry point of the ``uni6d`` command; returns the exit status."""
     args = build_parser().parse_args(argv)
     handlers = {"demo": _run_demo, "data": _run_data, "train": _run_train, "evaluate": _run_evaluate,
-                "predict": _run_predict, "benchmark": _run_benchmark, "synth": _run_synth}
+                "predict": _run_predict, "benchmark": _run_benchmark, "export": _run_export, "synth": _run_synth}
     try:
         return handlers[args.command](args)
     except (ValueError, TypeError, OSError) as exc:  # user mistakes; DatasetError is a ValueError

@@ -516,3 +516,38 @@ def test_evaluate_predict_and_benchmark_read_the_reference_datasets(name, cli_ru
                  "--warmup", "1", "--min-score", "0", "--write", str(report)]) == 0  # fmt: skip
     assert "| uni6dv2 | total |" in report.read_text()
     assert "Traceback" not in capsys.readouterr().err
+
+
+def test_export_keeps_what_inference_reads_and_drops_the_training_state(cli_runs, seg_run, tmp_path, capsys):
+    from uni6d.engine.checkpoint import save_checkpoint
+
+    src = cli_runs["uni6dv2"] / "final.pth"
+    full, half = tmp_path / "full.pth", tmp_path / "half.pth"
+    assert main(["export", "--checkpoint", str(src), "--out", str(full)]) == 0
+    assert main(["export", "--checkpoint", str(src), "--out", str(half), "--half"]) == 0
+    assert "wrote" in capsys.readouterr().out
+    original, exported = load_checkpoint(src), load_checkpoint(full)
+    assert not {"optimizer", "scheduler", "rng"} & set(exported)
+    assert exported["config"] == original["config"] and exported["extra_state"] == original["extra_state"]
+    assert src.stat().st_size > 1.9 * full.stat().st_size and full.stat().st_size > 1.9 * half.stat().st_size
+    # the exported networks estimate the same poses: exactly (fp32), to fp16 rounding (half)
+    records = {}
+    for name, ckpt in (("src", src), ("full", full), ("half", half)):
+        out = tmp_path / f"eval_{name}"
+        assert main(["evaluate", "--step", "pose", "--checkpoint", str(ckpt), "--oracle", "masks", "--max-frames", "2",
+                     "--out", str(out)]) == 0  # fmt: skip
+        records[name] = json.loads((out / "results.json").read_text())["instances"]
+    assert [i["add_m"] for i in records["full"]] == [i["add_m"] for i in records["src"]]
+    np.testing.assert_allclose([i["add_m"] for i in records["half"]], [i["add_m"] for i in records["src"]],
+                               rtol=0.02, atol=2e-4)  # fmt: skip
+    # a step-1 checkpoint exports too and still loads as a detector
+    from uni6d.engine.seg_task import load_seg_checkpoint
+
+    assert main(["export", "--checkpoint", str(seg_run), "--out", str(tmp_path / "seg.pth"), "--half"]) == 0
+    assert load_seg_checkpoint(tmp_path / "seg.pth").class_ids == load_seg_checkpoint(seg_run).class_ids
+    # mistakes: not a training checkpoint, or the source itself as the destination
+    save_checkpoint(tmp_path / "plain.pth", {"w": torch.zeros(2)})
+    assert main(["export", "--checkpoint", str(tmp_path / "plain.pth"), "--out", str(tmp_path / "x.pth")]) == 2
+    assert "not a uni6d training checkpoint" in capsys.readouterr().err and not (tmp_path / "x.pth").exists()
+    assert main(["export", "--checkpoint", str(full), "--out", str(full)]) == 2
+    assert "is the source checkpoint" in capsys.readouterr().err

@@ -15,6 +15,11 @@ so a crash leaves the previous file intact. The training engine's checkpoints ho
 ``extra_state`` step data needed at inference (input normalisation, class ids, ...)
 ``metrics``     the last evaluation results (may be empty)
 =============== ==========================================================================
+
+:func:`export_weights` writes the inference part of one (``model``, ``config``, ``extra_state``,
+``metrics``, ``epoch``, ``iteration``; optionally fp16 weights): what ``uni6d evaluate``,
+``predict``, ``demo --checkpoints`` and :class:`uni6d.PoseEstimator` read, at half (SGD with
+momentum) or a third (AdamW) of the size, half that again in fp16, and nothing to resume from.
 """
 
 from __future__ import annotations
@@ -38,6 +43,7 @@ __all__ = [
     "load_model_weights",
     "read_checkpoint_config",
     "check_plain_data",
+    "export_weights",
 ]
 
 CHECKPOINT_FORMAT = "uni6d-checkpoint"
@@ -188,3 +194,30 @@ def read_checkpoint_config(path_or_checkpoint: str | os.PathLike | Mapping[str, 
     if not isinstance(config, dict):
         raise ValueError(f"{source} has no resolved config (no 'config' dict); was it written by uni6d.engine.train?")
     return config
+
+
+_INFERENCE_KEYS = ("format", "version", "model", "config", "extra_state", "metrics", "epoch", "iteration")
+
+
+def export_weights(src: str | os.PathLike, dst: str | os.PathLike, half: bool = False) -> Path:
+    """Write the inference part of a training checkpoint to ``dst`` (atomically); returns ``dst``.
+
+    Drops the optimiser, scheduler, scaler and RNG states. With ``half`` the floating-point
+    weights are stored as fp16; loading casts them back to the model's fp32 parameters, so a
+    half copy differs from the original by fp16 rounding (relative 5e-4) only.
+
+    Raises:
+        ValueError: ``src`` is not a uni6d training checkpoint, or ``dst`` is ``src``.
+    """
+    src, dst = Path(src), Path(dst)
+    if dst.exists() and dst.resolve() == src.resolve():
+        raise ValueError(f"export destination {dst} is the source checkpoint; choose another file")
+    ckpt = load_checkpoint(src)
+    if ckpt.get("format") != CHECKPOINT_FORMAT or not isinstance(ckpt.get("model"), Mapping):
+        raise ValueError(f"{src} is not a uni6d training checkpoint (no format {CHECKPOINT_FORMAT!r} with a model)")
+    out = {k: ckpt[k] for k in _INFERENCE_KEYS if k in ckpt}
+    if half:
+        out["model"] = {k: v.half() if isinstance(v, torch.Tensor) and v.is_floating_point() else v
+                        for k, v in ckpt["model"].items()}  # fmt: skip
+    out["exported"] = {"from": str(src), "half": bool(half)}
+    return save_checkpoint(dst, out)
