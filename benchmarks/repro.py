@@ -14,7 +14,9 @@ What it does, in :data:`RUNS` order (the most informative comparisons first):
    interrupted one resumes from its ``last.pth``, so the script can be stopped and rerun at will;
 3. evaluates each run as its row needs (``OUT/runs/NAME/eval_EVAL``: the ``uni6d evaluate``
    outputs), skipping evaluations whose ``results.json`` exists;
-4. with ``--report``, writes the tables of docs/results.md from whatever is finished.
+4. once ``v2`` and ``uni6d`` are trained, times both in one ``uni6d benchmark`` run (SPEC §5,
+   480x640, 50 test frames) into ``OUT/timing.md`` (Table 4);
+5. with ``--report``, writes the tables of docs/results.md from whatever is finished.
 
 A tqdm bar counts the stages (train and evaluate) of the selected runs. Step-2 runs train with
 GT boxes and masks (the paper's recipe). Their "based on DT" rows use the step-1 run ``seg_rgbd``;
@@ -205,7 +207,7 @@ def main(argv: list[str] | None = None) -> int:
     if args.report:
         from repro_report import write_report
 
-        write_report(out, Path(args.report), RUNS)
+        write_report(out, Path(args.report), RUNS, data=Path(args.data) if args.data else out / "data")
         print(f"wrote {args.report}")
         return 0
 
@@ -228,6 +230,16 @@ def main(argv: list[str] | None = None) -> int:
             else:
                 _evaluate(run, ev, run_dir, data, out)
             bar.update()
+    timing = out / "timing.md"
+    trained = all((out / "runs" / r / "final.pth").is_file() for r in ("v2", "uni6d"))
+    if trained and not timing.is_file():  # Table 4: both methods on the same frames, in one run
+        from uni6d.cli import main as uni6d
+
+        status = uni6d(["benchmark", "--checkpoint", str(out / "runs" / "v2" / "final.pth"), "--uni6d-checkpoint",
+                        str(out / "runs" / "uni6d" / "final.pth"), "--data", str(data), "--split", "test",
+                        "--size", "480", "640", "--frames", "50", "--write", str(timing)])  # fmt: skip
+        if status:
+            raise SystemExit(f"the timing run failed (status {status})")
     print(_list(runs, out))
     return 0
 

@@ -128,7 +128,96 @@ def _plot_real_share(out: Path, path: Path) -> Path | None:
     return path
 
 
-def write_report(out: Path, path: Path, runs) -> Path:
+def _errors(record: dict, key: str):
+    import numpy as np
+
+    return np.array([np.inf if i[key] is None else i[key] for i in record["instances"]], float)
+
+
+def _plot_curves(out: Path, path: Path) -> Path | None:
+    """Accuracy-threshold curves of the pooled ADD-S and ADD(S), Uni6Dv2 against Uni6D."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from uni6d.metrics.accuracy import accuracy_curve
+
+    runs = [(run, ev, label) for run, ev, label in (("v2", "det", "Uni6Dv2, DT"), ("uni6d", "det", "Uni6D, DT"),
+                                                    ("v2", "gt", "Uni6Dv2, GT"), ("uni6d", "gt", "Uni6D, GT"))
+            if _load(out, run, ev) is not None]  # fmt: skip
+    if not runs:
+        return None
+    fig, axes = plt.subplots(1, 2, figsize=(10, 4), sharey=True)
+    for ax, key, name in zip(axes, ("add_s_m", "add_or_add_s_m"), ("ADD-S", "ADD(S)")):
+        for run, ev, label in runs:
+            thr, acc = accuracy_curve(_errors(_load(out, run, ev), key), 0.1, 201)
+            ax.plot(thr * 100, acc * 100, lw=2 if ev == "det" else 1, ls="-" if ev == "det" else "--", label=label)
+        ax.set_xlabel(f"{name} threshold (cm)")
+        ax.set_xlim(0, 10)
+        ax.set_ylim(0, 100)
+        ax.grid(alpha=0.3)
+    axes[0].set_ylabel("accuracy (%)")
+    axes[1].legend(loc="lower right")
+    fig.tight_layout()
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
+
+
+def _half_size_jpeg(src: Path, dst: Path) -> Path:
+    import cv2
+
+    from uni6d.files import atomic_write
+
+    image = cv2.imread(str(src))
+    small = cv2.resize(image, (image.shape[1] // 2, image.shape[0] // 2), interpolation=cv2.INTER_AREA)
+    ok, jpg = cv2.imencode(".jpg", small, [cv2.IMWRITE_JPEG_QUALITY, 85])
+    if not ok:
+        raise RuntimeError(f"could not encode {dst}")
+    dst.parent.mkdir(parents=True, exist_ok=True)
+    with atomic_write(dst, "wb") as f:
+        f.write(jpg.tobytes())
+    return dst
+
+
+def _overlays(out: Path, data: Path, images: Path) -> list[tuple[str, Path]]:
+    """Overlays of the Uni6Dv2 run (step-1 detections) on its three best and three worst test
+    frames by mean ADD(S) / diameter (a missed instance counts as 1 d)."""
+    import numpy as np
+
+    record = _load(out, "v2", "det")
+    if record is None:
+        return []
+    from uni6d.data.detect import open_dataset
+    from uni6d.estimator import PoseEstimator
+    from uni6d.pipeline_demo import overlay_grid
+    from uni6d.predict import predict_frames
+
+    diameters = {o["obj_id"]: None for o in record["per_object"]}
+    test = open_dataset(data, split="test", min_visib_fract=0.1)
+    models = test.models()
+    for obj_id in diameters:
+        diameters[obj_id] = models[obj_id].diameter
+    per_frame: dict[str, list[float]] = {}
+    for inst in record["instances"]:
+        err = 1.0 if inst["add_or_add_s_m"] is None else min(inst["add_or_add_s_m"] / diameters[inst["obj_id"]], 1.0)
+        per_frame.setdefault(inst["frame_id"], []).append(err)
+    ranked = sorted(per_frame, key=lambda f: float(np.mean(per_frame[f])))
+    est = PoseEstimator.from_checkpoints(out / "runs" / "seg_rgbd" / "final.pth", out / "runs" / "v2" / "final.pth")
+    shown = []
+    for label, frame_ids in (("successes", ranked[:3]), ("failures", ranked[-3:])):
+        folder = out / "report_overlays" / label
+        by_id = {f: test.load_frame(f) for f in frame_ids}
+        predict_frames(est, (by_id[f] for f in frame_ids), folder, models=models, names=dict(test.info.obj_names),
+                       total=len(frame_ids), progress=False)  # fmt: skip
+        grid = overlay_grid(sorted((folder / "overlays").glob("*.png")), folder / "grid.png")
+        shown.append((label, _half_size_jpeg(grid, images / f"results_{label}.jpg")))
+    return shown
+
+
+def write_report(out: Path, path: Path, runs, data: Path | None = None) -> Path:
     """Write the study's Markdown (tables in the paper's layouts) to ``path``."""
     load = lambda run, ev="det": _load(out, run, ev)  # noqa: E731
     lines = [
@@ -192,6 +281,24 @@ def write_report(out: Path, path: Path, runs) -> Path:
               "| translation | test, based on DT | test, based on GT | test_far, based on DT |", "|---|---:|---:|---:|"]
     for run, name in (("v2", "centroid_residual [ours]"), ("v2_abs", "absolute (paper)")):
         lines.append(f"| {name} | {_pair(load(run))} | {_pair(load(run, 'gt'))} | {_pair(load(run, 'far_det'))} |")
+    lines += ["", "## Table 4: time per frame", ""]
+    timing = out / "timing.md"
+    if timing.is_file():
+        lines += ["Ours: `uni6d benchmark`, both methods in one run (below); paper: one GPU, network ms / FPS: "
+                  f"Uni6D {PAPER['t4']['uni6d'][0]} ms / {PAPER['t4']['uni6d'][1]}, Uni6Dv2 {PAPER['t4']['v2'][0]} ms / "
+                  f"{PAPER['t4']['v2'][1]}.", "", timing.read_text().strip().replace("## ", "### ", 1)]
+    else:
+        lines.append(PENDING)
+    curves = _plot_curves(out, path.parent / "images" / "results_curves.png")
+    if curves is not None:
+        lines += ["", "## Accuracy-threshold curves, Uni6Dv2 and Uni6D", "", f"![curves](images/{curves.name})"]
+    if data is not None:
+        shown = _overlays(out, data, path.parent / "images")
+        if shown:
+            lines += ["", "## Typical successes and failures (Uni6Dv2, step-1 detections)", "",
+                      "The three test frames with the lowest and the three with the highest mean ADD(S) / diameter "
+                      "(a missed instance counts as 1 d): model points, 3D box and axes at the estimated pose.", ""]
+            lines += [f"{label.capitalize()}:\n\n![{label}](images/{grid.name})\n" for label, grid in shown]
     lines += ["", "## Per object, based on DT", ""]
     lines += _per_object(out, [r.name for r in runs if r.step == "pose"], "det") or [PENDING]
     lines.append("")
