@@ -10,7 +10,7 @@
                 [--seg-checkpoint FILE] [--set k=v ...] [--resume]
     uni6d evaluate --step seg --checkpoint FILE --out DIR [--data PATH] [--split S] [--max-frames N]
     uni6d evaluate --step pose --checkpoint FILE --out DIR [--seg-checkpoint FILE] [--oracle none|masks|depth]
-                [--data PATH] [--split S] [--max-frames N]
+                [--refine none|icp] [--data PATH] [--split S] [--max-frames N]
     uni6d predict --checkpoint FILE [--seg-checkpoint FILE] --out DIR
                   (--data PATH [--split S] [--max-frames N] | --rgb F|DIR --depth F|DIR --camera JSON)
     uni6d benchmark --checkpoint FILE [--seg-checkpoint FILE] [--uni6d-checkpoint FILE] --data PATH
@@ -90,6 +90,8 @@ def build_parser() -> argparse.ArgumentParser:
                           help="pose: 'masks' = GT boxes and masks, 'depth' = also the noiseless depth (default none)")
     evaluate.add_argument("--device", default="cpu", help="pose: cpu, cuda or auto (default cpu)")
     evaluate.add_argument("--min-score", type=float, default=0.3, help="pose: detections scored below are dropped")
+    evaluate.add_argument("--refine", choices=("none", "icp"), default="none",
+                          help="pose: post-refine with point-to-plane ICP on the masked depth (default none: the method)")
     evaluate.add_argument("--precision", choices=("fp32", "bf16", "fp16"), default="fp32", help="pose: default fp32")
     evaluate.add_argument("--checkpoint", required=True, help="a checkpoint written by uni6d train")
     evaluate.add_argument("--out", required=True, help="output folder for the tables")
@@ -240,7 +242,7 @@ def _run_evaluate(args: argparse.Namespace) -> int:
         record = evaluate_checkpoint(args.checkpoint, args.out, data_path=args.data, split=args.split,
                                      seg_checkpoint=args.seg_checkpoint, oracle=args.oracle, max_frames=args.max_frames,
                                      device=args.device, precision=args.precision, min_score=args.min_score,
-                                     progress=sys.stderr.isatty())
+                                     refine=args.refine, progress=sys.stderr.isatty())
         print(f"oracle {args.oracle}: " + _pose_summary(record))
         print(f"wrote {args.out}/tables.md, tables.csv, results.json, {record['bop_results']} and curves.png")
         return 0

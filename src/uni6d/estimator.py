@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import contextlib
 import time
+from collections.abc import Mapping
 from pathlib import Path
 
 import numpy as np
@@ -24,11 +25,14 @@ import torch
 from uni6d.engine.pose_task import PoseCheckpoint, estimate_frame, load_pose_checkpoint
 from uni6d.engine.seg_task import SegCheckpoint, detect_frame, load_seg_checkpoint
 from uni6d.geometry import fill_depth_holes
+from uni6d.models3d import ObjectModel
+from uni6d.refine import IcpConfig, ModelSurface, observed_points, refine_pose_icp
 from uni6d.structures import Detections, PoseEstimate, RGBDFrame
 
-__all__ = ["PRECISIONS", "PoseEstimator"]
+__all__ = ["PRECISIONS", "REFINEMENTS", "PoseEstimator"]
 
 PRECISIONS = ("fp32", "bf16", "fp16")
+REFINEMENTS = ("none", "icp")
 _MAX_PLAUSIBLE_DEPTH_M = 20.0  # beyond this a depth map is in millimetres, not metres
 
 
@@ -53,10 +57,16 @@ class PoseEstimator:
         min_score: step-1 detections scored below this are dropped before step 2 (the detector
             keeps everything above its own 0.05; a pose per low-score box costs time and adds
             false positives). Given ``detections`` are used as they are.
+        refine: ``"none"`` (the method: no post-processing) or ``"icp"``: point-to-plane ICP of
+            each object model on its mask's depth points (:mod:`uni6d.refine`), timed as
+            ``refine``; needs ``models``.
+        models: obj_id -> :class:`~uni6d.models3d.ObjectModel` (the CAD models), for ``"icp"``.
+        icp: the ICP settings.
     """
 
     def __init__(self, pose: PoseCheckpoint, seg: SegCheckpoint | None = None, device: str | torch.device = "cpu",
-                 precision: str = "fp32", min_score: float = 0.3) -> None:  # fmt: skip
+                 precision: str = "fp32", min_score: float = 0.3, refine: str = "none",
+                 models: Mapping[int, ObjectModel] | None = None, icp: IcpConfig | None = None) -> None:  # fmt: skip
         if not isinstance(pose, PoseCheckpoint):
             raise TypeError(f"pose must be a PoseCheckpoint (load_pose_checkpoint), got {type(pose).__name__}")
         if pose.method == "uni6d" and seg is not None:
@@ -72,6 +82,16 @@ class PoseEstimator:
         if not 0.0 <= float(min_score) <= 1.0:
             raise ValueError(f"min_score must lie in [0, 1], got {min_score!r}")
         self.min_score = float(min_score)
+        if refine not in REFINEMENTS:
+            raise ValueError(f"refine must be one of {REFINEMENTS}, got {refine!r}")
+        self.refine = refine
+        self.icp = icp or IcpConfig()
+        self._surfaces: dict[int, ModelSurface] = {}
+        if refine == "icp":
+            missing = [o for o in pose.class_ids if models is None or o not in models]
+            if missing:
+                raise ValueError(f"refine='icp' needs the object models (models=...): none given for obj_ids {missing}")
+            self._models = {o: models[o] for o in pose.class_ids}
         self.pose.model.to(self.device).eval()
         if seg is not None:
             seg.model.to(self.device).eval()
@@ -83,14 +103,15 @@ class PoseEstimator:
     @classmethod
     def from_checkpoints(cls, seg_checkpoint: str | Path | None, pose_checkpoint: str | Path,
                          device: str | torch.device = "cpu", precision: str = "fp32",
-                         min_score: float = 0.3) -> "PoseEstimator":  # fmt: skip
+                         min_score: float = 0.3, refine: str = "none",
+                         models: Mapping[int, ObjectModel] | None = None) -> "PoseEstimator":  # fmt: skip
         """Load the checkpoints written by ``uni6d train`` (``seg_checkpoint`` None for Uni6D)."""
         for name, path in (("pose_checkpoint", pose_checkpoint), ("seg_checkpoint", seg_checkpoint)):
             if path is not None and not Path(path).is_file():
                 raise FileNotFoundError(f"{name} {path}: no such file")
         pose = load_pose_checkpoint(pose_checkpoint)
         seg = None if seg_checkpoint is None else load_seg_checkpoint(seg_checkpoint)
-        return cls(pose, seg, device=device, precision=precision, min_score=min_score)
+        return cls(pose, seg, device=device, precision=precision, min_score=min_score, refine=refine, models=models)
 
     @property
     def method(self) -> str:
@@ -149,17 +170,30 @@ class PoseEstimator:
             poses = estimate_frame(self.pose, frame, detections, self.device, timings=timings, filled_depth_m=filled)
             if detections is None:  # Uni6D with its own detector
                 poses = poses.select(poses.scores >= self.min_score)
-        timings["total"] = (time.perf_counter() - start) * 1e3
         out = []
+        t0 = time.perf_counter()
         for row in np.argsort(-poses.scores, kind="stable"):
             if poses.masks is not None:  # Uni6D's own detections
                 mask = poses.masks[row]
             else:
                 mask = None if detections is None else detections.masks[int(poses.det_index[row])]
-            out.append(PoseEstimate(obj_id=int(poses.obj_ids[row]), R_m2c=poses.R[row], t_m2c=poses.t[row],
+            R, t = poses.R[row], poses.t[row]
+            if self.refine == "icp" and mask is not None:
+                R, t = self._refine(int(poses.obj_ids[row]), R, t, frame, mask)
+            out.append(PoseEstimate(obj_id=int(poses.obj_ids[row]), R_m2c=R, t_m2c=t,
                                     score=float(poses.scores[row]), box=poses.boxes[row], mask=mask,
                                     timings_ms=timings))  # fmt: skip
+        if self.refine != "none":
+            timings["refine"] = (time.perf_counter() - t0) * 1e3
+        timings["total"] = (time.perf_counter() - start) * 1e3
         return out
+
+    def _refine(self, obj_id: int, R: np.ndarray, t: np.ndarray, frame: RGBDFrame, mask: np.ndarray):
+        if obj_id not in self._surfaces:  # sampled and indexed once per object
+            self._surfaces[obj_id] = ModelSurface(self._models[obj_id])
+        observed = observed_points(frame.depth_m, mask, frame.K)  # the raw depth: completed holes are guesses
+        result = refine_pose_icp(R, t, observed, self._surfaces[obj_id], self.icp)
+        return result.R, result.t
 
     # ---------------------------------------------------------------- input checks
     @staticmethod

@@ -225,7 +225,7 @@ def evaluate_split(estimator: PoseEstimator, dataset: PoseDataset, out_dir: str 
 def evaluate_checkpoint(checkpoint: str | Path, out_dir: str | Path, data_path: str | None = None,
                         split: str | None = None, seg_checkpoint: str | None = None, oracle: str = "none",
                         max_frames: int = 0, device: str = "cpu", precision: str = "fp32",
-                        min_score: float = 0.3, progress: bool = True) -> dict:  # fmt: skip
+                        min_score: float = 0.3, refine: str = "none", progress: bool = True) -> dict:  # fmt: skip
     """``uni6d evaluate --step pose``: load the checkpoints, open the split, :func:`evaluate_split`.
 
     Uni6Dv2 without an oracle needs its step-1 checkpoint (``seg_checkpoint``, default the one
@@ -245,13 +245,14 @@ def evaluate_checkpoint(checkpoint: str | Path, out_dir: str | Path, data_path: 
     if seg_path and not Path(seg_path).is_file():
         raise ValueError(f"step-1 checkpoint {seg_path}: no such file (pass --seg-checkpoint)")
     seg = load_seg_checkpoint(seg_path) if seg_path and pose.method == "uni6dv2" else None
-    estimator = PoseEstimator(pose, seg, device=device, precision=precision, min_score=min_score)
     path = data_path or pose.cfg.data.path
     # the training data's val split; another dataset's own default split (keyframe for YCB-V)
     split = split or (pose.cfg.data.val_split if Path(path) == Path(pose.cfg.data.path) else None)
     kwargs = {"min_visib_fract": pose.cfg.data.min_visib_fract} if detect_format(path)[0] == "bop" else {}
     dataset = open_dataset(path, split=split, **kwargs)
+    estimator = PoseEstimator(pose, seg, device=device, precision=precision, min_score=min_score, refine=refine,
+                              models=dataset.models() if refine != "none" else None)  # fmt: skip
     extra = {"checkpoint": str(checkpoint), "seg_checkpoint": seg_path or None, "data": str(path),
-             "max_frames": max_frames, "min_score": min_score}  # fmt: skip
+             "max_frames": max_frames, "min_score": min_score, "refine": refine}  # fmt: skip
     return evaluate_split(estimator, dataset, out_dir, oracle=oracle, max_frames=max_frames, progress=progress,
                           extra_record=extra)

@@ -551,3 +551,22 @@ def test_export_keeps_what_inference_reads_and_drops_the_training_state(cli_runs
     assert "not a uni6d training checkpoint" in capsys.readouterr().err and not (tmp_path / "x.pth").exists()
     assert main(["export", "--checkpoint", str(full), "--out", str(full)]) == 2
     assert "is the source checkpoint" in capsys.readouterr().err
+
+
+def test_cli_evaluate_with_icp_refinement_records_and_times_it(cli_runs, tmp_path):
+    ckpt = str(cli_runs["uni6dv2"] / "final.pth")
+    records = {}
+    for refine in ("none", "icp"):
+        out = tmp_path / refine
+        assert main(["evaluate", "--step", "pose", "--checkpoint", ckpt, "--oracle", "masks", "--refine", refine,
+                     "--out", str(out)]) == 0  # fmt: skip
+        records[refine] = json.loads((out / "results.json").read_text())
+    plain, icp = records["none"], records["icp"]
+    assert icp["refine"] == "icp" and plain["refine"] == "none"
+    assert "refine" in icp["timings_ms"] and "refine" not in plain["timings_ms"]
+    assert icp["pooled"]["n_instances"] == plain["pooled"]["n_instances"]
+    # the tiny network's translations are centimetres off; ICP on the GT masks' depth pulls them in
+    # (measured: ADD-S AUC 84.0 -> 92.6, median ADD-S 16 -> 5 mm)
+    median = {k: np.median([i["add_s_m"] for i in r["instances"]]) for k, r in records.items()}
+    assert median["icp"] < 0.5 * median["none"]
+    assert icp["pooled"]["add_s_auc"] > plain["pooled"]["add_s_auc"] + 3
