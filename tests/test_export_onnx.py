@@ -66,3 +66,16 @@ def test_feature_level_networks_do_not_export():
     cfg = load_config(PoseConfig, "pose", "tiny", ["model.denoising_level=feature"])
     with pytest.raises(ValueError, match="image-level"):
         PoseCropGraph(build_pose_network(cfg, 2))
+
+
+def test_cli_exports_a_step2_checkpoint_and_refuses_what_it_cannot(tmp_path, capsys):
+    from uni6d.cli import main
+
+    tiny = tmp_path / "run"
+    assert main(["train", "--step", "pose", "--config", "tiny", "--out", str(tiny), "--set", "optim.max_iters=1"]) == 0
+    out = tmp_path / "pose.onnx"
+    assert main(["export", "--checkpoint", str(tiny / "final.pth"), "--format", "onnx", "--out", str(out)]) == 0
+    assert "checked against PyTorch" in capsys.readouterr().out and out.stat().st_size > 1e5
+    assert main(["export", "--checkpoint", str(tiny / "final.pth"), "--format", "onnx", "--half",
+                 "--out", str(tmp_path / "x.onnx")]) == 2  # fmt: skip
+    assert "--half goes with --format pth" in capsys.readouterr().err

@@ -15,7 +15,7 @@
                   (--data PATH [--split S] [--max-frames N] | --rgb F|DIR --depth F|DIR --camera JSON)
     uni6d benchmark --checkpoint FILE [--seg-checkpoint FILE] [--uni6d-checkpoint FILE] --data PATH
                     [--split S] [--frames N] [--size H W] [--device D] [--precision P] [--write FILE.md]
-    uni6d export --checkpoint FILE --out FILE.pth [--half]
+    uni6d export --checkpoint FILE --out FILE [--format pth|onnx] [--half]
     uni6d synth [--preset {tiny,demo,lite}] --out DIR [--models DIR --unit mm] [--workers N] [--seed S]
 
 Every sub-command is a thin shell over a library call; user mistakes exit with status 2 and a
@@ -132,8 +132,9 @@ def build_parser() -> argparse.ArgumentParser:
 
     export = sub.add_parser("export", help="write a trained checkpoint for inference only (weights, config, classes)")
     export.add_argument("--checkpoint", required=True, help="a step-1, step-2 or Uni6D training checkpoint")
-    export.add_argument("--out", required=True, help="the exported file (.pth)")
-    export.add_argument("--format", choices=("pth",), default="pth", help="pth: a uni6d checkpoint without training state")
+    export.add_argument("--out", required=True, help="the exported file (.pth or .onnx)")
+    export.add_argument("--format", choices=("pth", "onnx"), default="pth",
+                        help="pth: a uni6d checkpoint without training state; onnx: the Uni6Dv2 step-2 network")
     export.add_argument("--half", action="store_true", help="store the weights as fp16 (half the size; fp32 on load)")
 
     synth = sub.add_parser("synth", help="generate the synthetic RGB-D benchmark (BOP format; resumes an interrupted run)")
@@ -342,6 +343,19 @@ def _run_benchmark(args: argparse.Namespace) -> int:
 def _run_export(args: argparse.Namespace) -> int:
     from uni6d.engine.checkpoint import export_weights
 
+    if args.format == "onnx":
+        from uni6d.engine.pose_task import load_pose_checkpoint
+        from uni6d.export_onnx import export_pose_onnx
+
+        if args.half:
+            raise ValueError("--half goes with --format pth (the ONNX graph is fp32)")
+        pose = load_pose_checkpoint(args.checkpoint)
+        if pose.method != "uni6dv2":
+            raise ValueError(f"{args.checkpoint} is a Uni6D checkpoint: only the Uni6Dv2 step-2 network exports to "
+                             "ONNX so far")  # fmt: skip
+        out = export_pose_onnx(pose.model, args.out, crop_side=pose.cfg.instance.test_short_side)
+        print(f"wrote {out} ({out.stat().st_size / 1e6:.1f} MB; checked against PyTorch with onnxruntime)")
+        return 0
     out = export_weights(args.checkpoint, args.out, half=args.half)
     before, after = Path(args.checkpoint).stat().st_size, out.stat().st_size
     print(f"wrote {out} ({after / 1e6:.1f} MB; {args.checkpoint}: {before / 1e6:.1f} MB)")
