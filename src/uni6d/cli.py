@@ -15,6 +15,8 @@
                   (--data PATH [--split S] [--max-frames N] | --rgb F|DIR --depth F|DIR --camera JSON)
     uni6d benchmark --checkpoint FILE [--seg-checkpoint FILE] [--uni6d-checkpoint FILE] --data PATH
                     [--split S] [--frames N] [--size H W] [--device D] [--precision P] [--write FILE.md]
+    uni6d live --checkpoint FILE [--seg-checkpoint FILE] (--realsense [SERIAL] | --bag FILE | --data PATH
+               | --rgb DIR --depth DIR --camera JSON) [--out DIR] [--show] [--max-frames N]
     uni6d export --checkpoint FILE --out FILE [--format pth|onnx] [--half]
     uni6d synth [--preset {tiny,demo,lite}] --out DIR [--models DIR --unit mm] [--workers N] [--seed S]
 
@@ -137,6 +139,25 @@ def build_parser() -> argparse.ArgumentParser:
                         help="pth: a uni6d checkpoint without training state; onnx: the Uni6Dv2 step-2 network")
     export.add_argument("--half", action="store_true", help="store the weights as fp16 (half the size; fp32 on load)")
 
+    live = sub.add_parser("live", help="run the estimator frame by frame on a RealSense camera, a recording or frames")
+    live.add_argument("--checkpoint", required=True, help="the step-2 (or Uni6D) checkpoint")
+    live.add_argument("--seg-checkpoint", help="the step-1 checkpoint (Uni6Dv2; default: the one it was trained with)")
+    live.add_argument("--realsense", nargs="?", const="", metavar="SERIAL", help="a RealSense camera (default: the first)")
+    live.add_argument("--bag", help="a RealSense recording (.bag or .db3), played as a stream")
+    live.add_argument("--data", help="a dataset folder played as a recorded stream")
+    live.add_argument("--split", help="its split (default: the reader's default)")
+    live.add_argument("--rgb", help="a folder of RGB images (with --depth and --camera), played in name order")
+    live.add_argument("--depth", help="the matching 16-bit depth PNGs (paired by file name)")
+    live.add_argument("--camera", help="camera JSON: 'K' (3x3) or fx, fy, cx, cy")
+    live.add_argument("--depth-scale", type=float, default=0.001, help="metres per depth unit of --depth (default mm)")
+    live.add_argument("--max-frames", type=int, default=0, help="stop after N frames (0 = the whole stream)")
+    live.add_argument("--out", help="write the overlays to DIR/overlays/")
+    live.add_argument("--show", action="store_true", help="show the overlays in a window (needs an OpenCV with a GUI)")
+    live.add_argument("--models", help="BOP models folder for the overlays (default: the training dataset's)")
+    live.add_argument("--device", default="cpu", help="cpu, cuda or auto (default cpu)")
+    live.add_argument("--precision", choices=("fp32", "bf16", "fp16"), default="fp32", help="default fp32")
+    live.add_argument("--min-score", type=float, default=0.3, help="detections scored below are dropped (default 0.3)")
+
     synth = sub.add_parser("synth", help="generate the synthetic RGB-D benchmark (BOP format; resumes an interrupted run)")
     # the names of uni6d.synth.generate.SYNTH_PRESETS, spelled out so `uni6d --help` imports nothing heavy
     synth.add_argument("--preset", choices=("tiny", "demo", "lite"), default="lite", help="dataset size (default lite)")
@@ -258,17 +279,10 @@ def _run_evaluate(args: argparse.Namespace) -> int:
     return 0
 
 
-def _run_predict(args: argparse.Namespace) -> int:
-    import numpy as np
-
-    from uni6d.data.detect import open_dataset
-    from uni6d.estimator import PoseEstimator
-    from uni6d.predict import frames_from_files, predict_frames
-
-    from_files = [args.rgb, args.depth, args.camera]
-    if (args.data is None) == all(v is None for v in from_files) or (args.data is None and None in from_files):
-        raise ValueError("give either --data PATH, or --rgb, --depth and --camera together")
+def _load_estimator(args: argparse.Namespace):
+    """The estimator of --checkpoint / --seg-checkpoint (predict and live)."""
     from uni6d.engine.pose_task import load_pose_checkpoint
+    from uni6d.estimator import PoseEstimator
 
     pose = load_pose_checkpoint(args.checkpoint)
     seg_path = args.seg_checkpoint or (pose.cfg.seg_checkpoint if pose.method == "uni6dv2" else None)
@@ -276,32 +290,81 @@ def _run_predict(args: argparse.Namespace) -> int:
         raise ValueError(f"{args.checkpoint} is a Uni6Dv2 step-2 checkpoint: give its step-1 --seg-checkpoint")
     estimator = PoseEstimator.from_checkpoints(seg_path, args.checkpoint, device=args.device, precision=args.precision,
                                                min_score=args.min_score)  # fmt: skip
-    models, names, total = {}, {}, None
+    return estimator, pose
+
+
+def _overlay_models(args: argparse.Namespace, pose, models: dict) -> dict:
+    """--models, else the given dataset's, else the training dataset's models (none: labels only)."""
+    from uni6d.data.detect import open_dataset
+
+    if args.models:
+        from uni6d.models3d import load_bop_models
+
+        return load_bop_models(args.models)
+    if not models and pose.cfg.data.path:
+        try:
+            return open_dataset(pose.cfg.data.path, split=pose.cfg.data.train_split).models()
+        except (ValueError, OSError):
+            return {}
+    return models
+
+
+def _frames_of(args: argparse.Namespace):
+    """(frames, total, models, names) of --data or --rgb/--depth/--camera."""
+    import numpy as np
+
+    from uni6d.data.detect import open_dataset
+    from uni6d.predict import frames_from_files
+
     if args.data is not None:
         dataset = open_dataset(args.data, split=args.split)
         ids = dataset.frame_ids()
         if args.max_frames and len(ids) > args.max_frames:
             ids = [ids[i] for i in np.linspace(0, len(ids) - 1, args.max_frames).round().astype(int)]
-        frames = (dataset.load_frame(i) for i in ids)
-        total = len(ids)
-        models, names = dataset.models(), dict(dataset.info.obj_names)
-    else:
-        frames = frames_from_files(args.rgb, args.depth, args.camera, depth_scale=args.depth_scale)
-    if args.models:
-        from uni6d.models3d import load_bop_models
+        return (dataset.load_frame(i) for i in ids), len(ids), dataset.models(), dict(dataset.info.obj_names)
+    return frames_from_files(args.rgb, args.depth, args.camera, depth_scale=args.depth_scale), None, {}, {}
 
-        models = load_bop_models(args.models)
-    elif not models and pose.cfg.data.path:
-        try:
-            models = open_dataset(pose.cfg.data.path, split=pose.cfg.data.train_split).models()
-        except (ValueError, OSError):
-            models = {}  # overlays then show labels only
+
+def _run_predict(args: argparse.Namespace) -> int:
+    from uni6d.predict import predict_frames
+
+    from_files = [args.rgb, args.depth, args.camera]
+    if (args.data is None) == all(v is None for v in from_files) or (args.data is None and None in from_files):
+        raise ValueError("give either --data PATH, or --rgb, --depth and --camera together")
+    estimator, pose = _load_estimator(args)
+    frames, total, models, names = _frames_of(args)
+    models = _overlay_models(args, pose, models)
     record = predict_frames(estimator, frames, args.out, models=models, names=names, overlays=not args.no_overlays,
                             total=total, progress=sys.stderr.isatty())
     n = sum(len(f["poses"]) for f in record["frames"])
     print(f"{record['n_frames']} frames, {n} poses ({estimator.method}, {args.precision}); wrote "
           f"{args.out}/predictions.json" + ("" if args.no_overlays else f" and {args.out}/overlays/"))
     return 0
+
+
+def _run_live(args: argparse.Namespace) -> int:
+    from uni6d.streams import RealSenseStream, run_stream
+
+    sources = [args.realsense is not None, args.bag is not None, args.data is not None, args.rgb is not None]
+    if sum(sources) != 1 or (args.rgb is not None and (args.depth is None or args.camera is None)):
+        raise ValueError("give one source: --realsense [SERIAL], --bag FILE, --data PATH, or --rgb/--depth/--camera")
+    if args.out is None and not args.show:
+        raise ValueError("give --out DIR (overlays written there) and/or --show")
+    estimator, pose = _load_estimator(args)
+    models, names = {}, {}
+    if args.realsense is not None or args.bag is not None:
+        frames = RealSenseStream(path=args.bag, serial=args.realsense or None, max_frames=args.max_frames)
+    else:
+        frames, _, models, names = _frames_of(args)
+    models = _overlay_models(args, pose, models)
+    try:
+        stats = run_stream(estimator, frames, out_dir=args.out, models=models, names=names, show=args.show,
+                           progress=sys.stderr.isatty())  # fmt: skip
+    except ImportError as exc:  # pyrealsense2 (an optional dependency) is missing
+        raise ValueError(str(exc)) from exc
+    print(f"live ({estimator.method}, {args.precision}, {estimator.device}): {stats.summary()}"
+          + (f"; overlays in {args.out}/overlays/" if args.out else ""))
+    return 0 if stats.frames else 1
 
 
 def _run_benchmark(args: argparse.Namespace) -> int:
@@ -387,7 +450,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     """Entry point of the ``uni6d`` command; returns the exit status."""
     args = build_parser().parse_args(argv)
     handlers = {"demo": _run_demo, "data": _run_data, "train": _run_train, "evaluate": _run_evaluate,
-                "predict": _run_predict, "benchmark": _run_benchmark, "export": _run_export, "synth": _run_synth}
+                "predict": _run_predict, "benchmark": _run_benchmark, "export": _run_export, "live": _run_live,
+                "synth": _run_synth}
     try:
         return handlers[args.command](args)
     except (ValueError, TypeError, OSError) as exc:  # user mistakes; DatasetError is a ValueError

@@ -26,7 +26,7 @@ from uni6d.models3d import ObjectModel
 from uni6d.structures import RGBDFrame
 from uni6d.viz import draw_poses
 
-__all__ = ["read_camera", "frames_from_files", "predict_frames"]
+__all__ = ["read_camera", "frames_from_files", "frame_file_name", "predict_frames"]
 
 _IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg")
 
@@ -80,7 +80,8 @@ def frames_from_files(rgb: str | Path, depth: str | Path, camera: str | Path,
         yield RGBDFrame(rgb=image, depth_m=depth_m, K=K, frame_id=rgb_path.stem)
 
 
-def _safe_name(frame_id: str) -> str:
+def frame_file_name(frame_id: str) -> str:
+    """A frame id ("000048/000001") as a file name ("000048_000001")."""
     return frame_id.replace("/", "_").replace(":", "_") or "frame"
 
 
@@ -109,7 +110,7 @@ def predict_frames(estimator, frames: Iterable[RGBDFrame], out_dir: str | Path,
             ok, png = cv2.imencode(".png", cv2.cvtColor(picture, cv2.COLOR_RGB2BGR))
             if not ok:
                 raise RuntimeError(f"could not encode the overlay of frame {frame_id}")
-            with atomic_write(out_dir / "overlays" / f"{_safe_name(frame_id)}.png", "wb") as f:
+            with atomic_write(out_dir / "overlays" / f"{frame_file_name(frame_id)}.png", "wb") as f:
                 f.write(png.tobytes())
     record = {"method": estimator.method, "precision": estimator.precision, "device": str(estimator.device),
               "min_score": estimator.min_score, "n_frames": len(records), "frames": records}  # fmt: skip
