@@ -59,7 +59,8 @@ class Run:
     purpose: str = ""
 
     def config_overrides(self) -> list[str]:
-        return ["train.cpu_bf16=true", *self.overrides]
+        # last.pth and final.pth only: 21 runs keeping every periodic checkpoint would take ~40 GB
+        return ["train.cpu_bf16=true", "train.keep_checkpoints=false", *self.overrides]
 
 
 METHODS = {"v2": "uni6dv2", "uni6d": "uni6d"}
