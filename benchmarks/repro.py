@@ -208,7 +208,9 @@ def main(argv: list[str] | None = None) -> int:
     if args.report:
         from repro_report import write_report
 
-        write_report(out, Path(args.report), RUNS, data=Path(args.data) if args.data else out / "data")
+        pending = any(stage for stage in _stages(list(RUNS), out))
+        write_report(out, Path(args.report), RUNS, data=Path(args.data) if args.data else out / "data",
+                     status=_list(list(RUNS), out) if pending else "")  # fmt: skip
         print(f"wrote {args.report}")
         return 0
 

@@ -217,8 +217,9 @@ def _overlays(out: Path, data: Path, images: Path) -> list[tuple[str, Path]]:
     return shown
 
 
-def write_report(out: Path, path: Path, runs, data: Path | None = None) -> Path:
-    """Write the study's Markdown (tables in the paper's layouts) to ``path``."""
+def write_report(out: Path, path: Path, runs, data: Path | None = None, status: str = "") -> Path:
+    """Write the study's Markdown (tables in the paper's layouts) to ``path``; ``status`` is the
+    ``repro.py --list`` text, shown at the top while runs are pending."""
     load = lambda run, ev="det": _load(out, run, ev)  # noqa: E731
     lines = [
         "# The paper's claims on the synthetic benchmark",
@@ -232,6 +233,7 @@ def write_report(out: Path, path: Path, runs, data: Path | None = None) -> Path:
         "iterations, bf16 autocast on 2 CPU cores). Paper: real YCB-Video, R50 from pretrained weights, 40 "
         "epochs on 16 GPUs, given for reference only: the two are not comparable in level, only in direction.",
         "",
+        *(["## Status of the runs", "", "```", status, "```", ""] if status else []),
         "## Table 5: noise elimination, step by step",
         "",
         "| Box | Mask | Depth | ours, based on GT | ours, based on DT | paper, GT | paper, DT |",
