@@ -6,17 +6,25 @@ its plain name.
 
 from __future__ import annotations
 
+import datetime as dt
+import sys
 import time
-from pathlib import Path
 
-from uni6d.benchmark import cpu_name  # noqa: F401  (re-exported for the scripts)
-from uni6d.files import write_text_atomic
+from uni6d.benchmark import append_section, cpu_name  # noqa: F401  (re-exported for the scripts)
 
 
-def append_section(path: Path, text: str, title: str = "# Benchmarks") -> None:
-    """Append a Markdown section to ``path`` (created with ``title`` if missing), atomically."""
-    old = path.read_text() if path.exists() else f"{title}\n\n"
-    write_text_atomic(path, old.rstrip("\n") + "\n\n" + text)
+def table_section(title: str, script: str, argv: list[str] | None, bullets: list[str], columns: list[str],
+                  align: str, rows: list[str], write: str | None = None) -> str:  # fmt: skip
+    """A dated Markdown section: its command line, ``bullets`` (lines starting with "- "), then a
+    table of ``columns`` (``align``: one ``l`` or ``r`` per column) and ``rows``; appended to
+    ``write`` when given. Returns the section."""
+    command = f"python benchmarks/{script} " + " ".join(sys.argv[1:] if argv is None else argv)
+    rule = "|" + "|".join("---:" if a == "r" else "---" for a in align) + "|"
+    text = "\n".join([f"## {title} ({dt.date.today().isoformat()})", "", f"- Command: `{command.strip()}`.",
+                      *bullets, "", "| " + " | ".join(columns) + " |", rule, *rows, ""])  # fmt: skip
+    if write:
+        append_section(write, text)
+    return text
 
 
 def time_calls(fn, items, n_calls: int, warmup: int) -> list[float]:

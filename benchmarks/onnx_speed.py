@@ -11,17 +11,15 @@ calls; torch and onnxruntime both use the same number of intra-op threads.
 from __future__ import annotations
 
 import argparse
-import datetime as dt
 import os
 import platform
 import statistics
-import sys
 import tempfile
 from pathlib import Path
 
 import torch
 
-from _report import append_section, cpu_name, time_calls
+from _report import cpu_name, table_section, time_calls
 from uni6d.config import PoseConfig, load_config
 from uni6d.engine.pose_task import build_pose_network
 from uni6d.export_onnx import OnnxPoseNet, PoseCropGraph, export_pose_onnx
@@ -73,25 +71,16 @@ def main(argv=None) -> str:
                 print(rows[-1], flush=True)
     import onnxruntime
 
-    command = "python benchmarks/onnx_speed.py " + " ".join(sys.argv[1:] if argv is None else argv)
-    text = "\n".join([
-        f"## Step 2 on CPU: PyTorch against onnxruntime ({dt.date.today().isoformat()})",
-        "",
-        f"- Command: `{command.strip()}`.",
+    bullets = [
         f"- Machine: {cpu_name()}, {os.cpu_count()} cores; torch {torch.__version__}, onnxruntime "
         f"{onnxruntime.__version__}, {args.threads} intra-op threads each; Python {platform.python_version()}.",
         f"- The pose path of `PoseCropGraph` (the exported graph: backbone, RoIAlign on every level, denoiser, "
         f"RT head, Gram-Schmidt), random weights, {N_CLASSES} classes; median ms of {args.runs} calls after 3 "
         "warm-up calls.",
-        "",
-        "| network | crop | B | torch fp32 ms | torch bf16 ms | onnxruntime fp32 ms |",
-        "|---|---|---:|---:|---:|---:|",
-        *rows,
-        "",
-    ])
-    if args.write:
-        append_section(Path(args.write), text)
-    return text
+    ]
+    columns = ["network", "crop", "B", "torch fp32 ms", "torch bf16 ms", "onnxruntime fp32 ms"]
+    return table_section("Step 2 on CPU: PyTorch against onnxruntime", "onnx_speed.py", argv, bullets, columns,
+                         "llrrrr", rows, args.write)  # fmt: skip
 
 
 if __name__ == "__main__":

@@ -90,6 +90,11 @@ RUNS: tuple[Run, ...] = (
 )  # fmt: skip
 
 
+def _detector(run: Run, ev: Eval) -> str | None:
+    """The step-1 run whose detections ``ev`` uses (None: an oracle, Uni6D's own, or a step-1 run)."""
+    return ev.seg if run.step == "pose" and run.method == "uni6dv2" and ev.oracle == "none" else None
+
+
 def _by_name() -> dict[str, Run]:
     return {r.name: r for r in RUNS}
 
@@ -98,10 +103,8 @@ def _dependencies(run: Run) -> list[str]:
     """The runs this one needs first: its step-1 runs (for training records and detections)."""
     if run.step == "seg":
         return []
-    deps = ["seg_rgbd"]
-    if run.method == "uni6dv2":
-        deps += [e.seg for e in run.evals if e.oracle == "none"]
-    return list(dict.fromkeys(deps))
+    detectors = [d for d in (_detector(run, e) for e in run.evals) if d]
+    return list(dict.fromkeys(["seg_rgbd", *detectors]))
 
 
 def select(names: list[str] | None) -> list[Run]:
@@ -148,10 +151,9 @@ def _evaluate(run: Run, ev: Eval, run_dir: Path, data: Path, out: Path) -> None:
     if run.step == "seg":
         evaluate_seg_checkpoint(run_dir / "final.pth", target, data_path=str(data), split=ev.split)
         return
-    seg = None
-    if ev.oracle == "none" and run.method == "uni6dv2":
-        seg = str(out / "runs" / ev.seg / "final.pth")
-    evaluate_checkpoint(run_dir / "final.pth", target, data_path=str(data), split=ev.split, seg_checkpoint=seg,
+    seg = _detector(run, ev)
+    evaluate_checkpoint(run_dir / "final.pth", target, data_path=str(data), split=ev.split,
+                        seg_checkpoint=None if seg is None else str(out / "runs" / seg / "final.pth"),
                         oracle=ev.oracle)  # fmt: skip
 
 
@@ -172,7 +174,7 @@ def _stages(runs: list[Run], out: Path) -> list[tuple[Run, Eval | None]]:
         for ev in run.evals:
             if _eval_done(run_dir, ev, run.step):
                 continue
-            dep = ev.seg if run.step == "pose" and ev.oracle == "none" and run.method == "uni6dv2" else ""
+            dep = _detector(run, ev)
             if dep and dep != run.name and not (out / "runs" / dep / "final.pth").is_file() and \
                     not any(r.name == dep for r, e in left if e is None):
                 waiting.setdefault(dep, []).append((run, ev))

@@ -195,11 +195,9 @@ def _overlays(out: Path, data: Path, images: Path) -> list[tuple[str, Path]]:
     from uni6d.pipeline_demo import overlay_grid
     from uni6d.predict import predict_frames
 
-    diameters = {o["obj_id"]: None for o in record["per_object"]}
     test = open_dataset(data, split="test", min_visib_fract=0.1)
     models = test.models()
-    for obj_id in diameters:
-        diameters[obj_id] = models[obj_id].diameter
+    diameters = {o["obj_id"]: models[o["obj_id"]].diameter for o in record["per_object"]}
     per_frame: dict[str, list[float]] = {}
     for inst in record["instances"]:
         err = 1.0 if inst["add_or_add_s_m"] is None else min(inst["add_or_add_s_m"] / diameters[inst["obj_id"]], 1.0)

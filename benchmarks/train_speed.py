@@ -15,18 +15,15 @@ that a slow phase of the machine does not favour one precision.
 from __future__ import annotations
 
 import argparse
-import datetime as dt
 import functools
 import os
 import platform
 import statistics
-import sys
 import time
-from pathlib import Path
 
 import torch
 
-from _report import append_section, cpu_name
+from _report import cpu_name, table_section
 from uni6d.config import PoseConfig, SegConfig, load_config
 from uni6d.data.pose_dataset import PoseTrainingSet, pose_collate
 from uni6d.data.seg_dataset import SegTrainingSet, collate_fn
@@ -95,25 +92,16 @@ def main(argv=None) -> str:
         r = time_steps(name, args.data, args.steps)
         rows.append(f"| {name} | {r['fp32']:.0f} | {r['bf16']:.0f} | {r['fp32'] / r['bf16']:.2f}x | {r['load']:.0f} |")
         print(rows[-1], flush=True)
-    command = "python benchmarks/train_speed.py " + " ".join(sys.argv[1:] if argv is None else argv)
-    text = "\n".join([
-        f"## Training-step time, fp32 and bf16 autocast, on CPU ({dt.date.today().isoformat()})",
-        "",
-        f"- Command: `{command.strip()}`.",
+    bullets = [
         f"- Machine: {cpu_name()}, {os.cpu_count()} cores (native bf16: {'yes' if _cpu_has_bf16() else 'no'}), "
         f"torch {torch.__version__} with {torch.get_num_threads()} threads; Python {platform.python_version()}.",
         f"- One step = forward with the losses, backward, AdamW step, on a batch of {BATCH} training samples "
         f"(320x240 frames; step 2: the instance crops of 4 frames); median of {2 * args.steps} steps per "
         "precision after 2 warm-up steps. Data loading (building one batch, one process) is timed apart.",
-        "",
-        "| network | fp32 ms / step | bf16 ms / step | speed-up | batch loading ms |",
-        "|---|---:|---:|---:|---:|",
-        *rows,
-        "",
-    ])
-    if args.write:
-        append_section(Path(args.write), text)
-    return text
+    ]
+    columns = ["network", "fp32 ms / step", "bf16 ms / step", "speed-up", "batch loading ms"]
+    return table_section("Training-step time, fp32 and bf16 autocast, on CPU", "train_speed.py", argv, bullets,
+                         columns, "lrrrr", rows, args.write)  # fmt: skip
 
 
 if __name__ == "__main__":

@@ -141,7 +141,7 @@ def test_realsense_framesets_without_depth_are_skipped():
         def get_color_frame(self):
             return object()
 
-    assert RealSenseStream()._convert(None, Missing(), 1) is None
+    assert RealSenseStream()._convert(Missing(), 1) is None
 
 
 def test_live_mistakes_are_one_line_errors(tiny, tmp_path, capsys):

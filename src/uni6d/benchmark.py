@@ -24,7 +24,8 @@ from tqdm import tqdm
 from uni6d.estimator import PoseEstimator
 from uni6d.structures import RGBDFrame
 
-__all__ = ["cpu_name", "timing_spread", "resize_frame", "time_estimator", "format_report", "run_benchmark"]
+__all__ = ["cpu_name", "timing_spread", "resize_frame", "time_estimator", "format_report", "append_section",
+           "run_benchmark"]
 
 STAGES = ("preprocess", "step1", "crop_mask", "step2", "network", "total")
 
@@ -94,6 +95,15 @@ def format_report(results: dict[str, dict], header: dict[str, str]) -> str:
     return "\n".join(lines) + "\n"
 
 
+def append_section(path: str | Path, text: str, title: str = "# Benchmarks") -> None:
+    """Append a Markdown section to ``path`` (created with ``title`` if missing), atomically."""
+    from uni6d.files import write_text_atomic
+
+    path = Path(path)
+    old = path.read_text() if path.exists() else f"{title}\n\n"
+    write_text_atomic(path, old.rstrip("\n") + "\n\n" + text)
+
+
 def run_benchmark(estimators: dict[str, PoseEstimator], frames: Sequence[RGBDFrame], *, warmup: int = 5,
                   write: str | Path | None = None, command: str = "", progress: bool = True) -> str:  # fmt: skip
     """Time every estimator on the same frames; return (and optionally append) the report."""
@@ -114,9 +124,5 @@ def run_benchmark(estimators: dict[str, PoseEstimator], frames: Sequence[RGBDFra
     }
     text = format_report(results, header)
     if write:
-        from uni6d.files import write_text_atomic
-
-        path = Path(write)
-        old = path.read_text() if path.exists() else "# Benchmarks\n\n"
-        write_text_atomic(path, old.rstrip("\n") + "\n\n" + text)
+        append_section(write, text)
     return text

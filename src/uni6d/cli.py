@@ -279,16 +279,22 @@ def _run_evaluate(args: argparse.Namespace) -> int:
     return 0
 
 
-def _load_estimator(args: argparse.Namespace):
-    """The estimator of --checkpoint / --seg-checkpoint (predict and live)."""
+def _load_estimator(args: argparse.Namespace, path: str | None = None, seg_only_for_uni6dv2: bool = False):
+    """The estimator of ``path`` (default --checkpoint) with --seg-checkpoint, else the step-1
+    checkpoint recorded at training (predict, live, benchmark); returns it and the step-2 checkpoint.
+    A Uni6D checkpoint given --seg-checkpoint is an error, unless ``seg_only_for_uni6dv2`` (the
+    benchmark times a Uni6Dv2 and a Uni6D checkpoint with one --seg-checkpoint)."""
     from uni6d.engine.pose_task import load_pose_checkpoint
     from uni6d.estimator import PoseEstimator
 
-    pose = load_pose_checkpoint(args.checkpoint)
+    path = path or args.checkpoint
+    pose = load_pose_checkpoint(path)
     seg_path = args.seg_checkpoint or (pose.cfg.seg_checkpoint if pose.method == "uni6dv2" else None)
     if pose.method == "uni6dv2" and not seg_path:
-        raise ValueError(f"{args.checkpoint} is a Uni6Dv2 step-2 checkpoint: give its step-1 --seg-checkpoint")
-    estimator = PoseEstimator.from_checkpoints(seg_path, args.checkpoint, device=args.device, precision=args.precision,
+        raise ValueError(f"{path} is a Uni6Dv2 step-2 checkpoint: give its step-1 --seg-checkpoint")
+    if seg_only_for_uni6dv2 and pose.method != "uni6dv2":
+        seg_path = None
+    estimator = PoseEstimator.from_checkpoints(seg_path, path, device=args.device, precision=args.precision,
                                                min_score=args.min_score)  # fmt: skip
     return estimator, pose
 
@@ -372,23 +378,14 @@ def _run_benchmark(args: argparse.Namespace) -> int:
 
     from uni6d.benchmark import resize_frame, run_benchmark
     from uni6d.data.detect import open_dataset
-    from uni6d.engine.pose_task import load_pose_checkpoint
-    from uni6d.estimator import PoseEstimator
 
     if not args.checkpoint and not args.uni6d_checkpoint:
         raise ValueError("give --checkpoint (Uni6Dv2 or Uni6D) and/or --uni6d-checkpoint")
     estimators = {}
     for path in (args.checkpoint, args.uni6d_checkpoint):
-        if not path:
-            continue
-        pose = load_pose_checkpoint(path)
-        seg = None
-        if pose.method == "uni6dv2":
-            seg = args.seg_checkpoint or pose.cfg.seg_checkpoint
-            if not seg:
-                raise ValueError(f"{path} is a Uni6Dv2 checkpoint: give its step-1 --seg-checkpoint")
-        estimators[pose.method] = PoseEstimator.from_checkpoints(seg, path, device=args.device, precision=args.precision,
-                                                                 min_score=args.min_score)  # fmt: skip
+        if path:
+            estimator, _ = _load_estimator(args, path, seg_only_for_uni6dv2=True)
+            estimators[estimator.method] = estimator
     dataset = open_dataset(args.data, split=args.split)
     ids = dataset.frame_ids()
     ids = [ids[i] for i in np.linspace(0, len(ids) - 1, min(args.frames, len(ids))).round().astype(int)]

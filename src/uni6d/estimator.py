@@ -6,7 +6,8 @@
 
 Uni6Dv2 needs its two checkpoints (step 1, step 2); the Uni6D baseline is one network and one
 checkpoint (``PoseEstimator.from_checkpoints(None, "runs/uni6d/final.pth")``). Poses come straight
-from the network, batched over the frame's instances, with no post-processing (SPEC §2.3).
+from the network, batched over the frame's instances, with no post-processing (SPEC §2.3) unless
+``refine="icp"`` asks for it.
 
 Precision: ``"fp32"`` (the numerical reference), ``"bf16"`` (CPU autocast, with channels_last:
 several times faster on CPUs with AVX-512 / AMX) or ``"fp16"`` (CUDA autocast).
@@ -145,7 +146,7 @@ class PoseEstimator:
             One :class:`~uni6d.structures.PoseEstimate` per detection: obj_id, R_m2c, t_m2c
             (metres), score, box, mask, and ``timings_ms`` of the frame (``preprocess``,
             ``step1``, ``crop_mask``, ``step2``, ``total``; Uni6D: ``preprocess``, ``network``,
-            ``total``), the same dict for every estimate of the frame.
+            ``total``; plus ``refine`` with ICP), the same dict for every estimate of the frame.
         """
         if detections is None and self.seg is None and self.method == "uni6dv2":
             raise ValueError("this Uni6Dv2 estimator has no step-1 checkpoint: pass detections=..., or build it with "

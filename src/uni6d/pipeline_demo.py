@@ -55,7 +55,7 @@ DEMO_MODES: dict[str, DemoMode] = {
 
 def overlay_grid(paths: list[Path], out: Path, columns: int = 3) -> Path:
     """Tile PNG images (same size) into one picture, row by row."""
-    from uni6d.files import atomic_write
+    from uni6d.data.image_io import write_png
 
     images = [cv2.imread(str(p)) for p in paths]
     images = [im for im in images if im is not None]
@@ -68,12 +68,7 @@ def overlay_grid(paths: list[Path], out: Path, columns: int = 3) -> Path:
     for k, im in enumerate(images):
         r, c = divmod(k, columns)
         grid[r * h : (r + 1) * h, c * w : (c + 1) * w] = im
-    ok, png = cv2.imencode(".png", grid)
-    if not ok:
-        raise RuntimeError(f"could not encode {out}")
-    with atomic_write(out, "wb") as f:
-        f.write(png.tobytes())
-    return out
+    return write_png(out, grid[:, :, ::-1])  # read as BGR, written from RGB
 
 
 def _checkpoints(out: Path, checkpoints: tuple[str, str] | None, skip_train: bool) -> tuple[Path, Path, bool]:

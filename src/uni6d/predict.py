@@ -16,12 +16,11 @@ import json
 from collections.abc import Iterable, Iterator, Mapping
 from pathlib import Path
 
-import cv2
 import numpy as np
 from tqdm import tqdm
 
-from uni6d.data.image_io import read_depth_m, read_rgb
-from uni6d.files import atomic_write, write_json_atomic
+from uni6d.data.image_io import read_depth_m, read_rgb, write_png
+from uni6d.files import write_json_atomic
 from uni6d.models3d import ObjectModel
 from uni6d.structures import RGBDFrame
 from uni6d.viz import draw_poses
@@ -107,11 +106,7 @@ def predict_frames(estimator, frames: Iterable[RGBDFrame], out_dir: str | Path,
         })  # fmt: skip
         if overlays:
             picture = draw_poses(frame.rgb, frame.K, estimates, models or {}, names)
-            ok, png = cv2.imencode(".png", cv2.cvtColor(picture, cv2.COLOR_RGB2BGR))
-            if not ok:
-                raise RuntimeError(f"could not encode the overlay of frame {frame_id}")
-            with atomic_write(out_dir / "overlays" / f"{frame_file_name(frame_id)}.png", "wb") as f:
-                f.write(png.tobytes())
+            write_png(out_dir / "overlays" / f"{frame_file_name(frame_id)}.png", picture)
     record = {"method": estimator.method, "precision": estimator.precision, "device": str(estimator.device),
               "min_score": estimator.min_score, "n_frames": len(records), "frames": records}  # fmt: skip
     write_json_atomic(out_dir / "predictions.json", record)

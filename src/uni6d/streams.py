@@ -105,7 +105,7 @@ class RealSenseStream:
                         break
                     raise
                 n += 1
-                frame = self._convert(rs, align.process(frames), n)
+                frame = self._convert(align.process(frames), n)
                 if frame is None:
                     self.skipped += 1
                     continue
@@ -113,7 +113,7 @@ class RealSenseStream:
         finally:
             pipe.stop()
 
-    def _convert(self, rs, frames, n: int) -> RGBDFrame | None:
+    def _convert(self, frames, n: int) -> RGBDFrame | None:
         depth, color = frames.get_depth_frame(), frames.get_color_frame()
         if not depth or not color:
             return None
@@ -158,7 +158,7 @@ def run_stream(estimator, frames: Iterable[RGBDFrame], out_dir: str | Path | Non
     import cv2
     from tqdm import tqdm
 
-    from uni6d.files import atomic_write
+    from uni6d.data.image_io import write_png
     from uni6d.predict import frame_file_name
     from uni6d.viz import draw_poses
 
@@ -181,15 +181,12 @@ def run_stream(estimator, frames: Iterable[RGBDFrame], out_dir: str | Path | Non
         stats.frames += 1
         stats.poses += len(estimates)
         if out is not None or show:
-            picture = cv2.cvtColor(draw_poses(frame.rgb, frame.K, estimates, models or {}, names), cv2.COLOR_RGB2BGR)
+            picture = draw_poses(frame.rgb, frame.K, estimates, models or {}, names)
             if out is not None:
-                ok, png = cv2.imencode(".png", picture)
-                if ok:
-                    name = frame_file_name(frame.frame_id) if frame.frame_id else f"{stats.frames:06d}"
-                    with atomic_write(out / "overlays" / f"{name}.png", "wb") as f:
-                        f.write(png.tobytes())
+                name = frame_file_name(frame.frame_id) if frame.frame_id else f"{stats.frames:06d}"
+                write_png(out / "overlays" / f"{name}.png", picture)
             if show:
-                cv2.imshow("uni6d live", picture)
+                cv2.imshow("uni6d live", cv2.cvtColor(picture, cv2.COLOR_RGB2BGR))
                 if cv2.waitKey(1) & 0xFF in (ord("q"), 27):
                     break
         stats.frame_ms.append((time.perf_counter() - t0) * 1e3)
