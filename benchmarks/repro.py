@@ -1,22 +1,34 @@
 """Re-run the study of the paper's claims on the synthetic ``lite`` benchmark, from nothing, resumably.
 
-    python benchmarks/repro.py --out outputs/repro                  # everything (many CPU hours)
+    python benchmarks/repro.py --out outputs/repro                  # everything, from nothing (~7 CPU hours)
     python benchmarks/repro.py --out outputs/repro --list           # the runs and what is done
     python benchmarks/repro.py --out outputs/repro --only v2 uni6d  # some runs (and their deps)
     python benchmarks/repro.py --out outputs/repro --report docs/results.md   # tables from what is done
+
+    # the committed study (docs/results.md): resumes from its records and stored weights
+    python benchmarks/repro.py --out outputs/repro --store benchmarks/repro_results --weights weights
 
 What it does, in :data:`RUNS` order (the most informative comparisons first):
 
 1. generates the ``lite`` frames into ``OUT/data`` (or uses ``--data``);
 2. trains every run of :data:`RUNS` into ``OUT/runs/NAME`` with the ``lite`` presets plus the run's
-   overrides (all with ``train.cpu_bf16=true``: bf16 autocast on the CPU, ~1.7x faster per step
-   here; fp32 on a GPU, where the flag is ignored). A finished run (``final.pth``) is kept, an
-   interrupted one resumes from its ``last.pth``, so the script can be stopped and rerun at will;
+   overrides (all with ``train.cpu_bf16=auto``: bf16 autocast on a CPU with AVX-512 BF16 / AMX,
+   ~1.7x faster per step there, fp32 on other CPUs and on a GPU; ``STORE/runs/NAME/train.json``
+   records the machine, the precision and the wall time of each run). An interrupted run resumes from its
+   ``last.pth``, so the script can be stopped and rerun at will. A finished run is exported as
+   its fp16 inference copy (``uni6d export --half``): ``WEIGHTS/FILE`` for the runs of
+   :data:`KEEP` (the models users get), ``OUT/runs/NAME/model.pth`` for the others. Every
+   evaluation loads these copies, so the published numbers are those of the published weights;
 3. evaluates each run as its row needs (``OUT/runs/NAME/eval_EVAL``: the ``uni6d evaluate``
-   outputs), skipping evaluations whose ``results.json`` exists;
+   outputs) and copies the records (``results.json``, ``tables.md``; ``seg_results.*``) and the
+   run's resolved config and training log to ``STORE/runs/NAME``. An evaluation whose record is in
+   the store is done;
 4. once ``v2`` and ``uni6d`` are trained, times both in one ``uni6d benchmark`` run (SPEC §5,
-   480x640, 50 test frames) into ``OUT/timing.md`` (Table 4);
-5. with ``--report``, writes the tables of docs/results.md from whatever is finished.
+   480x640, 50 test frames) into ``STORE/timing.md`` (Table 4);
+5. with ``--report``, writes the tables of docs/results.md from the store.
+
+The store and the kept weights are all a later session needs to resume (the working folder
+``OUT`` can be lost): a step-1 run in the store need not be retrained for the step-2 runs.
 
 A tqdm bar counts the stages (train and evaluate) of the selected runs. Step-2 runs train with
 GT boxes and masks (the paper's recipe). Their "based on DT" rows use the step-1 run ``seg_rgbd``;
@@ -26,11 +38,13 @@ Uni6D uses its own detections.
 from __future__ import annotations
 
 import argparse
+import datetime
 import sys
+import time
 from dataclasses import dataclass
 from pathlib import Path
 
-__all__ = ["Eval", "Run", "RUNS", "main"]
+__all__ = ["Eval", "KEEP", "Run", "RUNS", "Study", "main"]
 
 
 @dataclass(frozen=True)
@@ -59,8 +73,10 @@ class Run:
     purpose: str = ""
 
     def config_overrides(self) -> list[str]:
-        # last.pth and final.pth only: 21 runs keeping every periodic checkpoint would take ~40 GB
-        return ["train.cpu_bf16=true", "train.keep_checkpoints=false", *self.overrides]
+        # last.pth and final.pth only: 21 runs keeping every periodic checkpoint would take ~40 GB.
+        # bf16 autocast where the CPU computes it natively (1.5-2x faster), fp32 elsewhere: emulated
+        # bf16 is many times slower. train.json in the store records which one each run used.
+        return ["train.cpu_bf16=auto", "train.keep_checkpoints=false", *self.overrides]
 
 
 METHODS = {"v2": "uni6dv2", "uni6d": "uni6d"}
@@ -88,6 +104,35 @@ RUNS: tuple[Run, ...] = (
     *(Run(f"{m}_seed{s}", method=METHODS[m], overrides=(f"train.seed={s}",), purpose=f"seed spread of {m} (seed {s})")
       for s in (1, 2) for m in ("v2", "uni6d")),
 )  # fmt: skip
+
+
+# the runs whose fp16 inference copies are published (weights/ in the repository), and their files
+KEEP = {"seg_rgbd": "seg_lite.pth", "v2": "uni6dv2_lite.pth", "uni6d": "uni6d_lite.pth"}
+RECORDS = ("results.json", "tables.md", "seg_results.json", "seg_results.md")
+
+
+@dataclass(frozen=True)
+class Study:
+    """Where a study lives: ``out`` (training folders, data; disposable), ``store`` (the records
+    of finished evaluations, small, kept) and ``weights`` (the fp16 copies of the :data:`KEEP` runs)."""
+
+    out: Path
+    store: Path
+    weights: Path
+    preset: str = "lite"  # the synth, seg and pose presets (tests: "tiny")
+
+    def run_dir(self, name: str) -> Path:
+        return self.out / "runs" / name
+
+    def record_dir(self, name: str) -> Path:
+        return self.store / "runs" / name
+
+    def model(self, name: str) -> Path:
+        """The run's inference checkpoint (what every evaluation loads)."""
+        return self.weights / KEEP[name] if name in KEEP else self.run_dir(name) / "model.pth"
+
+    def trained(self, name: str) -> bool:
+        return self.model(name).is_file()
 
 
 def _detector(run: Run, ev: Eval) -> str | None:
@@ -125,57 +170,103 @@ def select(names: list[str] | None) -> list[Run]:
     return [r for r in RUNS if r.name in wanted]
 
 
-def _train(run: Run, run_dir: Path, data: Path, out: Path) -> None:
+def _copy(src: Path, dst: Path) -> None:
+    from uni6d.files import atomic_write
+
+    with atomic_write(dst, "wb") as f:
+        f.write(src.read_bytes())
+
+
+def _write_train_record(run_dir: Path, cpu_bf16, seconds: float, resumed: bool) -> None:
+    """``train.json``: where and how the run trained (its last leg, when it was resumed)."""
+    import platform
+
+    import torch
+
+    from uni6d.engine.train import resolve_cpu_bf16
+    from uni6d.files import write_json_atomic
+
+    cpu = next((line.split(":", 1)[1].strip() for line in Path("/proc/cpuinfo").read_text().splitlines()
+                if line.startswith("model name")), platform.processor()) if Path("/proc/cpuinfo").is_file() else \
+        platform.processor()  # fmt: skip
+    cuda = torch.cuda.is_available()
+    write_json_atomic(run_dir / "train.json", {
+        "date": datetime.date.today().isoformat(), "cpu": cpu, "threads": torch.get_num_threads(),
+        "device": torch.cuda.get_device_name(0) if cuda else "cpu", "torch": torch.__version__,
+        "precision": "fp32 / cuda amp" if cuda else ("bf16 autocast" if resolve_cpu_bf16(cpu_bf16) else "fp32"),
+        "seconds": round(seconds, 1), "resumed": resumed,
+    })  # fmt: skip
+
+
+def _train(run: Run, study: Study, data: Path) -> None:
+    """Train the run (resuming its ``last.pth``) unless ``final.pth`` exists, then export its
+    inference copy and record its resolved config and training log in the store."""
     from uni6d.config import PoseConfig, SegConfig, load_config
+    from uni6d.engine.checkpoint import export_weights
     from uni6d.engine.distributed import cleanup
     from uni6d.engine.pose_task import run_pose_training
     from uni6d.engine.seg_task import run_seg_training
 
-    resume = (run_dir / "last.pth").is_file()
-    if run.step == "seg":
-        cfg = load_config(SegConfig, "seg", "lite", run.config_overrides())
-        run_seg_training(cfg, run_dir, data_path=str(data), resume=resume)
-    else:
-        seg = out / "runs" / "seg_rgbd" / "final.pth"
-        overrides = [f"method={run.method}", f"seg_checkpoint={seg.resolve()}", *run.config_overrides()]
-        cfg = load_config(PoseConfig, "pose", "lite", overrides)
-        run_pose_training(cfg, run_dir, data_path=str(data), resume=resume)
-    cleanup()
+    run_dir = study.run_dir(run.name)
+    record = study.record_dir(run.name)
+    if not (run_dir / "final.pth").is_file():
+        resume = (run_dir / "last.pth").is_file()
+        start = time.perf_counter()
+        if run.step == "seg":
+            cfg = load_config(SegConfig, "seg", study.preset, run.config_overrides())
+            run_seg_training(cfg, run_dir, data_path=str(data), resume=resume)
+        else:
+            overrides = [f"method={run.method}", f"seg_checkpoint={study.model('seg_rgbd').resolve()}",
+                         *run.config_overrides()]  # fmt: skip
+            cfg = load_config(PoseConfig, "pose", study.preset, overrides)
+            run_pose_training(cfg, run_dir, data_path=str(data), resume=resume)
+        cleanup()
+        _write_train_record(run_dir, cfg.train.cpu_bf16, time.perf_counter() - start, resume)
+    record.mkdir(parents=True, exist_ok=True)
+    for name in ("config.yaml", "log.jsonl", "train.json"):
+        if (run_dir / name).is_file():
+            _copy(run_dir / name, record / name)
+    study.model(run.name).parent.mkdir(parents=True, exist_ok=True)
+    export_weights(run_dir / "final.pth", study.model(run.name), half=True)
 
 
-def _evaluate(run: Run, ev: Eval, run_dir: Path, data: Path, out: Path) -> None:
+def _evaluate(run: Run, ev: Eval, study: Study, data: Path) -> None:
     from uni6d.engine.seg_task import evaluate_seg_checkpoint
     from uni6d.evaluation import evaluate_checkpoint
 
-    target = run_dir / f"eval_{ev.name}"
+    target = study.run_dir(run.name) / f"eval_{ev.name}"
     if run.step == "seg":
-        evaluate_seg_checkpoint(run_dir / "final.pth", target, data_path=str(data), split=ev.split)
-        return
-    seg = _detector(run, ev)
-    evaluate_checkpoint(run_dir / "final.pth", target, data_path=str(data), split=ev.split,
-                        seg_checkpoint=None if seg is None else str(out / "runs" / seg / "final.pth"),
-                        oracle=ev.oracle)  # fmt: skip
+        evaluate_seg_checkpoint(study.model(run.name), target, data_path=str(data), split=ev.split)
+    else:
+        seg = _detector(run, ev)
+        evaluate_checkpoint(study.model(run.name), target, data_path=str(data), split=ev.split,
+                            seg_checkpoint=None if seg is None else str(study.model(seg)), oracle=ev.oracle)  # fmt: skip
+    record = study.record_dir(run.name) / f"eval_{ev.name}"
+    record.mkdir(parents=True, exist_ok=True)
+    for name in RECORDS:
+        if (target / name).is_file():
+            _copy(target / name, record / name)
 
 
-def _eval_done(run_dir: Path, ev: Eval, step: str) -> bool:
-    return (run_dir / f"eval_{ev.name}" / ("seg_results.json" if step == "seg" else "results.json")).is_file()
+def _eval_done(study: Study, run: Run, ev: Eval) -> bool:
+    name = "seg_results.json" if run.step == "seg" else "results.json"
+    return (study.record_dir(run.name) / f"eval_{ev.name}" / name).is_file()
 
 
-def _stages(runs: list[Run], out: Path) -> list[tuple[Run, Eval | None]]:
+def _stages(runs: list[Run], study: Study) -> list[tuple[Run, Eval | None]]:
     """What is left, in order: (run, None) = train it, (run, eval) = evaluate it. An evaluation
     on the detections of a step-1 run that is not trained yet waits for that run's training."""
     left: list[tuple[Run, Eval | None]] = []
     waiting: dict[str, list[tuple[Run, Eval]]] = {}
     for run in runs:
-        run_dir = out / "runs" / run.name
-        if not (run_dir / "final.pth").is_file():
+        if not study.trained(run.name):
             left.append((run, None))
             left += waiting.pop(run.name, [])
         for ev in run.evals:
-            if _eval_done(run_dir, ev, run.step):
+            if _eval_done(study, run, ev):
                 continue
             dep = _detector(run, ev)
-            if dep and dep != run.name and not (out / "runs" / dep / "final.pth").is_file() and \
+            if dep and dep != run.name and not study.trained(dep) and \
                     not any(r.name == dep for r, e in left if e is None):
                 waiting.setdefault(dep, []).append((run, ev))
             else:
@@ -183,13 +274,12 @@ def _stages(runs: list[Run], out: Path) -> list[tuple[Run, Eval | None]]:
     return left + [stage for stages in waiting.values() for stage in stages]
 
 
-def _list(runs: list[Run], out: Path) -> str:
+def _list(runs: list[Run], study: Study) -> str:
     lines = []
     for run in runs:
-        run_dir = out / "runs" / run.name
-        trained = "trained" if (run_dir / "final.pth").is_file() else ("partial" if (run_dir / "last.pth").is_file()
-                                                                       else "to train")  # fmt: skip
-        evals = ", ".join(f"{e.name}{'' if _eval_done(run_dir, e, run.step) else ' (to do)'}" for e in run.evals)
+        trained = "trained" if study.trained(run.name) else (
+            "partial" if (study.run_dir(run.name) / "last.pth").is_file() else "to train")
+        evals = ", ".join(f"{e.name}{'' if _eval_done(study, run, e) else ' (to do)'}" for e in run.evals)
         lines.append(f"{run.name:14s} {trained:9s} evals: {evals:40s} {run.purpose}")
     return "\n".join(lines)
 
@@ -200,19 +290,24 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--data", help="an existing lite dataset (default: generate OUT/data)")
     parser.add_argument("--only", nargs="+", metavar="RUN", help="these runs (and the step-1 runs they need)")
     parser.add_argument("--list", action="store_true", help="list the runs and their state, then stop")
+    parser.add_argument("--store", help="records of the finished evaluations (default OUT/store)")
+    parser.add_argument("--weights", help="folder of the kept runs' fp16 weights (default OUT/weights)")
+    parser.add_argument("--preset", default="lite", help="synth / seg / pose preset (default lite; tiny for a check)")
     parser.add_argument("--report", metavar="FILE.md", help="write the study's tables from the finished runs")
     args = parser.parse_args(argv)
     out = Path(args.out)
+    study = Study(out, Path(args.store) if args.store else out / "store",
+                  Path(args.weights) if args.weights else out / "weights", args.preset)  # fmt: skip
     runs = select(args.only)
     if args.list:
-        print(_list(runs, out))
+        print(_list(runs, study))
         return 0
     if args.report:
         from repro_report import write_report
 
-        pending = any(stage for stage in _stages(list(RUNS), out))
-        write_report(out, Path(args.report), RUNS, data=Path(args.data) if args.data else out / "data",
-                     status=_list(list(RUNS), out) if pending else "")  # fmt: skip
+        pending = any(stage for stage in _stages(list(RUNS), study))
+        write_report(study, Path(args.report), RUNS, data=Path(args.data) if args.data else out / "data",
+                     status=_list(list(RUNS), study) if pending else "")  # fmt: skip
         print(f"wrote {args.report}")
         return 0
 
@@ -222,30 +317,30 @@ def main(argv: list[str] | None = None) -> int:
     if not args.data:
         from uni6d.synth.generate import generate_dataset, synth_preset
 
-        generate_dataset(data, synth_preset("lite"), workers=2)
+        generate_dataset(data, synth_preset(args.preset), workers=2)
     elif not (data / "train_pbr").is_dir():
-        raise SystemExit(f"--data {data}: not a uni6d lite dataset (no train_pbr)")
-    stages = _stages(runs, out)
+        raise SystemExit(f"--data {data}: not a uni6d synthetic dataset (no train_pbr)")
+    stages = _stages(runs, study)
     with tqdm(total=len(stages), desc="repro", unit="stage", dynamic_ncols=True, position=0) as bar:
         for run, ev in stages:
-            run_dir = out / "runs" / run.name
             bar.set_postfix_str(f"{run.name} {'train' if ev is None else 'eval ' + ev.name}")
             if ev is None:
-                _train(run, run_dir, data, out)
+                _train(run, study, data)
             else:
-                _evaluate(run, ev, run_dir, data, out)
+                _evaluate(run, ev, study, data)
             bar.update()
-    timing = out / "timing.md"
-    trained = all((out / "runs" / r / "final.pth").is_file() for r in ("v2", "uni6d"))
-    if trained and not timing.is_file():  # Table 4: both methods on the same frames, in one run
+    timing = study.store / "timing.md"
+    if study.trained("v2") and study.trained("uni6d") and not timing.is_file():  # Table 4: one run, same frames
         from uni6d.cli import main as uni6d
 
-        status = uni6d(["benchmark", "--checkpoint", str(out / "runs" / "v2" / "final.pth"), "--uni6d-checkpoint",
-                        str(out / "runs" / "uni6d" / "final.pth"), "--data", str(data), "--split", "test",
-                        "--size", "480", "640", "--frames", "50", "--write", str(timing)])  # fmt: skip
+        work = out / "timing.md"
+        status = uni6d(["benchmark", "--checkpoint", str(study.model("v2")), "--seg-checkpoint",
+                        str(study.model("seg_rgbd")), "--uni6d-checkpoint", str(study.model("uni6d")), "--data",
+                        str(data), "--split", "test", "--size", "480", "640", "--frames", "50", "--write", str(work)])  # fmt: skip
         if status:
             raise SystemExit(f"the timing run failed (status {status})")
-    print(_list(runs, out))
+        _copy(work, timing)
+    print(_list(runs, study))
     return 0
 
 

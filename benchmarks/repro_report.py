@@ -1,6 +1,7 @@
 """The tables and plots of docs/results.md from the finished runs of ``benchmarks/repro.py``.
 
-Every cell is read from a run's ``results.json`` (``uni6d evaluate``) or ``seg_results.json``;
+Every cell is read from a run's ``results.json`` (``uni6d evaluate``) or ``seg_results.json`` in
+the study's store (``repro.Study.store``);
 a run that is not finished shows "pending". The paper's own numbers (real YCB-Video, R50 networks
 from pretrained weights, 16 GPUs) stand beside ours (the synthetic ``lite`` benchmark, R18 from
 random weights, 2 CPU cores) for reference only. Cells are ADD-S AUC / ADD(S) AUC in percent,
@@ -38,13 +39,13 @@ PAPER = {
 PENDING = "pending"
 
 
-def _load(out: Path, run: str, ev: str) -> dict | None:
-    path = out / "runs" / run / f"eval_{ev}" / "results.json"
+def _load(study, run: str, ev: str) -> dict | None:
+    path = study.record_dir(run) / f"eval_{ev}" / "results.json"
     return json.loads(path.read_text()) if path.is_file() else None
 
 
-def _seg(out: Path, run: str) -> dict | None:
-    path = out / "runs" / run / "eval_test" / "seg_results.json"
+def _seg(study, run: str) -> dict | None:
+    path = study.record_dir(run) / "eval_test" / "seg_results.json"
     return json.loads(path.read_text())["summary"] if path.is_file() else None
 
 
@@ -59,8 +60,8 @@ def _paper(pair) -> str:
     return "-" if pair is None else f"{pair[0]:.2f} / {pair[1]:.2f}"
 
 
-def _spread(out: Path, runs: list[str], ev: str) -> str:
-    records = [r for r in (_load(out, run, ev) for run in runs) if r is not None]
+def _spread(study, runs: list[str], ev: str) -> str:
+    records = [r for r in (_load(study, run, ev) for run in runs) if r is not None]
     if len(records) < 2:
         return PENDING
     cells = []
@@ -70,8 +71,8 @@ def _spread(out: Path, runs: list[str], ev: str) -> str:
     return " / ".join(cells) + f" (n = {len(records)})"
 
 
-def _per_object(out: Path, runs: list[str], ev: str) -> list[str]:
-    records = {run: _load(out, run, ev) for run in runs}
+def _per_object(study, runs: list[str], ev: str) -> list[str]:
+    records = {run: _load(study, run, ev) for run in runs}
     done = {k: v for k, v in records.items() if v is not None}
     if not done:
         return []
@@ -91,7 +92,7 @@ def _per_object(out: Path, runs: list[str], ev: str) -> list[str]:
     return lines
 
 
-def _plot_real_share(out: Path, path: Path) -> Path | None:
+def _plot_real_share(study, path: Path) -> Path | None:
     import matplotlib
 
     matplotlib.use("Agg")
@@ -103,7 +104,7 @@ def _plot_real_share(out: Path, path: Path) -> Path | None:
     for method, label in (("v2", "Uni6Dv2"), ("uni6d", "Uni6D")):
         points = []
         for p in shares:
-            rec = _load(out, method if p == 100 else f"{method}_real{p}", "det")
+            rec = _load(study, method if p == 100 else f"{method}_real{p}", "det")
             if rec is not None:
                 points.append((p, rec["pooled"]["add_s_auc"], rec["pooled"]["add_or_add_s_auc"]))
         if points:
@@ -134,7 +135,7 @@ def _errors(record: dict, key: str):
     return np.array([np.inf if i[key] is None else i[key] for i in record["instances"]], float)
 
 
-def _plot_curves(out: Path, path: Path) -> Path | None:
+def _plot_curves(study, path: Path) -> Path | None:
     """Accuracy-threshold curves of the pooled ADD-S and ADD(S), Uni6Dv2 against Uni6D."""
     import matplotlib
 
@@ -145,13 +146,13 @@ def _plot_curves(out: Path, path: Path) -> Path | None:
 
     runs = [(run, ev, label) for run, ev, label in (("v2", "det", "Uni6Dv2, DT"), ("uni6d", "det", "Uni6D, DT"),
                                                     ("v2", "gt", "Uni6Dv2, GT"), ("uni6d", "gt", "Uni6D, GT"))
-            if _load(out, run, ev) is not None]  # fmt: skip
+            if _load(study, run, ev) is not None]  # fmt: skip
     if not runs:
         return None
     fig, axes = plt.subplots(1, 2, figsize=(10, 4), sharey=True)
     for ax, key, name in zip(axes, ("add_s_m", "add_or_add_s_m"), ("ADD-S", "ADD(S)")):
         for run, ev, label in runs:
-            thr, acc = accuracy_curve(_errors(_load(out, run, ev), key), 0.1, 201)
+            thr, acc = accuracy_curve(_errors(_load(study, run, ev), key), 0.1, 201)
             ax.plot(thr * 100, acc * 100, lw=2 if ev == "det" else 1, ls="-" if ev == "det" else "--", label=label)
         ax.set_xlabel(f"{name} threshold (cm)")
         ax.set_xlim(0, 10)
@@ -182,12 +183,12 @@ def _half_size_jpeg(src: Path, dst: Path) -> Path:
     return dst
 
 
-def _overlays(out: Path, data: Path, images: Path) -> list[tuple[str, Path]]:
+def _overlays(study, data: Path, images: Path) -> list[tuple[str, Path]]:
     """Overlays of the Uni6Dv2 run (step-1 detections) on its three best and three worst test
     frames by mean ADD(S) / diameter (a missed instance counts as 1 d)."""
     import numpy as np
 
-    record = _load(out, "v2", "det")
+    record = _load(study, "v2", "det")
     if record is None:
         return []
     from uni6d.data.detect import open_dataset
@@ -203,10 +204,10 @@ def _overlays(out: Path, data: Path, images: Path) -> list[tuple[str, Path]]:
         err = 1.0 if inst["add_or_add_s_m"] is None else min(inst["add_or_add_s_m"] / diameters[inst["obj_id"]], 1.0)
         per_frame.setdefault(inst["frame_id"], []).append(err)
     ranked = sorted(per_frame, key=lambda f: float(np.mean(per_frame[f])))
-    est = PoseEstimator.from_checkpoints(out / "runs" / "seg_rgbd" / "final.pth", out / "runs" / "v2" / "final.pth")
+    est = PoseEstimator.from_checkpoints(study.model("seg_rgbd"), study.model("v2"))
     shown = []
     for label, frame_ids in (("successes", ranked[:3]), ("failures", ranked[-3:])):
-        folder = out / "report_overlays" / label
+        folder = study.out / "report_overlays" / label
         by_id = {f: test.load_frame(f) for f in frame_ids}
         predict_frames(est, (by_id[f] for f in frame_ids), folder, models=models, names=dict(test.info.obj_names),
                        total=len(frame_ids), progress=False)  # fmt: skip
@@ -215,15 +216,17 @@ def _overlays(out: Path, data: Path, images: Path) -> list[tuple[str, Path]]:
     return shown
 
 
-def write_report(out: Path, path: Path, runs, data: Path | None = None, status: str = "") -> Path:
+def write_report(study, path: Path, runs, data: Path | None = None, status: str = "") -> Path:
     """Write the study's Markdown (tables in the paper's layouts) to ``path``; ``status`` is the
     ``repro.py --list`` text, shown at the top while runs are pending."""
-    load = lambda run, ev="det": _load(out, run, ev)  # noqa: E731
+    load = lambda run, ev="det": _load(study, run, ev)  # noqa: E731
     lines = [
         "# The paper's claims on the synthetic benchmark",
         "",
-        f"Generated by `python benchmarks/repro.py --out {out} --report {path}` on {dt.date.today().isoformat()} "
-        "from the finished runs (`benchmarks/repro.py --list` shows their state).",
+        f"Generated by `python benchmarks/repro.py --out {study.out} --store {study.store} --weights {study.weights} "
+        f"--report {path}` on {dt.date.today().isoformat()} from the records of the finished runs in "
+        f"`{study.store}` (`--list` shows their state). Every number comes from the fp16 inference copy of its run; "
+        f"the Uni6Dv2, Uni6D and step-1 models are published in `{study.weights}`.",
         "",
         "Cells: **ADD-S AUC / ADD(S) AUC**, percent, pooled over the test instances (VOCap, 0-10 cm; misses "
         "count as infinite error). Ours: the synthetic `lite` benchmark (train on clean synthetic + sensor-domain "
@@ -246,7 +249,7 @@ def write_report(out: Path, path: Path, runs, data: Path | None = None, status: 
               "| method | based on GT | based on DT |", "|---|---:|---:|"]  # fmt: skip
     for name, method in (("Uni6Dv2", "v2"), ("Uni6D", "uni6d")):
         seeds = [method, f"{method}_seed1", f"{method}_seed2"]
-        lines.append(f"| {name} | {_spread(out, seeds, 'gt')} | {_spread(out, seeds, 'det')} |")
+        lines.append(f"| {name} | {_spread(study, seeds, 'gt')} | {_spread(study, seeds, 'det')} |")
     lines += ["", "## Table 6: feature-level vs image-level instance-outside denoising (no depth denoiser)", "",
               "| strategy | ours | paper |", "|---|---:|---:|"]  # fmt: skip
     for run, name in (("uni6d", "no denoising (Uni6D)"), ("v2_feature", "feature-level"),
@@ -256,7 +259,7 @@ def write_report(out: Path, path: Path, runs, data: Path | None = None, status: 
               "| step-1 input | ours: mIoU | ours: mask AP | ours: Uni6Dv2 on its detections | paper: mIoU | paper |",
               "|---|---:|---:|---:|---:|---:|"]  # fmt: skip
     for seg, ev, name in (("seg_rgbd_uv", "det_uv", "RGB-D with UV"), ("seg_rgbd", "det", "RGB-D")):
-        s = _seg(out, seg)
+        s = _seg(study, seg)
         miou = f"{s['miou_mean_of_objects']:.1f}" if s else PENDING
         ap = f"{s['mask_ap']:.1f}" if s else PENDING
         p = PAPER["t7"][seg]
@@ -273,7 +276,7 @@ def write_report(out: Path, path: Path, runs, data: Path | None = None, status: 
         paper = [_paper(PAPER["t9"][method][p]) for p in (100, 10, 1, 0)]
         lines.append(f"| {name}, ours | {' | '.join(ours)} |")
         lines.append(f"| {name}, paper | {' | '.join(paper)} |")
-    plot = _plot_real_share(out, path.parent / "images" / "results_real_share.png")
+    plot = _plot_real_share(study, path.parent / "images" / "results_real_share.png")
     if plot is not None:
         lines += ["", f"![AUC vs share of sensor-domain frames](images/{plot.name})"]
     lines += ["", "## Translation: absolute vs centroid residual, near and far test splits", "",
@@ -282,25 +285,25 @@ def write_report(out: Path, path: Path, runs, data: Path | None = None, status: 
     for run, name in (("v2", "centroid_residual [ours]"), ("v2_abs", "absolute (paper)")):
         lines.append(f"| {name} | {_pair(load(run))} | {_pair(load(run, 'gt'))} | {_pair(load(run, 'far_det'))} |")
     lines += ["", "## Table 4: time per frame", ""]
-    timing = out / "timing.md"
+    timing = study.store / "timing.md"
     if timing.is_file():
         lines += ["Ours: `uni6d benchmark`, both methods in one run (below); paper: one GPU, network ms / FPS: "
                   f"Uni6D {PAPER['t4']['uni6d'][0]} ms / {PAPER['t4']['uni6d'][1]}, Uni6Dv2 {PAPER['t4']['v2'][0]} ms / "
                   f"{PAPER['t4']['v2'][1]}.", "", timing.read_text().strip().replace("## ", "### ", 1)]
     else:
         lines.append(PENDING)
-    curves = _plot_curves(out, path.parent / "images" / "results_curves.png")
+    curves = _plot_curves(study, path.parent / "images" / "results_curves.png")
     if curves is not None:
         lines += ["", "## Accuracy-threshold curves, Uni6Dv2 and Uni6D", "", f"![curves](images/{curves.name})"]
     if data is not None:
-        shown = _overlays(out, data, path.parent / "images")
+        shown = _overlays(study, data, path.parent / "images")
         if shown:
             lines += ["", "## Typical successes and failures (Uni6Dv2, step-1 detections)", "",
                       "The three test frames with the lowest and the three with the highest mean ADD(S) / diameter "
                       "(a missed instance counts as 1 d): model points, 3D box and axes at the estimated pose.", ""]
             lines += [f"{label.capitalize()}:\n\n![{label}](images/{grid.name})\n" for label, grid in shown]
     lines += ["", "## Per object, based on DT", ""]
-    lines += _per_object(out, [r.name for r in runs if r.step == "pose"], "det") or [PENDING]
+    lines += _per_object(study, [r.name for r in runs if r.step == "pose"], "det") or [PENDING]
     lines.append("")
     write_text_atomic(path, "\n".join(lines))
     return path

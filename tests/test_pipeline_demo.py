@@ -4,6 +4,7 @@ the demo's modes, flags and errors."""
 import json
 
 import cv2
+import pytest
 
 from uni6d.cli import main
 
@@ -62,8 +63,32 @@ def test_demo_presets_are_the_lite_networks_for_a_shorter_run():
     for cls, kind, preset in ((SegConfig, "seg", full.seg_preset), (PoseConfig, "pose", full.pose_preset)):
         demo, lite = to_dict(load_config(cls, kind, preset)), to_dict(load_config(cls, kind, "lite"))
         assert demo["model"] == lite["model"] and demo["input"] == lite["input"] and demo["data"] == lite["data"]
-        assert demo["train"]["cpu_bf16"] and not lite["train"]["cpu_bf16"]
+        assert demo["train"]["cpu_bf16"] == "auto" and not lite["train"]["cpu_bf16"]
         assert demo["optim"]["max_iters"] == 480 < lite["optim"]["max_iters"]
         assert max(demo["optim"]["milestones"]) < 480
     pose = load_config(PoseConfig, "pose", full.pose_preset)
     assert pose.loss.lambda0_milestones[-1] < pose.optim.max_iters and pose.method == "uni6dv2"
+
+
+def test_skip_train_on_a_fresh_folder_takes_the_published_weights(tmp_path, monkeypatch):
+    from uni6d import pipeline_demo
+
+    weights = tmp_path / "weights"
+    monkeypatch.setattr(pipeline_demo, "PUBLISHED_WEIGHTS", weights)
+    out = tmp_path / "demo"
+    assert pipeline_demo.published_checkpoints() is None  # none published: --skip-train is an error
+    with pytest.raises(ValueError, match="--skip-train: .*final.pth does not exist"):
+        pipeline_demo._checkpoints(out, None, skip_train=True, published=True)
+    weights.mkdir()
+    for name in pipeline_demo.PUBLISHED:
+        (weights / name).write_bytes(b"x")
+    seg, pose, may_train = pipeline_demo._checkpoints(out, None, skip_train=True, published=True)
+    assert (seg, pose, may_train) == (weights / "seg_lite.pth", weights / "uni6dv2_lite.pth", False)
+    # the quick mode never takes them (they are lite models), and trained weights in OUT come first
+    with pytest.raises(ValueError, match="--skip-train"):
+        pipeline_demo._checkpoints(out, None, skip_train=True, published=False)
+    for step in ("seg", "pose"):
+        (out / step).mkdir(parents=True)
+        (out / step / "final.pth").write_bytes(b"x")
+    assert pipeline_demo._checkpoints(out, None, skip_train=True, published=True)[:2] == (
+        out / "seg" / "final.pth", out / "pose" / "final.pth")

@@ -4,7 +4,8 @@
    resumes an interrupted run and does nothing when the data is complete);
 2. train step 1 into ``out/seg`` and step 2 (Uni6Dv2) into ``out/pose``, each skipped when its
    ``final.pth`` exists and resumed from its ``last.pth`` after an interruption; ``--skip-train``
-   / ``checkpoints`` use trained weights instead;
+   / ``checkpoints`` use trained weights instead (``--skip-train`` on a fresh folder: the
+   published ``lite`` models of ``weights/``, trained on a superset of these frames);
 3. evaluate step 1 (mask AP) and the pipeline (step-1 detections) on the ``test`` split into
    ``out/report`` (:func:`uni6d.evaluation.evaluate_split`: tables, results.json, BOP CSV, curves);
 4. predict a few test frames and tile their overlays into ``out/report/overlays_grid.png``;
@@ -15,7 +16,7 @@ Two modes (:data:`DEMO_MODES`):
 
 - ``full`` (``uni6d demo``, ``make demo``): synth preset ``demo`` (the first 700 frames of the
   ``lite`` benchmark: 600 for training, 100 for test) and the ``seg_demo`` / ``pose_demo`` presets,
-  which are the ``lite`` networks trained for 480 iterations each with bf16 autocast on the CPU.
+  which are the ``lite`` networks trained for 480 iterations each (bf16 autocast where the CPU has it).
   About 16 minutes on 2 cores; the numbers it reaches are in the README and docs/benchmarks.md.
 - ``quick`` (``uni6d demo --quick``, CI): the ``tiny`` presets, which train for seconds, so their
   numbers mean nothing; the estimator keeps every detection (score >= 0.05) so that the path
@@ -71,8 +72,22 @@ def overlay_grid(paths: list[Path], out: Path, columns: int = 3) -> Path:
     return write_png(out, grid[:, :, ::-1])  # read as BGR, written from RGB
 
 
-def _checkpoints(out: Path, checkpoints: tuple[str, str] | None, skip_train: bool) -> tuple[Path, Path, bool]:
-    """The step-1 and step-2 checkpoints to use, and whether training may run."""
+# The study's published lite models (benchmarks/repro.py, docs/results.md), in a source checkout.
+PUBLISHED_WEIGHTS = Path(__file__).resolve().parents[2] / "weights"
+PUBLISHED = ("seg_lite.pth", "uni6dv2_lite.pth")
+
+
+def published_checkpoints() -> tuple[Path, Path] | None:
+    """The published ``lite`` step-1 and Uni6Dv2 weights (``weights/`` of a source checkout), or
+    None when this installation has none."""
+    paths = tuple(PUBLISHED_WEIGHTS / name for name in PUBLISHED)
+    return paths if all(p.is_file() for p in paths) else None  # type: ignore[return-value]
+
+
+def _checkpoints(out: Path, checkpoints: tuple[str, str] | None, skip_train: bool,
+                 published: bool = False) -> tuple[Path, Path, bool]:  # fmt: skip
+    """The step-1 and step-2 checkpoints to use, and whether training may run. With
+    ``skip_train`` and nothing trained in ``out``, ``published`` allows the published weights."""
     if checkpoints is not None:
         seg_ckpt, pose_ckpt = (Path(p) for p in checkpoints)
         for p in (seg_ckpt, pose_ckpt):
@@ -81,6 +96,9 @@ def _checkpoints(out: Path, checkpoints: tuple[str, str] | None, skip_train: boo
         return seg_ckpt, pose_ckpt, False
     seg_ckpt, pose_ckpt = out / "seg" / "final.pth", out / "pose" / "final.pth"
     if skip_train:
+        stored = published_checkpoints() if published else None
+        if stored is not None and not seg_ckpt.is_file() and not pose_ckpt.is_file():
+            return *stored, False
         for p in (seg_ckpt, pose_ckpt):
             if not p.is_file():
                 raise ValueError(f"--skip-train: {p} does not exist; train first (uni6d demo --out {out}) "
@@ -96,7 +114,8 @@ def run_pipeline_demo(out_dir: str | Path, mode: str = "full", checkpoints: tupl
         mode: ``"full"`` or ``"quick"`` (:data:`DEMO_MODES`).
         checkpoints: (step-1, step-2) checkpoint files to evaluate instead of training.
         skip_train: use ``out_dir/seg/final.pth`` and ``out_dir/pose/final.pth`` as they are
-            (an error when absent) instead of training what is missing.
+            instead of training what is missing; when neither exists, the full mode evaluates the
+            published ``lite`` weights (:func:`published_checkpoints`), else it is an error.
     """
     from uni6d.config import PoseConfig, SegConfig, load_config
     from uni6d.data.detect import open_dataset
@@ -112,7 +131,7 @@ def run_pipeline_demo(out_dir: str | Path, mode: str = "full", checkpoints: tupl
         raise ValueError(f"mode must be one of {sorted(DEMO_MODES)}, got {mode!r}")
     demo = DEMO_MODES[mode]
     out = Path(out_dir)
-    seg_ckpt, pose_ckpt, may_train = _checkpoints(out, checkpoints, skip_train)
+    seg_ckpt, pose_ckpt, may_train = _checkpoints(out, checkpoints, skip_train, published=mode == "full")
     start = time.perf_counter()
     seconds: dict[str, float | None] = {}
 

@@ -2,8 +2,10 @@
 
 from __future__ import annotations
 
+import importlib
 import json
 import random
+import warnings
 from collections import namedtuple
 from dataclasses import dataclass
 from pathlib import Path
@@ -188,6 +190,32 @@ def test_cpu_bf16_autocasts_the_forward_and_keeps_fp32_weights(tmp_path):
     seen.clear()
     train(nn.Linear(3, 1), _regression(), None, loss_fn, optim, CPU, tmp_path / "fp32", {}, progress=False)
     assert set(seen) == {(False, torch.float32)}
+
+
+def test_cpu_bf16_auto_follows_the_cpu(monkeypatch, tmp_path):
+    from uni6d.config import ConfigError
+
+    engine = importlib.import_module("uni6d.engine.train")
+
+    assert from_dict(TrainConfig, {"cpu_bf16": "auto"}).cpu_bf16 == "auto"
+    with pytest.raises(ConfigError, match="cpu_bf16"):
+        from_dict(TrainConfig, {"cpu_bf16": "yes"})
+    for native in (True, False):
+        monkeypatch.setattr(engine, "_cpu_has_bf16", lambda native=native: native)
+        assert engine.resolve_cpu_bf16("auto") is native
+        assert engine.resolve_cpu_bf16(True) and not engine.resolve_cpu_bf16(False)
+    seen = []
+
+    def loss_fn(model, batch, ctx):
+        seen.append(torch.is_autocast_enabled("cpu"))
+        return _mse(model, batch, ctx)
+
+    optim = OptimConfig(lr=0.1, momentum=0.5, batch_size=8, epochs=1, warmup=1, milestones=(8,), weight_decay=0.0)
+    cfg = TrainConfig(seed=0, device="cpu", log_every=1, cpu_bf16="auto")
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # auto never warns: it only turns bf16 on where it is native
+        train(nn.Linear(3, 1), _regression(), None, loss_fn, optim, cfg, tmp_path, {}, progress=False)
+    assert set(seen) == {False}  # _cpu_has_bf16 is patched to False last
 
 
 def test_log_every_averages_the_window(tmp_path):

@@ -100,8 +100,9 @@ class TrainConfig:
         device: ``"auto"`` (CUDA when available), ``"cpu"`` or ``"cuda"``.
         amp: mixed precision (fp16 autocast + gradient scaling) on CUDA; ignored on CPU.
         cpu_bf16: bf16 autocast on CPU [ours] (no scaler: bf16 has fp32's range). About 1.5-2x
-            faster training steps on a CPU with AVX-512 BF16 / AMX (docs/benchmarks.md), slower
-            on one without; fp32 stays the reference. Ignored on CUDA.
+            faster training steps on a CPU with AVX-512 BF16 / AMX (docs/benchmarks.md), far
+            slower on one without (emulated); fp32 stays the reference. ``"auto"``: on when the
+            CPU computes bf16 natively, else fp32. Ignored on CUDA.
         log_every: iterations between TensorBoard scalars.
         checkpoint_every: iterations between checkpoints (0 = once per epoch / at the end).
         keep_checkpoints: also keep every periodic checkpoint as ``iter_NNNNNNN.pth`` (False:
@@ -113,7 +114,7 @@ class TrainConfig:
     seed: int = 0
     device: Literal["auto", "cpu", "cuda"] = "auto"
     amp: bool = True
-    cpu_bf16: bool = False
+    cpu_bf16: bool | Literal["auto"] = False
     log_every: int = 20
     checkpoint_every: int = 0
     keep_checkpoints: bool = True

@@ -188,6 +188,12 @@ def _cpu_has_bf16() -> bool:
     return any(check() for check in checks if check is not None)
 
 
+def resolve_cpu_bf16(setting: bool | str) -> bool:
+    """``train.cpu_bf16`` as the trainer applies it on a CPU: ``"auto"`` is on where the CPU
+    computes bf16 natively."""
+    return _cpu_has_bf16() if setting == "auto" else bool(setting)
+
+
 def _seed_all(seed: int) -> None:
     torch.manual_seed(seed)
     np.random.seed(seed % 2**32)
@@ -373,7 +379,7 @@ class _Run:
 
         self.device = self.info.device
         self.use_amp = bool(train_cfg.amp and self.device.type == "cuda")
-        self.use_cpu_bf16 = bool(train_cfg.cpu_bf16 and self.device.type == "cpu")
+        self.use_cpu_bf16 = self.device.type == "cpu" and resolve_cpu_bf16(train_cfg.cpu_bf16)
         if self.use_cpu_bf16 and not _cpu_has_bf16():
             warnings.warn("train.cpu_bf16 is on but this CPU has neither AVX-512 BF16 nor AMX: bf16 autocast "
                           "may run slower than fp32 here (set train.cpu_bf16=false)", stacklevel=3)  # fmt: skip

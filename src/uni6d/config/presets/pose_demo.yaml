@@ -40,4 +40,4 @@ instance: {short_sides: [80, 96, 112], test_short_side: 96, max_long: 160, expan
 aug: {depth_holes_p: 0.5, photometric_p: 0.5}
 loss: {lambda0_milestones: [200, 320, 420], lambda0_values: [1.0, 5.0, 10.0, 20.0], n_points: 500}
 optim: {optimizer: adamw, lr: 0.001, weight_decay: 0.0001, batch_size: 4, max_iters: 480, warmup: 30, milestones: [360, 440], grad_clip_norm: 10.0}
-train: {seed: 0, device: auto, cpu_bf16: true, log_every: 20, checkpoint_every: 100, keep_checkpoints: false}
+train: {seed: 0, device: auto, cpu_bf16: auto, log_every: 20, checkpoint_every: 100, keep_checkpoints: false}

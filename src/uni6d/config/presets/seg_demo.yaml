@@ -28,4 +28,4 @@ model:
   box_detections_per_img: 50
 aug: {short_sides: [200, 240, 280], max_long: 400, crop_p: 0.3, depth_holes_p: 0.5, photometric_p: 0.5}
 optim: {lr: 0.02, batch_size: 4, max_iters: 480, warmup: 50, milestones: [360, 435], grad_clip_norm: 10.0}
-train: {seed: 0, device: auto, cpu_bf16: true, log_every: 20, checkpoint_every: 100, keep_checkpoints: false}
+train: {seed: 0, device: auto, cpu_bf16: auto, log_every: 20, checkpoint_every: 100, keep_checkpoints: false}

@@ -1,0 +1,68 @@
+"""`benchmarks/repro.py`, the study's one-command rerun, on the tiny presets: it trains and
+evaluates what a selection needs, publishes the kept runs' fp16 weights, records every evaluation
+in the store, and resumes from the store alone once its working folder is gone."""
+
+import json
+import shutil
+import sys
+from pathlib import Path
+
+import pytest
+
+BENCHMARKS = Path(__file__).resolve().parents[1] / "benchmarks"
+
+
+@pytest.fixture(scope="module")
+def repro():
+    sys.path.insert(0, str(BENCHMARKS))
+    try:
+        import repro
+
+        yield repro
+    finally:
+        sys.path.remove(str(BENCHMARKS))
+
+
+def test_dependencies_and_stage_order(repro, tmp_path):
+    study = repro.Study(tmp_path / "out", tmp_path / "store", tmp_path / "weights")
+    names = [r.name for r in repro.select(["v2"])]
+    assert names == ["seg_rgbd", "v2", "seg_rgbd_uv"]  # v2's det_uv evaluation needs the UV detector
+    stages = [(r.name, None if e is None else e.name) for r, e in repro._stages(repro.select(["v2"]), study)]
+    # the det_uv evaluation waits for seg_rgbd_uv's training, and comes right after it
+    assert stages == [("seg_rgbd", None), ("seg_rgbd", "test"), ("v2", None), ("v2", "det"), ("v2", "gt"),
+                      ("v2", "far_det"), ("seg_rgbd_uv", None), ("v2", "det_uv"), ("seg_rgbd_uv", "test")]
+    assert study.model("v2") == tmp_path / "weights" / "uni6dv2_lite.pth"
+    assert study.model("v2_box") == tmp_path / "out" / "runs" / "v2_box" / "model.pth"
+    with pytest.raises(SystemExit, match="unknown runs"):
+        repro.select(["v3"])
+
+
+def test_study_runs_resumes_from_its_store_and_reports(repro, tmp_path, capsys):
+    out, store, weights = tmp_path / "out", tmp_path / "store", tmp_path / "weights"
+    args = ["--out", str(out), "--store", str(store), "--weights", str(weights), "--preset", "tiny"]
+    assert repro.main([*args, "--only", "uni6d"]) == 0
+    # published fp16 copies for the kept runs; the records of every evaluation in the store
+    for name in ("seg_lite.pth", "uni6d_lite.pth"):
+        assert (weights / name).stat().st_size > 0
+    seg = json.loads((store / "runs" / "seg_rgbd" / "eval_test" / "seg_results.json").read_text())
+    det = json.loads((store / "runs" / "uni6d" / "eval_det" / "results.json").read_text())
+    gt = json.loads((store / "runs" / "uni6d" / "eval_gt" / "results.json").read_text())
+    assert det["method"] == "uni6d" and gt["oracle"] == "masks" and det["pooled"]["n_instances"] > 0
+    assert det["checkpoint"] == str(weights / "uni6d_lite.pth")  # evaluated from the published copy
+    assert (store / "runs" / "uni6d" / "config.yaml").is_file() and (store / "runs" / "uni6d" / "log.jsonl").is_file()
+    # the working folder is disposable: the store and the weights alone say what is done
+    shutil.rmtree(out / "runs")
+    capsys.readouterr()
+    assert repro.main([*args, "--only", "uni6d", "--list"]) == 0
+    listed = capsys.readouterr().out
+    assert "seg_rgbd       trained   evals: test " in listed and "uni6d          trained   evals: det, gt " in listed
+    assert repro.main([*args, "--only", "uni6d"]) == 0  # nothing left to do: nothing retrained
+    assert not (out / "runs").exists()
+    report = tmp_path / "results.md"
+    assert repro.main([*args, "--report", str(report)]) == 0
+    text = report.read_text()
+    assert "## Status of the runs" in text and "v2_box         to train" in text  # others are pending
+    pooled = det["pooled"]
+    row = f"| no denoising (Uni6D) | {pooled['add_s_auc']:.1f} / {pooled['add_or_add_s_auc']:.1f} |"
+    assert row in text  # Table 6's first row is the Uni6D run's record
+    assert f"| RGB-D | {seg['summary']['miou_mean_of_objects']:.1f} | {seg['summary']['mask_ap']:.1f} |" in text
