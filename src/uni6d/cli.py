@@ -136,7 +136,10 @@ def build_parser() -> argparse.ArgumentParser:
     export.add_argument("--checkpoint", required=True, help="a step-1, step-2 or Uni6D training checkpoint")
     export.add_argument("--out", required=True, help="the exported file (.pth or .onnx)")
     export.add_argument("--format", choices=("pth", "onnx"), default="pth",
-                        help="pth: a uni6d checkpoint without training state; onnx: the Uni6Dv2 step-2 network")
+                        help="pth: a uni6d checkpoint without training state; onnx: the network as an ONNX graph "
+                             "for onnxruntime (step 1, step 2 or Uni6D)")
+    export.add_argument("--size", nargs=2, type=int, metavar=("H", "W"),
+                        help="--format onnx of step 1 or Uni6D: the image size the graph takes (the camera's)")
     export.add_argument("--half", action="store_true", help="store the weights as fp16 (half the size; fp32 on load)")
 
     live = sub.add_parser("live", help="run the estimator frame by frame on a RealSense camera, a recording or frames")
@@ -404,18 +407,15 @@ def _run_export(args: argparse.Namespace) -> int:
     from uni6d.engine.checkpoint import export_weights
 
     if args.format == "onnx":
-        from uni6d.engine.pose_task import load_pose_checkpoint
-        from uni6d.export_onnx import export_pose_onnx
+        from uni6d.export_onnx import export_checkpoint_onnx
 
         if args.half:
             raise ValueError("--half goes with --format pth (the ONNX graph is fp32)")
-        pose = load_pose_checkpoint(args.checkpoint)
-        if pose.method != "uni6dv2":
-            raise ValueError(f"{args.checkpoint} is a Uni6D checkpoint: only the Uni6Dv2 step-2 network exports to "
-                             "ONNX so far")  # fmt: skip
-        out = export_pose_onnx(pose.model, args.out, crop_side=pose.cfg.instance.test_short_side)
-        print(f"wrote {out} ({out.stat().st_size / 1e6:.1f} MB; checked against PyTorch with onnxruntime)")
+        out, task = export_checkpoint_onnx(args.checkpoint, args.out, size=args.size)
+        print(f"wrote {out} ({task}; {out.stat().st_size / 1e6:.1f} MB; checked against PyTorch with onnxruntime)")
         return 0
+    if args.size:
+        raise ValueError("--size goes with --format onnx")
     out = export_weights(args.checkpoint, args.out, half=args.half)
     before, after = Path(args.checkpoint).stat().st_size, out.stat().st_size
     print(f"wrote {out} ({after / 1e6:.1f} MB; {args.checkpoint}: {before / 1e6:.1f} MB)")

@@ -16,6 +16,7 @@ several times faster on CPUs with AVX-512 / AMX) or ``"fp16"`` (CUDA autocast).
 from __future__ import annotations
 
 import contextlib
+import tempfile
 import time
 from collections.abc import Mapping
 from pathlib import Path
@@ -30,10 +31,11 @@ from uni6d.models3d import ObjectModel
 from uni6d.refine import IcpConfig, ModelSurface, observed_points, refine_pose_icp
 from uni6d.structures import Detections, PoseEstimate, RGBDFrame
 
-__all__ = ["PRECISIONS", "REFINEMENTS", "PoseEstimator"]
+__all__ = ["BACKENDS", "PRECISIONS", "REFINEMENTS", "PoseEstimator"]
 
 PRECISIONS = ("fp32", "bf16", "fp16")
 REFINEMENTS = ("none", "icp")
+BACKENDS = ("torch", "onnxruntime")
 _MAX_PLAUSIBLE_DEPTH_M = 20.0  # beyond this a depth map is in millimetres, not metres
 
 
@@ -63,11 +65,19 @@ class PoseEstimator:
             ``refine``; needs ``models``.
         models: obj_id -> :class:`~uni6d.models3d.ObjectModel` (the CAD models), for ``"icp"``.
         icp: the ICP settings.
+        backend: ``"torch"`` or ``"onnxruntime"``: the networks exported to ONNX
+            (:func:`uni6d.export_onnx.onnx_checkpoints`; fp32, CPU) and run with onnxruntime.
+            Everything else (hole completion, crops, translation decoding, ICP) is the same
+            code. Step 1 and the Uni6D network are exported for each new image size on its first
+            frame (a few seconds); the Uni6D network runs on its own detections only.
+        onnx_dir: where the ONNX graphs are written (default: a temporary folder that lives as
+            long as the estimator).
     """
 
     def __init__(self, pose: PoseCheckpoint, seg: SegCheckpoint | None = None, device: str | torch.device = "cpu",
                  precision: str = "fp32", min_score: float = 0.3, refine: str = "none",
-                 models: Mapping[int, ObjectModel] | None = None, icp: IcpConfig | None = None) -> None:  # fmt: skip
+                 models: Mapping[int, ObjectModel] | None = None, icp: IcpConfig | None = None,
+                 backend: str = "torch", onnx_dir: str | Path | None = None) -> None:  # fmt: skip
         if not isinstance(pose, PoseCheckpoint):
             raise TypeError(f"pose must be a PoseCheckpoint (load_pose_checkpoint), got {type(pose).__name__}")
         if pose.method == "uni6d" and seg is not None:
@@ -93,6 +103,19 @@ class PoseEstimator:
             if missing:
                 raise ValueError(f"refine='icp' needs the object models (models=...): none given for obj_ids {missing}")
             self._models = {o: models[o] for o in pose.class_ids}
+        if backend not in BACKENDS:
+            raise ValueError(f"backend must be one of {BACKENDS}, got {backend!r}")
+        self.backend = backend
+        if backend == "onnxruntime":
+            if self.device.type != "cpu" or precision != "fp32":
+                raise ValueError("backend 'onnxruntime' runs fp32 on the CPU: use device='cpu', precision='fp32'")
+            from uni6d.export_onnx import onnx_checkpoints
+
+            if onnx_dir is None:  # the graphs live as long as the estimator
+                self._onnx_tmp = tempfile.TemporaryDirectory(prefix="uni6d-onnx-")
+                onnx_dir = self._onnx_tmp.name
+            self.pose, self.seg = onnx_checkpoints(pose, seg, onnx_dir)
+            seg = self.seg
         self.pose.model.to(self.device).eval()
         if seg is not None:
             seg.model.to(self.device).eval()
@@ -105,14 +128,16 @@ class PoseEstimator:
     def from_checkpoints(cls, seg_checkpoint: str | Path | None, pose_checkpoint: str | Path,
                          device: str | torch.device = "cpu", precision: str = "fp32",
                          min_score: float = 0.3, refine: str = "none",
-                         models: Mapping[int, ObjectModel] | None = None) -> "PoseEstimator":  # fmt: skip
+                         models: Mapping[int, ObjectModel] | None = None, backend: str = "torch",
+                         onnx_dir: str | Path | None = None) -> "PoseEstimator":  # fmt: skip
         """Load the checkpoints written by ``uni6d train`` (``seg_checkpoint`` None for Uni6D)."""
         for name, path in (("pose_checkpoint", pose_checkpoint), ("seg_checkpoint", seg_checkpoint)):
             if path is not None and not Path(path).is_file():
                 raise FileNotFoundError(f"{name} {path}: no such file")
         pose = load_pose_checkpoint(pose_checkpoint)
         seg = None if seg_checkpoint is None else load_seg_checkpoint(seg_checkpoint)
-        return cls(pose, seg, device=device, precision=precision, min_score=min_score, refine=refine, models=models)
+        return cls(pose, seg, device=device, precision=precision, min_score=min_score, refine=refine, models=models,
+                   backend=backend, onnx_dir=onnx_dir)  # fmt: skip
 
     @property
     def method(self) -> str:

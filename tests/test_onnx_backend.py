@@ -1,0 +1,105 @@
+"""PoseEstimator(backend="onnxruntime"): step 1, step 2 and the Uni6D network exported to ONNX
+reproduce the PyTorch poses on tiny trained checkpoints (rotation within 0.5 deg, translation
+within 1 mm), and `uni6d export --format onnx` writes every network."""
+
+import numpy as np
+import onnx
+import pytest
+
+from uni6d.cli import main
+from uni6d.data.detect import open_dataset
+from uni6d.engine.pose_task import gt_detections, load_pose_checkpoint
+from uni6d.estimator import PoseEstimator
+
+pytest.importorskip("onnxruntime")
+
+
+@pytest.fixture(scope="module")
+def tiny(tmp_path_factory):
+    """Tiny frames; step 1, Uni6Dv2 step 2 and Uni6D trained on them for a few steps."""
+    from uni6d.synth.generate import generate_dataset, synth_preset
+
+    root = tmp_path_factory.mktemp("onnx_backend")
+    data = root / "data"
+    generate_dataset(data, synth_preset("tiny", seed=0), workers=1, progress=False)
+    common = ["--config", "tiny", "--data", str(data), "--set", "optim.max_iters=4"]
+    assert main(["train", "--step", "seg", *common, "--out", str(root / "seg")]) == 0
+    for method in ("uni6dv2", "uni6d"):
+        assert main(["train", "--step", "pose", "--method", method, *common, "--out", str(root / method),
+                     "--set", f"seg_checkpoint={root / 'seg' / 'final.pth'}"]) == 0  # fmt: skip
+    return data, root
+
+
+def _angle_deg(Ra, Rb):
+    cos = (np.trace(Ra.T @ Rb) - 1) / 2
+    return float(np.degrees(np.arccos(np.clip(cos, -1, 1))))
+
+
+def _assert_same_poses(ref, got):
+    assert len(got) == len(ref) > 0
+    for a, b in zip(ref, got):  # both sorted by score; the detections agree to float rounding
+        assert a.obj_id == b.obj_id
+        assert abs(a.score - b.score) < 1e-4
+        np.testing.assert_allclose(b.box, a.box, atol=1e-2)
+        assert _angle_deg(a.R_m2c, b.R_m2c) < 0.5
+        assert np.abs(a.t_m2c - b.t_m2c).max() < 1e-3  # metres
+        if a.mask is not None:
+            assert (a.mask != b.mask).mean() < 1e-3
+
+
+@pytest.mark.parametrize("method", ["uni6dv2", "uni6d"])
+def test_onnxruntime_backend_reproduces_the_pytorch_poses(tiny, tmp_path, method):
+    data, root = tiny
+    seg = root / "seg" / "final.pth" if method == "uni6dv2" else None
+    pose = root / method / "final.pth"
+    torch_est = PoseEstimator.from_checkpoints(seg, pose, min_score=0.0)
+    ort_est = PoseEstimator.from_checkpoints(seg, pose, min_score=0.0, backend="onnxruntime", onnx_dir=tmp_path)
+    assert ort_est.backend == "onnxruntime" and type(ort_est.pose.model).__name__ != type(torch_est.pose.model).__name__
+    test = open_dataset(data, split="test")
+    for frame_id in test.frame_ids()[:2]:
+        frame = test.load_frame(frame_id)
+        ref = torch_est.predict(frame.rgb, frame.depth_m, frame.K)
+        got = ort_est.predict(frame.rgb, frame.depth_m, frame.K)
+        _assert_same_poses(ref, got)
+        if method == "uni6dv2":  # step 2 alone, on the GT boxes and masks
+            dets = gt_detections(frame)
+            _assert_same_poses(torch_est.predict(frame.rgb, frame.depth_m, frame.K, detections=dets),
+                               ort_est.predict(frame.rgb, frame.depth_m, frame.K, detections=dets))
+    # one graph per network (and per image size for the detectors), reused for every frame
+    h, w = frame.rgb.shape[:2]
+    names = {"uni6dv2": {"pose.onnx", f"seg_{h}x{w}.onnx"}, "uni6d": {f"uni6d_{h}x{w}.onnx"}}[method]
+    assert {p.name for p in tmp_path.glob("*.onnx")} == names
+
+
+def test_onnxruntime_backend_errors(tiny):
+    data, root = tiny
+    with pytest.raises(ValueError, match="backend must be one of"):
+        PoseEstimator.from_checkpoints(None, root / "uni6d" / "final.pth", backend="tensorrt")
+    with pytest.raises(ValueError, match="fp32 on the CPU"):
+        PoseEstimator.from_checkpoints(None, root / "uni6d" / "final.pth", backend="onnxruntime", precision="bf16")
+    est = PoseEstimator.from_checkpoints(None, root / "uni6d" / "final.pth", backend="onnxruntime")
+    frame = open_dataset(data, split="test").load_frame(open_dataset(data, split="test").frame_ids()[0])
+    with pytest.raises(NotImplementedError, match="own detections"):
+        est.predict(frame.rgb, frame.depth_m, frame.K, detections=gt_detections(frame))
+
+
+def test_export_onnx_writes_each_network(tiny, tmp_path, capsys):
+    data, root = tiny
+    for name, ckpt in (("seg", root / "seg" / "final.pth"), ("uni6d", root / "uni6d" / "final.pth"),
+                       ("pose", root / "uni6dv2" / "final.pth")):  # fmt: skip
+        out = tmp_path / f"{name}.onnx"
+        args = ["export", "--format", "onnx", "--checkpoint", str(ckpt), "--out", str(out)]
+        assert main([*args, *(["--size", "240", "320"] if name != "pose" else [])]) == 0
+        model = onnx.load(str(out))
+        meta = {p.key: p.value for p in model.metadata_props}
+        assert meta["uni6d.task"] == name and meta["uni6d.class_ids"] == "[1, 2, 3, 4, 5, 6, 7]"
+        inputs = [i.name for i in model.graph.input]
+        assert inputs == (["image"] if name != "pose" else ["images", "boxes", "labels"])
+        if name != "pose":
+            dims = [d.dim_value for d in model.graph.input[0].type.tensor_type.shape.dim]
+            channels = 4 if name == "seg" else load_pose_checkpoint(ckpt).model.detector.in_channels  # RGB-D; Uni6D's stack
+            assert dims == [1, channels, 240, 320]
+    assert "checked against PyTorch" in capsys.readouterr().out
+    assert main(["export", "--format", "onnx", "--checkpoint", str(root / "seg" / "final.pth"),
+                 "--out", str(tmp_path / "x.onnx")]) == 2  # a detector needs --size  # fmt: skip
+    assert "--size H W" in capsys.readouterr().err and not (tmp_path / "x.onnx").exists()
