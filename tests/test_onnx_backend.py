@@ -79,7 +79,7 @@ def test_onnxruntime_backend_errors(tiny):
         PoseEstimator.from_checkpoints(None, root / "uni6d" / "final.pth", backend="onnxruntime", precision="bf16")
     est = PoseEstimator.from_checkpoints(None, root / "uni6d" / "final.pth", backend="onnxruntime")
     frame = open_dataset(data, split="test").load_frame(open_dataset(data, split="test").frame_ids()[0])
-    with pytest.raises(NotImplementedError, match="own detections"):
+    with pytest.raises(ValueError, match="own detections"):
         est.predict(frame.rgb, frame.depth_m, frame.K, detections=gt_detections(frame))
 
 
@@ -103,3 +103,29 @@ def test_export_onnx_writes_each_network(tiny, tmp_path, capsys):
     assert main(["export", "--format", "onnx", "--checkpoint", str(root / "seg" / "final.pth"),
                  "--out", str(tmp_path / "x.onnx")]) == 2  # a detector needs --size  # fmt: skip
     assert "--size H W" in capsys.readouterr().err and not (tmp_path / "x.onnx").exists()
+
+
+def test_cli_evaluate_and_benchmark_take_the_backend(tiny, tmp_path, capsys):
+    import json
+
+    data, root = tiny
+    ckpt = str(root / "uni6dv2" / "final.pth")
+    common = ["--seg-checkpoint", str(root / "seg" / "final.pth"), "--data", str(data), "--min-score", "0"]
+    records = {}
+    for backend in ("torch", "onnxruntime"):
+        out = tmp_path / backend
+        assert main(["evaluate", "--step", "pose", "--checkpoint", ckpt, *common, "--max-frames", "2",
+                     "--backend", backend, "--out", str(out)]) == 0  # fmt: skip
+        records[backend] = json.loads((out / "results.json").read_text())
+    assert records["onnxruntime"]["backend"] == "onnxruntime" and records["torch"]["backend"] == "torch"
+    for key in ("add_s_auc", "add_or_add_s_auc", "n_instances"):  # the same poses: the same scores
+        assert records["onnxruntime"]["pooled"][key] == pytest.approx(records["torch"]["pooled"][key], abs=0.05)
+    capsys.readouterr()
+    assert main(["benchmark", "--checkpoint", ckpt, *common, "--frames", "2", "--warmup", "1",
+                 "--backend", "torch", "onnxruntime"]) == 0  # fmt: skip
+    report = capsys.readouterr().out
+    assert "uni6dv2 (torch)" in report and "uni6dv2 (onnxruntime)" in report
+    assert "uni6dv2 (onnxruntime): fp32, onnxruntime" in report
+    assert main(["evaluate", "--step", "pose", "--checkpoint", str(root / "uni6d" / "final.pth"), "--data", str(data),
+                 "--oracle", "masks", "--backend", "onnxruntime", "--out", str(tmp_path / "x")]) == 2  # fmt: skip
+    assert "an --oracle needs --backend torch" in capsys.readouterr().err

@@ -118,7 +118,7 @@ def run_benchmark(estimators: dict[str, PoseEstimator], frames: Sequence[RGBDFra
         "Command": f"`{command}`" if command else "(library call)",
         "Device": f"{device} ({device_name}), {os.cpu_count()} CPU cores, torch {torch.__version__} with "
         f"{torch.get_num_threads()} threads",
-        "Precision": ", ".join(f"{n}: {e.precision}" for n, e in estimators.items()),
+        "Precision": ", ".join(f"{n}: {e.precision}, {e.backend}" for n, e in estimators.items()),
         "Frames": f"{len(frames)} timed frames of {h}x{w} after {warmup} warm-up calls, batch 1; "
         + ", ".join(f"{n}: {r['n_poses']['mean']:.1f} poses per frame" for n, r in results.items()),
     }

@@ -95,6 +95,8 @@ def build_parser() -> argparse.ArgumentParser:
     evaluate.add_argument("--refine", choices=("none", "icp"), default="none",
                           help="pose: post-refine with point-to-plane ICP on the masked depth (default none: the method)")
     evaluate.add_argument("--precision", choices=("fp32", "bf16", "fp16"), default="fp32", help="pose: default fp32")
+    evaluate.add_argument("--backend", choices=("torch", "onnxruntime"), default="torch",
+                        help="pose: run the networks with PyTorch (default) or exported to ONNX with onnxruntime (CPU, fp32)")
     evaluate.add_argument("--checkpoint", required=True, help="a checkpoint written by uni6d train")
     evaluate.add_argument("--out", required=True, help="output folder for the tables")
     evaluate.add_argument("--data", help="dataset folder (default: the one the checkpoint was trained on)")
@@ -115,6 +117,8 @@ def build_parser() -> argparse.ArgumentParser:
     predict.add_argument("--models", help="BOP models folder for the overlays (default: the training dataset's)")
     predict.add_argument("--device", default="cpu", help="cpu, cuda or auto (default cpu)")
     predict.add_argument("--precision", choices=("fp32", "bf16", "fp16"), default="fp32", help="default fp32")
+    predict.add_argument("--backend", choices=("torch", "onnxruntime"), default="torch",
+                        help="run the networks with PyTorch (default) or exported to ONNX with onnxruntime (CPU, fp32)")
     predict.add_argument("--min-score", type=float, default=0.3, help="detections scored below are dropped (default 0.3)")
     predict.add_argument("--no-overlays", action="store_true", help="write only predictions.json")
 
@@ -129,6 +133,8 @@ def build_parser() -> argparse.ArgumentParser:
     bench.add_argument("--size", nargs=2, type=int, metavar=("H", "W"), help="resize the frames (SPEC §5: 480 640)")
     bench.add_argument("--device", default="cpu", help="cpu, cuda or auto (default cpu)")
     bench.add_argument("--precision", choices=("fp32", "bf16", "fp16"), default="fp32", help="default fp32")
+    bench.add_argument("--backend", nargs="+", choices=("torch", "onnxruntime"), default=["torch"],
+                       help="time the networks with these backends (default torch; both: onnxruntime vs PyTorch)")
     bench.add_argument("--min-score", type=float, default=0.3, help="detections scored below are dropped")
     bench.add_argument("--write", help="append the report to this Markdown file (e.g. docs/benchmarks.md)")
 
@@ -159,6 +165,8 @@ def build_parser() -> argparse.ArgumentParser:
     live.add_argument("--models", help="BOP models folder for the overlays (default: the training dataset's)")
     live.add_argument("--device", default="cpu", help="cpu, cuda or auto (default cpu)")
     live.add_argument("--precision", choices=("fp32", "bf16", "fp16"), default="fp32", help="default fp32")
+    live.add_argument("--backend", choices=("torch", "onnxruntime"), default="torch",
+                        help="run the networks with PyTorch (default) or exported to ONNX with onnxruntime (CPU, fp32)")
     live.add_argument("--min-score", type=float, default=0.3, help="detections scored below are dropped (default 0.3)")
 
     synth = sub.add_parser("synth", help="generate the synthetic RGB-D benchmark (BOP format; resumes an interrupted run)")
@@ -267,7 +275,7 @@ def _run_evaluate(args: argparse.Namespace) -> int:
         record = evaluate_checkpoint(args.checkpoint, args.out, data_path=args.data, split=args.split,
                                      seg_checkpoint=args.seg_checkpoint, oracle=args.oracle, max_frames=args.max_frames,
                                      device=args.device, precision=args.precision, min_score=args.min_score,
-                                     refine=args.refine, progress=sys.stderr.isatty())
+                                     refine=args.refine, backend=args.backend, progress=sys.stderr.isatty())
         print(f"oracle {args.oracle}: " + _pose_summary(record))
         print(f"wrote {args.out}/tables.md, tables.csv, results.json, {record['bop_results']} and curves.png")
         return 0
@@ -282,7 +290,8 @@ def _run_evaluate(args: argparse.Namespace) -> int:
     return 0
 
 
-def _load_estimator(args: argparse.Namespace, path: str | None = None, seg_only_for_uni6dv2: bool = False):
+def _load_estimator(args: argparse.Namespace, path: str | None = None, seg_only_for_uni6dv2: bool = False,
+                    backend: str | None = None):  # fmt: skip
     """The estimator of ``path`` (default --checkpoint) with --seg-checkpoint, else the step-1
     checkpoint recorded at training (predict, live, benchmark); returns it and the step-2 checkpoint.
     A Uni6D checkpoint given --seg-checkpoint is an error, unless ``seg_only_for_uni6dv2`` (the
@@ -298,7 +307,7 @@ def _load_estimator(args: argparse.Namespace, path: str | None = None, seg_only_
     if seg_only_for_uni6dv2 and pose.method != "uni6dv2":
         seg_path = None
     estimator = PoseEstimator.from_checkpoints(seg_path, path, device=args.device, precision=args.precision,
-                                               min_score=args.min_score)  # fmt: skip
+                                               min_score=args.min_score, backend=backend or args.backend)  # fmt: skip
     return estimator, pose
 
 
@@ -371,7 +380,7 @@ def _run_live(args: argparse.Namespace) -> int:
                            progress=sys.stderr.isatty())  # fmt: skip
     except ImportError as exc:  # pyrealsense2 (an optional dependency) is missing
         raise ValueError(str(exc)) from exc
-    print(f"live ({estimator.method}, {args.precision}, {estimator.device}): {stats.summary()}"
+    print(f"live ({estimator.method}, {args.precision}, {estimator.device}, {args.backend}): {stats.summary()}"
           + (f"; overlays in {args.out}/overlays/" if args.out else ""))
     return 0 if stats.frames else 1
 
@@ -386,9 +395,11 @@ def _run_benchmark(args: argparse.Namespace) -> int:
         raise ValueError("give --checkpoint (Uni6Dv2 or Uni6D) and/or --uni6d-checkpoint")
     estimators = {}
     for path in (args.checkpoint, args.uni6d_checkpoint):
-        if path:
-            estimator, _ = _load_estimator(args, path, seg_only_for_uni6dv2=True)
-            estimators[estimator.method] = estimator
+        for backend in dict.fromkeys(args.backend):
+            if path:
+                estimator, _ = _load_estimator(args, path, seg_only_for_uni6dv2=True, backend=backend)
+                name = estimator.method if len(args.backend) == 1 else f"{estimator.method} ({backend})"
+                estimators[name] = estimator
     dataset = open_dataset(args.data, split=args.split)
     ids = dataset.frame_ids()
     ids = [ids[i] for i in np.linspace(0, len(ids) - 1, min(args.frames, len(ids))).round().astype(int)]

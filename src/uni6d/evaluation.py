@@ -225,7 +225,8 @@ def evaluate_split(estimator: PoseEstimator, dataset: PoseDataset, out_dir: str 
 def evaluate_checkpoint(checkpoint: str | Path, out_dir: str | Path, data_path: str | None = None,
                         split: str | None = None, seg_checkpoint: str | None = None, oracle: str = "none",
                         max_frames: int = 0, device: str = "cpu", precision: str = "fp32",
-                        min_score: float = 0.3, refine: str = "none", progress: bool = True) -> dict:  # fmt: skip
+                        min_score: float = 0.3, refine: str = "none", progress: bool = True,
+                        backend: str = "torch") -> dict:  # fmt: skip
     """``uni6d evaluate --step pose``: load the checkpoints, open the split, :func:`evaluate_split`.
 
     Uni6Dv2 without an oracle needs its step-1 checkpoint (``seg_checkpoint``, default the one
@@ -250,9 +251,12 @@ def evaluate_checkpoint(checkpoint: str | Path, out_dir: str | Path, data_path: 
     split = split or (pose.cfg.data.val_split if Path(path) == Path(pose.cfg.data.path) else None)
     kwargs = {"min_visib_fract": pose.cfg.data.min_visib_fract} if detect_format(path)[0] == "bop" else {}
     dataset = open_dataset(path, split=split, **kwargs)
+    if backend == "onnxruntime" and pose.method == "uni6d" and oracle != "none":
+        raise ValueError("--backend onnxruntime runs the Uni6D network on its own detections: an --oracle needs "
+                         "--backend torch")  # fmt: skip
     estimator = PoseEstimator(pose, seg, device=device, precision=precision, min_score=min_score, refine=refine,
-                              models=dataset.models() if refine != "none" else None)  # fmt: skip
+                              models=dataset.models() if refine != "none" else None, backend=backend)  # fmt: skip
     extra = {"checkpoint": str(checkpoint), "seg_checkpoint": seg_path or None, "data": str(path),
-             "max_frames": max_frames, "min_score": min_score, "refine": refine}  # fmt: skip
+             "max_frames": max_frames, "min_score": min_score, "refine": refine, "backend": backend}  # fmt: skip
     return evaluate_split(estimator, dataset, out_dir, oracle=oracle, max_frames=max_frames, progress=progress,
                           extra_record=extra)

@@ -329,7 +329,7 @@ class OnnxDetectorModel(_StandIn):
         return out
 
     def pose_of_boxes(self, *args, **kwargs):
-        raise NotImplementedError("the onnxruntime backend runs the Uni6D network on its own detections; "
+        raise ValueError("the onnxruntime backend runs the Uni6D network on its own detections; "
                                   "given detections (e.g. the GT oracle) need backend='torch'")  # fmt: skip
 
 
