@@ -6,7 +6,7 @@ PY := $(VENV)/bin/python
 # resolve the open range in pyproject.toml to a multi-GB download of a different build.
 TORCH_SPEC ?= torch==2.14.1 torchvision==0.29.1
 
-.PHONY: demo test install clean bench
+.PHONY: demo test install clean bench repro
 
 $(VENV)/.installed: pyproject.toml
 	test -x $(PY) || $(PYTHON) -m venv $(VENV)
@@ -22,6 +22,10 @@ demo: install
 
 test: install
 	$(PY) -m pytest
+
+# the study of docs/results.md from nothing (many CPU hours; resumable: rerun to continue)
+repro: install
+	$(PY) benchmarks/repro.py --out outputs/repro
 
 bench: install
 	$(PY) benchmarks/preprocess.py --write docs/benchmarks.md
