@@ -49,6 +49,11 @@ def _seg(study, run: str) -> dict | None:
     return json.loads(path.read_text())["summary"] if path.is_file() else None
 
 
+def _train_info(study, run: str) -> dict | None:
+    path = study.record_dir(run) / "train.json"
+    return json.loads(path.read_text()) if path.is_file() else None
+
+
 def _pair(record: dict | None) -> str:
     if record is None:
         return PENDING
@@ -231,8 +236,9 @@ def write_report(study, path: Path, runs, data: Path | None = None, status: str 
         "Cells: **ADD-S AUC / ADD(S) AUC**, percent, pooled over the test instances (VOCap, 0-10 cm; misses "
         "count as infinite error). Ours: the synthetic `lite` benchmark (train on clean synthetic + sensor-domain "
         "frames, test on sensor-domain frames), `lite` presets (R18-FPN 64 from random weights, 1200 step-2 "
-        "iterations, bf16 autocast on 2 CPU cores). Paper: real YCB-Video, R50 from pretrained weights, 40 "
-        "epochs on 16 GPUs, given for reference only: the two are not comparable in level, only in direction.",
+        "iterations on 2 CPU cores; bf16 autocast where the CPU has it, see \"The runs\" at the end). Paper: real "
+        "YCB-Video, R50 from pretrained weights, 40 epochs on 16 GPUs, given for reference only: the two are not "
+        "comparable in level, only in direction.",
         "",
         *(["## Status of the runs", "", "```", status, "```", ""] if status else []),
         "## Table 5: noise elimination, step by step",
@@ -302,6 +308,14 @@ def write_report(study, path: Path, runs, data: Path | None = None, status: str 
                       "The three test frames with the lowest and the three with the highest mean ADD(S) / diameter "
                       "(a missed instance counts as 1 d): model points, 3D box and axes at the estimated pose.", ""]
             lines += [f"{label.capitalize()}:\n\n![{label}](images/{grid.name})\n" for label, grid in shown]
+    lines += ["", "## The runs", "", "Where and how each finished run trained (`train.json` in the store):", "",
+              "| run | purpose | overrides | precision | CPU | training, min | date |", "|---|---|---|---|---|---:|---|"]
+    for run in runs:
+        info = _train_info(study, run.name)
+        if info is not None:
+            overrides = ", ".join(f"`{o}`" for o in run.overrides) or "-"
+            lines.append(f"| {run.name} | {run.purpose} | {overrides} | {info['precision']} | {info['cpu']} | "
+                         f"{info['seconds'] / 60:.0f} | {info['date']} |")  # fmt: skip
     lines += ["", "## Per object, based on DT", ""]
     lines += _per_object(study, [r.name for r in runs if r.step == "pose"], "det") or [PENDING]
     lines.append("")

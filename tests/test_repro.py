@@ -66,3 +66,7 @@ def test_study_runs_resumes_from_its_store_and_reports(repro, tmp_path, capsys):
     row = f"| no denoising (Uni6D) | {pooled['add_s_auc']:.1f} / {pooled['add_or_add_s_auc']:.1f} |"
     assert row in text  # Table 6's first row is the Uni6D run's record
     assert f"| RGB-D | {seg['summary']['miou_mean_of_objects']:.1f} | {seg['summary']['mask_ap']:.1f} |" in text
+    # where and how each run trained
+    info = json.loads((store / "runs" / "uni6d" / "train.json").read_text())
+    assert info["precision"] in ("fp32", "bf16 autocast") and info["seconds"] > 0 and not info["resumed"]
+    assert f"| uni6d | the Uni6D baseline (Tables 4, 5, 9) | - | {info['precision']} | {info['cpu']} |" in text
