@@ -251,9 +251,15 @@ def test_duck_and_mug_are_the_bop_mini_models(objects):
         ours = objects[name]
         # the reference PLY is rounded to 1e-4 mm
         np.testing.assert_allclose(ours.model.vertices, v, atol=1e-7, rtol=0, err_msg=name)
-        np.testing.assert_array_equal(ours.model.faces, f)
+        # The duck's texture seams are split vertices (same position, own uv). The order of the
+        # copies comes from trimesh's OBJ loader and differs between CPUs (numpy's SIMD sorts
+        # break ties differently: the reference was written on an AVX-512 Intel, where an AVX2
+        # AMD swaps the copies of 394 of 4212 faces), so faces and colours are compared at the
+        # face corners: the same position and the same colour at every corner.
+        _, first = np.unique(v, axis=0, return_inverse=True)
+        np.testing.assert_array_equal(first.reshape(-1)[ours.model.faces], first.reshape(-1)[f], err_msg=name)
         ref_colors = np.asarray(trimesh.load(path, process=False).visual.vertex_colors)[:, :3]
-        np.testing.assert_array_equal(ours.vertex_colors, ref_colors, err_msg=name)
+        np.testing.assert_array_equal(ours.vertex_colors[ours.model.faces], ref_colors[f], err_msg=name)
 
 
 def test_duck_keeps_its_texture(objects):
