@@ -17,7 +17,7 @@ from pathlib import Path
 
 from uni6d.files import write_text_atomic
 
-__all__ = ["PAPER", "write_report"]
+__all__ = ["CLAIMS", "PAPER", "seed_sd", "verdict", "write_report"]
 
 # The paper's numbers (ADD-S AUC, ADD(S) AUC), YCB-Video, "based on DT" unless named.
 PAPER = {
@@ -47,6 +47,72 @@ def _load(study, run: str, ev: str) -> dict | None:
 def _seg(study, run: str) -> dict | None:
     path = study.record_dir(run) / "eval_test" / "seg_results.json"
     return json.loads(path.read_text())["summary"] if path.is_file() else None
+
+
+# The paper's claims as comparisons of two runs (the paper's direction: ``better`` above ``worse``).
+CLAIMS = (
+    ("Uni6Dv2 beats Uni6D (Table 5)", ("v2", "det"), ("uni6d", "det")),
+    ("Uni6Dv2 beats Uni6D, based on GT (Table 5)", ("v2", "gt"), ("uni6d", "gt")),
+    ("the box crop helps (Table 5, row 2 vs 1)", ("v2_box", "det"), ("uni6d", "det")),
+    ("the mask helps (Table 5, row 3 vs 2)", ("v2_box_mask", "det"), ("v2_box", "det")),
+    ("the depth denoiser helps (Table 5, row 4 vs 3)", ("v2", "det"), ("v2_box_mask", "det")),
+    ("image-level beats feature-level denoising (Table 6)", ("v2_box_mask", "det"), ("v2_feature", "det")),
+    ("RGB-D beats RGB-D + UV as step-1 input (Table 7)", ("v2", "det"), ("v2", "det_uv")),
+    ("the aux target D alone does not help (Table 8: {D} below none)", ("v2_box_mask", "det"), ("v2_aux_d", "det")),
+    ("{D, XY, NRM} beats {D, XY} (Table 8)", ("v2", "det"), ("v2_aux_dxy", "det")),
+    ("{D, XY, NRM} beats {D, NRM} (Table 8)", ("v2", "det"), ("v2_aux_dnrm", "det")),
+    ("Uni6Dv2 beats Uni6D with 10 % real frames (Table 9)", ("v2_real10", "det"), ("uni6d_real10", "det")),
+    ("Uni6Dv2 beats Uni6D with 1 % real frames (Table 9)", ("v2_real1", "det"), ("uni6d_real1", "det")),
+    ("Uni6Dv2 beats Uni6D with no real frames (Table 9)", ("v2_real0", "det"), ("uni6d_real0", "det")),
+    ("centroid-residual t beats absolute t on the far split [ours]", ("v2", "far_det"), ("v2_abs", "far_det")),
+)  # fmt: skip
+KEYS = (("add_s_auc", "ADD-S AUC"), ("add_or_add_s_auc", "ADD(S) AUC"))
+
+
+def seed_sd(study, key: str) -> float | None:
+    """The seed-to-seed standard deviation of one pooled AUC (based on DT): the runs v2, v2_seed1,
+    v2_seed2, uni6d, uni6d_seed1, uni6d_seed2, the two methods' variances pooled; None before two
+    seeds of a method are done."""
+    variances, dof = 0.0, 0
+    for method in ("v2", "uni6d"):
+        values = [r["pooled"][key] for r in (_load(study, run, "det") for run in (method, f"{method}_seed1",
+                                                                                  f"{method}_seed2")) if r]  # fmt: skip
+        if len(values) >= 2:
+            variances += statistics.variance(values) * (len(values) - 1)
+            dof += len(values) - 1
+    return (variances / dof) ** 0.5 if dof else None
+
+
+def verdict(diff: float, sd: float | None) -> str:
+    """A difference of two single runs is claimed beyond 2 sd of a difference (2 * sqrt(2) * sd)."""
+    if sd is None:
+        return "no seed spread yet"
+    margin = 2 * 2**0.5 * sd
+    if diff > margin:
+        return "holds"
+    return "reversed" if diff < -margin else "within noise"
+
+
+def _claims(study) -> list[str]:
+    sds = {key: seed_sd(study, key) for key, _ in KEYS}
+    spread = ", ".join(f"{name} {'-' if sds[k] is None else f'{sds[k]:.2f}'}" for k, name in KEYS)
+    lines = ["## Which of the paper's claims hold here", "",
+             f"Each claim compares two runs (pooled AUC, the first minus the second). A single-run difference is "
+             f"claimed only beyond 2 standard deviations of a difference, 2 x sqrt(2) x the seed-to-seed sd "
+             f"(seeds 0-2 of both methods, pooled): sd = {spread} points.", "",
+             "| claim | ADD-S AUC: difference | verdict | ADD(S) AUC: difference | verdict |",
+             "|---|---:|---|---:|---|"]  # fmt: skip
+    for claim, a, b in CLAIMS:
+        ra, rb = _load(study, *a), _load(study, *b)
+        if ra is None or rb is None:
+            lines.append(f"| {claim} | {PENDING} | | {PENDING} | |")
+            continue
+        cells = []
+        for key, _ in KEYS:
+            diff = ra["pooled"][key] - rb["pooled"][key]
+            cells += [f"{diff:+.1f}", verdict(diff, sds[key])]
+        lines.append(f"| {claim} | {' | '.join(cells)} |")
+    return lines
 
 
 def _train_info(study, run: str) -> dict | None:
@@ -298,6 +364,7 @@ def write_report(study, path: Path, runs, data: Path | None = None, status: str 
                   f"{PAPER['t4']['v2'][1]}.", "", timing.read_text().strip().replace("## ", "### ", 1)]
     else:
         lines.append(PENDING)
+    lines += [""] + _claims(study)
     curves = _plot_curves(study, path.parent / "images" / "results_curves.png")
     if curves is not None:
         lines += ["", "## Accuracy-threshold curves, Uni6Dv2 and Uni6D", "", f"![curves](images/{curves.name})"]

@@ -70,3 +70,25 @@ def test_study_runs_resumes_from_its_store_and_reports(repro, tmp_path, capsys):
     info = json.loads((store / "runs" / "uni6d" / "train.json").read_text())
     assert info["precision"] in ("fp32", "bf16 autocast") and info["seconds"] > 0 and not info["resumed"]
     assert f"| uni6d | the Uni6D baseline (Tables 4, 5, 9) | - | {info['precision']} | {info['cpu']} |" in text
+
+
+def test_claims_are_judged_against_the_seed_spread(repro, tmp_path):
+    import repro_report
+
+    study = repro.Study(tmp_path / "out", tmp_path / "store", tmp_path / "weights")
+    for run, value in (("v2", 80.0), ("v2_seed1", 82.0), ("v2_seed2", 84.0), ("uni6d", 70.0), ("uni6d_seed1", 71.0)):
+        record = study.record_dir(run) / "eval_det"
+        record.mkdir(parents=True)
+        pooled = {"add_s_auc": value, "add_or_add_s_auc": value / 2}
+        (record / "results.json").write_text(json.dumps({"pooled": pooled}))
+    # pooled variance: (4 * 2 + 0.5 * 1) / 3 degrees of freedom
+    assert repro_report.seed_sd(study, "add_s_auc") == pytest.approx((8.5 / 3) ** 0.5)
+    assert repro_report.seed_sd(study, "add_or_add_s_auc") == pytest.approx((8.5 / 3) ** 0.5 / 2)
+    sd = 0.2  # margin 2 * sqrt(2) * 0.2 = 0.57
+    assert [repro_report.verdict(d, sd) for d in (1.0, 0.5, -0.5, -1.0)] == [
+        "holds", "within noise", "within noise", "reversed"]
+    assert repro_report.verdict(5.0, None) == "no seed spread yet"
+    lines = "\n".join(repro_report._claims(study))
+    # v2 (80) - uni6d (70) = +10 ADD-S AUC, beyond 2 sqrt(2) 1.68 = 4.8: it holds; the rest are pending
+    assert "| Uni6Dv2 beats Uni6D (Table 5) | +10.0 | holds | +5.0 | holds |" in lines
+    assert "| the mask helps (Table 5, row 3 vs 2) | pending |" in lines
