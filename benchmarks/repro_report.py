@@ -93,6 +93,28 @@ def verdict(diff: float, sd: float | None) -> str:
     return "reversed" if diff < -margin else "within noise"
 
 
+READING = """\
+How to read the verdicts:
+
+- **Rotation is not learned in this budget.** From random weights, in 1200 iterations on 2 CPU
+  cores, the RT heads of both methods stay near one mean rotation per class: the non-symmetric
+  duck, mug and bunny reach ~0 % ADD(S) < 0.1 d in every run (per-object tables below, and the
+  `lite` section of [benchmarks.md](benchmarks.md)). What the networks do learn is detection and
+  translation, which ADD-S measures, and, for the symmetric objects (can, brick, ring, wedge),
+  ADD(S) is ADD-S. So the claims are judged on **ADD-S AUC** first; an ADD(S) difference is
+  mostly the non-symmetric objects' mean-rotation luck.
+- **The paper's claims are about pose quality with pretrained networks.** Where a verdict here
+  is "within noise", the claim is not refuted: this benchmark cannot resolve it. Where it
+  "holds", the mechanism (cleaner crops, a depth denoiser, a better detector input) acts on
+  translation and detection here.
+- **One run per row, three seeds for the spread.** The spread comes from the seeds of Uni6Dv2
+  and Uni6D; the other rows are single runs.
+- **Runs trained on different machines.** Each run trained in fp32 or bf16 autocast depending on
+  its CPU (see "The runs"); earlier measurements gave the same accuracy for both within the seed
+  spread (step 1: mask AP 64.8 fp32 vs 65.9 bf16 vs 65.3 fp32 on another CPU).
+"""
+
+
 def _claims(study) -> list[str]:
     sds = {key: seed_sd(study, key) for key, _ in KEYS}
     spread = ", ".join(f"{name} {'-' if sds[k] is None else f'{sds[k]:.2f}'}" for k, name in KEYS)
@@ -102,6 +124,7 @@ def _claims(study) -> list[str]:
              f"(seeds 0-2 of both methods, pooled): sd = {spread} points.", "",
              "| claim | ADD-S AUC: difference | verdict | ADD(S) AUC: difference | verdict |",
              "|---|---:|---|---:|---|"]  # fmt: skip
+    tail = ["", READING]
     for claim, a, b in CLAIMS:
         ra, rb = _load(study, *a), _load(study, *b)
         if ra is None or rb is None:
@@ -112,7 +135,7 @@ def _claims(study) -> list[str]:
             diff = ra["pooled"][key] - rb["pooled"][key]
             cells += [f"{diff:+.1f}", verdict(diff, sds[key])]
         lines.append(f"| {claim} | {' | '.join(cells)} |")
-    return lines
+    return lines + tail
 
 
 def _train_info(study, run: str) -> dict | None:
