@@ -23,9 +23,13 @@ demo: install
 test: install
 	$(PY) -m pytest
 
-# the study of docs/results.md from nothing (many CPU hours; resumable: rerun to continue)
+# the study of docs/results.md from nothing (many CPU hours; resumable: rerun to continue).
+# JOBS=2: two workers share it, each with one thread per core they get (locks in outputs/repro/locks)
+JOBS ?= 1
 repro: install
-	$(PY) benchmarks/repro.py --out outputs/repro
+	@if [ "$(JOBS)" = 1 ]; then $(PY) benchmarks/repro.py --out outputs/repro; else \
+	  t=$$(( $$(nproc) / $(JOBS) )); [ $$t -ge 1 ] || t=1; \
+	  for i in $$(seq $(JOBS)); do $(PY) benchmarks/repro.py --out outputs/repro --threads $$t & sleep 5; done; wait; fi
 
 bench: install
 	$(PY) benchmarks/preprocess.py --write docs/benchmarks.md

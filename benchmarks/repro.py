@@ -4,6 +4,8 @@
     python benchmarks/repro.py --out outputs/repro --list           # the runs and what is done
     python benchmarks/repro.py --out outputs/repro --only v2 uni6d  # some runs (and their deps)
     python benchmarks/repro.py --out outputs/repro --report docs/results.md   # tables from what is done
+    python benchmarks/repro.py --out outputs/repro --threads 1 &    # two workers on 2 cores, each
+    python benchmarks/repro.py --out outputs/repro --threads 1 &    # taking the runs nobody holds
 
     # the committed study (docs/results.md): resumes from its records and stored weights
     python benchmarks/repro.py --out outputs/repro --store benchmarks/repro_results --weights weights
@@ -30,7 +32,12 @@ What it does, in :data:`RUNS` order (the most informative comparisons first):
 The store and the kept weights are all a later session needs to resume (the working folder
 ``OUT`` can be lost): a step-1 run in the store need not be retrained for the step-2 runs.
 
-A tqdm bar counts the stages (train and evaluate) of the selected runs. Step-2 runs train with
+Several workers can share one study (``--threads`` each): a stage needs the lock of its run
+(``OUT/locks/NAME``, :meth:`Study.claim`), so each worker trains and evaluates what nobody else
+holds, and waits for nothing: it stops when what is left is held by others. The timing run
+waits for a worker that is alone (idle cores).
+
+A tqdm bar counts the stages (train and evaluate) of the selected runs, done by any worker. Step-2 runs train with
 GT boxes and masks (the paper's recipe). Their "based on DT" rows use the step-1 run ``seg_rgbd``;
 Uni6D uses its own detections.
 """
@@ -72,11 +79,11 @@ class Run:
     evals: tuple[Eval, ...] = (DET, GT)
     purpose: str = ""
 
-    def config_overrides(self) -> list[str]:
+    def config_overrides(self, threads: int = 0) -> list[str]:
         # last.pth and final.pth only: 21 runs keeping every periodic checkpoint would take ~40 GB.
         # bf16 autocast where the CPU computes it natively (1.5-2x faster), fp32 elsewhere: emulated
         # bf16 is many times slower. train.json in the store records which one each run used.
-        return ["train.cpu_bf16=auto", "train.keep_checkpoints=false", *self.overrides]
+        return ["train.cpu_bf16=auto", "train.keep_checkpoints=false", f"train.threads={threads}", *self.overrides]
 
 
 METHODS = {"v2": "uni6dv2", "uni6d": "uni6d"}
@@ -120,6 +127,7 @@ class Study:
     store: Path
     weights: Path
     preset: str = "lite"  # the synth, seg and pose presets (tests: "tiny")
+    threads: int = 0  # torch intra-op threads of this worker (0: torch's default)
 
     def run_dir(self, name: str) -> Path:
         return self.out / "runs" / name
@@ -133,6 +141,46 @@ class Study:
 
     def trained(self, name: str) -> bool:
         return self.model(name).is_file()
+
+    def claim(self, name: str) -> bool:
+        """Take the lock ``OUT/locks/NAME`` for this process; False while another live process
+        holds it. Several workers (``--threads 1`` each) can so share one study: each trains and
+        evaluates the runs nobody else holds. A lock whose process is gone is taken over."""
+        import os
+
+        path = self.out / "locks" / name
+        path.parent.mkdir(parents=True, exist_ok=True)
+        for _ in range(2):
+            try:
+                fd = os.open(path, os.O_CREAT | os.O_EXCL | os.O_WRONLY)
+            except FileExistsError:
+                try:
+                    holder = int(path.read_text() or 0)
+                except (OSError, ValueError):
+                    holder = 0
+                if holder == os.getpid() or (holder and _alive(holder)):
+                    return holder == os.getpid()
+                path.unlink(missing_ok=True)  # stale: its process is gone
+                continue
+            with os.fdopen(fd, "w") as f:
+                f.write(str(os.getpid()))
+            return True
+        return False
+
+    def release(self, name: str) -> None:
+        (self.out / "locks" / name).unlink(missing_ok=True)
+
+
+def _alive(pid: int) -> bool:
+    import os
+
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:
+        return True
+    return True
 
 
 def _detector(run: Run, ev: Eval) -> str | None:
@@ -177,8 +225,9 @@ def _copy(src: Path, dst: Path) -> None:
         f.write(src.read_bytes())
 
 
-def _write_train_record(run_dir: Path, cpu_bf16, seconds: float, resumed: bool) -> None:
-    """``train.json``: where and how the run trained (its last leg, when it was resumed)."""
+def _write_train_record(run_dir: Path, cpu_bf16, seconds: float, resumed: bool, shared: bool) -> None:
+    """``train.json``: where and how the run trained (its last leg, when it was resumed), and
+    whether another worker of the study shared the CPU at its end (its seconds are then longer)."""
     import platform
 
     import torch
@@ -194,7 +243,7 @@ def _write_train_record(run_dir: Path, cpu_bf16, seconds: float, resumed: bool) 
         "date": datetime.date.today().isoformat(), "cpu": cpu, "threads": torch.get_num_threads(),
         "device": torch.cuda.get_device_name(0) if cuda else "cpu", "torch": torch.__version__,
         "precision": "fp32 / cuda amp" if cuda else ("bf16 autocast" if resolve_cpu_bf16(cpu_bf16) else "fp32"),
-        "seconds": round(seconds, 1), "resumed": resumed,
+        "seconds": round(seconds, 1), "resumed": resumed, "shared_cpu": shared,
     })  # fmt: skip
 
 
@@ -213,15 +262,15 @@ def _train(run: Run, study: Study, data: Path) -> None:
         resume = (run_dir / "last.pth").is_file()
         start = time.perf_counter()
         if run.step == "seg":
-            cfg = load_config(SegConfig, "seg", study.preset, run.config_overrides())
+            cfg = load_config(SegConfig, "seg", study.preset, run.config_overrides(study.threads))
             run_seg_training(cfg, run_dir, data_path=str(data), resume=resume)
         else:
             overrides = [f"method={run.method}", f"seg_checkpoint={study.model('seg_rgbd').resolve()}",
-                         *run.config_overrides()]  # fmt: skip
+                         *run.config_overrides(study.threads)]  # fmt: skip
             cfg = load_config(PoseConfig, "pose", study.preset, overrides)
             run_pose_training(cfg, run_dir, data_path=str(data), resume=resume)
         cleanup()
-        _write_train_record(run_dir, cfg.train.cpu_bf16, time.perf_counter() - start, resume)
+        _write_train_record(run_dir, cfg.train.cpu_bf16, time.perf_counter() - start, resume, not _alone(study))
     record.mkdir(parents=True, exist_ok=True)
     for name in ("config.yaml", "log.jsonl", "train.json"):
         if (run_dir / name).is_file():
@@ -274,6 +323,34 @@ def _stages(runs: list[Run], study: Study) -> list[tuple[Run, Eval | None]]:
     return left + [stage for stages in waiting.values() for stage in stages]
 
 
+def _ready(run: Run, ev: Eval | None, study: Study) -> bool:
+    """Whether the runs a stage needs are trained: step 1 for a step-2 training; the run itself,
+    and the step-1 run of its detections, for an evaluation."""
+    if ev is None:
+        return run.step == "seg" or study.trained("seg_rgbd")
+    dep = _detector(run, ev)
+    return study.trained(run.name) and (dep is None or study.trained(dep))
+
+
+def _needed(run: Run, ev: Eval | None, study: Study) -> bool:
+    return not study.trained(run.name) if ev is None else not _eval_done(study, run, ev)
+
+
+def _alone(study: Study) -> bool:
+    """No other live worker holds a lock of this study (timings need idle cores)."""
+    import os
+
+    locks = study.out / "locks"
+    for path in locks.iterdir() if locks.is_dir() else ():
+        try:
+            pid = int(path.read_text() or 0)
+        except (OSError, ValueError):
+            continue
+        if pid != os.getpid() and _alive(pid):
+            return False
+    return True
+
+
 def _list(runs: list[Run], study: Study) -> str:
     lines = []
     for run in runs:
@@ -294,10 +371,13 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--weights", help="folder of the kept runs' fp16 weights (default OUT/weights)")
     parser.add_argument("--preset", default="lite", help="synth / seg / pose preset (default lite; tiny for a check)")
     parser.add_argument("--report", metavar="FILE.md", help="write the study's tables from the finished runs")
+    parser.add_argument("--threads", type=int, default=0,
+                        help="torch threads of this worker (default: torch's); start several workers "
+                             "on one study, e.g. two with --threads 1 on 2 cores")  # fmt: skip
     args = parser.parse_args(argv)
     out = Path(args.out)
     study = Study(out, Path(args.store) if args.store else out / "store",
-                  Path(args.weights) if args.weights else out / "weights", args.preset)  # fmt: skip
+                  Path(args.weights) if args.weights else out / "weights", args.preset, args.threads)  # fmt: skip
     runs = select(args.only)
     if args.list:
         print(_list(runs, study))
@@ -311,35 +391,63 @@ def main(argv: list[str] | None = None) -> int:
         print(f"wrote {args.report}")
         return 0
 
+    import torch
     from tqdm import tqdm
 
+    all_threads = torch.get_num_threads()
+    if args.threads:
+        torch.set_num_threads(args.threads)
     data = Path(args.data) if args.data else out / "data"
     if not args.data:
         from uni6d.synth.generate import generate_dataset, synth_preset
 
-        generate_dataset(data, synth_preset(args.preset), workers=2)
+        while not study.claim("data"):  # another worker is generating it
+            time.sleep(10)
+        try:
+            generate_dataset(data, synth_preset(args.preset), workers=2)
+        finally:
+            study.release("data")
     elif not (data / "train_pbr").is_dir():
         raise SystemExit(f"--data {data}: not a uni6d synthetic dataset (no train_pbr)")
-    stages = _stages(runs, study)
-    with tqdm(total=len(stages), desc="repro", unit="stage", dynamic_ncols=True, position=0) as bar:
-        for run, ev in stages:
-            bar.set_postfix_str(f"{run.name} {'train' if ev is None else 'eval ' + ev.name}")
-            if ev is None:
-                _train(run, study, data)
-            else:
-                _evaluate(run, ev, study, data)
-            bar.update()
+    total = len(_stages(runs, study))
+    with tqdm(total=total, desc="repro", unit="stage", dynamic_ncols=True, position=0) as bar:
+        while True:
+            stages = _stages(runs, study)
+            bar.n = total - len(stages)
+            bar.refresh()
+            pick = next(((r, e) for r, e in stages if _ready(r, e, study) and study.claim(r.name)), None)
+            if pick is None:
+                break
+            run, ev = pick
+            try:
+                if not _needed(run, ev, study):  # another worker did it meanwhile
+                    continue
+                bar.set_postfix_str(f"{run.name} {'train' if ev is None else 'eval ' + ev.name}")
+                if ev is None:
+                    _train(run, study, data)
+                else:
+                    _evaluate(run, ev, study, data)
+            finally:
+                study.release(run.name)
+    if stages:
+        print(f"{len(stages)} stages left to other workers: " + ", ".join(
+            f"{r.name} {'train' if e is None else 'eval ' + e.name}" for r, e in stages))  # fmt: skip
     timing = study.store / "timing.md"
-    if study.trained("v2") and study.trained("uni6d") and not timing.is_file():  # Table 4: one run, same frames
+    if study.trained("v2") and study.trained("uni6d") and not timing.is_file() and _alone(study) \
+            and study.claim("timing"):  # Table 4: one run, same frames, on otherwise idle cores
         from uni6d.cli import main as uni6d
 
+        torch.set_num_threads(all_threads)
         work = out / "timing.md"
-        status = uni6d(["benchmark", "--checkpoint", str(study.model("v2")), "--seg-checkpoint",
-                        str(study.model("seg_rgbd")), "--uni6d-checkpoint", str(study.model("uni6d")), "--data",
-                        str(data), "--split", "test", "--size", "480", "640", "--frames", "50", "--write", str(work)])  # fmt: skip
-        if status:
-            raise SystemExit(f"the timing run failed (status {status})")
-        _copy(work, timing)
+        try:
+            status = uni6d(["benchmark", "--checkpoint", str(study.model("v2")), "--seg-checkpoint",
+                            str(study.model("seg_rgbd")), "--uni6d-checkpoint", str(study.model("uni6d")), "--data",
+                            str(data), "--split", "test", "--size", "480", "640", "--frames", "50", "--write", str(work)])  # fmt: skip
+            if status:
+                raise SystemExit(f"the timing run failed (status {status})")
+            _copy(work, timing)
+        finally:
+            study.release("timing")
     print(_list(runs, study))
     return 0
 

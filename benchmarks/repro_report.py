@@ -398,14 +398,18 @@ def write_report(study, path: Path, runs, data: Path | None = None, status: str 
                       "The three test frames with the lowest and the three with the highest mean ADD(S) / diameter "
                       "(a missed instance counts as 1 d): model points, 3D box and axes at the estimated pose.", ""]
             lines += [f"{label.capitalize()}:\n\n![{label}](images/{grid.name})\n" for label, grid in shown]
-    lines += ["", "## The runs", "", "Where and how each finished run trained (`train.json` in the store):", "",
-              "| run | purpose | overrides | precision | CPU | training, min | date |", "|---|---|---|---|---|---:|---|"]
+    lines += ["", "## The runs", "", "Where and how each finished run trained (`train.json` in the store; "
+              "threads: torch threads of its worker, \"shared\" when another worker of the study trained or "
+              "evaluated on the same cores at the time, which lengthens its minutes):", "",
+              "| run | purpose | overrides | precision | CPU | threads | training, min | date |",
+              "|---|---|---|---|---|---:|---:|---|"]
     for run in runs:
         info = _train_info(study, run.name)
         if info is not None:
             overrides = ", ".join(f"`{o}`" for o in run.overrides) or "-"
+            threads = f"{info['threads']}{' shared' if info.get('shared_cpu') else ''}"
             lines.append(f"| {run.name} | {run.purpose} | {overrides} | {info['precision']} | {info['cpu']} | "
-                         f"{info['seconds'] / 60:.0f} | {info['date']} |")  # fmt: skip
+                         f"{threads} | {info['seconds'] / 60:.0f} | {info['date']} |")  # fmt: skip
     lines += ["", "## Per object, based on DT", ""]
     lines += _per_object(study, [r.name for r in runs if r.step == "pose"], "det") or [PENDING]
     lines.append("")

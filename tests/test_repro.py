@@ -69,7 +69,9 @@ def test_study_runs_resumes_from_its_store_and_reports(repro, tmp_path, capsys):
     # where and how each run trained
     info = json.loads((store / "runs" / "uni6d" / "train.json").read_text())
     assert info["precision"] in ("fp32", "bf16 autocast") and info["seconds"] > 0 and not info["resumed"]
-    assert f"| uni6d | the Uni6D baseline (Tables 4, 5, 9) | - | {info['precision']} | {info['cpu']} |" in text
+    assert not info["shared_cpu"]  # the only worker
+    assert f"| uni6d | the Uni6D baseline (Tables 4, 5, 9) | - | {info['precision']} | {info['cpu']} | " \
+           f"{info['threads']} |" in text
 
 
 def test_claims_are_judged_against_the_seed_spread(repro, tmp_path):
@@ -92,3 +94,34 @@ def test_claims_are_judged_against_the_seed_spread(repro, tmp_path):
     # v2 (80) - uni6d (70) = +10 ADD-S AUC, beyond 2 sqrt(2) 1.68 = 4.8: it holds; the rest are pending
     assert "| Uni6Dv2 beats Uni6D (Table 5) | +10.0 | holds | +5.0 | holds |" in lines
     assert "| the mask helps (Table 5, row 3 vs 2) | pending |" in lines
+
+
+def test_workers_share_a_study_through_locks(repro, tmp_path, capsys):
+    """A run another live worker holds is left to it; a lock whose process is gone is taken over."""
+    import os
+    import subprocess
+
+    study = repro.Study(tmp_path / "out", tmp_path / "store", tmp_path / "weights", "tiny")
+    # step 1 done (its weights and its record exist), so only uni6d's stages remain
+    study.weights.mkdir()
+    study.model("seg_rgbd").write_bytes(b"x")
+    (study.record_dir("seg_rgbd") / "eval_test").mkdir(parents=True)
+    (study.record_dir("seg_rgbd") / "eval_test" / "seg_results.json").write_text("{}")
+    assert study.claim("uni6d") and study.claim("uni6d")  # ours, and ours again
+    (study.out / "locks" / "uni6d").write_text(str(os.getppid()))  # now another live process's
+    assert not study.claim("uni6d")
+    data = tmp_path / "data"
+    (data / "train_pbr").mkdir(parents=True)
+    args = ["--out", str(study.out), "--store", str(study.store), "--weights", str(study.weights),
+            "--preset", "tiny", "--data", str(data), "--only", "uni6d"]
+    assert repro.main(args) == 0
+    printed = capsys.readouterr().out
+    assert "3 stages left to other workers: uni6d train, uni6d eval det, uni6d eval gt" in printed
+    assert not study.trained("uni6d") and not (study.out / "runs" / "uni6d").exists()
+    gone = subprocess.Popen(["true"])
+    gone.wait()
+    (study.out / "locks" / "uni6d").write_text(str(gone.pid))  # its process has exited: stale
+    assert study.claim("uni6d")
+    assert (study.out / "locks" / "uni6d").read_text() == str(os.getpid())
+    study.release("uni6d")
+    assert not (study.out / "locks" / "uni6d").exists()
