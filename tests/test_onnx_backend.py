@@ -129,3 +129,25 @@ def test_cli_evaluate_and_benchmark_take_the_backend(tiny, tmp_path, capsys):
     assert main(["evaluate", "--step", "pose", "--checkpoint", str(root / "uni6d" / "final.pth"), "--data", str(data),
                  "--oracle", "masks", "--backend", "onnxruntime", "--out", str(tmp_path / "x")]) == 2  # fmt: skip
     assert "an --oracle needs --backend torch" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize("name", ["seg", "uni6d"])
+def test_a_frame_with_no_detection_gives_empty_outputs(tiny, tmp_path, name):
+    """A score threshold no detection passes: every output is empty, with its shape (the Uni6D
+    graph once failed here in onnxruntime on its per-class reshape)."""
+    from uni6d.engine.seg_task import load_seg_checkpoint
+    from uni6d.export_onnx import OnnxDetector, export_detector_onnx
+
+    _, root = tiny
+    if name == "seg":
+        net = load_seg_checkpoint(root / "seg" / "final.pth").model
+        detector = net
+    else:
+        net = load_pose_checkpoint(root / "uni6d" / "final.pth").model
+        detector = net.detector
+    detector.roi_heads.score_thresh = 1.01  # scores are probabilities: none passes
+    path = export_detector_onnx(net, tmp_path / f"{name}.onnx", 64, 96)  # checks against PyTorch, too
+    image = np.random.default_rng(0).random((1, detector.in_channels, 64, 96), dtype=np.float32)
+    got = OnnxDetector(path).run(image)
+    shapes = [(0, 4), (0,), (0,), (0, 1, 28, 28)] + ([(0, 3, 3), (0, 3)] if name == "uni6d" else [])
+    assert [a.shape for a in got] == shapes

@@ -85,9 +85,13 @@ def _pool_levels(rp: nn.Module, pyramid: dict[str, Tensor], boxes: Tensor, image
 
 
 def _class_slice(out: Tensor, labels: Tensor, num_classes: int) -> Tensor:
-    """(N, K * m) class-major head outputs -> (N, m) of each row's label (1..K), as a gather."""
-    m = out.shape[1] // num_classes
-    out = out.reshape(out.shape[0], num_classes, m)
+    """(N, K * m) class-major head outputs -> (N, m) of each row's label (1..K), as a gather.
+
+    K and m are Python ints (the head's widths) and N is ``-1``: with N from the traced shape,
+    the TorchScript exporter writes ``Reshape(0, K, -1)``, which onnxruntime refuses on a frame
+    with no detection (0 elements leave ``-1`` undetermined)."""
+    m = int(out.shape[1]) // num_classes
+    out = out.reshape(-1, num_classes, m)
     return torch.gather(out, 1, (labels - 1).reshape(-1, 1, 1).expand(-1, 1, m))[:, 0]
 
 
