@@ -138,6 +138,13 @@ def _claims(study) -> list[str]:
     return lines + tail
 
 
+def _timing_section(path) -> str:
+    """The ``uni6d benchmark`` report, its sections one level down, without the file's title
+    (``--write`` starts a new file with ``# Benchmarks``)."""
+    lines = [line for line in path.read_text().strip().splitlines() if not line.startswith("# ")]
+    return "\n".join("#" + line if line.startswith("## ") else line for line in lines).strip()
+
+
 def _train_info(study, run: str) -> dict | None:
     path = study.record_dir(run) / "train.json"
     return json.loads(path.read_text()) if path.is_file() else None
@@ -384,7 +391,7 @@ def write_report(study, path: Path, runs, data: Path | None = None, status: str 
     if timing.is_file():
         lines += ["Ours: `uni6d benchmark`, both methods in one run (below); paper: one GPU, network ms / FPS: "
                   f"Uni6D {PAPER['t4']['uni6d'][0]} ms / {PAPER['t4']['uni6d'][1]}, Uni6Dv2 {PAPER['t4']['v2'][0]} ms / "
-                  f"{PAPER['t4']['v2'][1]}.", "", timing.read_text().strip().replace("## ", "### ", 1)]
+                  f"{PAPER['t4']['v2'][1]}.", "", _timing_section(timing)]
     else:
         lines.append(PENDING)
     lines += [""] + _claims(study)
