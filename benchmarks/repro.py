@@ -46,6 +46,7 @@ from __future__ import annotations
 
 import argparse
 import datetime
+import os
 import sys
 import time
 from dataclasses import dataclass
@@ -146,18 +147,13 @@ class Study:
         """Take the lock ``OUT/locks/NAME`` for this process; False while another live process
         holds it. Several workers (``--threads 1`` each) can so share one study: each trains and
         evaluates the runs nobody else holds. A lock whose process is gone is taken over."""
-        import os
-
         path = self.out / "locks" / name
         path.parent.mkdir(parents=True, exist_ok=True)
         for _ in range(2):
             try:
                 fd = os.open(path, os.O_CREAT | os.O_EXCL | os.O_WRONLY)
             except FileExistsError:
-                try:
-                    holder = int(path.read_text() or 0)
-                except (OSError, ValueError):
-                    holder = 0
+                holder = _holder(path)
                 if holder == os.getpid() or (holder and _alive(holder)):
                     return holder == os.getpid()
                 path.unlink(missing_ok=True)  # stale: its process is gone
@@ -171,9 +167,15 @@ class Study:
         (self.out / "locks" / name).unlink(missing_ok=True)
 
 
-def _alive(pid: int) -> bool:
-    import os
+def _holder(lock: Path) -> int:
+    """The pid written in a lock file (0: none readable, e.g. still being written)."""
+    try:
+        return int(lock.read_text() or 0)
+    except (OSError, ValueError):
+        return 0
 
+
+def _alive(pid: int) -> bool:
     try:
         os.kill(pid, 0)
     except ProcessLookupError:
@@ -323,6 +325,10 @@ def _stages(runs: list[Run], study: Study) -> list[tuple[Run, Eval | None]]:
     return left + [stage for stages in waiting.values() for stage in stages]
 
 
+def _label(run: Run, ev: Eval | None) -> str:
+    return f"{run.name} {'train' if ev is None else 'eval ' + ev.name}"
+
+
 def _ready(run: Run, ev: Eval | None, study: Study) -> bool:
     """Whether the runs a stage needs are trained: step 1 for a step-2 training; the run itself,
     and the step-1 run of its detections, for an evaluation."""
@@ -338,17 +344,9 @@ def _needed(run: Run, ev: Eval | None, study: Study) -> bool:
 
 def _alone(study: Study) -> bool:
     """No other live worker holds a lock of this study (timings need idle cores)."""
-    import os
-
     locks = study.out / "locks"
-    for path in locks.iterdir() if locks.is_dir() else ():
-        try:
-            pid = int(path.read_text() or 0)
-        except (OSError, ValueError):
-            continue
-        if pid != os.getpid() and _alive(pid):
-            return False
-    return True
+    pids = {_holder(path) for path in locks.iterdir()} if locks.is_dir() else set()
+    return not any(pid and pid != os.getpid() and _alive(pid) for pid in pids)
 
 
 def _list(runs: list[Run], study: Study) -> str:
@@ -422,7 +420,7 @@ def main(argv: list[str] | None = None) -> int:
             try:
                 if not _needed(run, ev, study):  # another worker did it meanwhile
                     continue
-                bar.set_postfix_str(f"{run.name} {'train' if ev is None else 'eval ' + ev.name}")
+                bar.set_postfix_str(_label(run, ev))
                 if ev is None:
                     _train(run, study, data)
                 else:
@@ -430,8 +428,7 @@ def main(argv: list[str] | None = None) -> int:
             finally:
                 study.release(run.name)
     if stages:
-        print(f"{len(stages)} stages left to other workers: " + ", ".join(
-            f"{r.name} {'train' if e is None else 'eval ' + e.name}" for r, e in stages))  # fmt: skip
+        print(f"{len(stages)} stages left to other workers: " + ", ".join(_label(r, e) for r, e in stages))
     timing = study.store / "timing.md"
     if study.trained("v2") and study.trained("uni6d") and not timing.is_file() and _alone(study) \
             and study.claim("timing"):  # Table 4: one run, same frames, on otherwise idle cores
