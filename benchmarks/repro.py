@@ -88,6 +88,12 @@ class Run:
 
 
 METHODS = {"v2": "uni6dv2", "uni6d": "uni6d"}
+
+
+def _seed_run(method: str, seed: int) -> Run:
+    return Run(f"{method}_seed{seed}", method=METHODS[method], overrides=(f"train.seed={seed}",),
+               purpose=f"seed spread of {method} (seed {seed})")
+
 RUNS: tuple[Run, ...] = (
     Run("seg_rgbd", step="seg", evals=(Eval("test"),), purpose="step 1, RGB-D input (Tables 5-9 detections, Table 7)"),
     Run("v2", evals=(DET, GT, FAR_DET, Eval("det_uv", seg="seg_rgbd_uv")),
@@ -97,6 +103,9 @@ RUNS: tuple[Run, ...] = (
         purpose="box crop only (Table 5 row 2)"),
     Run("v2_box_mask", overrides=("model.denoiser=false", "model.aux_targets=[]"),
         purpose="box crop + mask (Table 5 row 3; Table 8 row 1)"),
+    # seed 1 of both methods right after Table 5: every verdict needs the seed-to-seed spread, so it
+    # comes before the other single-run rows (seed 2 tightens it at the end)
+    *(_seed_run(m, 1) for m in ("v2", "uni6d")),
     Run("v2_feature", overrides=("model.denoising_level=feature", "model.denoiser=false", "model.aux_targets=[]"),
         purpose="feature-level instance-outside denoising, no depth denoiser (Table 6, beside v2_box_mask)"),
     Run("v2_abs", overrides=("model.translation=absolute",), evals=(DET, GT, FAR_DET),
@@ -109,8 +118,7 @@ RUNS: tuple[Run, ...] = (
     *(Run(f"{m}_real{p}", method=METHODS[m], overrides=(f"data.real_share={p / 100}",), evals=(DET,),
           purpose=f"{p} % of the sensor-domain training frames (Table 9)")
       for p in (10, 1, 0) for m in ("v2", "uni6d")),
-    *(Run(f"{m}_seed{s}", method=METHODS[m], overrides=(f"train.seed={s}",), purpose=f"seed spread of {m} (seed {s})")
-      for s in (1, 2) for m in ("v2", "uni6d")),
+    *(_seed_run(m, 2) for m in ("v2", "uni6d")),
 )  # fmt: skip
 
 
