@@ -46,6 +46,7 @@ from __future__ import annotations
 
 import argparse
 import datetime
+import json
 import os
 import sys
 import time
@@ -124,7 +125,7 @@ RUNS: tuple[Run, ...] = (
 
 # the runs whose fp16 inference copies are published (weights/ in the repository), and their files
 KEEP = {"seg_rgbd": "seg_lite.pth", "v2": "uni6dv2_lite.pth", "uni6d": "uni6d_lite.pth"}
-RECORDS = ("results.json", "tables.md", "seg_results.json", "seg_results.md")
+RECORDS = ("results.json", "tables.md", "rotation_spread.json", "seg_results.json", "seg_results.md")
 
 
 @dataclass(frozen=True)
@@ -289,6 +290,18 @@ def _train(run: Run, study: Study, data: Path) -> None:
     export_weights(run_dir / "final.pth", study.model(run.name), half=True)
 
 
+def _write_rotation_spread(target: Path) -> None:
+    """``rotation_spread.json`` beside an evaluation's ``results.json``: per object, the median
+    angle of its rotation estimates from their mean (``repro_report.rotation_spread``)."""
+    from repro_report import estimate_rotations, rotation_spread
+
+    from uni6d.files import write_json_atomic
+
+    csv = target / json.loads((target / "results.json").read_text())["bop_results"]
+    write_json_atomic(target / "rotation_spread.json",
+                      {str(k): round(v, 3) for k, v in rotation_spread(estimate_rotations(csv)).items()})
+
+
 def _evaluate(run: Run, ev: Eval, study: Study, data: Path) -> None:
     from uni6d.engine.seg_task import evaluate_seg_checkpoint
     from uni6d.evaluation import evaluate_checkpoint
@@ -300,6 +313,7 @@ def _evaluate(run: Run, ev: Eval, study: Study, data: Path) -> None:
         seg = _detector(run, ev)
         evaluate_checkpoint(study.model(run.name), target, data_path=str(data), split=ev.split,
                             seg_checkpoint=None if seg is None else str(study.model(seg)), oracle=ev.oracle)  # fmt: skip
+        _write_rotation_spread(target)
     record = study.record_dir(run.name) / f"eval_{ev.name}"
     record.mkdir(parents=True, exist_ok=True)
     for name in RECORDS:

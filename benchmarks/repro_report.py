@@ -17,7 +17,8 @@ from pathlib import Path
 
 from uni6d.files import write_text_atomic
 
-__all__ = ["CLAIMS", "PAPER", "seed_sd", "verdict", "write_report"]
+__all__ = ["CLAIMS", "PAPER", "estimate_rotations", "gt_rotations", "rotation_spread", "seed_sd", "verdict",
+           "write_report"]
 
 # The paper's numbers (ADD-S AUC, ADD(S) AUC), YCB-Video, "based on DT" unless named.
 PAPER = {
@@ -96,13 +97,23 @@ def verdict(diff: float, sd: float | None) -> str:
 READING = """\
 How to read the verdicts:
 
-- **Rotation is not learned in this budget.** From random weights, in 1200 iterations on 2 CPU
-  cores, the RT heads of both methods stay near one mean rotation per class: the non-symmetric
-  duck, mug and bunny reach ~0 % ADD(S) < 0.1 d in every run (per-object tables below, and the
-  `lite` section of [benchmarks.md](benchmarks.md)). What the networks do learn is detection and
-  translation, which ADD-S measures, and, for the symmetric objects (can, brick, ring, wedge),
-  ADD(S) is ADD-S. So the claims are judged on **ADD-S AUC** first; an ADD(S) difference is
-  mostly the non-symmetric objects' mean-rotation luck.
+- **The RT heads collapse to one pose per class (found 2026-12-17).** The table "Do the step-2
+  networks use their input?" above: `v2_box` and `v2_box_mask` give every instance of a class
+  the same rotation (0 degrees from the mean), and their translations agree within 0.03 mm
+  (median, from the two runs' BOP results CSVs): their heads output constants, the class-mean
+  pose placed at the masked centroid of the crop, so their two Table-5 rows are equal. Uni6D is
+  almost constant too (0-2 degrees, ring 32); only `v2`, whose denoiser is trained by the
+  auxiliary depth targets, varies (2-66 degrees), still far from the test set's own spread. In
+  the trained `v2_box` all 512 units of the RT head's last FC layer output 0 on test crops
+  (dead ReLUs); a short rerun with a checkpoint every 10 iterations shows the head's activations
+  shrinking from the start (first conv's output sd 0.30 at iteration 10, 0.03 at 80; live FC
+  units 291 -> 120 of 512). The head (two convs without normalisation, two FC + ReLU, AdamW at
+  lr 1e-3) learns the mean pose first and its units die on the way. This corrects the earlier
+  reading in [benchmarks.md](benchmarks.md) ("the optimisation budget, not the wiring"). Until the
+  head is fixed, the rows compare collapsed heads: their differences come from detection and the
+  masked centroid (translation, so ADD-S), not from what the claims are about. The non-symmetric
+  duck, mug and bunny get ~0 % ADD(S) < 0.1 d in every run, and an ADD(S) difference is mostly
+  mean-rotation luck, so the claims are judged on **ADD-S AUC** first.
 - **The paper's claims are about pose quality with pretrained networks.** Where a verdict here
   is "within noise", the claim is not refuted: this benchmark cannot resolve it. Where it
   "holds", the mechanism (cleaner crops, a depth denoiser, a better detector input) acts on
@@ -113,6 +124,72 @@ How to read the verdicts:
   its CPU (see "The runs"); earlier measurements gave the same accuracy for both within the seed
   spread (step 1: mask AP 64.8 fp32 vs 65.9 bf16 vs 65.3 fp32 on another CPU).
 """
+
+
+def rotation_spread(rotations: dict[int, list]) -> dict[int, float]:
+    """Per object, the median angle (degrees) of its rotations from their chordal mean (the
+    rotation nearest to their arithmetic mean, by SVD).
+
+    Tells whether a network's rotation depends on its input: 0 when every instance of a class
+    gets the same rotation (a collapsed RT head), the test set's own spread (``gt_rotations``)
+    when the rotations are right.
+    """
+    import numpy as np
+
+    from uni6d.geometry.rotations import geodesic_angle
+
+    spread = {}
+    for obj_id, Rs in sorted(rotations.items()):
+        Rs = np.asarray(Rs, float).reshape(-1, 3, 3)
+        U, _, Vt = np.linalg.svd(Rs.mean(0))
+        mean = U @ np.diag([1.0, 1.0, np.linalg.det(U @ Vt)]) @ Vt
+        spread[int(obj_id)] = float(np.degrees(np.median(geodesic_angle(np.broadcast_to(mean, Rs.shape), Rs))))
+    return spread
+
+
+def estimate_rotations(csv: Path) -> dict[int, list]:
+    """The estimated rotations of a BOP results CSV, by object id."""
+    from uni6d.data.bop import read_bop_results
+
+    rotations: dict[int, list] = {}
+    for row in read_bop_results(csv, check_name=False):
+        rotations.setdefault(int(row.obj_id), []).append(row.R_m2c)
+    return rotations
+
+
+def gt_rotations(data: Path, split: str = "test") -> dict[int, list]:
+    """The ground-truth rotations of a BOP split (every ``scene_gt.json``), by object id."""
+    rotations: dict[int, list] = {}
+    for scene_gt in sorted((Path(data) / split).glob("*/scene_gt.json")):
+        for instances in json.loads(scene_gt.read_text()).values():
+            for gt in instances:
+                rotations.setdefault(int(gt["obj_id"]), []).append(gt["cam_R_m2c"])
+    return rotations
+
+
+def _rotation_section(study, runs, data: Path | None) -> list[str]:
+    """Median angle of each run's rotation estimates (step-1 detections) from their class mean."""
+    rows = {}
+    for run in runs:
+        path = study.record_dir(run.name) / "eval_det" / "rotation_spread.json"
+        if run.step == "pose" and path.is_file():
+            rows[run.name] = {int(k): v for k, v in json.loads(path.read_text()).items()}
+    if not rows:
+        return []
+    names = {o["obj_id"]: (f"**{o['name']}**" if o["symmetric"] else o["name"])
+             for o in _load(study, next(iter(rows)), "det")["per_object"]}  # fmt: skip
+    if data is not None and (Path(data) / "test").is_dir():
+        rows = {"test set, GT rotations": rotation_spread(gt_rotations(data)), **rows}
+    lines = ["## Do the step-2 networks use their input?", "",
+             "Median angle, in degrees, of each run's rotation estimates (on step-1 detections) from their mean, "
+             "per object: 0 means the network gives every instance of the class the same rotation whatever it "
+             "sees; the first row is the spread of the true rotations of the test set, which a network that got "
+             "the rotations right would match. Symmetric objects in bold (their rotation about the symmetry "
+             "axis is arbitrary, so their spread need not match).", "",
+             f"| run | {' | '.join(names.values())} |", "|---|" + "---:|" * len(names)]  # fmt: skip
+    for name, spread in rows.items():
+        lines.append(f"| {name} | {' | '.join(f'{spread[o]:.0f}' if o in spread else '-' for o in names)} |")
+    return lines
 
 
 def _claims(study) -> list[str]:
@@ -394,7 +471,7 @@ def write_report(study, path: Path, runs, data: Path | None = None, status: str 
                   f"{PAPER['t4']['v2'][1]}.", "", _timing_section(timing)]
     else:
         lines.append(PENDING)
-    lines += [""] + _claims(study)
+    lines += [""] + (_rotation_section(study, runs, data) or []) + [""] + _claims(study)
     curves = _plot_curves(study, path.parent / "images" / "results_curves.png")
     if curves is not None:
         lines += ["", "## Accuracy-threshold curves, Uni6Dv2 and Uni6D", "", f"![curves](images/{curves.name})"]

@@ -70,6 +70,11 @@ def test_study_runs_resumes_from_its_store_and_reports(repro, tmp_path, capsys):
     info = json.loads((store / "runs" / "uni6d" / "train.json").read_text())
     assert info["precision"] in ("fp32", "bf16 autocast") and info["seconds"] > 0 and not info["resumed"]
     assert not info["shared_cpu"]  # the only worker
+    # how much each run's rotation depends on its input, per object, beside the test set's own spread
+    spread = json.loads((store / "runs" / "uni6d" / "eval_det" / "rotation_spread.json").read_text())
+    assert set(spread) <= {str(o["obj_id"]) for o in det["per_object"]} and spread
+    assert all(0.0 <= v <= 180.0 for v in spread.values())
+    assert "## Do the step-2 networks use their input?" in text and "| test set, GT rotations |" in text
     assert f"| uni6d | the Uni6D baseline (Tables 4, 5, 9) | - | {info['precision']} | {info['cpu']} | " \
            f"{info['threads']} |" in text
 
@@ -94,6 +99,30 @@ def test_claims_are_judged_against_the_seed_spread(repro, tmp_path):
     # v2 (80) - uni6d (70) = +10 ADD-S AUC, beyond 2 sqrt(2) 1.68 = 4.8: it holds; the rest are pending
     assert "| Uni6Dv2 beats Uni6D (Table 5) | +10.0 | holds | +5.0 | holds |" in lines
     assert "| the mask helps (Table 5, row 3 vs 2) | pending |" in lines
+
+
+def test_rotation_spread_is_the_median_angle_from_the_mean_rotation(repro, tmp_path):
+    import numpy as np
+    import repro_report
+
+    from uni6d.data.bop import BopResult, write_bop_results
+    from uni6d.geometry.rotations import axis_angle_to_matrix
+
+    def about_z(deg):
+        return axis_angle_to_matrix(np.array([0.0, 0.0, np.radians(deg)]))
+
+    # object 1: 0-40 degrees about z, mean 20: distances 20, 10, 0, 10, 20; object 2: one rotation
+    rows = [BopResult(0, k, 1, 1.0, about_z(deg), np.array([0.0, 0.0, 0.5]), 0.1) for k, deg in
+            enumerate((0, 10, 20, 30, 40))]  # fmt: skip
+    rows += [BopResult(0, k, 2, 1.0, about_z(75), np.array([0.0, 0.0, 0.5]), 0.1) for k in range(5)]
+    csv = write_bop_results(tmp_path / "uni6dv2_data-test.csv", rows)
+    spread = repro_report.rotation_spread(repro_report.estimate_rotations(csv))
+    assert spread == pytest.approx({1: 10.0, 2: 0.0}, abs=1e-6)
+    # rotations spread about two axes: +-30 degrees about x and about y around a common rotation
+    base = about_z(50)
+    turns = [axis_angle_to_matrix(np.radians(a) * np.array(axis)) for a in (30, -30) for axis in ((1, 0, 0), (0, 1, 0))]
+    spread = repro_report.rotation_spread({3: [base @ turn for turn in turns]})
+    assert spread[3] == pytest.approx(30.0, abs=1e-6)
 
 
 def test_workers_share_a_study_through_locks(repro, tmp_path, capsys):
