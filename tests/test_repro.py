@@ -71,9 +71,12 @@ def test_study_runs_resumes_from_its_store_and_reports(repro, tmp_path, capsys):
     assert info["precision"] in ("fp32", "bf16 autocast") and info["seconds"] > 0 and not info["resumed"]
     assert not info["shared_cpu"]  # the only worker
     # how much each run's rotation depends on its input, per object, beside the test set's own spread
-    spread = json.loads((store / "runs" / "uni6d" / "eval_det" / "rotation_spread.json").read_text())
-    assert set(spread) <= {str(o["obj_id"]) for o in det["per_object"]} and spread
-    assert all(0.0 <= v <= 180.0 for v in spread.values())
+    # (on GT boxes every instance has an estimate; the tiny run's own detections may be none)
+    for ev in ("det", "gt"):
+        spread = json.loads((store / "runs" / "uni6d" / f"eval_{ev}" / "rotation_spread.json").read_text())
+        assert set(spread) <= {str(o["obj_id"]) for o in det["per_object"]}
+        assert all(0.0 <= v <= 180.0 for v in spread.values())
+    assert spread  # GT boxes: every object of the test frames has estimates
     assert "## Do the step-2 networks use their input?" in text and "| test set, GT rotations |" in text
     assert f"| uni6d | the Uni6D baseline (Tables 4, 5, 9) | - | {info['precision']} | {info['cpu']} | " \
            f"{info['threads']} |" in text
