@@ -46,7 +46,6 @@ from __future__ import annotations
 
 import argparse
 import datetime
-import json
 import os
 import sys
 import time
@@ -290,14 +289,14 @@ def _train(run: Run, study: Study, data: Path) -> None:
     export_weights(run_dir / "final.pth", study.model(run.name), half=True)
 
 
-def _write_rotation_spread(target: Path) -> None:
-    """``rotation_spread.json`` beside an evaluation's ``results.json``: per object, the median
-    angle of its rotation estimates from their mean (``repro_report.rotation_spread``)."""
+def _write_rotation_spread(target: Path, results: dict) -> None:
+    """``rotation_spread.json`` beside an evaluation's ``results.json`` (``results``): per object,
+    the median angle of its rotation estimates from their mean (``repro_report.rotation_spread``)."""
     from repro_report import estimate_rotations, rotation_spread
 
     from uni6d.files import write_json_atomic
 
-    csv = target / json.loads((target / "results.json").read_text())["bop_results"]
+    csv = target / results["bop_results"]
     write_json_atomic(target / "rotation_spread.json",
                       {str(k): round(v, 3) for k, v in rotation_spread(estimate_rotations(csv)).items()})
 
@@ -311,9 +310,10 @@ def _evaluate(run: Run, ev: Eval, study: Study, data: Path) -> None:
         evaluate_seg_checkpoint(study.model(run.name), target, data_path=str(data), split=ev.split)
     else:
         seg = _detector(run, ev)
-        evaluate_checkpoint(study.model(run.name), target, data_path=str(data), split=ev.split,
-                            seg_checkpoint=None if seg is None else str(study.model(seg)), oracle=ev.oracle)  # fmt: skip
-        _write_rotation_spread(target)
+        results = evaluate_checkpoint(study.model(run.name), target, data_path=str(data), split=ev.split,
+                                      seg_checkpoint=None if seg is None else str(study.model(seg)),
+                                      oracle=ev.oracle)  # fmt: skip
+        _write_rotation_spread(target, results)
     record = study.record_dir(run.name) / f"eval_{ev.name}"
     record.mkdir(parents=True, exist_ok=True)
     for name in RECORDS:

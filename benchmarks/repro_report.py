@@ -158,12 +158,15 @@ def estimate_rotations(csv: Path) -> dict[int, list]:
 
 
 def gt_rotations(data: Path, split: str = "test") -> dict[int, list]:
-    """The ground-truth rotations of a BOP split (every ``scene_gt.json``), by object id."""
+    """The ground-truth rotations of a dataset split, by object id: the instances its reader
+    keeps (``load_annotations``, no image read), as the evaluation sees them."""
+    from uni6d.data.detect import open_dataset
+
+    dataset = open_dataset(data, split=split)
     rotations: dict[int, list] = {}
-    for scene_gt in sorted((Path(data) / split).glob("*/scene_gt.json")):
-        for instances in json.loads(scene_gt.read_text()).values():
-            for gt in instances:
-                rotations.setdefault(int(gt["obj_id"]), []).append(gt["cam_R_m2c"])
+    for frame_id in dataset.frame_ids():
+        for instance in dataset.load_annotations(frame_id).instances:
+            rotations.setdefault(int(instance.obj_id), []).append(instance.R_m2c)
     return rotations
 
 
@@ -471,7 +474,8 @@ def write_report(study, path: Path, runs, data: Path | None = None, status: str 
                   f"{PAPER['t4']['v2'][1]}.", "", _timing_section(timing)]
     else:
         lines.append(PENDING)
-    lines += [""] + (_rotation_section(study, runs, data) or []) + [""] + _claims(study)
+    rotation = _rotation_section(study, runs, data)
+    lines += [""] + (rotation + [""] if rotation else []) + _claims(study)
     curves = _plot_curves(study, path.parent / "images" / "results_curves.png")
     if curves is not None:
         lines += ["", "## Accuracy-threshold curves, Uni6Dv2 and Uni6D", "", f"![curves](images/{curves.name})"]
