@@ -1,6 +1,6 @@
 """Re-run the study of the paper's claims on the synthetic ``lite`` benchmark, from nothing, resumably.
 
-    python benchmarks/repro.py --out outputs/repro                  # everything, from nothing (~7 CPU hours)
+    python benchmarks/repro.py --out outputs/repro                  # everything, from nothing (~21 h on 2 cores)
     python benchmarks/repro.py --out outputs/repro --list           # the runs and what is done
     python benchmarks/repro.py --out outputs/repro --only v2 uni6d  # some runs (and their deps)
     python benchmarks/repro.py --out outputs/repro --report docs/results.md   # tables from what is done
@@ -39,7 +39,9 @@ waits for a worker that is alone (idle cores).
 
 A tqdm bar counts the stages (train and evaluate) of the selected runs, done by any worker. Step-2 runs train with
 GT boxes and masks (the paper's recipe). Their "based on DT" rows use the step-1 run ``seg_rgbd``;
-Uni6D uses its own detections.
+Uni6D uses its own detections. The Table-9 rows (p % of the sensor-domain frames) have a step-1
+run of their own share, ``seg_rgbd_realP`` (``Run.seg``), for their detections: a step 1 that saw
+every sensor-domain frame would lend them what the row takes away.
 """
 
 from __future__ import annotations
@@ -71,7 +73,8 @@ FAR_DET = Eval("far_det", split="test_far")
 
 @dataclass(frozen=True)
 class Run:
-    """One training run: step, method, the overrides on top of the ``lite`` preset, evaluations."""
+    """One training run: step, method, the overrides on top of the ``lite`` preset, evaluations,
+    and (step 2) ``seg``, the step-1 run of its training record and of its detections."""
 
     name: str
     step: str = "pose"
@@ -79,6 +82,7 @@ class Run:
     overrides: tuple[str, ...] = ()
     evals: tuple[Eval, ...] = (DET, GT)
     purpose: str = ""
+    seg: str = "seg_rgbd"
 
     def config_overrides(self, threads: int = 0) -> list[str]:
         # last.pth and final.pth only: 21 runs keeping every periodic checkpoint would take ~40 GB.
@@ -115,9 +119,14 @@ RUNS: tuple[Run, ...] = (
     Run("v2_aux_d", overrides=("model.aux_targets=[depth]",), evals=(DET,), purpose="aux {D} (Table 8)"),
     Run("v2_aux_dxy", overrides=("model.aux_targets=[depth,xy]",), evals=(DET,), purpose="aux {D, XY} (Table 8)"),
     Run("v2_aux_dnrm", overrides=("model.aux_targets=[depth,nrm]",), evals=(DET,), purpose="aux {D, NRM} (Table 8)"),
-    *(Run(f"{m}_real{p}", method=METHODS[m], overrides=(f"data.real_share={p / 100}",), evals=(DET,),
-          purpose=f"{p} % of the sensor-domain training frames (Table 9)")
-      for p in (10, 1, 0) for m in ("v2", "uni6d")),
+    # Table 9: both steps see only p % of the sensor-domain frames, so step 1 of the same share
+    # gives the detections (seg_rgbd saw them all)
+    *(run for p in (10, 1, 0) for run in (
+        Run(f"seg_rgbd_real{p}", step="seg", overrides=(f"data.real_share={p / 100}",), evals=(Eval("test"),),
+            purpose=f"step 1 on {p} % of the sensor-domain training frames (Table 9)"),
+        *(Run(f"{m}_real{p}", method=METHODS[m], overrides=(f"data.real_share={p / 100}",),
+              evals=(Eval("det", seg=f"seg_rgbd_real{p}"),), seg=f"seg_rgbd_real{p}",
+              purpose=f"{p} % of the sensor-domain training frames (Table 9)") for m in ("v2", "uni6d")))),
     *(_seed_run(m, 2) for m in ("v2", "uni6d")),
 )  # fmt: skip
 
@@ -203,11 +212,11 @@ def _by_name() -> dict[str, Run]:
 
 
 def _dependencies(run: Run) -> list[str]:
-    """The runs this one needs first: its step-1 runs (for training records and detections)."""
+    """The runs this one needs first: its step-1 runs (training record and detections)."""
     if run.step == "seg":
         return []
     detectors = [d for d in (_detector(run, e) for e in run.evals) if d]
-    return list(dict.fromkeys(["seg_rgbd", *detectors]))
+    return list(dict.fromkeys([run.seg, *detectors]))
 
 
 def select(names: list[str] | None) -> list[Run]:
@@ -275,7 +284,7 @@ def _train(run: Run, study: Study, data: Path) -> None:
             cfg = load_config(SegConfig, "seg", study.preset, run.config_overrides(study.threads))
             run_seg_training(cfg, run_dir, data_path=str(data), resume=resume)
         else:
-            overrides = [f"method={run.method}", f"seg_checkpoint={study.model('seg_rgbd').resolve()}",
+            overrides = [f"method={run.method}", f"seg_checkpoint={study.model(run.seg).resolve()}",
                          *run.config_overrides(study.threads)]  # fmt: skip
             cfg = load_config(PoseConfig, "pose", study.preset, overrides)
             run_pose_training(cfg, run_dir, data_path=str(data), resume=resume)
@@ -352,10 +361,10 @@ def _label(run: Run, ev: Eval | None) -> str:
 
 
 def _ready(run: Run, ev: Eval | None, study: Study) -> bool:
-    """Whether the runs a stage needs are trained: step 1 for a step-2 training; the run itself,
-    and the step-1 run of its detections, for an evaluation."""
+    """Whether the runs a stage needs are trained: its step-1 run for a step-2 training; the run
+    itself, and the step-1 run of its detections, for an evaluation."""
     if ev is None:
-        return run.step == "seg" or study.trained("seg_rgbd")
+        return run.step == "seg" or study.trained(run.seg)
     dep = _detector(run, ev)
     return study.trained(run.name) and (dep is None or study.trained(dep))
 
@@ -377,7 +386,7 @@ def _list(runs: list[Run], study: Study) -> str:
         trained = "trained" if study.trained(run.name) else (
             "partial" if (study.run_dir(run.name) / "last.pth").is_file() else "to train")
         evals = ", ".join(f"{e.name}{'' if _eval_done(study, run, e) else ' (to do)'}" for e in run.evals)
-        lines.append(f"{run.name:14s} {trained:9s} evals: {evals:40s} {run.purpose}")
+        lines.append(f"{run.name:15s} {trained:9s} evals: {evals:40s} {run.purpose}")
     return "\n".join(lines)
 
 
@@ -391,6 +400,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--weights", help="folder of the kept runs' fp16 weights (default OUT/weights)")
     parser.add_argument("--preset", default="lite", help="synth / seg / pose preset (default lite; tiny for a check)")
     parser.add_argument("--report", metavar="FILE.md", help="write the study's tables from the finished runs")
+
     parser.add_argument("--threads", type=int, default=0,
                         help="torch threads of this worker (default: torch's); start several workers "
                              "on one study, e.g. two with --threads 1 on 2 cores")  # fmt: skip

@@ -108,10 +108,15 @@ How to read the verdicts:
   (dead ReLUs); a short rerun with a checkpoint every 10 iterations shows the head's activations
   shrinking from the start (first conv's output sd 0.30 at iteration 10, 0.03 at 80; live FC
   units 291 -> 120 of 512). The head (two convs without normalisation, two FC + ReLU, AdamW at
-  lr 1e-3) learns the mean pose first and its units die on the way. This corrects the earlier
-  reading in [benchmarks.md](benchmarks.md) ("the optimisation budget, not the wiring"). Until the
-  head is fixed, the rows compare collapsed heads: their differences come from detection and the
-  masked centroid (translation, so ADD-S), not from what the claims are about. The non-symmetric
+  lr 1e-3) learns the mean pose first and its units die on the way. The dead units are a
+  symptom: heads kept alive by GroupNorm / LayerNorm, started from the step-1 weights, with a
+  10x or 1000x slower backbone, collapse to one rotation per class within 50-100 iterations
+  too, and a linear readout of the RoI features predicts the rotation of test crops barely
+  better than the class's mean rotation ([benchmarks.md](benchmarks.md), "The RT-head collapse:
+  what it is"). In 1200 CPU iterations these networks learn detection and translation, not
+  rotation, so the rows compare heads that output the class-mean rotation: their differences
+  come from detection and the masked centroid (translation, so ADD-S), not from what the claims
+  are about. The non-symmetric
   duck, mug and bunny get ~0 % ADD(S) < 0.1 d in every run, and an ADD(S) difference is mostly
   mean-rotation luck, so the claims are judged on **ADD-S AUC** first.
 - **The paper's claims are about pose quality with pretrained networks.** Where a verdict here

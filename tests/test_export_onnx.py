@@ -79,3 +79,17 @@ def test_cli_exports_a_step2_checkpoint_and_refuses_what_it_cannot(tmp_path, cap
     assert main(["export", "--checkpoint", str(tiny / "final.pth"), "--format", "onnx", "--half",
                  "--out", str(tmp_path / "x.onnx")]) == 2  # fmt: skip
     assert "--half goes with --format pth" in capsys.readouterr().err
+
+
+def test_a_normalised_rt_head_exports(tmp_path):
+    torch.manual_seed(0)
+    net = build_pose_network(load_config(PoseConfig, "pose", "tiny", ["model.rt_head_norm=true"]), 2).eval()
+    session = OnnxPoseNet(export_pose_onnx(net, tmp_path / "pose.onnx", crop_side=64), threads=1)
+    images = torch.rand((3, net.in_channels, 64, 64), generator=torch.Generator().manual_seed(2))
+    boxes = torch.tensor([[4.0, 4, 60, 60], [10, 8, 40, 50], [2, 2, 30, 30]])
+    labels = torch.tensor([1, 2, 1])
+    with torch.no_grad():
+        ref = net(images, [b[None] for b in boxes], labels, with_aux=False)
+    R, t = session.run(images.numpy(), boxes.numpy(), labels.numpy())
+    np.testing.assert_allclose(R, ref.R.numpy(), atol=1e-5)
+    np.testing.assert_allclose(t, ref.t_out.numpy(), atol=1e-6)

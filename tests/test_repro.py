@@ -33,6 +33,12 @@ def test_dependencies_and_stage_order(repro, tmp_path):
                       ("v2", "far_det"), ("seg_rgbd_uv", None), ("v2", "det_uv"), ("seg_rgbd_uv", "test")]
     assert study.model("v2") == tmp_path / "weights" / "uni6dv2_lite.pth"
     assert study.model("v2_box") == tmp_path / "out" / "runs" / "v2_box" / "model.pth"
+    # Table 9: a share of the sensor-domain frames for both steps, so its own step-1 run gives the
+    # detections
+    assert [r.name for r in repro.select(["v2_real10"])] == ["seg_rgbd_real10", "v2_real10"]
+    stages = [(r.name, None if e is None else e.name) for r, e in repro._stages(repro.select(["uni6d_real1"]), study)]
+    assert stages == [("seg_rgbd_real1", None), ("seg_rgbd_real1", "test"), ("uni6d_real1", None),
+                      ("uni6d_real1", "det")]  # fmt: skip
     with pytest.raises(SystemExit, match="unknown runs"):
         repro.select(["v3"])
 
@@ -55,13 +61,13 @@ def test_study_runs_resumes_from_its_store_and_reports(repro, tmp_path, capsys):
     capsys.readouterr()
     assert repro.main([*args, "--only", "uni6d", "--list"]) == 0
     listed = capsys.readouterr().out
-    assert "seg_rgbd       trained   evals: test " in listed and "uni6d          trained   evals: det, gt " in listed
+    assert "seg_rgbd        trained   evals: test " in listed and "uni6d           trained   evals: det, gt " in listed
     assert repro.main([*args, "--only", "uni6d"]) == 0  # nothing left to do: nothing retrained
     assert not (out / "runs").exists()
     report = tmp_path / "results.md"
     assert repro.main([*args, "--report", str(report)]) == 0
     text = report.read_text()
-    assert "## Status of the runs" in text and "v2_box         to train" in text  # others are pending
+    assert "## Status of the runs" in text and "v2_box          to train" in text  # others are pending
     pooled = det["pooled"]
     row = f"| no denoising (Uni6D) | {pooled['add_s_auc']:.1f} / {pooled['add_or_add_s_auc']:.1f} |"
     assert row in text  # Table 6's first row is the Uni6D run's record

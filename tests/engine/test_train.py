@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import importlib
 import json
 import random
@@ -123,6 +124,32 @@ def test_build_optimizer_param_groups():
     model.requires_grad_(False)
     with pytest.raises(ValueError, match="no trainable parameter"):
         build_optimizer(model, cfg)
+
+
+def test_backbone_lr_factor_slows_the_backbone_and_follows_the_schedule():
+    class Net(nn.Module):
+        def __init__(self):
+            super().__init__()
+            self.backbone = nn.Linear(3, 3)
+            self.head = nn.Linear(3, 1)
+
+    net = Net()
+    cfg = OptimConfig(optimizer="adamw", lr=0.01, weight_decay=1e-3, max_iters=10, warmup=0, milestones=(5,))
+    optimizer = build_optimizer(net, dataclasses.replace(cfg, backbone_lr_factor=0.1))
+    groups = [(g["lr"], g["weight_decay"], {id(p) for p in g["params"]}) for g in optimizer.param_groups]
+    assert groups == [
+        (0.01, 1e-3, {id(net.head.weight)}), (0.01, 0.0, {id(net.head.bias)}),
+        (pytest.approx(0.001), 1e-3, {id(net.backbone.weight)}), (pytest.approx(0.001), 0.0, {id(net.backbone.bias)}),
+    ]  # fmt: skip
+    scheduler = build_scheduler(optimizer, cfg, iters_per_epoch=10)
+    for _ in range(6):
+        optimizer.step()
+        scheduler.step()
+    assert [g["lr"] for g in optimizer.param_groups] == pytest.approx([0.001, 0.001, 0.0001, 0.0001])
+    # factor 1: the two groups of a plain run, so its checkpoints' optimiser state still loads
+    assert len(build_optimizer(net, cfg).param_groups) == 2
+    with pytest.raises(ValueError, match="backbone_lr_factor"):
+        OptimConfig(backbone_lr_factor=0.0)
 
 
 # --- training -------------------------------------------------------------------------------

@@ -128,6 +128,29 @@ def test_rt_head_picks_the_slice_of_the_label():
     torch.testing.assert_close(t, expected[:, 6:])
 
 
+def _fc_outputs(head: RTHead, x: torch.Tensor) -> torch.Tensor:
+    """The last FC layer's ReLU output."""
+    return head.fcs(head.convs(x))
+
+
+def test_normalised_rt_head_keeps_its_fc_activations_at_unit_scale():
+    torch.manual_seed(0)
+    plain = RTHead(32, num_classes=2, conv_channels=32, fc_channels=64)
+    normed = RTHead(32, num_classes=2, conv_channels=32, fc_channels=64, norm=True)
+    assert sum(isinstance(m, nn.LayerNorm) for m in normed.fcs) == 2
+    assert all(isinstance(block[1], nn.GroupNorm) for block in normed.convs)
+    x = torch.rand(16, 32, 14, 14) * 0.3  # RoI features of the scale seen in training
+    with torch.no_grad():
+        plain_fc, normed_fc = _fc_outputs(plain, x), _fc_outputs(normed, x)
+    # the plain head shrinks its input layer by layer; the normalised one holds ReLU(N(0, 1)):
+    # sd sqrt(1/2 - 1/(2 pi)) = 0.58, half the units on for every crop
+    assert float(plain_fc.std()) < 0.05
+    assert float(normed_fc.std()) == pytest.approx(0.58, abs=0.08)
+    assert float((normed_fc > 0).float().mean(dim=1).min()) > 0.3
+    # and the outputs still depend on the input: two crops give different features
+    assert float((normed_fc[0] - normed_fc[1]).abs().max()) > 0.1
+
+
 def test_abc_head_picks_the_channels_of_the_label():
     head = AbcHead(8, num_classes=3, num_layers=1, channels=8)
     logits = head.predictor.mask_fcn_logits
@@ -345,3 +368,22 @@ def test_pretrained_rgb_weights_seed_the_backbone(tmp_path):
     assert conv1.shape == (64, 4, 7, 7)
     torch.testing.assert_close(conv1[:, :3], source["conv1.weight"])
     torch.testing.assert_close(net.backbone.body.layer4[1].conv2.weight, source["layer4.1.conv2.weight"])
+
+
+def test_a_step1_checkpoint_seeds_the_backbone_channel_by_name(tmp_path):
+    from uni6d.config import SegModelConfig
+    from uni6d.models.build import build_uni6d_model
+
+    # a step-1 Mask R-CNN over r, g, b, d, saved the way the engine nests it ({"model": ...})
+    step1 = build_uni6d_model(SegModelConfig(backbone="resnet18", fpn_channels=32), tiny_cfg(), RGBD, 2).detector
+    source = step1.state_dict()
+    path = tmp_path / "seg.pth"
+    torch.save({"model": source}, path)
+    channels = ("r", "g", "b", "u", "v", "d")  # d moved behind u, v: the slices go by name, not position
+    net = build_pose_model(tiny_cfg(pretrained=str(path)), channels, 2)
+    conv1, src = net.backbone.body.conv1.weight, source["backbone.body.conv1.weight"]
+    torch.testing.assert_close(conv1[:, :3], src[:, :3])
+    torch.testing.assert_close(conv1[:, 5], src[:, 3])
+    assert not torch.allclose(conv1[:, 3], src[:, 3])  # u: kaiming-uniform, not d's slice
+    torch.testing.assert_close(net.backbone.fpn.layer_blocks[0][0].weight, source["backbone.fpn.layer_blocks.0.0.weight"])
+    torch.testing.assert_close(net.backbone.body.layer4[1].conv2.weight, source["backbone.body.layer4.1.conv2.weight"])

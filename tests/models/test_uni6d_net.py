@@ -318,3 +318,17 @@ def test_pretrained_rgb_weights_seed_the_shared_backbone(tmp_path):
     torch.testing.assert_close(conv1[:, :3], source["conv1.weight"])
     assert not torch.allclose(conv1[:, 3:].std(), source["conv1.weight"].std())  # d, x, y: kaiming-uniform
     torch.testing.assert_close(net.detector.backbone.body.layer4[1].conv2.weight, source["layer4.1.conv2.weight"])
+
+
+def test_a_step1_checkpoint_seeds_the_whole_detector(tmp_path):
+    step1 = tiny_net(("r", "g", "b", "d")).detector  # a step-1 Mask R-CNN over r, g, b, d
+    source = step1.state_dict()
+    path = tmp_path / "seg.pth"
+    torch.save({"model": source}, path)
+    net = tiny_net(det=dict(pretrained=str(path)))
+    conv1 = net.detector.backbone.body.conv1.weight
+    torch.testing.assert_close(conv1[:, :4], source["backbone.body.conv1.weight"])
+    assert not torch.allclose(conv1[:, 4:], torch.zeros(())) and conv1.shape[1] == len(CHANNELS)  # x, y: kaiming
+    for key in ("rpn.head.cls_logits.weight", "roi_heads.box_predictor.cls_score.weight",
+                "roi_heads.mask_predictor.mask_fcn_logits.weight"):  # fmt: skip
+        torch.testing.assert_close(net.detector.state_dict()[key], source[key])

@@ -69,7 +69,9 @@ class OptimConfig:
     ``epochs`` counts passes over the training set; when ``max_iters`` > 0 the run is
     iteration-based instead and ``warmup``/``milestones`` count iterations. ``optimizer:
     adamw`` (``momentum`` then unused; betas 0.9, 0.999) is for short CPU runs from random
-    weights [ours]; SGD is the paper's.
+    weights [ours]; SGD is the paper's. ``backbone_lr_factor`` scales the learning rate of the
+    backbone's parameters (:func:`uni6d.engine.schedule.build_optimizer`): below 1 for a backbone
+    that starts from trained weights [ours].
     """
 
     optimizer: Literal["sgd", "adamw"] = "sgd"
@@ -84,10 +86,13 @@ class OptimConfig:
     milestones: tuple[int, ...] = (15, 25, 35)
     gamma: float = 0.1
     grad_clip_norm: float = 0.0
+    backbone_lr_factor: float = 1.0
 
     def __post_init__(self) -> None:
         if self.lr <= 0 or self.batch_size < 1:
             raise ValueError(f"lr must be > 0 and batch_size >= 1, got lr={self.lr}, batch_size={self.batch_size}")
+        if not self.backbone_lr_factor > 0:
+            raise ValueError(f"backbone_lr_factor must be > 0, got {self.backbone_lr_factor}")
         if list(self.milestones) != sorted(self.milestones):
             raise ValueError(f"milestones must be increasing, got {list(self.milestones)}")
 

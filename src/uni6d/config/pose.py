@@ -62,8 +62,9 @@ class PoseModelConfig:
         backbone: ResNet-50 + FPN is the paper's; the others are for CPU work.
         norm: the backbone's normalisation (``"batch"``, ``"group"``, ``"frozen"``, as step 1).
         pretrained: a local ImageNet / COCO ``.pth`` for the backbone (RGB slices of the first
-            conv; the other channels start kaiming-uniform); ``""`` = random weights. Needs the
-            input to start with r, g, b.
+            conv; the other channels start kaiming-uniform), or a uni6d step-1 checkpoint
+            (backbone + FPN; the first conv's slices of the channels both have, by name);
+            ``""`` = random weights. Needs the input to start with r, g, b.
         trainable_layers: backbone stages trained (5 = all).
         fpn_channels: FPN width (256 in the paper).
         roi_size: s, the RoIAlign output side (14); the aux and abc maps are 2s (28).
@@ -76,6 +77,9 @@ class PoseModelConfig:
             Table 6: {D}, {D, XY}, {D, NRM}, {D, XY, NRM}); stored in canonical order; empty =
             no auxiliary head.
         rt_conv_channels, rt_fc_channels: the RT head's two stride-2 convs and two FC layers.
+        rt_head_norm: GroupNorm after the RT head's convs and LayerNorm after its FC layers
+            [ours]; off is the plain head of the first study's weights, which collapsed to one
+            pose per class in CPU training (:class:`~uni6d.models.pose.RTHead`).
         translation: what the RT head's translation is: ``"absolute"`` camera-frame t
             (paper-faithful) or ``"centroid_residual"`` t minus the crop's masked XYZ centroid [ours].
         abc: the abc head on / off.
@@ -97,6 +101,7 @@ class PoseModelConfig:
     aux_targets: tuple[Literal["depth", "xy", "nrm"], ...] = AUX_TARGETS
     rt_conv_channels: int = 256
     rt_fc_channels: int = 1024
+    rt_head_norm: bool = False
     translation: Literal["absolute", "centroid_residual"] = "absolute"
     abc: bool = True
     abc_head_layers: int = 4

@@ -19,7 +19,9 @@ class SegModelConfig:
         norm: ``"batch"`` / ``"group"`` train their statistics (needed from random weights);
             ``"frozen"`` is torchvision's FrozenBatchNorm (only over pretrained statistics).
         pretrained: a local ImageNet or COCO ``.pth``; its RGB first-conv weights seed the RGB
-            slices, the other input channels start kaiming-uniform. ``""`` = random weights.
+            slices, the other input channels start kaiming-uniform. A uni6d step-1 checkpoint
+            seeds every tensor of the same shape and the first conv's slices by channel name
+            (the Uni6D baseline starts from step 1 this way). ``""`` = random weights.
         min_size, max_size: the detector's resize range; ``min_size`` 0 keeps the native
             resolution (no silent resize to 800 px).
         fpn_channels: FPN width (256 in the paper; 64 is ~3x faster on CPU).

@@ -64,6 +64,10 @@ def _factor(iteration: int, warmup: int, warmup_factor: float, milestones: tuple
     return warm * gamma ** bisect.bisect_right(milestones, iteration)
 
 
+BACKBONE_PREFIXES = ("backbone.", "detector.")
+"""Parameter-name prefixes of the backbone, the parts that learn at ``backbone_lr_factor`` x lr."""
+
+
 def build_optimizer(
     model: nn.Module, optim_cfg: OptimConfig, decay_norm_and_bias: bool = False
 ) -> torch.optim.Optimizer:
@@ -73,6 +77,10 @@ def build_optimizer(
     weight decay by default: decaying them only pulls normalisation towards zero and does not
     regularise the mapping. ``decay_norm_and_bias=True`` decays every parameter (plain SGD).
 
+    The parameters of the backbone (names under ``backbone.``, and under ``detector.`` for the
+    Uni6D network, whose whole Mask R-CNN is its backbone) learn at ``lr *
+    optim_cfg.backbone_lr_factor`` (:data:`BACKBONE_PREFIXES`).
+
     Raises:
         ValueError: the model has no trainable parameter.
     """
@@ -80,14 +88,22 @@ def build_optimizer(
         raise TypeError(f"model must be a torch.nn.Module, got {type(model).__name__}")
     if not isinstance(optim_cfg, OptimConfig):
         raise TypeError(f"optim_cfg must be an OptimConfig, got {type(optim_cfg).__name__}")
-    decay, no_decay = [], []
-    for _, param in model.named_parameters():
+    factor = optim_cfg.backbone_lr_factor
+    # (slower backbone, not decayed) -> group; with factor 1 the two groups of a plain run (decayed
+    # first), so the optimiser state of such a run's checkpoints still loads
+    groups: dict[tuple[bool, bool], dict] = {}
+    for name, param in model.named_parameters():
         if not param.requires_grad:
             continue
-        (decay if decay_norm_and_bias or param.ndim >= 2 else no_decay).append(param)
-    if not decay and not no_decay:
+        backbone = factor != 1.0 and name.startswith(BACKBONE_PREFIXES)
+        decayed = decay_norm_and_bias or param.ndim >= 2
+        group = groups.setdefault((backbone, not decayed), {
+            "params": [], "weight_decay": optim_cfg.weight_decay if decayed else 0.0,
+            "lr": optim_cfg.lr * (factor if backbone else 1.0)})  # fmt: skip
+        group["params"].append(param)
+    if not groups:
         raise ValueError(f"model {type(model).__name__} has no trainable parameter (all requires_grad=False)")
-    groups = [{"params": p, "weight_decay": wd} for p, wd in ((decay, optim_cfg.weight_decay), (no_decay, 0.0)) if p]
+    groups = [groups[key] for key in sorted(groups)]
     if optim_cfg.optimizer == "adamw":
         return torch.optim.AdamW(groups, lr=optim_cfg.lr)
     return torch.optim.SGD(groups, lr=optim_cfg.lr, momentum=optim_cfg.momentum)

@@ -72,17 +72,22 @@ def norm_layer(norm: str, *, eps: float | None = None) -> Callable[[int], nn.Mod
     return cls if eps is None else partial(cls, eps=eps)
 
 
-def load_pretrained(module: nn.Module, path: str | os.PathLike) -> PretrainedReport:
-    """Load a local ``.pth`` (a torchvision ImageNet ResNet / MobileNetV3 state dict, or a Mask
-    R-CNN one such as torchvision's COCO release) into a model or backbone, in place.
+def load_pretrained(
+    module: nn.Module, path: str | os.PathLike, channels: Sequence[str] | None = None
+) -> PretrainedReport:
+    """Load a local ``.pth`` (a torchvision ImageNet ResNet / MobileNetV3 state dict, a Mask
+    R-CNN one such as torchvision's COCO release, or a uni6d step-1 checkpoint) into a model or
+    backbone, in place.
 
-    ``torch.load(weights_only=True)``; which keys were loaded, adapted (the RGB slices of the
-    first conv) and skipped (e.g. class-specific heads for a different number of classes) is
-    logged and returned (:func:`~uni6d.models.segmentation.load_pretrained_state`).
+    ``torch.load(weights_only=True)``; which keys were loaded, adapted (the first conv's RGB
+    slices, or those of the channels a step-1 checkpoint names) and skipped (e.g.
+    class-specific heads for a different number of classes) is logged and returned
+    (:func:`~uni6d.models.segmentation.load_pretrained_state`).
 
     Args:
         module: an :class:`RGBDMaskRCNN` or a backbone with FPN.
         path: the local file (never downloaded).
+        channels: the module's input channel names (None: an RGBDMaskRCNN's own).
     """
     path = Path(path)
     if not path.is_file():
@@ -93,7 +98,7 @@ def load_pretrained(module: nn.Module, path: str | os.PathLike) -> PretrainedRep
         state = torch.load(path, map_location="cpu", weights_only=True)
     except Exception as err:  # pickle / zip errors of many kinds
         raise ValueError(f"pretrained weights {str(path)!r} could not be read as a torch state dict: {err}") from err
-    report = load_pretrained_state(module, state, source=str(path))
+    report = load_pretrained_state(module, state, source=str(path), channels=channels)
     logger.info("%s", report.summary())
     return report
 
@@ -233,7 +238,8 @@ def build_pose_model(
         backbone=backbone,
         roi_pool=MultiLevelRoIAlign(output_size=m.roi_size, sampling_ratio=2, canonical_scale=m.roi_canonical_scale),
         denoiser=denoiser,
-        rt_head=RTHead(width, num_classes, m.roi_size, conv_channels=m.rt_conv_channels, fc_channels=m.rt_fc_channels),
+        rt_head=RTHead(width, num_classes, m.roi_size, conv_channels=m.rt_conv_channels, fc_channels=m.rt_fc_channels,
+                       norm=m.rt_head_norm),
         aux_head=AuxReconstructionHead(width, m.aux_targets) if m.aux_targets else None,
         abc_head=AbcHead(width, num_classes, m.abc_head_layers, m.abc_head_channels) if m.abc else None,
         channels=channels,
@@ -241,7 +247,7 @@ def build_pose_model(
         denoising_level=m.denoising_level,
     )
     if m.pretrained:
-        load_pretrained(model.backbone, m.pretrained)
+        load_pretrained(model.backbone, m.pretrained, channels)
     return model
 
 
@@ -290,7 +296,8 @@ def build_uni6d_model(
     return Uni6DNet(
         detector=detector,
         roi_pool=MultiLevelRoIAlign(output_size=p.roi_size, sampling_ratio=2, canonical_scale=p.roi_canonical_scale),
-        rt_head=RTHead(width, num_classes, p.roi_size, conv_channels=p.rt_conv_channels, fc_channels=p.rt_fc_channels),
+        rt_head=RTHead(width, num_classes, p.roi_size, conv_channels=p.rt_conv_channels, fc_channels=p.rt_fc_channels,
+                       norm=p.rt_head_norm),
         abc_head=AbcHead(width, num_classes, p.abc_head_layers, p.abc_head_channels) if p.abc else None,
         translation_mode=p.translation,
     )

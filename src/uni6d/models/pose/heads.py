@@ -13,7 +13,8 @@ built on its own; :class:`~uni6d.models.pose.PoseNet` composes them and
   predictor (transposed conv to 2s x 2s, 1x1 conv) with 3 channels per class; the label picks its 3.
 - :class:`RTHead` (Uni6D's RT head, sizes [ours]): two stride-2 3x3 convs (14 -> 7 -> 4), two
   FC(1024), one linear layer to 9 numbers per class (6D rotation + 3D translation); the label
-  picks its 9.
+  picks its 9. ``norm=True`` [ours] puts GroupNorm after its convs and LayerNorm after its FC
+  layers: without them the head collapsed to one pose per class in the CPU study (below).
 
 Class-specific outputs: labels are int64 in 1..K (0 is background and never given to step 2);
 the outputs of label k are the (k - 1)-th slice of the predictor's outputs, class-major
@@ -217,16 +218,26 @@ class RTHead(nn.Module):
     biases ``(1, 0, 0, 0, 1, 0, 0, 0, 0)`` per class) so early Gram-Schmidt inputs are far from
     degenerate.
 
+    ``norm`` [ours]: GroupNorm(32) after each conv and LayerNorm after each FC layer, before
+    their ReLU. Without normalisation (``norm=False``, the layout of the first study's weights)
+    the head trained from random or step-1 weights with AdamW lost its activations within ~100
+    iterations: each layer shrank its input (output sd 0.28 -> 0.04 -> 0.017), AdamW's
+    lr-sized steps then outran the tiny pre-activations and switched the ReLUs off for good, and
+    the head output one pose per class (docs/benchmarks.md, 2026-12-17). The norms hold every
+    layer's pre-activations at unit scale.
+
     Args:
         in_channels: W, the width of the (denoised) RoI features.
         num_classes: K >= 1 object classes.
         roi_size: s, the side of the RoI features (14).
         conv_channels: width of the two convs (256).
         fc_channels: width of the two FC layers (1024).
+        norm: GroupNorm after the convs and LayerNorm after the FC layers (see above).
     """
 
     def __init__(
-        self, in_channels: int, num_classes: int, roi_size: int = 14, conv_channels: int = 256, fc_channels: int = 1024
+        self, in_channels: int, num_classes: int, roi_size: int = 14, conv_channels: int = 256, fc_channels: int = 1024,
+        norm: bool = False,
     ) -> None:
         super().__init__()
         _check_int(in_channels, "in_channels", 1)
@@ -235,17 +246,17 @@ class RTHead(nn.Module):
         _check_int(conv_channels, "conv_channels", 1)
         _check_int(fc_channels, "fc_channels", 1)
         side = -(-(-(-roi_size // 2)) // 2)  # ceil(ceil(s / 2) / 2)
+        conv_norm = group_norm if norm else None
         self.convs = nn.Sequential(
-            Conv2dNormActivation(in_channels, conv_channels, 3, stride=2, norm_layer=None),
-            Conv2dNormActivation(conv_channels, conv_channels, 3, stride=2, norm_layer=None),
+            Conv2dNormActivation(in_channels, conv_channels, 3, stride=2, norm_layer=conv_norm),
+            Conv2dNormActivation(conv_channels, conv_channels, 3, stride=2, norm_layer=conv_norm),
         )
-        self.fcs = nn.Sequential(
-            nn.Flatten(),
-            nn.Linear(conv_channels * side * side, fc_channels),
-            nn.ReLU(inplace=True),
-            nn.Linear(fc_channels, fc_channels),
-            nn.ReLU(inplace=True),
-        )
+
+        def fc(n_in: int) -> list[nn.Module]:
+            return [nn.Linear(n_in, fc_channels), *([nn.LayerNorm(fc_channels)] if norm else []), nn.ReLU(inplace=True)]
+
+        self.fcs = nn.Sequential(nn.Flatten(), *fc(conv_channels * side * side), *fc(fc_channels))
+        self.norm = norm
         self.predictor = nn.Linear(fc_channels, 9 * num_classes)
         self.roi_size = roi_size
         with torch.no_grad():

@@ -589,7 +589,8 @@ class PretrainedReport:
     Attributes:
         source: where the weights came from (a file name, or ``"<state_dict>"``).
         loaded: module keys set from the source, shapes equal.
-        adapted: first-conv keys whose RGB input slices were set (other channels kept).
+        adapted: first-conv keys whose RGB input slices (or, from a source that names its
+            channels, the slices of the channels both have) were set (other channels kept).
         skipped: ``(source key, reason)`` for every source tensor not used, e.g. the classifier
             ``fc.*``, class-specific heads of another number of classes.
         missing: module keys the source did not set (they keep their initialisation).
@@ -605,7 +606,7 @@ class PretrainedReport:
         """One line: counts, plus the skipped keys (the first 8)."""
         text = (
             f"{self.source}: loaded {len(self.loaded)} tensors, adapted {len(self.adapted)} first-conv tensor(s) "
-            f"(RGB slices), skipped {len(self.skipped)}, {len(self.missing)} module tensors not in the source"
+            f"(input slices), skipped {len(self.skipped)}, {len(self.missing)} module tensors not in the source"
         )
         if self.skipped:
             shown = ", ".join(f"{k} ({why})" for k, why in self.skipped[:8])
@@ -643,6 +644,7 @@ def load_pretrained_state(
     *,
     source: str = "<state_dict>",
     rgb_channels: bool | None = None,
+    channels: Sequence[str] | None = None,
 ) -> PretrainedReport:
     """Copy matching tensors of a pretrained state dict into an :class:`RGBDMaskRCNN` or a
     backbone with FPN, in place.
@@ -650,11 +652,14 @@ def load_pretrained_state(
     Source layouts (told apart by their keys; a leading ``module.`` of DDP is stripped):
     a torchvision ImageNet classifier (``conv1.*, layer1.*`` / ``features.*``) -> the backbone
     body; a Mask R-CNN (``backbone.*, rpn.*, roi_heads.*``, e.g. torchvision's COCO release,
-    legacy key names included); a backbone with FPN (``body.*, fpn.*``). A tensor is copied when
-    the module has its key with the same shape. The first conv is the exception: its source
-    weight (out, 3, kh, kw) goes into input channels 0..2 (RGB) and the other channels keep their
-    kaiming-uniform start (SPEC §2.2). Class-specific heads of another number of classes, the
-    classifier's ``fc``, and any other mismatch are skipped and reported.
+    legacy key names included; a uni6d checkpoint of step 1 is one); a backbone with FPN
+    (``body.*, fpn.*``). A tensor is copied when the module has its key with the same shape. The
+    first conv is the exception: a source that names its input channels (a uni6d Mask R-CNN's
+    ``_extra_state``, e.g. a step-1 checkpoint over r, g, b, d) gives each channel the module
+    also has its slice, by name; otherwise a source weight (out, 3, kh, kw) goes into input
+    channels 0..2 (RGB). The other channels keep their kaiming-uniform start (SPEC §2.2).
+    Class-specific heads of another number of classes, the classifier's ``fc``, and any other
+    mismatch are skipped and reported.
 
     Args:
         module: an :class:`RGBDMaskRCNN`, or a module with ``body`` and ``fpn`` (a backbone).
@@ -662,6 +667,8 @@ def load_pretrained_state(
         source: name for the report and the errors (the file).
         rgb_channels: whether the module's input starts with r, g, b; None = from
             ``module.channels`` for an RGBDMaskRCNN, else True.
+        channels: the module's input channel names, for a source that names its own; None =
+            ``module.channels`` for an RGBDMaskRCNN, else unknown (RGB slices only).
 
     Returns:
         A :class:`PretrainedReport`.
@@ -669,6 +676,7 @@ def load_pretrained_state(
     if isinstance(module, RGBDMaskRCNN):
         prefix = ""
         has_rgb = module.channels[:3] == ("r", "g", "b") if rgb_channels is None else bool(rgb_channels)
+        channels = module.channels if channels is None else channels
     elif hasattr(module, "body") and hasattr(module, "fpn"):
         prefix = "backbone."
         has_rgb = True if rgb_channels is None else bool(rgb_channels)
@@ -679,6 +687,8 @@ def load_pretrained_state(
     for wrapper in ("model", "state_dict"):  # checkpoints that nest the state dict
         if wrapper in state_dict and isinstance(state_dict[wrapper], Mapping):
             state_dict = state_dict[wrapper]
+    extra = state_dict.get("_extra_state")
+    source_channels = tuple(extra["channels"]) if isinstance(extra, Mapping) and "channels" in extra else None
     keys = [k[len("module.") :] if k.startswith("module.") else k for k in state_dict]
     values = list(state_dict.values())
     if any(k.startswith(("backbone.", "rpn.", "roi_heads.")) for k in keys):
@@ -707,6 +717,22 @@ def load_pretrained_state(
                 skipped.append((key, "not in the model"))
                 continue
             dst = target[tkey]
+            if tkey == first_conv and source_channels is not None and channels is not None and value.ndim == 4:
+                pairs = [(i, tuple(channels).index(c)) for i, c in enumerate(source_channels) if c in channels]
+                if value.shape[1] != len(source_channels) or dst.shape[1] != len(channels):
+                    skipped.append((key, f"shape {tuple(value.shape)} vs model {tuple(dst.shape)} does not match the "
+                                         f"channel names {source_channels} / {tuple(channels)}"))  # fmt: skip
+                elif not pairs or dst.shape[0] != value.shape[0] or dst.shape[2:] != value.shape[2:]:
+                    skipped.append((key, f"shape {tuple(value.shape)} vs model {tuple(dst.shape)}, channels "
+                                         f"{source_channels} vs {tuple(channels)}"))  # fmt: skip
+                elif tuple(source_channels) == tuple(channels):
+                    dst.copy_(value)
+                    loaded.append(tkey)
+                else:
+                    for i_src, i_dst in pairs:
+                        dst[:, i_dst].copy_(value[:, i_src])
+                    adapted.append(tkey)
+                continue
             if tkey == first_conv and value.ndim == 4 and value.shape[1] == 3 and dst.shape[1] != 3:
                 if not has_rgb:
                     skipped.append((key, "the model input has no RGB channels"))

@@ -1,0 +1,127 @@
+"""Is a trained step-2 network's RT head alive? Activation statistics on test crops.
+
+A head that outputs one pose per class (the collapse found in the study, docs/benchmarks.md)
+shows it here before any evaluation: its ReLU units output 0 for every input ("dead") and its
+6D rotation outputs do not vary between the instances of a class. For each layer of the RT head
+(:class:`uni6d.models.pose.RTHead`) this prints, over the GT-box crops of the first ``--frames``
+frames of a split:
+
+- ``zero``: the share of the layer's outputs that are exactly 0 (ReLU off);
+- ``live``: the units (channels for the convs) that are non-zero for at least one crop;
+- ``sd``: the standard deviation of the outputs over all crops and positions;
+- ``crop_sd``: the standard deviation over the crops, averaged over the outputs: how much the
+  layer's output changes with its input (0: the same output for every crop);
+
+and for the predictor the root mean square of its weights and the median spread of the rotation across the instances of each class (the
+angle of each estimate from the class's chordal mean rotation, degrees; the GT rotations of the
+lite test split spread 110-123 degrees).
+
+    python benchmarks/probe_rt_head.py --checkpoint weights/uni6dv2_lite.pth --data outputs/repro/data
+    python benchmarks/probe_rt_head.py --checkpoint outputs/repro/runs/v2/last.pth --frames 8 --json out.json
+
+Works for Uni6Dv2 and Uni6D checkpoints (both have ``rt_head``; Uni6D pools the GT boxes).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from uni6d.data import open_dataset
+from uni6d.engine.pose_task import estimate_frame, gt_detections, load_pose_checkpoint
+
+LAYERS = ("conv1", "conv2", "fc1", "fc2")
+
+
+def _layers(head: torch.nn.Module) -> dict[str, torch.nn.Module]:
+    """The outputs probed: the two conv blocks (after their ReLU) and the ReLUs of the FC layers."""
+    relus = [m for m in head.fcs if isinstance(m, torch.nn.ReLU)]
+    return dict(zip(LAYERS, [head.convs[0], head.convs[1], *relus]))
+
+
+def _chordal_mean(R: np.ndarray) -> np.ndarray:
+    """The rotation closest (Frobenius) to the mean of (N, 3, 3) rotations."""
+    u, _, vt = np.linalg.svd(R.mean(axis=0))
+    d = np.sign(np.linalg.det(u @ vt))
+    return u @ np.diag([1.0, 1.0, d]) @ vt
+
+
+def _spread_deg(R: np.ndarray) -> float:
+    mean = _chordal_mean(R)
+    cos = (np.einsum("nij,ij->n", R, mean) - 1.0) / 2.0
+    return float(np.degrees(np.median(np.arccos(np.clip(cos, -1.0, 1.0)))))
+
+
+def probe(checkpoint: str | Path, data: str | Path, split: str = "test", frames: int = 4) -> dict:
+    """The statistics of the module docstring, as a dict (``layers``, ``spread_deg``, ``crops``)."""
+    pose = load_pose_checkpoint(checkpoint)
+    head = pose.model.rt_head
+    outputs: dict[str, list[torch.Tensor]] = {name: [] for name in LAYERS}
+    hooks = []
+    for name, layer in _layers(head).items():
+        hooks.append(layer.register_forward_hook(lambda m, i, o, name=name: outputs[name].append(o.detach().float())))
+    dataset = open_dataset(data, split=split)
+    rotations: dict[int, list[np.ndarray]] = {}
+    try:
+        with torch.no_grad():
+            for frame in list(dataset)[:frames]:
+                est = estimate_frame(pose, frame, gt_detections(frame))
+                for obj_id, R in zip(est.obj_ids.tolist(), est.R):
+                    rotations.setdefault(int(obj_id), []).append(R)
+    finally:
+        for h in hooks:
+            h.remove()
+    layers = {}
+    for name, chunks in outputs.items():
+        if not chunks:
+            raise SystemExit(f"{checkpoint}: the RT head never ran on {frames} frames of {split!r} (no instances)")
+        x = torch.cat(chunks)  # (crops, units) or (crops, channels, h, w)
+        per_unit = x.transpose(0, 1).reshape(x.shape[1], -1)
+        layers[name] = {
+            "zero": round(float((x == 0).float().mean()), 4),
+            "live": int((per_unit != 0).any(dim=1).sum()),
+            "units": int(x.shape[1]),
+            "sd": round(float(x.std()), 5),
+            "crop_sd": round(float(x.std(dim=0).mean()), 5),
+        }
+    spread = {str(k): round(_spread_deg(np.stack(v)), 2) for k, v in sorted(rotations.items()) if len(v) >= 2}
+    crops = sum(len(v) for v in rotations.values())
+    predictor_rms = float(head.predictor.weight.detach().float().pow(2).mean().sqrt())
+    return {"checkpoint": str(checkpoint), "split": split, "frames": frames, "crops": crops, "layers": layers,
+            "spread_deg": spread, "predictor_rms": round(predictor_rms, 6)}  # fmt: skip
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--checkpoint", required=True, help="a step-2 checkpoint (training or exported)")
+    parser.add_argument("--data", required=True, help="the dataset folder")
+    parser.add_argument("--split", default="test", help="split (default test)")
+    parser.add_argument("--frames", type=int, default=4, help="frames probed (default 4)")
+    parser.add_argument("--json", help="also write the statistics here")
+    args = parser.parse_args(argv)
+    for flag, path in (("--checkpoint", args.checkpoint), ("--data", args.data)):
+        if not Path(path).exists():
+            raise SystemExit(f"{flag} {path}: not found")
+    if args.frames < 1:
+        raise SystemExit(f"--frames must be >= 1, got {args.frames}")
+    stats = probe(args.checkpoint, args.data, args.split, args.frames)
+    print(f"{stats['checkpoint']}: {stats['crops']} crops of {stats['frames']} {stats['split']} frames")
+    for name, s in stats["layers"].items():
+        print(f"  {name:6s} zero {s['zero']:.3f}  live {s['live']:4d} / {s['units']:4d}  sd {s['sd']:.4f}  "
+              f"crop_sd {s['crop_sd']:.4f}")
+    print(f"  predictor weight rms {stats['predictor_rms']:.5f}")
+    print("  rotation spread per object (deg): " + ", ".join(f"{k}: {v}" for k, v in stats["spread_deg"].items()))
+    if args.json:
+        tmp = Path(args.json).with_suffix(".tmp")
+        tmp.write_text(json.dumps(stats, indent=1) + "\n")
+        tmp.replace(args.json)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
