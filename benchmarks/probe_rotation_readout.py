@@ -27,7 +27,9 @@ import numpy as np
 import torch
 
 from uni6d.data import open_dataset
-from uni6d.engine.pose_task import PoseCheckpoint, build_pose_network, estimate_frame, gt_detections, load_pose_checkpoint
+from probe_rt_head import untrained
+
+from uni6d.engine.pose_task import PoseCheckpoint, estimate_frame, gt_detections, load_pose_checkpoint
 
 ALPHAS = (1.0, 10.0, 100.0, 1000.0)
 
@@ -115,9 +117,7 @@ def main(argv: list[str] | None = None) -> int:
     if pose.method != "uni6dv2":
         raise SystemExit(f"--checkpoint {args.checkpoint}: a {pose.method} checkpoint; this probe reads Uni6Dv2 crops")
     if args.untrained:
-        torch.manual_seed(0)
-        pose = PoseCheckpoint(model=build_pose_network(pose.cfg, len(pose.class_ids)).eval(), cfg=pose.cfg,
-                              class_ids=pose.class_ids, crop_cfg=pose.crop_cfg)  # fmt: skip
+        pose = untrained(args.checkpoint, pose)
     info = open_dataset(args.data, split=args.test_split).info
     symmetric = set(info.symmetric()) if info.symmetric_ids else set()
     train = collect(pose, args.data, args.train_split, args.train_frames)

@@ -18,6 +18,7 @@ lite test split spread 110-123 degrees).
 
     python benchmarks/probe_rt_head.py --checkpoint weights/uni6dv2_lite.pth --data outputs/repro/data
     python benchmarks/probe_rt_head.py --checkpoint outputs/repro/runs/v2/last.pth --frames 8 --json out.json
+    python benchmarks/probe_rt_head.py --checkpoint CKPT --data DATA --fresh-head   # the backbone's features
 
 Works for Uni6Dv2 and Uni6D checkpoints (both have ``rt_head``; Uni6D pools the GT boxes).
 """
@@ -25,15 +26,24 @@ Works for Uni6Dv2 and Uni6D checkpoints (both have ``rt_head``; Uni6D pools the 
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import sys
 from pathlib import Path
 
 import numpy as np
 import torch
+from repro_report import rotation_spread
 
 from uni6d.data import open_dataset
-from uni6d.engine.pose_task import estimate_frame, gt_detections, load_pose_checkpoint
+from uni6d.engine.checkpoint import load_checkpoint
+from uni6d.engine.pose_task import (
+    PoseCheckpoint,
+    build_pose_network,
+    estimate_frame,
+    gt_detections,
+    load_pose_checkpoint,
+)
 
 LAYERS = ("conv1", "conv2", "fc1", "fc2")
 
@@ -44,22 +54,38 @@ def _layers(head: torch.nn.Module) -> dict[str, torch.nn.Module]:
     return dict(zip(LAYERS, [head.convs[0], head.convs[1], *relus]))
 
 
-def _chordal_mean(R: np.ndarray) -> np.ndarray:
-    """The rotation closest (Frobenius) to the mean of (N, 3, 3) rotations."""
-    u, _, vt = np.linalg.svd(R.mean(axis=0))
-    d = np.sign(np.linalg.det(u @ vt))
-    return u @ np.diag([1.0, 1.0, d]) @ vt
+def untrained(checkpoint: str | Path, pose: PoseCheckpoint) -> PoseCheckpoint:
+    """The network of the checkpoint's config as it starts training (seed 0): random weights,
+    the backbone from the config's ``model.pretrained`` when it names one (a file that must
+    still exist; :func:`load_pose_checkpoint` drops that path)."""
+    pretrained = load_checkpoint(checkpoint, map_location="cpu")["config"].get("model", {}).get("pretrained", "")
+    if pretrained and not Path(pretrained).is_file():
+        raise SystemExit(f"{checkpoint}: its config's model.pretrained {pretrained} is gone; cannot rebuild its start")
+    cfg = dataclasses.replace(pose.cfg, model=dataclasses.replace(pose.cfg.model, pretrained=pretrained))
+    torch.manual_seed(0)
+    return dataclasses.replace(pose, model=build_pose_network(cfg, len(pose.class_ids)).eval())
 
 
-def _spread_deg(R: np.ndarray) -> float:
-    mean = _chordal_mean(R)
-    cos = (np.einsum("nij,ij->n", R, mean) - 1.0) / 2.0
-    return float(np.degrees(np.median(np.arccos(np.clip(cos, -1.0, 1.0)))))
+def _fresh_rt_head(pose: PoseCheckpoint) -> PoseCheckpoint:
+    """The checkpoint's network with a newly initialised RT head (seed 0), everything else kept."""
+    torch.manual_seed(0)
+    model = build_pose_network(pose.cfg, len(pose.class_ids))
+    trained = {k: v for k, v in pose.model.state_dict().items() if not k.startswith("rt_head.")}
+    missing, unexpected = model.load_state_dict(trained, strict=False)
+    assert all(k.startswith("rt_head.") for k in missing) and not unexpected
+    return dataclasses.replace(pose, model=model.eval())
 
 
-def probe(checkpoint: str | Path, data: str | Path, split: str = "test", frames: int = 4) -> dict:
-    """The statistics of the module docstring, as a dict (``layers``, ``spread_deg``, ``crops``)."""
+def probe(checkpoint: str | Path, data: str | Path, split: str = "test", frames: int = 4,
+          fresh_head: bool = False, start: bool = False) -> dict:  # fmt: skip
+    """The statistics of the module docstring, as a dict (``layers``, ``spread_deg``, ``crops``);
+    ``fresh_head``: of a newly initialised RT head on the checkpoint's features; ``start``: of
+    the network the checkpoint's config starts from (:func:`untrained`)."""
     pose = load_pose_checkpoint(checkpoint)
+    if start:
+        pose = untrained(checkpoint, pose)
+    elif fresh_head:
+        pose = _fresh_rt_head(pose)
     head = pose.model.rt_head
     outputs: dict[str, list[torch.Tensor]] = {name: [] for name in LAYERS}
     hooks = []
@@ -89,7 +115,8 @@ def probe(checkpoint: str | Path, data: str | Path, split: str = "test", frames:
             "sd": round(float(x.std()), 5),
             "crop_sd": round(float(x.std(dim=0).mean()), 5),
         }
-    spread = {str(k): round(_spread_deg(np.stack(v)), 2) for k, v in sorted(rotations.items()) if len(v) >= 2}
+    several = {k: v for k, v in rotations.items() if len(v) >= 2}
+    spread = {str(k): round(v, 2) for k, v in rotation_spread(several).items()}
     crops = sum(len(v) for v in rotations.values())
     predictor_rms = float(head.predictor.weight.detach().float().pow(2).mean().sqrt())
     return {"checkpoint": str(checkpoint), "split": split, "frames": frames, "crops": crops, "layers": layers,
@@ -102,6 +129,12 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--data", required=True, help="the dataset folder")
     parser.add_argument("--split", default="test", help="split (default test)")
     parser.add_argument("--frames", type=int, default=4, help="frames probed (default 4)")
+    parser.add_argument("--fresh-head", action="store_true",
+                        help="probe a newly initialised RT head on the checkpoint's RoI features instead (does the "
+                             "backbone still vary with the crop?)")  # fmt: skip
+    parser.add_argument("--untrained", action="store_true",
+                        help="probe the network the checkpoint's config starts from instead (random weights, the "
+                             "backbone from its model.pretrained)")  # fmt: skip
     parser.add_argument("--json", help="also write the statistics here")
     args = parser.parse_args(argv)
     for flag, path in (("--checkpoint", args.checkpoint), ("--data", args.data)):
@@ -109,7 +142,7 @@ def main(argv: list[str] | None = None) -> int:
             raise SystemExit(f"{flag} {path}: not found")
     if args.frames < 1:
         raise SystemExit(f"--frames must be >= 1, got {args.frames}")
-    stats = probe(args.checkpoint, args.data, args.split, args.frames)
+    stats = probe(args.checkpoint, args.data, args.split, args.frames, args.fresh_head, args.untrained)
     print(f"{stats['checkpoint']}: {stats['crops']} crops of {stats['frames']} {stats['split']} frames")
     for name, s in stats["layers"].items():
         print(f"  {name:6s} zero {s['zero']:.3f}  live {s['live']:4d} / {s['units']:4d}  sd {s['sd']:.4f}  "

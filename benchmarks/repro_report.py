@@ -463,6 +463,11 @@ def write_report(study, path: Path, runs, data: Path | None = None, status: str 
         paper = [_paper(PAPER["t9"][method][p]) for p in (100, 10, 1, 0)]
         lines.append(f"| {name}, ours | {' | '.join(ours)} |")
         lines.append(f"| {name}, paper | {' | '.join(paper)} |")
+    aps = [_seg(study, "seg_rgbd" if p == 100 else f"seg_rgbd_real{p}") for p in (100, 10, 1, 0)]
+    aps = [PENDING if ap is None else f"{ap['mask_ap']:.1f}" for ap in aps]
+    lines += [f"| step 1 of the same share, ours: mask AP | {' | '.join(aps)} |", "",
+              "Each share trains both steps on it: the Uni6Dv2 rows use the detections of a step-1 run of the same "
+              "share (`seg_rgbd_real10`, ...), Uni6D its own."]  # fmt: skip
     plot = _plot_real_share(study, path.parent / "images" / "results_real_share.png")
     if plot is not None:
         lines += ["", f"![AUC vs share of sensor-domain frames](images/{plot.name})"]
