@@ -30,7 +30,9 @@ What it does, in :data:`RUNS` order (the most informative comparisons first):
 5. with ``--report``, writes the tables of docs/results.md from the store.
 
 The store and the kept weights are all a later session needs to resume (the working folder
-``OUT`` can be lost): a step-1 run in the store need not be retrained for the step-2 runs.
+``OUT`` can be lost): a run whose evaluations are all in the store is not trained again unless
+a run still to do needs its model (its step 1, or the detector of an evaluation); ``--list``
+calls it ``recorded``.
 
 Several workers can share one study (``--threads`` each): a stage needs the lock of its run
 (``OUT/locks/NAME``, :meth:`Study.claim`), so each worker trains and evaluates what nobody else
@@ -341,7 +343,7 @@ def _stages(runs: list[Run], study: Study) -> list[tuple[Run, Eval | None]]:
     left: list[tuple[Run, Eval | None]] = []
     waiting: dict[str, list[tuple[Run, Eval]]] = {}
     for run in runs:
-        if not study.trained(run.name):
+        if not study.trained(run.name) and _model_needed(run, runs, study):
             left.append((run, None))
             left += waiting.pop(run.name, [])
         for ev in run.evals:
@@ -354,6 +356,24 @@ def _stages(runs: list[Run], study: Study) -> list[tuple[Run, Eval | None]]:
             else:
                 left.append((run, ev))
     return left + [stage for stages in waiting.values() for stage in stages]
+
+
+def _model_needed(run: Run, runs: list[Run], study: Study) -> bool:
+    """Whether the run's model is still needed: an evaluation of its own is not in the store, or
+    a run of the selection needs it as its step 1 (an untrained step-2 run that is needed, or an
+    evaluation on its detections not in the store). A finished run whose working folder is gone
+    (``OUT/runs/NAME/model.pth``) is not retrained for nothing."""
+    if any(not _eval_done(study, run, ev) for ev in run.evals):
+        return True
+    for other in runs:
+        if other is run:
+            continue
+        if other.step == "pose" and other.seg == run.name and not study.trained(other.name) \
+                and _model_needed(other, runs, study):
+            return True
+        if any(_detector(other, ev) == run.name and not _eval_done(study, other, ev) for ev in other.evals):
+            return True
+    return False
 
 
 def _label(run: Run, ev: Eval | None) -> str:
@@ -369,8 +389,10 @@ def _ready(run: Run, ev: Eval | None, study: Study) -> bool:
     return study.trained(run.name) and (dep is None or study.trained(dep))
 
 
-def _needed(run: Run, ev: Eval | None, study: Study) -> bool:
-    return not study.trained(run.name) if ev is None else not _eval_done(study, run, ev)
+def _needed(run: Run, ev: Eval | None, study: Study, runs: list[Run]) -> bool:
+    if ev is None:
+        return not study.trained(run.name) and _model_needed(run, runs, study)
+    return not _eval_done(study, run, ev)
 
 
 def _alone(study: Study) -> bool:
@@ -384,7 +406,8 @@ def _list(runs: list[Run], study: Study) -> str:
     lines = []
     for run in runs:
         trained = "trained" if study.trained(run.name) else (
-            "partial" if (study.run_dir(run.name) / "last.pth").is_file() else "to train")
+            "partial" if (study.run_dir(run.name) / "last.pth").is_file() else
+            "to train" if _model_needed(run, runs, study) else "recorded")  # recorded: in the store, model not kept
         evals = ", ".join(f"{e.name}{'' if _eval_done(study, run, e) else ' (to do)'}" for e in run.evals)
         lines.append(f"{run.name:15s} {trained:9s} evals: {evals:40s} {run.purpose}")
     return "\n".join(lines)
@@ -450,7 +473,7 @@ def main(argv: list[str] | None = None) -> int:
                 break
             run, ev = pick
             try:
-                if not _needed(run, ev, study):  # another worker did it meanwhile
+                if not _needed(run, ev, study, runs):  # another worker did it meanwhile
                     continue
                 bar.set_postfix_str(_label(run, ev))
                 if ev is None:

@@ -1,6 +1,6 @@
 """The RT-head diagnostics of benchmarks/: the activation probe tells a head that ignores its
-input from one that does not, and the rotation readout finds a rotation that is linearly in the
-features and none where there is none."""
+input from one that does not, the rotation readout finds a rotation that is linearly in the
+features and none where there is none, and so does an RT head trained on frozen features."""
 
 import sys
 from pathlib import Path
@@ -21,10 +21,11 @@ SMALL = ["model.fpn_channels=16", "model.rt_conv_channels=16", "model.rt_fc_chan
 def probes():
     sys.path.insert(0, str(BENCHMARKS))
     try:
+        import probe_head_on_features
         import probe_rotation_readout
         import probe_rt_head
 
-        yield probe_rt_head, probe_rotation_readout
+        yield probe_rt_head, probe_rotation_readout, probe_head_on_features
     finally:
         sys.path.remove(str(BENCHMARKS))
 
@@ -43,7 +44,7 @@ def tiny_run(tmp_path_factory):
 
 
 def test_activation_probe_sees_a_head_that_ignores_its_input(probes, tiny_run, tmp_path):
-    probe_rt_head, _ = probes
+    probe_rt_head, _, _ = probes
     data, ckpt = tiny_run
     stats = probe_rt_head.probe(ckpt, data, frames=2)
     assert stats["crops"] > 2 and stats["layers"]["fc2"]["units"] == 32
@@ -65,7 +66,7 @@ def test_activation_probe_sees_a_head_that_ignores_its_input(probes, tiny_run, t
 
 
 def test_rotation_readout_finds_a_linear_rotation_and_no_other(probes):
-    _, readout_mod = probes
+    _, readout_mod, _ = probes
     rng = np.random.default_rng(0)
 
     def crops(n: int, informative: bool):
@@ -79,3 +80,33 @@ def test_rotation_readout_finds_a_linear_rotation_and_no_other(probes):
     assert rows[2]["ridge_1"] < 5  # the rotation is linearly in the features
     rows = readout_mod.readout(crops(300, False), crops(60, False), symmetric=set())
     assert min(rows[2][f"ridge_{a:g}"] for a in readout_mod.ALPHAS) > 0.8 * rows[2]["mean_rotation"]
+
+
+@pytest.mark.parametrize("loss", ["gs", "mse"])
+def test_a_head_on_frozen_features_learns_a_rotation_that_is_in_them(probes, loss):
+    *_, head_probe = probes
+    from uni6d.engine.pose_task import PoseObjects
+
+    rng = np.random.default_rng(0)
+
+    def crops(n: int, informative: bool):
+        R = torch.as_tensor(np.stack([axis_angle_to_matrix(rng.normal(size=3) * 1.5) for _ in range(n)]),
+                            dtype=torch.float32)  # fmt: skip
+        x = torch.randn(n, 12, 14, 14) * 0.1
+        if informative:  # the 9 entries of R, constant over the RoI, in the first 9 channels
+            x[:, :9] += R.reshape(n, 9, 1, 1)
+        return head_probe.Crops(x, torch.ones(n, dtype=torch.long), R, np.full(n, 2))
+
+    points = torch.as_tensor(rng.normal(size=(1, 100, 3)) * 0.05, dtype=torch.float32)
+    objects = PoseObjects(points=points, sym_R=torch.eye(3)[None, None], sym_t=torch.zeros(1, 1, 3),
+                          use_nearest=torch.zeros(1, dtype=torch.bool))  # fmt: skip
+    dims = {"classes": 1, "conv": 16, "fc": 32}
+    errors = {}
+    for informative in (True, False):
+        head, history = head_probe.train_head(crops(200, informative), objects, loss, False, dims, steps=300,
+                                              batch=20, lr=1e-3)  # fmt: skip
+        errors[informative] = head_probe.evaluate(head, crops(50, informative), symmetric=set())[2]["median_deg"]
+        assert history[-1] < history[0]
+    # held-out crops: well below the ~125 degrees of a rotation that ignores its input where the
+    # input holds it (1500 steps bring both losses to ~5 degrees), near them where it does not
+    assert errors[True] < 70 and errors[False] > 100

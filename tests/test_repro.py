@@ -163,3 +163,33 @@ def test_workers_share_a_study_through_locks(repro, tmp_path, capsys):
     assert (study.out / "locks" / "uni6d").read_text() == str(os.getpid())
     study.release("uni6d")
     assert not (study.out / "locks" / "uni6d").exists()
+
+
+def test_recorded_runs_are_not_retrained_once_their_models_are_gone(repro, tmp_path):
+    """A finished run that is not kept (its model lived in the lost working folder) is done
+    when its records are in the store; a step-1 run is trained again only while a run still to
+    do needs it."""
+    study = repro.Study(tmp_path / "out", tmp_path / "store", tmp_path / "weights")
+
+    def record(run: str, ev: str, name: str = "results.json") -> None:
+        path = tmp_path / "store" / "runs" / run / f"eval_{ev}" / name
+        path.parent.mkdir(parents=True, exist_ok=True)
+        path.write_text("{}")
+
+    (tmp_path / "weights").mkdir()
+    (tmp_path / "weights" / "seg_lite.pth").write_bytes(b"kept")  # seg_rgbd is trained
+    record("seg_rgbd", "test", "seg_results.json")
+    record("v2_box", "det")
+    record("v2_box", "gt")
+    stages = lambda names: [(r.name, e and e.name) for r, e in repro._stages(repro.select(names), study)]  # noqa: E731
+    assert stages(["v2_box"]) == []  # recorded: nothing to train, nothing to evaluate
+    assert "v2_box          recorded " in repro._list(repro.select(["v2_box"]), study)
+    (tmp_path / "store" / "runs" / "v2_box" / "eval_gt" / "results.json").unlink()
+    assert stages(["v2_box"]) == [("v2_box", None), ("v2_box", "gt")]  # an evaluation is missing: retrain
+    # Table 9: the step-1 run's own evaluation is stored, but its step-2 runs still need its model
+    record("seg_rgbd_real10", "test", "seg_results.json")
+    assert stages(["v2_real10"]) == [("seg_rgbd_real10", None), ("v2_real10", None), ("v2_real10", "det")]
+    record("v2_real10", "det")
+    assert stages(["v2_real10"]) == []  # both recorded: neither is needed
+    assert stages(["v2_real10", "uni6d_real10"]) == [("seg_rgbd_real10", None), ("uni6d_real10", None),
+                                                     ("uni6d_real10", "det")]  # fmt: skip
