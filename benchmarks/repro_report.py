@@ -112,8 +112,11 @@ How to read the verdicts:
   symptom: heads kept alive by GroupNorm / LayerNorm, started from the step-1 weights, with a
   10x or 1000x slower backbone, collapse to one rotation per class within 50-100 iterations
   too, and a linear readout of the RoI features predicts the rotation of test crops barely
-  better than the class's mean rotation ([benchmarks.md](benchmarks.md), "The RT-head collapse:
-  what it is"). In 1200 CPU iterations these networks learn detection and translation, not
+  better than the class's mean rotation. RT heads trained on frozen step-1 features with the
+  paper's L_rt, an L2 regression of the 6D rotation or both, for up to 4000 steps, fit their
+  training crops and stay near the mean on held-out ones, while the same heads learn a rotation
+  that is in their input to ~5 degrees: the loss is not the cause, the features are
+  ([benchmarks.md](benchmarks.md), "The RT-head collapse: what it is"). In 1200 CPU iterations these networks learn detection and translation, not
   rotation, so the rows compare heads that output the class-mean rotation: their differences
   come from detection and the masked centroid (translation, so ADD-S), not from what the claims
   are about. The non-symmetric

@@ -266,7 +266,7 @@ def build_uni6d_model(
     The detector (backbone, FPN, RPN, RoI heads, sizes) is built from ``detector_cfg`` exactly as
     :func:`build_seg_model` builds it, but over every input channel (rgb, d, uv, xy, nrm, pe),
     normalised with :func:`pose_channel_normalisation`. From ``pose_cfg`` come the pose parts:
-    ``roi_size``, ``roi_canonical_scale``, ``rt_conv_channels``, ``rt_fc_channels``, ``abc``,
+    ``roi_size``, ``roi_canonical_scale``, ``rt_conv_channels``, ``rt_fc_channels``, ``rt_head_norm``, ``abc``,
     ``abc_head_layers``, ``abc_head_channels`` and ``translation``; their width is
     ``detector_cfg.fpn_channels``. Ignored, since Uni6D has one shared backbone and neither a depth
     denoiser nor an auxiliary reconstruction head: ``pose_cfg.denoiser*``, ``aux_targets``,
