@@ -122,12 +122,25 @@ How to read the verdicts:
   are about. The non-symmetric
   duck, mug and bunny get ~0 % ADD(S) < 0.1 d in every run, and an ADD(S) difference is mostly
   mean-rotation luck, so the claims are judged on **ADD-S AUC** first.
+- **Translation, centroid-residual against absolute [ours] (2026-12-20).** The one verdict
+  about a mechanism that the collapse leaves intact: translation is what these networks learn.
+  Regressing t itself (`model.translation=absolute`, the paper's) gives 41.1 ADD-S AUC on the
+  test split and 4.7 on the far split (camera distances outside the training range), against
+  83.3 and 70.2 for a residual to the masked centroid's back-projection: in 1200 iterations the
+  absolute head learns t far worse, and it does not extrapolate in distance at all.
+- **Table 6 reversed (2026-12-20).** Feature-level denoising beats image-level here by ~1 point
+  (more on can and ring), but its run is also the one whose RT head collapsed least (spread
+  5-78 degrees against 0 for `v2_box_mask`, the table above). With one run each, this says which
+  run escaped the collapse more, not which denoising a network that learns rotation prefers.
+- **The spread from two seeds.** Until seed 2 is in, the seed sd rests on two runs per method
+  (2 degrees of freedom pooled), so the margin (2 x sqrt(2) x sd, ~0.9 points) is itself
+  uncertain; verdicts within ~1 point of it are provisional.
 - **The paper's claims are about pose quality with pretrained networks.** Where a verdict here
   is "within noise", the claim is not refuted: this benchmark cannot resolve it. Where it
   "holds", the mechanism (cleaner crops, a depth denoiser, a better detector input) acts on
   translation and detection here.
-- **One run per row, three seeds for the spread.** The spread comes from the seeds of Uni6Dv2
-  and Uni6D; the other rows are single runs.
+- **One run per row, up to three seeds for the spread.** The spread comes from the seeds of
+  Uni6Dv2 and Uni6D that are done (n in Table 5); the other rows are single runs.
 - **Runs trained on different machines.** Each run trained in fp32 or bf16 autocast depending on
   its CPU (see "The runs"); earlier measurements gave the same accuracy for both within the seed
   spread (step 1: mask AP 64.8 fp32 vs 65.9 bf16 vs 65.3 fp32 on another CPU).
@@ -209,7 +222,7 @@ def _claims(study) -> list[str]:
     lines = ["## Which of the paper's claims hold here", "",
              f"Each claim compares two runs (pooled AUC, the first minus the second). A single-run difference is "
              f"claimed only beyond 2 standard deviations of a difference, 2 x sqrt(2) x the seed-to-seed sd "
-             f"(seeds 0-2 of both methods, pooled): sd = {spread} points.", "",
+             f"(the seeds 0-2 of both methods that are done, pooled; n in Table 5): sd = {spread} points.", "",
              "| claim | ADD-S AUC: difference | verdict | ADD(S) AUC: difference | verdict |",
              "|---|---:|---|---:|---|"]  # fmt: skip
     tail = ["", READING]
@@ -435,7 +448,7 @@ def write_report(study, path: Path, runs, data: Path | None = None, status: str 
         gt, det = PAPER["t5"][run]
         lines.append(f"| {' | '.join(marks)} | {_pair(load(run, 'gt'))} | {_pair(load(run))} | {_paper(gt)} | "
                      f"{_paper(det)} |")  # fmt: skip
-    lines += ["", "Seed spread (seeds 0, 1, 2; mean ± standard deviation):", "",
+    lines += ["", "Seed spread (seeds 0, 1, 2 where done; mean ± standard deviation over n runs):", "",
               "| method | based on GT | based on DT |", "|---|---:|---:|"]  # fmt: skip
     for name, method in (("Uni6Dv2", "v2"), ("Uni6D", "uni6d")):
         seeds = [method, f"{method}_seed1", f"{method}_seed2"]
