@@ -132,6 +132,12 @@ How to read the verdicts:
   (more on can and ring), but its run is also the one whose RT head collapsed least (spread
   5-78 degrees against 0 for `v2_box_mask`, the table above). With one run each, this says which
   run escaped the collapse more, not which denoising a network that learns rotation prefers.
+- **Tables 7 and 8 so far (2026-12-20).** UV as a step-1 input changes nothing measurable
+  here: mIoU 82.1 against 81.9 and mask AP 65.9 against 65.3 (step 1's own run-to-run spread
+  was 64.8-65.9 AP), and Uni6Dv2 on either's detections scores the same (83.2 / 64.1 against
+  83.3 / 64.1); the paper saw UV lower its mIoU by 2.3 points. The depth target alone ({D})
+  scores what no auxiliary target does (82.5 / 63.1 against 82.4 / 63.1), as in the paper
+  (96.51 against 96.52); {D, XY} and {D, NRM} are still to run.
 - **The spread from two seeds.** Until seed 2 is in, the seed sd rests on two runs per method
   (2 degrees of freedom pooled), so the margin (2 x sqrt(2) x sd, ~0.9 points) is itself
   uncertain; verdicts within ~1 point of it are provisional.
@@ -514,7 +520,8 @@ def write_report(study, path: Path, runs, data: Path | None = None, status: str 
             lines += [f"{label.capitalize()}:\n\n![{label}](images/{grid.name})\n" for label, grid in shown]
     lines += ["", "## The runs", "", "Where and how each finished run trained (`train.json` in the store; "
               "threads: torch threads of its worker, \"shared\" when another worker of the study trained or "
-              "evaluated on the same cores at the time, which lengthens its minutes):", "",
+              "evaluated on the same cores at the time, which lengthens its minutes; a resumed run's minutes count "
+              "its last part only):", "",
               "| run | purpose | overrides | precision | CPU | threads | training, min | date |",
               "|---|---|---|---|---|---:|---:|---|"]
     for run in runs:
@@ -522,8 +529,9 @@ def write_report(study, path: Path, runs, data: Path | None = None, status: str 
         if info is not None:
             overrides = ", ".join(f"`{o}`" for o in run.overrides) or "-"
             threads = f"{info['threads']}{' shared' if info.get('shared_cpu') else ''}"
+            resumed = " (resumed: the last part only)" if info.get("resumed") else ""
             lines.append(f"| {run.name} | {run.purpose} | {overrides} | {info['precision']} | {info['cpu']} | "
-                         f"{threads} | {info['seconds'] / 60:.0f} | {info['date']} |")  # fmt: skip
+                         f"{threads} | {info['seconds'] / 60:.0f}{resumed} | {info['date']} |")  # fmt: skip
     lines += ["", "## Per object, based on DT", ""]
     lines += _per_object(study, [r.name for r in runs if r.step == "pose"], "det") or [PENDING]
     lines.append("")
