@@ -87,9 +87,11 @@ def test_a_realsense_recording_plays_through_the_estimator(tiny, tmp_path, capsy
 
     stream = RealSenseStream(path=rec)
     played = list(stream)
-    # the recorded frames, in order; the SDK's syncer may lose one at the start or the end
+    # the recorded frames, in order and without gaps; the SDK's syncer may lose a frame or two at
+    # the start or the end (it lost two at the start once, on a loaded machine)
     index = [next(k for k, f in enumerate(frames) if np.array_equal(p.rgb, f.rgb)) for p in played]
-    assert index == sorted(index) and len(set(index)) >= len(frames) - 1 and stream.skipped == 0
+    assert index == sorted(index) and set(index) == set(range(index[0], index[-1] + 1)) and stream.skipped == 0
+    assert len(set(index)) >= len(frames) - 2
     # the colour stream's intrinsics and the depth in metres (1 mm steps), aligned pixel to pixel
     np.testing.assert_allclose(played[0].K, frames[0].K, atol=1e-3)  # every split has the same camera
     valid = frames[index[0]].depth_m > 0

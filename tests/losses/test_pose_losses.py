@@ -184,6 +184,33 @@ class TestRtLoss:
                           [t_box.numpy(), None, t_cyl.numpy()], reduction="none")
         assert torch.allclose(np_list, from_list, atol=1e-15)
 
+    def test_padded_search_stops_at_each_items_set(self):
+        """On the CPU a padded batch is searched per item's own set (plus one identity): its loss
+        and gradient are those of the search over every row."""
+        from uni6d.losses.pose import _argmin_symmetry, _symmetry_lengths
+
+        (p_box, R_box, t_box), (p_cyl, R_cyl, t_cyl) = box(), cylinder()
+        pts = torch.stack([p_box, p_box, p_cyl])
+        R_pad, t_pad = pad_symmetries([R_box, None, R_cyl], [t_box, None, t_cyl], dtype=F64)
+        assert _symmetry_lengths(R_pad, t_pad).tolist() == [5, 1, 7]
+        R_g, t_g = random_poses(3, 12)
+        _, t_p = random_poses(3, 13)
+        # near a non-identity equivalent (box row 2, cylinder row 3), so the search matters
+        R_p = R_g @ torch.stack([R_box[2], torch.eye(3, dtype=F64), R_cyl[3]]) @ t64(rot_z(0.05))
+        R_p.requires_grad_()
+        t_p.requires_grad_()
+        loss = rt_loss(pts, R_p, t_p, R_g, t_g, R_pad, t_pad, reduction="sum")
+        best = _argmin_symmetry(pts, R_p.detach(), t_p.detach(), R_g, t_g, R_pad, t_pad)  # every row
+        assert best.tolist() == [2, 0, 3]
+        rows = torch.arange(3)
+        R_ref, t_ref = compose_gt(R_g, t_g, R_pad[rows, best], t_pad[rows, best])
+        moved = pts @ R_p.transpose(-1, -2) + t_p[:, None] - (pts @ R_ref.transpose(-1, -2) + t_ref[:, None])
+        full = moved.norm(dim=-1).mean(-1).sum()
+        assert torch.allclose(loss, full, atol=1e-15)
+        ours = torch.autograd.grad(loss, (R_p, t_p), retain_graph=True)
+        for a, b in zip(ours, torch.autograd.grad(full, (R_p, t_p))):
+            assert torch.allclose(a, b, atol=1e-15)
+
     def test_use_nearest_per_item(self):
         pts, R_s, t_s = box()
         R_p, t_p = random_poses(3, 14)

@@ -241,24 +241,59 @@ def _batched_symmetries(sym_R, sym_t, B: int, dtype, device) -> tuple[torch.Tens
     return R_s, t_s
 
 
+def _symmetry_lengths(R_s: torch.Tensor, t_s: torch.Tensor) -> torch.Tensor:
+    """Per item, how many leading entries of an identity-padded symmetry set hold all its poses.
+
+    That is up to its last entry that is not ``(I, 0)``, plus one identity where there is room:
+    the poses past it only repeat the identity (:func:`pad_symmetries`), so searching the first
+    ``lengths[b]`` entries finds the same minimum as searching all ``S``. Returns (B,) int64.
+    """
+    S = R_s.shape[1]
+    eye = torch.eye(3, dtype=R_s.dtype, device=R_s.device)
+    is_identity = (R_s == eye).flatten(2).all(-1) & (t_s == 0).all(-1)  # (B, S)
+    index = torch.arange(S, device=R_s.device).expand_as(is_identity)
+    last = torch.where(is_identity, torch.full_like(index, -1), index).max(dim=1).values
+    return torch.clamp(last + 2, max=S)
+
+
+def _argmin_symmetry(points, R_pred, t_pred, R_gt, t_gt, R_s, t_s) -> torch.Tensor:
+    """Index of the symmetry whose GT equivalent has the smallest L_rt, per item, (B,)."""
+    B, N = points.shape[:2]
+    S = R_s.shape[1]
+    chunk = max(1, _MAX_CHUNK_ELEMENTS // max(1, 3 * B * N))
+    errs = []
+    for start in range(0, S, chunk):
+        R_c, t_c = R_s[:, start : start + chunk], t_s[:, start : start + chunk]
+        R_eq = R_gt[:, None] @ R_c
+        t_eq = (R_gt[:, None] @ t_c[..., None]).squeeze(-1) + t_gt[:, None]
+        errs.append(_point_distances(points, R_pred[:, None], t_pred[:, None], R_eq, t_eq).mean(-1))
+    return torch.cat(errs, dim=1).argmin(dim=1)
+
+
 def _closest_symmetric_gt(points, R_pred, t_pred, R_gt, t_gt, R_s, t_s):
     """The GT equivalent ``(R* R_s, R* t_s + T*)`` with the smallest L_rt, per item.
 
     The search runs without autograd in chunks of symmetries; the chosen pose is then rebuilt
     with autograd, so the gradient is that of the minimum (it flows through the argmin only)
     while the memory stays O(B N) instead of O(B S N).
+
+    On the CPU, where reading values costs no device sync, the items are searched in groups of
+    the same set length (:func:`_symmetry_lengths`): a batch padded to a 630-rotation ring
+    otherwise searches 630 poses for an object with one (~0.4 s per iteration of 16 items and
+    500 points on one core). The minimum is the same either way.
     """
-    B, N = points.shape[:2]
-    S = R_s.shape[1]
-    chunk = max(1, _MAX_CHUNK_ELEMENTS // max(1, 3 * B * N))
+    B = points.shape[0]
     with torch.no_grad():
-        errs = []
-        for start in range(0, S, chunk):
-            R_c, t_c = R_s[:, start : start + chunk], t_s[:, start : start + chunk]
-            R_eq = R_gt[:, None] @ R_c
-            t_eq = (R_gt[:, None] @ t_c[..., None]).squeeze(-1) + t_gt[:, None]
-            errs.append(_point_distances(points, R_pred[:, None], t_pred[:, None], R_eq, t_eq).mean(-1))
-        best = torch.cat(errs, dim=1).argmin(dim=1)  # (B,)
+        if points.device.type != "cpu" or R_s.shape[1] <= 2:
+            best = _argmin_symmetry(points, R_pred, t_pred, R_gt, t_gt, R_s, t_s)
+        else:
+            lengths = _symmetry_lengths(R_s, t_s)
+            best = torch.zeros(B, dtype=torch.long)
+            for length in torch.unique(lengths).tolist():
+                items = torch.nonzero(lengths == length).squeeze(1)
+                if length > 1:
+                    best[items] = _argmin_symmetry(points[items], R_pred[items], t_pred[items], R_gt[items],
+                                                   t_gt[items], R_s[items, :length], t_s[items, :length])  # fmt: skip
     rows = torch.arange(B, device=points.device)
     R_sel, t_sel = R_s[rows, best], t_s[rows, best]
     return R_gt @ R_sel, (R_gt @ t_sel[..., None]).squeeze(-1) + t_gt
