@@ -1,6 +1,7 @@
 """`uni6d live`: a RealSense recording made with pyrealsense2's software device (no camera), a
 dataset split as a recorded stream, and bad frames skipped with a count."""
 
+import dataclasses
 import gc
 import time
 import types
@@ -82,16 +83,21 @@ def test_a_realsense_recording_plays_through_the_estimator(tiny, tmp_path, capsy
         pytest.skip(f"pyrealsense2 is not usable here: {exc}")
     data, ckpt = tiny
     frames = [d.load_frame(i) for d in (open_dataset(data, split=s) for s in ("train_pbr", "test")) for i in d.frame_ids()]
-    rec = _record(tmp_path / "rec.db3", frames)
+    # the SDK's syncer may lose the first frames of a recording (up to three seen, 1 run in ~10),
+    # so it starts with four warm-up frames that match none of the others (inverted colours)
+    warmup = [dataclasses.replace(frames[0], rgb=255 - frames[0].rgb) for _ in range(4)]
+    rec = _record(tmp_path / "rec.db3", warmup + frames)
     from uni6d.streams import RealSenseStream
 
     stream = RealSenseStream(path=rec)
-    played = list(stream)
-    # the recorded frames, in order and without gaps; the SDK's syncer may lose a frame or two at
-    # the start or the end (it lost two at the start once, on a loaded machine)
-    index = [next(k for k, f in enumerate(frames) if np.array_equal(p.rgb, f.rgb)) for p in played]
-    assert index == sorted(index) and set(index) == set(range(index[0], index[-1] + 1)) and stream.skipped == 0
-    assert len(set(index)) >= len(frames) - 2
+    played_all = list(stream)
+    assert stream.skipped == 0 and len(played_all) <= len(warmup) + len(frames) + 1
+    matched = [(next((k for k, f in enumerate(frames) if np.array_equal(p.rgb, f.rgb)), None), p) for p in played_all]
+    index = [k for k, _ in matched if k is not None]
+    played = [p for k, p in matched if k is not None]
+    # every recorded frame, in order, without gaps; the teardown may lose the last one
+    assert index[0] == 0 and index == sorted(index) and set(index) == set(range(index[-1] + 1))
+    assert len(set(index)) >= len(frames) - 1
     # the colour stream's intrinsics and the depth in metres (1 mm steps), aligned pixel to pixel
     np.testing.assert_allclose(played[0].K, frames[0].K, atol=1e-3)  # every split has the same camera
     valid = frames[index[0]].depth_m > 0
