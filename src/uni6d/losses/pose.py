@@ -279,8 +279,9 @@ def _closest_symmetric_gt(points, R_pred, t_pred, R_gt, t_gt, R_s, t_s):
 
     On the CPU, where reading values costs no device sync, the items are searched in groups of
     the same set length (:func:`_symmetry_lengths`): a batch padded to a 630-rotation ring
-    otherwise searches 630 poses for an object with one (~0.4 s per iteration of 16 items and
-    500 points on one core). The minimum is the same either way.
+    otherwise searches 630 poses for an object with one (20 RoIs of the study's objects, 500
+    points, one core: 347 ms against 85 ms, ``benchmarks/rt_loss_speed.py``). The minimum is the
+    same either way.
     """
     B = points.shape[0]
     with torch.no_grad():
