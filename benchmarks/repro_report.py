@@ -13,6 +13,7 @@ from __future__ import annotations
 import datetime as dt
 import json
 import statistics
+import textwrap
 from pathlib import Path
 
 from uni6d.files import write_text_atomic
@@ -95,52 +96,33 @@ def verdict(diff: float, sd: float | None) -> str:
 
 
 READING = """\
-How to read the verdicts:
-
 - **The RT heads collapse to one pose per class (found 2026-12-17).** The table "Do the step-2
-  networks use their input?" above: `v2_box` and `v2_box_mask` give every instance of a class
-  the same rotation (0 degrees from the mean), and their translations agree within 0.03 mm
-  (median, from the two runs' BOP results CSVs): their heads output constants, the class-mean
-  pose placed at the masked centroid of the crop, so their two Table-5 rows are equal. Uni6D is
-  almost constant too (0-2 degrees, ring 32); only `v2`, whose denoiser is trained by the
-  auxiliary depth targets, varies (2-66 degrees), still far from the test set's own spread. In
-  the trained `v2_box` all 512 units of the RT head's last FC layer output 0 on test crops
-  (dead ReLUs); a short rerun with a checkpoint every 10 iterations shows the head's activations
-  shrinking from the start (first conv's output sd 0.30 at iteration 10, 0.03 at 80; live FC
-  units 291 -> 120 of 512). The head (two convs without normalisation, two FC + ReLU, AdamW at
-  lr 1e-3) learns the mean pose first and its units die on the way. The dead units are a
-  symptom: heads kept alive by GroupNorm / LayerNorm, started from the step-1 weights, with a
-  10x or 1000x slower backbone, collapse to one rotation per class within 50-100 iterations
-  too, and a linear readout of the RoI features predicts the rotation of test crops barely
-  better than the class's mean rotation. RT heads trained on frozen step-1 features with the
-  paper's L_rt, an L2 regression of the 6D rotation or both, for up to 4000 steps, fit their
-  training crops and stay near the mean on held-out ones, while the same heads learn a rotation
-  that is in their input to ~5 degrees: the loss is not the cause, the features are
-  ([benchmarks.md](benchmarks.md), "The RT-head collapse: what it is"). In 1200 CPU iterations these networks learn detection and translation, not
-  rotation, so the rows compare heads that output the class-mean rotation: their differences
-  come from detection and the masked centroid (translation, so ADD-S), not from what the claims
-  are about. The non-symmetric
-  duck, mug and bunny get ~0 % ADD(S) < 0.1 d in every run, and an ADD(S) difference is mostly
-  mean-rotation luck, so the claims are judged on **ADD-S AUC** first.
-- **Translation, centroid-residual against absolute [ours] (2026-12-20).** The one verdict
-  about a mechanism that the collapse leaves intact: translation is what these networks learn.
-  Regressing t itself (`model.translation=absolute`, the paper's) gives 41.1 ADD-S AUC on the
-  test split and 4.7 on the far split (camera distances outside the training range), against
-  83.3 and 70.2 for a residual to the masked centroid's back-projection: in 1200 iterations the
-  absolute head learns t far worse, and it does not extrapolate in distance at all.
-- **Table 6 reversed (2026-12-20).** Feature-level denoising beats image-level here by ~1 point
-  (more on can and ring), but its run is also the one whose RT head collapsed least (spread
-  5-78 degrees against 0 for `v2_box_mask`, the table above). With one run each, this says which
-  run escaped the collapse more, not which denoising a network that learns rotation prefers.
-- **Tables 7 and 8 so far (2026-12-20).** UV as a step-1 input changes nothing measurable
-  here: mIoU 82.1 against 81.9 and mask AP 65.9 against 65.3 (step 1's own run-to-run spread
-  was 64.8-65.9 AP), and Uni6Dv2 on either's detections scores the same (83.2 / 64.1 against
-  83.3 / 64.1); the paper saw UV lower its mIoU by 2.3 points. The depth target alone ({D})
-  scores what no auxiliary target does (82.5 / 63.1 against 82.4 / 63.1), as in the paper
-  (96.51 against 96.52); {D, XY} and {D, NRM} are still to run.
-- **The spread from two seeds.** Until seed 2 is in, the seed sd rests on two runs per method
-  (2 degrees of freedom pooled), so the margin (2 x sqrt(2) x sd, ~0.9 points) is itself
-  uncertain; verdicts within ~1 point of it are provisional.
+  networks use their input?" above: `v2_box` and `v2_box_mask` give every instance of a class the
+  same rotation (0 degrees from the mean), and their translations agree within 0.03 mm (median, from
+  the two runs' BOP results CSVs): their heads output constants, the class-mean pose placed at the
+  masked centroid of the crop, so their two Table-5 rows are equal. Uni6D is almost constant too
+  (0-2 degrees, ring 32); only `v2`, whose denoiser is trained by the auxiliary depth targets,
+  varies (2-66 degrees), still far from the test set's own spread. In the trained `v2_box` all 512
+  units of the RT head's last FC layer output 0 on test crops (dead ReLUs); a short rerun with a
+  checkpoint every 10 iterations shows the head's activations shrinking from the start (first conv's
+  output sd 0.30 at iteration 10, 0.03 at 80; live FC units 291 -> 120 of 512). The head (two convs
+  without normalisation, two FC + ReLU, AdamW at lr 1e-3) learns the mean pose first and its units
+  die on the way. The dead units are a symptom: heads kept alive by GroupNorm / LayerNorm, started
+  from the step-1 weights, with a 10x or 1000x slower backbone, collapse to one rotation per class
+  within 50-100 iterations too, and a linear readout of the RoI features predicts the rotation of
+  test crops barely better than the class's mean rotation. RT heads trained on frozen step-1
+  features with the paper's L_rt, an L2 regression of the 6D rotation or both, for up to 4000 steps,
+  fit their training crops and stay near the mean on held-out ones, while the same heads learn a
+  rotation that is in their input to ~5 degrees: the loss is not the cause, the features are
+  ([benchmarks.md](benchmarks.md), "The RT-head collapse: what it is"). In 1200 CPU iterations these
+  networks learn detection and translation, not rotation, so the rows compare heads that output the
+  class-mean rotation: their differences come from detection and the masked centroid (translation,
+  so ADD-S), not from what the claims are about. The non-symmetric duck, mug and bunny get ~0 %
+  ADD(S) < 0.1 d in every run, and an ADD(S) difference is mostly mean-rotation luck, so the claims
+  are judged on **ADD-S AUC** first.
+"""
+
+READING_TAIL = """\
 - **The paper's claims are about pose quality with pretrained networks.** Where a verdict here
   is "within noise", the claim is not refuted: this benchmark cannot resolve it. Where it
   "holds", the mechanism (cleaner crops, a depth denoiser, a better detector input) acts on
@@ -222,6 +204,133 @@ def _rotation_section(study, runs, data: Path | None) -> list[str]:
     return lines
 
 
+def _auc(study, run: str, ev: str = "det") -> tuple[float, float] | None:
+    """A run's pooled (ADD-S AUC, ADD(S) AUC), None while pending."""
+    record = _load(study, run, ev)
+    return None if record is None else tuple(record["pooled"][key] for key, _ in KEYS)
+
+
+def _range_of_spread(study, run: str) -> str | None:
+    """The lowest and highest per-object rotation spread of a run (degrees), as "lo-hi"."""
+    path = study.record_dir(run) / "eval_det" / "rotation_spread.json"
+    if not path.is_file():
+        return None
+    values = json.loads(path.read_text()).values()
+    return f"{min(values):.0f}-{max(values):.0f}"
+
+
+def _margin_text(study) -> tuple[str, float | None, int]:
+    """The seed sd's provenance (runs per method), the ADD-S margin and its degrees of freedom."""
+    counts = {m: sum(_load(study, run, "det") is not None for run in (m, f"{m}_seed1", f"{m}_seed2"))
+              for m in ("v2", "uni6d")}  # fmt: skip
+    dof = sum(max(n - 1, 0) for n in counts.values())
+    sd = seed_sd(study, "add_s_auc")
+    text = f"{counts['v2']} seeds of Uni6Dv2 and {counts['uni6d']} of Uni6D, {dof} degrees of freedom pooled"
+    return text, None if sd is None else 2 * 2**0.5 * sd, dof
+
+
+def _findings(study) -> list[str]:
+    """The reading's bullets that quote the store: each is written from the runs it is about, so
+    it stays true as runs are added; a bullet whose runs are pending says which."""
+    sd = seed_sd(study, "add_s_auc")
+    judge = lambda a, b: verdict(a[0] - b[0], sd)  # noqa: E731  (ADD-S AUC first, see above)
+    fmt = lambda pair: f"{pair[0]:.1f} / {pair[1]:.1f}"  # noqa: E731
+    bullets = []
+
+    near, far = _auc(study, "v2"), _auc(study, "v2", "far_det")
+    abs_near, abs_far = _auc(study, "v2_abs"), _auc(study, "v2_abs", "far_det")
+    if None in (near, far, abs_near, abs_far):
+        bullets.append("- **Translation, centroid-residual against absolute [ours].** Pending (`v2`, `v2_abs` with "
+                       "their far-split evaluations).")
+    else:
+        bullets.append(
+            "- **Translation, centroid-residual against absolute [ours].** The one verdict about a mechanism "
+            f"that the collapse leaves intact: translation is what these networks learn. Regressing t itself "
+            f"(`model.translation=absolute`, the paper's) gives {abs_near[0]:.1f} ADD-S AUC on the test split and "
+            f"{abs_far[0]:.1f} on the far split (camera distances outside the training range), against "
+            f"{near[0]:.1f} and {far[0]:.1f} for a residual to the masked centroid's back-projection: "
+            f"the claim {judge(near, abs_near)} near and {judge(far, abs_far)} far. The absolute head keeps "
+            f"{100 * abs_far[0] / abs_near[0]:.0f} % of its near-split score on the far split, the residual "
+            f"{100 * far[0] / near[0]:.0f} %"
+            + (": the residual's translation carries to unseen distances, the absolute head's does not."
+               if far[0] / near[0] > 2 * abs_far[0] / abs_near[0] else "."))
+
+    feature, image = _auc(study, "v2_feature"), _auc(study, "v2_box_mask")
+    if feature is None or image is None:
+        bullets.append("- **Table 6.** Pending (`v2_feature`, `v2_box_mask`).")
+    else:
+        spreads = [_range_of_spread(study, run) for run in ("v2_feature", "v2_box_mask")]
+        spread = ("" if None in spreads else f" Its RT head's rotations vary {spreads[0]} degrees from their class "
+                  f"mean (per object) against {spreads[1]} for `v2_box_mask` (the table above): a difference of "
+                  "two single runs whose heads collapsed to different degrees says which run escaped the collapse "
+                  "more, not which denoising a network that learns rotation prefers.")  # fmt: skip
+        bullets.append(f"- **Table 6.** Feature-level denoising scores {fmt(feature)} against image-level "
+                       f"{fmt(image)} ({feature[0] - image[0]:+.1f} ADD-S AUC; the claim, image-level above "
+                       f"feature-level, is {judge(image, feature)}).{spread}")
+
+    uv, rgbd = _seg(study, "seg_rgbd_uv"), _seg(study, "seg_rgbd")
+    det_uv, det = _auc(study, "v2", "det_uv"), _auc(study, "v2")
+    if None in (uv, rgbd, det_uv, det):
+        bullets.append("- **Table 7.** Pending (`seg_rgbd_uv`, `v2` on its detections).")
+    else:
+        paper = PAPER["t7"]["seg_rgbd"][0] - PAPER["t7"]["seg_rgbd_uv"][0]
+        bullets.append(
+            f"- **Table 7.** UV as a step-1 input: mIoU {uv['miou_mean_of_objects']:.1f} against "
+            f"{rgbd['miou_mean_of_objects']:.1f} and mask AP {uv['mask_ap']:.1f} against {rgbd['mask_ap']:.1f} "
+            "(step 1's own run-to-run spread was 64.8-65.9 mask AP, docs/benchmarks.md), and Uni6Dv2 on its "
+            f"detections scores {fmt(det_uv)} against {fmt(det)} on the RGB-D step 1's ({judge(det, det_uv)}); "
+            f"the paper saw UV lower its mIoU by {paper:.1f} points.")
+
+    none, full = _auc(study, "v2_box_mask"), _auc(study, "v2")
+    rows = (("v2_aux_d", "{D}"), ("v2_aux_dxy", "{D, XY}"), ("v2_aux_dnrm", "{D, NRM}"))
+    done = [(name, label, _auc(study, name)) for name, label in rows]
+    pending = [f"`{name}`" for name, _, pair in done if pair is None]
+    parts = [f"{label} scores {fmt(pair)} ({pair[0] - none[0]:+.1f} ADD-S AUC against no auxiliary target, "
+             f"{judge(pair, none)}; {pair[0] - full[0]:+.1f} against {{D, XY, NRM}}, {judge(pair, full)}"
+             + ("" if _range_of_spread(study, name) is None else
+                f"; rotations vary {_range_of_spread(study, name)} degrees from the class mean") + ")"
+             for name, label, pair in done if pair is not None and none is not None and full is not None]
+    if parts:
+        paper = PAPER["t8"]
+        bullets.append(
+            f"- **Table 8.** Against no auxiliary target ({fmt(none)}) and all three ({fmt(full)}): "
+            + "; ".join(parts) + ". The paper: {D} alone "
+            f"{paper['v2_aux_d'][0] - paper['v2_box_mask'][0]:+.2f} ADD-S AUC, {{D, XY}} and {{D, NRM}} "
+            f"{paper['v2_aux_dxy'][0] - paper['v2'][0]:+.2f} and {paper['v2_aux_dnrm'][0] - paper['v2'][0]:+.2f} "
+            "against all three. The targets train only the depth denoiser; how far each run's RT head "
+            f"collapsed is in the table above (all three: {_range_of_spread(study, 'v2') or 'pending'} degrees, "
+            f"none: {_range_of_spread(study, 'v2_box_mask') or 'pending'}), and with heads that output near-constant "
+            "rotations a row's ADD-S comes from detection and translation."
+            + (f" Still to run: {', '.join(pending)}." if pending else ""))
+    else:
+        bullets.append("- **Table 8.** Pending (`v2_box_mask`, `v2`, `v2_aux_*`).")
+
+    shares = []
+    for share in (10, 1, 0):
+        v2, uni6d = _auc(study, f"v2_real{share}"), _auc(study, f"uni6d_real{share}")
+        if v2 is not None and uni6d is not None:
+            shares.append(f"{share} %: {fmt(v2)} against {fmt(uni6d)} ({v2[0] - uni6d[0]:+.1f}, {judge(v2, uni6d)})")
+    if shares:
+        gaps = {p: PAPER["t9"]["v2"][p][0] - PAPER["t9"]["uni6d"][p][0] for p in (100, 0)}
+        bullets.append("- **Table 9.** Uni6Dv2 against Uni6D by share of sensor-domain training frames (ADD-S / "
+                       "ADD(S) AUC, each on the step-1 run of its share): " + "; ".join(shares) + ". The paper's "
+                       f"gap widens as the share falls ({gaps[100]:+.1f} ADD-S AUC at 100 %, {gaps[0]:+.1f} at 0 %).")
+    else:
+        bullets.append("- **Table 9.** Pending (the `*_real10`, `*_real1`, `*_real0` runs).")
+
+    provenance, margin, dof = _margin_text(study)
+    if margin is not None:
+        from scipy.stats import chi2
+
+        low, high = ((dof / chi2.ppf(q, dof)) ** 0.5 for q in (0.95, 0.05))
+        bullets.append(
+            f"- **The seed spread.** The seed sd rests on {provenance}, so the margin (2 x sqrt(2) x sd, "
+            f"{margin:.2f} ADD-S AUC points) is itself uncertain: with {dof} degrees of freedom a 90 % confidence "
+            f"interval of the true sd runs from {low:.2f} to {high:.1f} times the estimate (chi-square), so verdicts "
+            "near the margin are provisional.")
+    return bullets
+
+
 def _claims(study) -> list[str]:
     sds = {key: seed_sd(study, key) for key, _ in KEYS}
     spread = ", ".join(f"{name} {'-' if sds[k] is None else f'{sds[k]:.2f}'}" for k, name in KEYS)
@@ -231,7 +340,8 @@ def _claims(study) -> list[str]:
              f"(the seeds 0-2 of both methods that are done, pooled; n in Table 5): sd = {spread} points.", "",
              "| claim | ADD-S AUC: difference | verdict | ADD(S) AUC: difference | verdict |",
              "|---|---:|---|---:|---|"]  # fmt: skip
-    tail = ["", READING]
+    findings = [textwrap.fill(b, width=100, subsequent_indent="  ", break_on_hyphens=False) for b in _findings(study)]
+    tail = ["", "How to read the verdicts:", "", READING.rstrip(), *findings, READING_TAIL]
     for claim, a, b in CLAIMS:
         ra, rb = _load(study, *a), _load(study, *b)
         if ra is None or rb is None:

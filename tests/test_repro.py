@@ -110,6 +110,47 @@ def test_claims_are_judged_against_the_seed_spread(repro, tmp_path):
     assert "| the mask helps (Table 5, row 3 vs 2) | pending |" in lines
 
 
+def test_the_reading_quotes_the_store(repro, tmp_path):
+    import repro_report
+
+    study = repro.Study(tmp_path / "out", tmp_path / "store", tmp_path / "weights")
+
+    def record(run, ev, add_s, spread=None):
+        folder = study.record_dir(run) / f"eval_{ev}"
+        folder.mkdir(parents=True, exist_ok=True)
+        (folder / "results.json").write_text(json.dumps({"pooled": {"add_s_auc": add_s, "add_or_add_s_auc": add_s / 2}}))
+        if spread is not None:
+            (folder / "rotation_spread.json").write_text(json.dumps(spread))
+
+    # seeds: v2 80, 82 and uni6d 70, 71: sd = sqrt((2 + 0.5) / 2) = 1.118, margin 2 sqrt(2) sd = 3.16
+    for run, value in (("v2", 80.0), ("v2_seed1", 82.0), ("uni6d", 70.0), ("uni6d_seed1", 71.0)):
+        record(run, "det", value)
+    record("v2", "det", 80.0, {"1": 2.0, "2": 66.0})
+    record("v2", "far_det", 60.0)
+    record("v2_abs", "det", 40.0)
+    record("v2_abs", "far_det", 4.0)
+    record("v2_box_mask", "det", 78.0, {"1": 0.0, "2": 0.4})
+    record("v2_aux_d", "det", 79.0)
+    record("v2_real10", "det", 75.0)
+    record("uni6d_real10", "det", 70.0)
+    text = "\n".join(repro_report._findings(study))
+    # translation: 40 / 4 against 80 / 60, both beyond the margin; kept shares 10 % and 75 %
+    assert "gives 40.0 ADD-S AUC on the test split and 4.0 on the far split" in text
+    assert "against 80.0 and 60.0" in text and "the claim holds near and holds far" in text
+    assert "keeps 10 % of its near-split score on the far split, the residual 75 %" in text
+    # Table 6 and 7 runs are missing: said, not invented
+    assert "- **Table 6.** Pending" in text and "- **Table 7.** Pending" in text
+    # Table 8: {D} 79 is +1.0 over none (78) and -1.0 under all three (80), both within 3.16
+    assert "{D} scores 79.0 / 39.5 (+1.0 ADD-S AUC against no auxiliary target, within noise; -1.0" in text
+    assert "all three: 2-66 degrees, none: 0-0" in text
+    assert "Still to run: `v2_aux_dxy`, `v2_aux_dnrm`." in text
+    # Table 9: one share done, +5.0 beyond the margin
+    assert "10 %: 75.0 / 37.5 against 70.0 / 35.0 (+5.0, holds)" in text
+    assert "2 seeds of Uni6Dv2 and 2 of Uni6D, 2 degrees of freedom pooled" in text and "3.16 ADD-S AUC" in text
+    # chi-square, 2 dof, 90 %: sqrt(2 / 5.991) = 0.58, sqrt(2 / 0.1026) = 4.4
+    assert "from 0.58 to 4.4 times the estimate" in text
+
+
 def test_rotation_spread_is_the_median_angle_from_the_mean_rotation(repro, tmp_path):
     import numpy as np
     import repro_report
