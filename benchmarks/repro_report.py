@@ -229,6 +229,27 @@ def _margin_text(study) -> tuple[str, float | None, int]:
     return text, None if sd is None else 2 * 2**0.5 * sd, dof
 
 
+def _table8_order(study) -> str:
+    """Table 8's five rows ordered by ADD-S AUC, ours against the paper's order."""
+    rows = {"v2_box_mask": "none", "v2_aux_d": "{D}", "v2_aux_dxy": "{D, XY}", "v2_aux_dnrm": "{D, NRM}",
+            "v2": "{D, XY, NRM}"}  # fmt: skip
+    ours = {run: _auc(study, run)[0] for run in rows}
+    paper = {run: PAPER["t8"][run][0] for run in rows}
+
+    def order(values: dict[str, float]) -> str:
+        digits = 2 if values is paper else 1
+        ranked = sorted(rows, key=values.get)
+        text = f"{rows[ranked[0]]} {values[ranked[0]]:.{digits}f}"
+        for low, high in zip(ranked, ranked[1:]):
+            tie = f"{values[low]:.{digits}f}" == f"{values[high]:.{digits}f}"
+            text += f" {'=' if tie else '<'} {rows[high]} {values[high]:.{digits}f}"
+        return text
+
+    span = max(ours.values()) - min(ours.values())
+    return (f" Ordered by ADD-S AUC, ours: {order(ours)}; the paper's: {order(paper)}. The whole span here is "
+            f"{span:.1f} points, against a margin of {2 * 2**0.5 * seed_sd(study, 'add_s_auc'):.2f} for one pair: "
+            "an order of five single runs, not a verdict.")
+
 def _findings(study) -> list[str]:
     """The reading's bullets that quote the store: each is written from the runs it is about, so
     it stays true as runs are added; a bullet whose runs are pending says which."""
@@ -299,9 +320,8 @@ def _findings(study) -> list[str]:
             f"{paper['v2_aux_dxy'][0] - paper['v2'][0]:+.2f} and {paper['v2_aux_dnrm'][0] - paper['v2'][0]:+.2f} "
             "against all three. The targets train only the depth denoiser; how far each run's RT head "
             f"collapsed is in the table above (all three: {_range_of_spread(study, 'v2') or 'pending'} degrees, "
-            f"none: {_range_of_spread(study, 'v2_box_mask') or 'pending'}), and with heads that output near-constant "
-            "rotations a row's ADD-S comes from detection and translation."
-            + (f" Still to run: {', '.join(pending)}." if pending else ""))
+            f"none: {_range_of_spread(study, 'v2_box_mask') or 'pending'})."
+            + (f" Still to run: {', '.join(pending)}." if pending else _table8_order(study)))
     else:
         bullets.append("- **Table 8.** Pending (`v2_box_mask`, `v2`, `v2_aux_*`).")
 

@@ -143,7 +143,14 @@ def test_the_reading_quotes_the_store(repro, tmp_path):
     # Table 8: {D} 79 is +1.0 over none (78) and -1.0 under all three (80), both within 3.16
     assert "{D} scores 79.0 / 39.5 (+1.0 ADD-S AUC against no auxiliary target, within noise; -1.0" in text
     assert "all three: 2-66 degrees, none: 0-0" in text
-    assert "Still to run: `v2_aux_dxy`, `v2_aux_dnrm`." in text
+    assert "Still to run: `v2_aux_dxy`, `v2_aux_dnrm`." in text and "Ordered by" not in text
+    # all five rows done: ordered by ADD-S AUC, ours and the paper's (whose {D, XY} and {D, NRM} tie)
+    record("v2_aux_dxy", "det", 79.5)
+    record("v2_aux_dnrm", "det", 81.0)
+    text = "\n".join(repro_report._findings(study))
+    assert "ours: none 78.0 < {D} 79.0 < {D, XY} 79.5 < {D, XY, NRM} 80.0 < {D, NRM} 81.0;" in text
+    assert "the paper's: {D} 96.51 < none 96.52 < {D, XY} 96.74 = {D, NRM} 96.74 < {D, XY, NRM} 96.77." in text
+    assert "The whole span here is 3.0 points, against a margin of 3.16" in text
     # Table 9: one share done, +5.0 beyond the margin
     assert "10 %: 75.0 / 37.5 against 70.0 / 35.0 (+5.0, holds)" in text
     assert "2 seeds of Uni6Dv2 and 2 of Uni6D, 2 degrees of freedom pooled" in text and "3.16 ADD-S AUC" in text
