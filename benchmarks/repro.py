@@ -165,7 +165,8 @@ class Study:
     def claim(self, name: str) -> bool:
         """Take the lock ``OUT/locks/NAME`` for this process; False while another live process
         holds it. Several workers (``--threads 1`` each) can so share one study: each trains and
-        evaluates the runs nobody else holds. A lock whose process is gone is taken over."""
+        evaluates the runs nobody else holds. A lock whose process is gone is taken over: the lock
+        names its process by pid and start time, so a pid reused after a restart does not hold it."""
         path = self.out / "locks" / name
         path.parent.mkdir(parents=True, exist_ok=True)
         for _ in range(2):
@@ -178,7 +179,7 @@ class Study:
                 path.unlink(missing_ok=True)  # stale: its process is gone
                 continue
             with os.fdopen(fd, "w") as f:
-                f.write(str(os.getpid()))
+                f.write(f"{os.getpid()} {_started(os.getpid())}".strip())
             return True
         return False
 
@@ -186,12 +187,26 @@ class Study:
         (self.out / "locks" / name).unlink(missing_ok=True)
 
 
-def _holder(lock: Path) -> int:
-    """The pid written in a lock file (0: none readable, e.g. still being written)."""
+def _started(pid: int) -> str:
+    """When a process started (clock ticks since boot, /proc/PID/stat field 22); "" where there is
+    no /proc or no such process. With the pid it names a process even across a restart of the
+    machine, where a later process may get the same pid."""
     try:
-        return int(lock.read_text() or 0)
+        return Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[19]
+    except (OSError, IndexError):
+        return ""
+
+
+def _holder(lock: Path) -> int:
+    """The pid of the process holding a lock file ("PID START", or "PID" alone as older locks
+    were written); 0 when none is readable (e.g. still being written) or when that pid now
+    belongs to a process that started at another time (the holder is gone, its pid reused)."""
+    try:
+        pid, *start = lock.read_text().split()
+        pid = int(pid)
     except (OSError, ValueError):
         return 0
+    return 0 if start and _started(pid) not in ("", start[0]) else pid
 
 
 def _alive(pid: int) -> bool:

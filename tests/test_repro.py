@@ -194,8 +194,16 @@ def test_workers_share_a_study_through_locks(repro, tmp_path, capsys):
     (study.record_dir("seg_rgbd") / "eval_test").mkdir(parents=True)
     (study.record_dir("seg_rgbd") / "eval_test" / "seg_results.json").write_text("{}")
     assert study.claim("uni6d") and study.claim("uni6d")  # ours, and ours again
-    (study.out / "locks" / "uni6d").write_text(str(os.getppid()))  # now another live process's
+    assert (study.out / "locks" / "uni6d").read_text() == f"{os.getpid()} {repro._started(os.getpid())}"
+    parent = os.getppid()
+    (study.out / "locks" / "uni6d").write_text(f"{parent} {repro._started(parent)}")  # another live process's
     assert not study.claim("uni6d")
+    (study.out / "locks" / "uni6d").write_text(str(parent))  # as older locks were written: pid only
+    assert not study.claim("uni6d")
+    # the same pid, but a process started at another time: the holder died and its pid was reused
+    (study.out / "locks" / "uni6d").write_text(f"{parent} {int(repro._started(parent)) + 1}")
+    assert study.claim("uni6d")
+    (study.out / "locks" / "uni6d").write_text(f"{parent} {repro._started(parent)}")
     data = tmp_path / "data"
     (data / "train_pbr").mkdir(parents=True)
     args = ["--out", str(study.out), "--store", str(study.store), "--weights", str(study.weights),
@@ -208,7 +216,7 @@ def test_workers_share_a_study_through_locks(repro, tmp_path, capsys):
     gone.wait()
     (study.out / "locks" / "uni6d").write_text(str(gone.pid))  # its process has exited: stale
     assert study.claim("uni6d")
-    assert (study.out / "locks" / "uni6d").read_text() == str(os.getpid())
+    assert (study.out / "locks" / "uni6d").read_text().split()[0] == str(os.getpid())
     study.release("uni6d")
     assert not (study.out / "locks" / "uni6d").exists()
 
