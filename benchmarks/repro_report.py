@@ -77,19 +77,29 @@ def seed_sd(study, key: str) -> float | None:
     seeds of a method are done."""
     variances, dof = 0.0, 0
     for method in ("v2", "uni6d"):
-        values = [r["pooled"][key] for r in (_load(study, run, "det") for run in (method, f"{method}_seed1",
-                                                                                  f"{method}_seed2")) if r]  # fmt: skip
+        values = _seed_values(study, method, key)
         if len(values) >= 2:
             variances += statistics.variance(values) * (len(values) - 1)
             dof += len(values) - 1
     return (variances / dof) ** 0.5 if dof else None
 
 
+def _seed_values(study, method: str, key: str) -> list[float]:
+    """One pooled AUC (based on DT) of each seed of a method that is done (seeds 0, 1, 2)."""
+    records = (_load(study, run, "det") for run in (method, f"{method}_seed1", f"{method}_seed2"))
+    return [r["pooled"][key] for r in records if r]
+
+
+def _margin(sd: float) -> float:
+    """The smallest difference of two single runs that is claimed: 2 sd of a difference."""
+    return 2 * 2**0.5 * sd
+
+
 def verdict(diff: float, sd: float | None) -> str:
-    """A difference of two single runs is claimed beyond 2 sd of a difference (2 * sqrt(2) * sd)."""
+    """A difference of two single runs is claimed beyond 2 sd of a difference (:func:`_margin`)."""
     if sd is None:
         return "no seed spread yet"
-    margin = 2 * 2**0.5 * sd
+    margin = _margin(sd)
     if diff > margin:
         return "holds"
     return "reversed" if diff < -margin else "within noise"
@@ -219,36 +229,36 @@ def _range_of_spread(study, run: str) -> str | None:
     return f"{min(values):.0f}-{max(values):.0f}"
 
 
-def _margin_text(study) -> tuple[str, float | None, int]:
-    """The seed sd's provenance (runs per method), the ADD-S margin and its degrees of freedom."""
-    counts = {m: sum(_load(study, run, "det") is not None for run in (m, f"{m}_seed1", f"{m}_seed2"))
-              for m in ("v2", "uni6d")}  # fmt: skip
+def _seed_counts(study) -> tuple[str, int]:
+    """The seed sd's provenance (seeds done per method) and its degrees of freedom."""
+    counts = {m: len(_seed_values(study, m, "add_s_auc")) for m in ("v2", "uni6d")}
     dof = sum(max(n - 1, 0) for n in counts.values())
-    sd = seed_sd(study, "add_s_auc")
-    text = f"{counts['v2']} seeds of Uni6Dv2 and {counts['uni6d']} of Uni6D, {dof} degrees of freedom pooled"
-    return text, None if sd is None else 2 * 2**0.5 * sd, dof
+    return f"{counts['v2']} seeds of Uni6Dv2 and {counts['uni6d']} of Uni6D, {dof} degrees of freedom pooled", dof
 
 
-def _table8_order(study) -> str:
-    """Table 8's five rows ordered by ADD-S AUC, ours against the paper's order."""
-    rows = {"v2_box_mask": "none", "v2_aux_d": "{D}", "v2_aux_dxy": "{D, XY}", "v2_aux_dnrm": "{D, NRM}",
-            "v2": "{D, XY, NRM}"}  # fmt: skip
-    ours = {run: _auc(study, run)[0] for run in rows}
-    paper = {run: PAPER["t8"][run][0] for run in rows}
+# Table 8's rows: run, label
+TABLE8 = {"v2_box_mask": "none", "v2_aux_d": "{D}", "v2_aux_dxy": "{D, XY}", "v2_aux_dnrm": "{D, NRM}",
+          "v2": "{D, XY, NRM}"}  # fmt: skip
+
+
+def _table8_order(ours: dict[str, float], sd: float) -> str:
+    """Table 8's five rows ordered by ADD-S AUC (``ours``: by run), ours against the paper's order."""
+    paper = {run: PAPER["t8"][run][0] for run in TABLE8}
 
     def order(values: dict[str, float]) -> str:
         digits = 2 if values is paper else 1
-        ranked = sorted(rows, key=values.get)
-        text = f"{rows[ranked[0]]} {values[ranked[0]]:.{digits}f}"
+        ranked = sorted(TABLE8, key=values.get)
+        text = f"{TABLE8[ranked[0]]} {values[ranked[0]]:.{digits}f}"
         for low, high in zip(ranked, ranked[1:]):
             tie = f"{values[low]:.{digits}f}" == f"{values[high]:.{digits}f}"
-            text += f" {'=' if tie else '<'} {rows[high]} {values[high]:.{digits}f}"
+            text += f" {'=' if tie else '<'} {TABLE8[high]} {values[high]:.{digits}f}"
         return text
 
     span = max(ours.values()) - min(ours.values())
     return (f" Ordered by ADD-S AUC, ours: {order(ours)}; the paper's: {order(paper)}. The whole span here is "
-            f"{span:.1f} points, against a margin of {2 * 2**0.5 * seed_sd(study, 'add_s_auc'):.2f} for one pair: "
+            f"{span:.1f} points, against a margin of {_margin(sd):.2f} for one pair: "
             "an order of five single runs, not a verdict.")
+
 
 def _findings(study) -> list[str]:
     """The reading's bullets that quote the store: each is written from the runs it is about, so
@@ -302,15 +312,19 @@ def _findings(study) -> list[str]:
             f"detections scores {fmt(det_uv)} against {fmt(det)} on the RGB-D step 1's ({judge(det, det_uv)}); "
             f"the paper saw UV lower its mIoU by {paper:.1f} points.")
 
-    none, full = _auc(study, "v2_box_mask"), _auc(study, "v2")
-    rows = (("v2_aux_d", "{D}"), ("v2_aux_dxy", "{D, XY}"), ("v2_aux_dnrm", "{D, NRM}"))
-    done = [(name, label, _auc(study, name)) for name, label in rows]
-    pending = [f"`{name}`" for name, _, pair in done if pair is None]
-    parts = [f"{label} scores {fmt(pair)} ({pair[0] - none[0]:+.1f} ADD-S AUC against no auxiliary target, "
-             f"{judge(pair, none)}; {pair[0] - full[0]:+.1f} against {{D, XY, NRM}}, {judge(pair, full)}"
-             + ("" if _range_of_spread(study, name) is None else
-                f"; rotations vary {_range_of_spread(study, name)} degrees from the class mean") + ")"
-             for name, label, pair in done if pair is not None and none is not None and full is not None]
+    table8 = {run: _auc(study, run) for run in TABLE8}
+    spreads = {run: _range_of_spread(study, run) for run in TABLE8}
+    none, full = table8["v2_box_mask"], table8["v2"]
+    pending = [f"`{run}`" for run, pair in table8.items() if pair is None]
+    parts = []
+    for run in ("v2_aux_d", "v2_aux_dxy", "v2_aux_dnrm"):
+        pair = table8[run]
+        if pair is None or none is None or full is None:
+            continue
+        spread = "" if spreads[run] is None else f"; rotations vary {spreads[run]} degrees from the class mean"
+        parts.append(f"{TABLE8[run]} scores {fmt(pair)} ({pair[0] - none[0]:+.1f} ADD-S AUC against no auxiliary "
+                     f"target, {judge(pair, none)}; {pair[0] - full[0]:+.1f} against {{D, XY, NRM}}, "
+                     f"{judge(pair, full)}{spread})")  # fmt: skip
     if parts:
         paper = PAPER["t8"]
         bullets.append(
@@ -319,9 +333,10 @@ def _findings(study) -> list[str]:
             f"{paper['v2_aux_d'][0] - paper['v2_box_mask'][0]:+.2f} ADD-S AUC, {{D, XY}} and {{D, NRM}} "
             f"{paper['v2_aux_dxy'][0] - paper['v2'][0]:+.2f} and {paper['v2_aux_dnrm'][0] - paper['v2'][0]:+.2f} "
             "against all three. The targets train only the depth denoiser; how far each run's RT head "
-            f"collapsed is in the table above (all three: {_range_of_spread(study, 'v2') or 'pending'} degrees, "
-            f"none: {_range_of_spread(study, 'v2_box_mask') or 'pending'})."
-            + (f" Still to run: {', '.join(pending)}." if pending else _table8_order(study)))
+            f"collapsed is in the table above (all three: {spreads['v2'] or 'pending'} degrees, "
+            f"none: {spreads['v2_box_mask'] or 'pending'})."
+            + (f" Still to run: {', '.join(pending)}." if pending else
+               _table8_order({run: pair[0] for run, pair in table8.items()}, sd)))
     else:
         bullets.append("- **Table 8.** Pending (`v2_box_mask`, `v2`, `v2_aux_*`).")
 
@@ -338,14 +353,14 @@ def _findings(study) -> list[str]:
     else:
         bullets.append("- **Table 9.** Pending (the `*_real10`, `*_real1`, `*_real0` runs).")
 
-    provenance, margin, dof = _margin_text(study)
-    if margin is not None:
+    if sd is not None:
         from scipy.stats import chi2
 
+        provenance, dof = _seed_counts(study)
         low, high = ((dof / chi2.ppf(q, dof)) ** 0.5 for q in (0.95, 0.05))
         bullets.append(
             f"- **The seed spread.** The seed sd rests on {provenance}, so the margin (2 x sqrt(2) x sd, "
-            f"{margin:.2f} ADD-S AUC points) is itself uncertain: with {dof} degrees of freedom a 90 % confidence "
+            f"{_margin(sd):.2f} ADD-S AUC points) is itself uncertain: with {dof} degrees of freedom a 90 % confidence "
             f"interval of the true sd runs from {low:.2f} to {high:.1f} times the estimate (chi-square), so verdicts "
             "near the margin are provisional.")
     return bullets
