@@ -620,8 +620,9 @@ def write_report(study, path: Path, runs, data: Path | None = None, status: str 
         lines.append(f"| {name} | {miou} | {ap} | {_pair(load('v2', ev))} | {p[0]:.2f} | {_paper(p[1:])} |")
     lines += ["", "## Table 8: auxiliary targets of the depth denoiser", "",
               "| D | XY | NRM | ours | paper |", "|:-:|:-:|:-:|---:|---:|"]  # fmt: skip
-    for run, marks in (("v2_box_mask", ("", "", "")), ("v2_aux_d", ("x", "", "")), ("v2_aux_dxy", ("x", "x", "")),
-                       ("v2_aux_dnrm", ("x", "", "x")), ("v2", ("x", "x", "x"))):  # fmt: skip
+    for run, label in TABLE8.items():
+        targets = () if label == "none" else label.strip("{}").split(", ")
+        marks = ["x" if target in targets else "" for target in ("D", "XY", "NRM")]
         lines.append(f"| {' | '.join(marks)} | {_pair(load(run))} | {_paper(PAPER['t8'][run])} |")
     lines += ["", "## Table 9: share of sensor-domain (\"real\") training frames", "",
               "| method | 100 % | 10 % | 1 % | 0 % |", "|---|---:|---:|---:|---:|"]  # fmt: skip
