@@ -18,8 +18,8 @@ from pathlib import Path
 
 from uni6d.files import write_text_atomic
 
-__all__ = ["CLAIMS", "PAPER", "estimate_rotations", "gt_rotations", "rotation_spread", "seed_sd", "verdict",
-           "write_report"]
+__all__ = ["CLAIMS", "PAPER", "estimate_rotations", "gt_rotations", "logged_seconds", "rotation_spread", "seed_sd",
+           "verdict", "write_report"]
 
 # The paper's numbers (ADD-S AUC, ADD(S) AUC), YCB-Video, "based on DT" unless named.
 PAPER = {
@@ -402,6 +402,43 @@ def _train_info(study, run: str) -> dict | None:
     return json.loads(path.read_text()) if path.is_file() else None
 
 
+def logged_seconds(record_dir: Path) -> float | None:
+    """A run's training time over all its parts, from ``log.jsonl``: each "train" line gives the
+    images/s of the steps since the line before, so steps x batch / rate adds up to the time spent
+    in steps (checkpoint saves and the gaps between parts left out). None without a log or batch.
+
+    ``train.json`` times the last part only, which for a resumed run is not the run's cost; the
+    log covers every part (a resume drops the lines past its checkpoint, uni6d.engine.train).
+    """
+    import yaml
+
+    log, config = record_dir / "log.jsonl", record_dir / "config.yaml"
+    if not (log.is_file() and config.is_file()):
+        return None
+    batch = (yaml.safe_load(config.read_text()) or {}).get("optim", {}).get("batch_size")
+    rates = {}
+    for line in log.read_text().splitlines():
+        record = json.loads(line)
+        if record.get("event") == "train" and record.get("images_per_s"):
+            rates[int(record["iteration"])] = float(record["images_per_s"])
+    if not batch or not rates:
+        return None
+    seconds, previous = 0.0, -1
+    for iteration in sorted(rates):
+        seconds += (iteration - previous) * batch / rates[iteration]
+        previous = iteration
+    return seconds
+
+
+def _train_minutes(study, run: str, info: dict) -> str:
+    """The training column of "The runs": minutes, and for a resumed run those of all its parts."""
+    last = f"{info['seconds'] / 60:.0f}"
+    if not info.get("resumed"):
+        return last
+    total = logged_seconds(study.record_dir(run))
+    return f"{last} (resumed: the last part only)" if total is None else f"{total / 60:.0f} (resumed; last part {last})"
+
+
 def _pair(record: dict | None) -> str:
     if record is None:
         return PENDING
@@ -666,8 +703,8 @@ def write_report(study, path: Path, runs, data: Path | None = None, status: str 
             lines += [f"{label.capitalize()}:\n\n![{label}](images/{grid.name})\n" for label, grid in shown]
     lines += ["", "## The runs", "", "Where and how each finished run trained (`train.json` in the store; "
               "threads: torch threads of its worker, \"shared\" when another worker of the study trained or "
-              "evaluated on the same cores at the time, which lengthens its minutes; a resumed run's minutes count "
-              "its last part only):", "",
+              "evaluated on the same cores at the time, which lengthens its minutes; a resumed run's minutes add up "
+              "all its parts from the images/s in its `log.jsonl`, its last part's own time beside them):", "",
               "| run | purpose | overrides | precision | CPU | threads | training, min | date |",
               "|---|---|---|---|---|---:|---:|---|"]
     for run in runs:
@@ -675,9 +712,8 @@ def write_report(study, path: Path, runs, data: Path | None = None, status: str 
         if info is not None:
             overrides = ", ".join(f"`{o}`" for o in run.overrides) or "-"
             threads = f"{info['threads']}{' shared' if info.get('shared_cpu') else ''}"
-            resumed = " (resumed: the last part only)" if info.get("resumed") else ""
             lines.append(f"| {run.name} | {run.purpose} | {overrides} | {info['precision']} | {info['cpu']} | "
-                         f"{threads} | {info['seconds'] / 60:.0f}{resumed} | {info['date']} |")  # fmt: skip
+                         f"{threads} | {_train_minutes(study, run.name, info)} | {info['date']} |")  # fmt: skip
     lines += ["", "## Per object, based on DT", ""]
     lines += _per_object(study, [r.name for r in runs if r.step == "pose"], "det") or [PENDING]
     lines.append("")

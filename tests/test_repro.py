@@ -182,6 +182,30 @@ def test_rotation_spread_is_the_median_angle_from_the_mean_rotation(repro, tmp_p
     assert spread[3] == pytest.approx(30.0, abs=1e-6)
 
 
+def test_a_resumed_run_is_timed_over_all_its_parts(repro, tmp_path):
+    import repro_report
+
+    run = tmp_path / "run"
+    run.mkdir()
+    (run / "config.yaml").write_text("optim:\n  batch_size: 4\n")
+    # steps 0-19 at 2 images/s (40 s), 20-39 at 1 image/s (80 s), 40-59 at 4 images/s (20 s); a bad step in between
+    lines = [{"event": "train", "iteration": 19, "images_per_s": 2.0}, {"event": "bad_step", "iteration": 25},
+             {"event": "train", "iteration": 39, "images_per_s": 1.0},
+             {"event": "train", "iteration": 59, "images_per_s": 4.0}]  # fmt: skip
+    (run / "log.jsonl").write_text("".join(json.dumps(line) + "\n" for line in lines))
+    assert repro_report.logged_seconds(run) == pytest.approx(140.0)
+
+    class Store:
+        def record_dir(self, name):
+            return tmp_path / name
+
+    info = {"seconds": 1200.0, "resumed": True}
+    assert repro_report._train_minutes(Store(), "run", info) == "2 (resumed; last part 20)"
+    assert repro_report._train_minutes(Store(), "run", {**info, "resumed": False}) == "20"
+    (run / "config.yaml").write_text("optim: {}\n")  # no batch size: the last part, said so
+    assert repro_report._train_minutes(Store(), "run", info) == "20 (resumed: the last part only)"
+
+
 def test_workers_share_a_study_through_locks(repro, tmp_path, capsys):
     """A run another live worker holds is left to it; a lock whose process is gone is taken over."""
     import os
