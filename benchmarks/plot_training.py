@@ -6,7 +6,6 @@
 from __future__ import annotations
 
 import argparse
-import json
 from pathlib import Path
 
 import matplotlib
@@ -14,6 +13,7 @@ import matplotlib
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt
 
+from uni6d.engine import read_log
 from uni6d.files import atomic_write
 
 
@@ -22,8 +22,10 @@ def main(argv=None) -> Path:
     parser.add_argument("run", type=Path, help="a run folder holding log.jsonl")
     parser.add_argument("--out", type=Path, required=True, help="PNG to write")
     args = parser.parse_args(argv)
-    records = [json.loads(line) for line in (args.run / "log.jsonl").read_text().splitlines()]
-    records = [r for r in records if r.get("event") == "train"]
+    try:
+        records = read_log(args.run, "train")
+    except FileNotFoundError as error:
+        raise SystemExit(str(error)) from None
     if not records:
         raise SystemExit(f"{args.run / 'log.jsonl'} has no training records")
     its = [r["iteration"] for r in records]

@@ -16,6 +16,7 @@ import statistics
 import textwrap
 from pathlib import Path
 
+from uni6d.engine import read_log
 from uni6d.files import write_text_atomic
 
 __all__ = ["CLAIMS", "PAPER", "estimate_rotations", "gt_rotations", "logged_seconds", "rotation_spread", "seed_sd",
@@ -416,11 +417,7 @@ def logged_seconds(record_dir: Path) -> float | None:
     if not (log.is_file() and config.is_file()):
         return None
     batch = (yaml.safe_load(config.read_text()) or {}).get("optim", {}).get("batch_size")
-    rates = {}
-    for line in log.read_text().splitlines():
-        record = json.loads(line)
-        if record.get("event") == "train" and record.get("images_per_s"):
-            rates[int(record["iteration"])] = float(record["images_per_s"])
+    rates = {int(r["iteration"]): float(r["images_per_s"]) for r in read_log(log, "train") if r.get("images_per_s")}
     if not batch or not rates:
         return None
     seconds, previous = 0.0, -1

@@ -17,7 +17,6 @@ from __future__ import annotations
 
 import argparse
 import datetime as dt
-import json
 import os
 import platform
 import statistics
@@ -31,6 +30,7 @@ import yaml
 from _report import append_section, cpu_name
 from uni6d.config import SegConfig, apply_overrides, load_config, to_dict
 from uni6d.engine.seg_task import load_seg_checkpoint
+from uni6d.engine import read_log
 from uni6d.models.build import build_seg_model
 
 BACKBONES = ("resnet18", "resnet34", "resnet50", "mobilenet_v3_large")
@@ -100,8 +100,12 @@ def main(argv=None) -> str:
         "",
     ]
     if args.run:
-        records = [json.loads(line) for line in (args.run / "log.jsonl").read_text().splitlines()]
-        ips = [r["images_per_s"] for r in records if r.get("event") == "train" and "images_per_s" in r]
+        try:
+            ips = [r["images_per_s"] for r in read_log(args.run, "train") if "images_per_s" in r]
+        except FileNotFoundError as error:
+            raise SystemExit(str(error)) from None
+        if not ips:
+            raise SystemExit(f"{args.run / 'log.jsonl'} has no training records with images/s")
         cfg = yaml.safe_load((args.run / "config.yaml").read_text()) if (args.run / "config.yaml").exists() else {}
         lines += [
             f"Training throughput of `{args.run}` (log.jsonl): median {statistics.median(ips):.2f} images/s over "

@@ -25,6 +25,7 @@ from uni6d.engine import (
     lr_at,
     move_to_device,
     read_checkpoint_config,
+    read_log,
     schedule_iterations,
     train,
 )
@@ -35,6 +36,17 @@ CPU = TrainConfig(seed=0, device="cpu", log_every=1)
 def _records(out_dir: Path, event: str) -> list[dict]:
     lines = (out_dir / "log.jsonl").read_text().splitlines()
     return [r for r in map(json.loads, lines) if r["event"] == event]
+
+
+def test_read_log_keeps_the_records_in_order_and_skips_a_torn_last_line(tmp_path):
+    log = tmp_path / "log.jsonl"
+    log.write_text('{"event": "train", "iteration": 0}\n{"event": "eval", "iteration": 1}\n'
+                   '{"event": "train", "iteration": 1}\n[1, 2]\n{"event": "train", "itera')
+    assert [(r["event"], r["iteration"]) for r in read_log(tmp_path)] == [("train", 0), ("eval", 1), ("train", 1)]
+    assert [r["iteration"] for r in read_log(log, "train")] == [0, 1]
+    assert read_log(log, "bad_step") == []
+    with pytest.raises(FileNotFoundError, match="elsewhere: no training log"):
+        read_log(tmp_path / "elsewhere")
 
 
 def _regression(n: int = 32) -> torch.utils.data.TensorDataset:

@@ -88,7 +88,7 @@ from .distributed import (
 )
 from .schedule import build_optimizer, build_scheduler, schedule_iterations
 
-__all__ = ["StepContext", "TrainResult", "LossFn", "EvaluateFn", "train", "move_to_device"]
+__all__ = ["StepContext", "TrainResult", "LossFn", "EvaluateFn", "train", "move_to_device", "read_log"]
 
 CHECKPOINT_VERSION = 1
 _log = logging.getLogger(__name__)
@@ -321,6 +321,29 @@ def _total_and_terms(out: Any) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
     if "loss" not in terms:
         terms["loss"] = torch.stack(list(terms.values())).sum()
     return terms["loss"], terms
+
+
+def read_log(path: str | Path, event: str | None = None) -> list[dict]:
+    """The records of a run's ``log.jsonl`` (a file, or the run folder holding it), in order.
+
+    ``event`` keeps one kind only ("train", "bad_step", "eval"). A line that is not a JSON
+    object is skipped: the last line of a run being written, or of one killed mid-write, may be
+    torn. Raises ``FileNotFoundError`` naming the path when there is no log.
+    """
+    path = Path(path)
+    if path.is_dir():
+        path = path / "log.jsonl"
+    if not path.is_file():
+        raise FileNotFoundError(f"{path}: no training log (log.jsonl) here")
+    records = []
+    for line in path.read_text(encoding="utf-8").splitlines():
+        try:
+            record = json.loads(line)
+        except ValueError:
+            continue
+        if isinstance(record, dict) and (event is None or record.get("event") == event):
+            records.append(record)
+    return records
 
 
 def _log_lines_before(path: Path, iteration: int) -> list[str]:
