@@ -487,8 +487,10 @@ def _plot_real_share(study, path: Path) -> Path | None:
 
     shares = (0, 1, 10, 100)
     fig, axes = plt.subplots(1, 2, figsize=(9, 3.5))
+    # Error bars: +-1 seed-to-seed sd of the metric, so a gap inside them reads as noise.
+    sds = [seed_sd(study, key) for key in ("add_s_auc", "add_or_add_s_auc")]
     drawn = False
-    for method, label in (("v2", "Uni6Dv2"), ("uni6d", "Uni6D")):
+    for method, label, dodge in (("v2", "Uni6Dv2", 0.94), ("uni6d", "Uni6D", 1.06)):
         points = []
         for p in shares:
             rec = _load(study, method if p == 100 else f"{method}_real{p}", "det")
@@ -496,14 +498,17 @@ def _plot_real_share(study, path: Path) -> Path | None:
                 points.append((p, rec["pooled"]["add_s_auc"], rec["pooled"]["add_or_add_s_auc"]))
         if points:
             drawn = True
-            xs = [max(p[0], 0.3) for p in points]  # 0 % drawn at 0.3 on the log axis
-            for ax, k in zip(axes, (1, 2)):
-                ax.plot(xs, [p[k] for p in points], "o-", label=label)
+            # 0 % drawn at 0.3 on the log axis; the methods a little apart so their bars don't overlap
+            xs = [max(p[0], 0.3) * dodge for p in points]
+            for ax, k, sd in zip(axes, (1, 2), sds):
+                ax.errorbar(xs, [p[k] for p in points], yerr=sd, fmt="o-", capsize=3, label=label)
     if not drawn:
         plt.close(fig)
         return None
-    for ax, title in zip(axes, ("ADD-S AUC", "ADD(S) AUC")):
+    for ax, title, sd in zip(axes, ("ADD-S AUC", "ADD(S) AUC"), sds):
         ax.set_xscale("log")
+        if sd is not None:
+            title += f" (bars: +-1 seed sd, {sd:.2f})"
         ax.set_xticks([0.3, 1, 10, 100], ["0", "1", "10", "100"])
         ax.set_xlabel("sensor-domain training frames, %")
         ax.set_title(title)
@@ -672,7 +677,10 @@ def write_report(study, path: Path, runs, data: Path | None = None, status: str 
               "share (`seg_rgbd_real10`, ...), Uni6D its own."]  # fmt: skip
     plot = _plot_real_share(study, path.parent / "images" / "results_real_share.png")
     if plot is not None:
-        lines += ["", f"![AUC vs share of sensor-domain frames](images/{plot.name})"]
+        lines += ["", f"![AUC vs share of sensor-domain frames](images/{plot.name})", "",
+                  "Pooled AUC based on DT; the bars are +-1 seed-to-seed sd (\"Which of the paper's claims hold "
+                  "here\"): two points less than 2.8 bar half-lengths apart (the margin, 2 x sqrt(2) sd) "
+                  "are within noise."]  # fmt: skip
     lines += ["", "## Translation: absolute vs centroid residual, near and far test splits", "",
               "`test`: camera distances 0.45-0.85 m, as in training; `test_far`: 0.95-1.25 m, outside it.", "",
               "| translation | test, based on DT | test, based on GT | test_far, based on DT |", "|---|---:|---:|---:|"]
