@@ -29,8 +29,8 @@ import yaml
 
 from _report import append_section, cpu_name
 from uni6d.config import SegConfig, apply_overrides, load_config, to_dict
-from uni6d.engine.seg_task import load_seg_checkpoint
 from uni6d.engine import read_log
+from uni6d.engine.seg_task import load_seg_checkpoint
 from uni6d.models.build import build_seg_model
 
 BACKBONES = ("resnet18", "resnet34", "resnet50", "mobilenet_v3_large")

@@ -323,6 +323,18 @@ def _total_and_terms(out: Any) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
     return terms["loss"], terms
 
 
+def _log_records(path: Path) -> Iterator[tuple[str, dict]]:
+    """Each line of ``log.jsonl`` that is a JSON object, with its record; others (e.g. a last
+    line torn by a kill, or one being written) are skipped."""
+    for line in path.read_text(encoding="utf-8").splitlines():
+        try:
+            record = json.loads(line)
+        except ValueError:
+            continue
+        if isinstance(record, dict):
+            yield line, record
+
+
 def read_log(path: str | Path, event: str | None = None) -> list[dict]:
     """The records of a run's ``log.jsonl`` (a file, or the run folder holding it), in order.
 
@@ -335,26 +347,17 @@ def read_log(path: str | Path, event: str | None = None) -> list[dict]:
         path = path / "log.jsonl"
     if not path.is_file():
         raise FileNotFoundError(f"{path}: no training log (log.jsonl) here")
-    records = []
-    for line in path.read_text(encoding="utf-8").splitlines():
-        try:
-            record = json.loads(line)
-        except ValueError:
-            continue
-        if isinstance(record, dict) and (event is None or record.get("event") == event):
-            records.append(record)
-    return records
+    return [record for _, record in _log_records(path) if event is None or record.get("event") == event]
 
 
 def _log_lines_before(path: Path, iteration: int) -> list[str]:
     """The lines of ``log.jsonl`` written before checkpoint ``iteration`` (steps done)."""
     kept = []
-    for line in path.read_text(encoding="utf-8").splitlines():
+    for line, record in _log_records(path):
         try:
-            record = json.loads(line)
             step = int(record["iteration"])
         except (ValueError, KeyError, TypeError):
-            continue  # e.g. a line torn by the kill
+            continue
         # Training records carry the step index, evaluations the steps done before them.
         if step < iteration or (record.get("event") == "eval" and step <= iteration):
             kept.append(line + "\n")
