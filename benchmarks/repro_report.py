@@ -350,7 +350,8 @@ def _findings(study) -> list[str]:
         gaps = {p: PAPER["t9"]["v2"][p][0] - PAPER["t9"]["uni6d"][p][0] for p in (100, 0)}
         bullets.append("- **Table 9.** Uni6Dv2 against Uni6D by share of sensor-domain training frames (ADD-S / "
                        "ADD(S) AUC, each on the step-1 run of its share): " + "; ".join(shares) + ". The paper's "
-                       f"gap widens as the share falls ({gaps[100]:+.1f} ADD-S AUC at 100 %, {gaps[0]:+.1f} at 0 %).")
+                       f"gap widens as the share falls ({gaps[100]:+.1f} ADD-S AUC at 100 %, {gaps[0]:+.1f} at 0 %)."
+                       + _table9_spans(study, sd))
     else:
         bullets.append("- **Table 9.** Pending (the `*_real10`, `*_real1`, `*_real0` runs).")
 
@@ -365,6 +366,40 @@ def _findings(study) -> list[str]:
             f"interval of the true sd runs from {low:.2f} to {high:.1f} times the estimate (chi-square), so verdicts "
             "near the margin are provisional.")
     return bullets
+
+
+def _table9_spans(study, sd: float | None) -> str:
+    """Table 9 read along the shares: how far each method and step 1 move from 100 % to 0 % real frames.
+
+    Empty until every share of both methods and of step 1 is done and the seed sd is known.
+    """
+    runs = {m: [m if p == 100 else f"{m}_real{p}" for p in (100, 10, 1, 0)] for m in ("v2", "uni6d")}
+    auc = {m: [_auc(study, run) for run in names] for m, names in runs.items()}
+    seg = [_seg(study, "seg_rgbd" if p == 100 else f"seg_rgbd_real{p}") for p in (100, 10, 1, 0)]
+    if sd is None or None in auc["v2"] + auc["uni6d"] + seg:
+        return ""
+    span = {m: (min(a[0] for a in values), max(a[0] for a in values)) for m, values in auc.items()}
+    aps = [s["mask_ap"] for s in seg]
+    moved = [name for m, name in (("v2", "Uni6Dv2"), ("uni6d", "Uni6D")) if span[m][1] - span[m][0] > _margin(sd)]
+    paper = {m: PAPER["t9"][m][100][0] - PAPER["t9"][m][0][0] for m in ("v2", "uni6d")}
+    if moved:
+        return (f" Along the shares (100 % to 0 %) Uni6Dv2 spans {span['v2'][0]:.1f}-{span['v2'][1]:.1f} ADD-S "
+                f"AUC, Uni6D {span['uni6d'][0]:.1f}-{span['uni6d'][1]:.1f} and step 1 {min(aps):.1f}-{max(aps):.1f} "
+                f"mask AP: {' and '.join(moved)} moves by more than the margin ({_margin(sd):.2f}); the paper's "
+                f"Uni6D loses {paper['uni6d']:.1f} points from 100 % to 0 % and its Uni6Dv2 {paper['v2']:.1f}.")
+    return (f" Along the shares (100 % to 0 %) Uni6Dv2 spans {span['v2'][0]:.1f}-{span['v2'][1]:.1f} ADD-S AUC, "
+            f"Uni6D {span['uni6d'][0]:.1f}-{span['uni6d'][1]:.1f} and step 1 {min(aps):.1f}-{max(aps):.1f} mask AP: "
+            f"neither method moves by more than the margin ({_margin(sd):.2f}), where the paper's Uni6D loses "
+            f"{paper['uni6d']:.1f} points from 100 % to 0 % and its Uni6Dv2 {paper['v2']:.1f}. Why, we think: "
+            "the sensor-domain frames here are the clean renders (same renderer, materials and lighting) passed "
+            "through `uni6d.synth.noise`: Kinect-v1 axial depth noise of 1.2-1.6 mm at the test split's "
+            "0.45-0.85 m, dropouts at depth edges and grazing angles, 0-3 holes, and in the image read noise "
+            "of 2 DN, shot noise and 3 % colour gains, no blur or JPEG. That is a far smaller step than from "
+            "the paper's synthetic frames to real YCB-V ones (materials, lighting, the sensor's systematic "
+            "errors), so the clean frames already train both networks for the test domain, and the gap that "
+            "Uni6Dv2's denoising closes in the paper is not there to close. The share is the knob "
+            "`data.real_share`; a harsher sensor model (`SynthConfig.depth_noise` and `photometric_noise`, "
+            "Python API) would be the test of the claim.")
 
 
 def _claims(study) -> list[str]:
