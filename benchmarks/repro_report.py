@@ -369,7 +369,7 @@ def _findings(study) -> list[str]:
 
 
 def _table9_spans(study, sd: float | None) -> str:
-    """Table 9 read along the shares: how far each method and step 1 move from 100 % to 0 % real frames.
+    """Table 9 read along the shares: how far each method moves from 100 % to 0 % real frames (the paper's ends).
 
     Empty until every share of both methods and of step 1 is done and the seed sd is known.
     """
@@ -379,18 +379,18 @@ def _table9_spans(study, sd: float | None) -> str:
     if sd is None or None in auc["v2"] + auc["uni6d"] + seg:
         return ""
     span = {m: (min(a[0] for a in values), max(a[0] for a in values)) for m, values in auc.items()}
+    change = {m: values[3][0] - values[0][0] for m, values in auc.items()}  # 0 % minus 100 %, the paper's ends
     aps = [s["mask_ap"] for s in seg]
-    moved = [name for m, name in (("v2", "Uni6Dv2"), ("uni6d", "Uni6D")) if span[m][1] - span[m][0] > _margin(sd)]
+    moved = [name for m, name in (("v2", "Uni6Dv2"), ("uni6d", "Uni6D")) if abs(change[m]) > _margin(sd)]
     paper = {m: PAPER["t9"][m][100][0] - PAPER["t9"][m][0][0] for m in ("v2", "uni6d")}
+    head = (f" From 100 % to 0 % Uni6Dv2 changes by {change['v2']:+.1f} ADD-S AUC and Uni6D by "
+            f"{change['uni6d']:+.1f} (all four shares: {span['v2'][0]:.1f}-{span['v2'][1]:.1f} and "
+            f"{span['uni6d'][0]:.1f}-{span['uni6d'][1]:.1f}; step 1 {min(aps):.1f}-{max(aps):.1f} mask AP), ")
     if moved:
-        return (f" Along the shares (100 % to 0 %) Uni6Dv2 spans {span['v2'][0]:.1f}-{span['v2'][1]:.1f} ADD-S "
-                f"AUC, Uni6D {span['uni6d'][0]:.1f}-{span['uni6d'][1]:.1f} and step 1 {min(aps):.1f}-{max(aps):.1f} "
-                f"mask AP: {' and '.join(moved)} moves by more than the margin ({_margin(sd):.2f}); the paper's "
-                f"Uni6D loses {paper['uni6d']:.1f} points from 100 % to 0 % and its Uni6Dv2 {paper['v2']:.1f}.")
-    return (f" Along the shares (100 % to 0 %) Uni6Dv2 spans {span['v2'][0]:.1f}-{span['v2'][1]:.1f} ADD-S AUC, "
-            f"Uni6D {span['uni6d'][0]:.1f}-{span['uni6d'][1]:.1f} and step 1 {min(aps):.1f}-{max(aps):.1f} mask AP: "
-            f"neither method moves by more than the margin ({_margin(sd):.2f}), where the paper's Uni6D loses "
-            f"{paper['uni6d']:.1f} points from 100 % to 0 % and its Uni6Dv2 {paper['v2']:.1f}. Why, we think: "
+        return (head + f"{' and '.join(moved)} beyond the margin ({_margin(sd):.2f}); the paper's Uni6D loses "
+                f"{paper['uni6d']:.1f} points from 100 % to 0 % and its Uni6Dv2 {paper['v2']:.1f}.")
+    return (head + f"both within noise (margin {_margin(sd):.2f}), where the paper's Uni6D loses "
+            f"{paper['uni6d']:.1f} points and its Uni6Dv2 {paper['v2']:.1f}. Why, we think: "
             "the sensor-domain frames here are the clean renders (same renderer, materials and lighting) passed "
             "through `uni6d.synth.noise`: Kinect-v1 axial depth noise of 1.2-1.6 mm at the test split's "
             "0.45-0.85 m, dropouts at depth edges and grazing angles, 0-3 holes, and in the image read noise "

@@ -157,24 +157,25 @@ def test_the_reading_quotes_the_store(repro, tmp_path):
     # chi-square, 2 dof, 90 %: sqrt(2 / 5.991) = 0.58, sqrt(2 / 0.1026) = 4.4
     assert "from 0.58 to 4.4 times the estimate" in text
     # Table 9 along the shares: only once every share of both methods and of step 1 is in
-    assert "Along the shares" not in text
-    for run, value in (("v2_real1", 79.0), ("v2_real0", 78.0), ("uni6d_real1", 71.5), ("uni6d_real0", 69.0)):
+    assert "From 100 % to 0 %" not in text
+    for run, value in (("v2_real1", 79.0), ("v2_real0", 75.0), ("uni6d_real1", 71.5), ("uni6d_real0", 69.0)):
         record(run, "det", value)
     for run, ap in (("seg_rgbd", 65.0), ("seg_rgbd_real10", 65.8), ("seg_rgbd_real1", 64.9)):
         (study.record_dir(run) / "eval_test").mkdir(parents=True)
         (study.record_dir(run) / "eval_test" / "seg_results.json").write_text(json.dumps({"summary": {"mask_ap": ap}}))
-    assert "Along the shares" not in "\n".join(repro_report._findings(study))  # step 1 at 0 % missing
+    assert "From 100 % to 0 %" not in "\n".join(repro_report._findings(study))  # step 1 at 0 % missing
     (study.record_dir("seg_rgbd_real0") / "eval_test").mkdir(parents=True)
     (study.record_dir("seg_rgbd_real0") / "eval_test" / "seg_results.json").write_text(
         json.dumps({"summary": {"mask_ap": 65.4}}))
     text = "\n".join(repro_report._findings(study))
-    # v2 75-80 (span 5.0 > 3.16 moves), uni6d 69-71.5 (2.5 stays); paper: 95.18 - 73.52 = 21.7, 96.77 - 93.63 = 3.1
-    assert ("Uni6Dv2 spans 75.0-80.0 ADD-S AUC, Uni6D 69.0-71.5 and step 1 64.9-65.8 mask AP: Uni6Dv2 moves by "
-            "more than the margin (3.16); the paper's Uni6D loses 21.7 points from 100 % to 0 % and its Uni6Dv2 3.1.") in text
+    # v2 80 -> 75 (-5.0, beyond 3.16), uni6d 70 -> 69 (-1.0); paper: 95.18 - 73.52 = 21.7, 96.77 - 93.63 = 3.1
+    assert ("From 100 % to 0 % Uni6Dv2 changes by -5.0 ADD-S AUC and Uni6D by -1.0 (all four shares: 75.0-80.0 and "
+            "69.0-71.5; step 1 64.9-65.8 mask AP), Uni6Dv2 beyond the margin (3.16); the paper's Uni6D loses 21.7 "
+            "points from 100 % to 0 % and its Uni6Dv2 3.1.") in text
     assert "Why, we think" not in text
-    record("v2_real10", "det", 79.0)  # now 78-80: neither moves, and the reading says why we think so
+    record("v2_real0", "det", 78.0)  # -2.0: neither moves, and the reading says why we think so
     text = "\n".join(repro_report._findings(study))
-    assert "Uni6Dv2 spans 78.0-80.0 ADD-S AUC" in text and "neither method moves by more than the margin (3.16)" in text
+    assert "Uni6Dv2 changes by -2.0 ADD-S AUC" in text and "both within noise (margin 3.16)" in text
     assert "Why, we think" in text
 
 
