@@ -47,6 +47,15 @@ def _load(study, run: str, ev: str) -> dict | None:
     return json.loads(path.read_text()) if path.is_file() else None
 
 
+# Table 9's shares of sensor-domain training frames, percent
+SHARES = (100, 10, 1, 0)
+
+
+def _share_run(method: str, share: int) -> str:
+    """The run of ``method`` (``v2``, ``uni6d`` or step 1's ``seg_rgbd``) trained on ``share`` %."""
+    return method if share == 100 else f"{method}_real{share}"
+
+
 def _seg(study, run: str) -> dict | None:
     path = study.record_dir(run) / "eval_test" / "seg_results.json"
     return json.loads(path.read_text())["summary"] if path.is_file() else None
@@ -341,9 +350,10 @@ def _findings(study) -> list[str]:
     else:
         bullets.append("- **Table 8.** Pending (`v2_box_mask`, `v2`, `v2_aux_*`).")
 
+    table9 = {m: {p: _auc(study, _share_run(m, p)) for p in SHARES} for m in ("v2", "uni6d")}
     shares = []
-    for share in (10, 1, 0):
-        v2, uni6d = _auc(study, f"v2_real{share}"), _auc(study, f"uni6d_real{share}")
+    for share in SHARES[1:]:
+        v2, uni6d = table9["v2"][share], table9["uni6d"][share]
         if v2 is not None and uni6d is not None:
             shares.append(f"{share} %: {fmt(v2)} against {fmt(uni6d)} ({v2[0] - uni6d[0]:+.1f}, {judge(v2, uni6d)})")
     if shares:
@@ -351,7 +361,7 @@ def _findings(study) -> list[str]:
         bullets.append("- **Table 9.** Uni6Dv2 against Uni6D by share of sensor-domain training frames (ADD-S / "
                        "ADD(S) AUC, each on the step-1 run of its share): " + "; ".join(shares) + ". The paper's "
                        f"gap widens as the share falls ({gaps[100]:+.1f} ADD-S AUC at 100 %, {gaps[0]:+.1f} at 0 %)."
-                       + _table9_spans(study, sd))
+                       + _table9_spans(study, table9, sd))
     else:
         bullets.append("- **Table 9.** Pending (the `*_real10`, `*_real1`, `*_real0` runs).")
 
@@ -368,20 +378,20 @@ def _findings(study) -> list[str]:
     return bullets
 
 
-def _table9_spans(study, sd: float | None) -> str:
+def _table9_spans(study, table9: dict[str, dict[int, tuple[float, float] | None]], sd: float | None) -> str:
     """Table 9 read along the shares: how far each method moves from 100 % to 0 % real frames (the paper's ends).
 
-    Empty until every share of both methods and of step 1 is done and the seed sd is known.
+    ``table9``: each method's pooled AUC pair by share (None while pending). Empty until every
+    share of both methods and of step 1 is done and the seed sd is known.
     """
-    runs = {m: [m if p == 100 else f"{m}_real{p}" for p in (100, 10, 1, 0)] for m in ("v2", "uni6d")}
-    auc = {m: [_auc(study, run) for run in names] for m, names in runs.items()}
-    seg = [_seg(study, "seg_rgbd" if p == 100 else f"seg_rgbd_real{p}") for p in (100, 10, 1, 0)]
-    if sd is None or None in auc["v2"] + auc["uni6d"] + seg:
+    seg = [_seg(study, _share_run("seg_rgbd", p)) for p in SHARES]
+    if sd is None or None in [*table9["v2"].values(), *table9["uni6d"].values(), *seg]:
         return ""
-    span = {m: (min(a[0] for a in values), max(a[0] for a in values)) for m, values in auc.items()}
-    change = {m: values[3][0] - values[0][0] for m, values in auc.items()}  # 0 % minus 100 %, the paper's ends
+    span = {m: (min(a[0] for a in by_share.values()), max(a[0] for a in by_share.values()))
+            for m, by_share in table9.items()}  # fmt: skip
+    change = {m: by_share[0][0] - by_share[100][0] for m, by_share in table9.items()}  # the paper's ends
     aps = [s["mask_ap"] for s in seg]
-    moved = [name for m, name in (("v2", "Uni6Dv2"), ("uni6d", "Uni6D")) if abs(change[m]) > _margin(sd)]
+    moved = [name for m, name in (("v2", "Uni6Dv2"), ("uni6d", "Uni6D")) if verdict(change[m], sd) != "within noise"]
     paper = {m: PAPER["t9"][m][100][0] - PAPER["t9"][m][0][0] for m in ("v2", "uni6d")}
     head = (f" From 100 % to 0 % Uni6Dv2 changes by {change['v2']:+.1f} ADD-S AUC and Uni6D by "
             f"{change['uni6d']:+.1f} (all four shares: {span['v2'][0]:.1f}-{span['v2'][1]:.1f} and "
@@ -528,7 +538,7 @@ def _plot_real_share(study, path: Path) -> Path | None:
     for method, label, dodge in (("v2", "Uni6Dv2", 0.94), ("uni6d", "Uni6D", 1.06)):
         points = []
         for p in shares:
-            rec = _load(study, method if p == 100 else f"{method}_real{p}", "det")
+            rec = _load(study, _share_run(method, p), "det")
             if rec is not None:
                 points.append((p, rec["pooled"]["add_s_auc"], rec["pooled"]["add_or_add_s_auc"]))
         if points:
@@ -701,11 +711,11 @@ def write_report(study, path: Path, runs, data: Path | None = None, status: str 
     lines += ["", "## Table 9: share of sensor-domain (\"real\") training frames", "",
               "| method | 100 % | 10 % | 1 % | 0 % |", "|---|---:|---:|---:|---:|"]  # fmt: skip
     for method, name in (("uni6d", "Uni6D"), ("v2", "Uni6Dv2")):
-        ours = [_pair(load(method if p == 100 else f"{method}_real{p}")) for p in (100, 10, 1, 0)]
-        paper = [_paper(PAPER["t9"][method][p]) for p in (100, 10, 1, 0)]
+        ours = [_pair(load(_share_run(method, p))) for p in SHARES]
+        paper = [_paper(PAPER["t9"][method][p]) for p in SHARES]
         lines.append(f"| {name}, ours | {' | '.join(ours)} |")
         lines.append(f"| {name}, paper | {' | '.join(paper)} |")
-    aps = [_seg(study, "seg_rgbd" if p == 100 else f"seg_rgbd_real{p}") for p in (100, 10, 1, 0)]
+    aps = [_seg(study, _share_run("seg_rgbd", p)) for p in SHARES]
     aps = [PENDING if ap is None else f"{ap['mask_ap']:.1f}" for ap in aps]
     lines += [f"| step 1 of the same share, ours: mask AP | {' | '.join(aps)} |", "",
               "Each share trains both steps on it: the Uni6Dv2 rows use the detections of a step-1 run of the same "
