@@ -6,7 +6,7 @@ PY := $(VENV)/bin/python
 # resolve the open range in pyproject.toml to a multi-GB download of a different build.
 TORCH_SPEC ?= torch==2.14.1 torchvision==0.29.1
 
-.PHONY: demo test install clean bench repro
+.PHONY: demo test test-threads install clean bench repro
 
 $(VENV)/.installed: pyproject.toml
 	test -x $(PY) || $(PYTHON) -m venv $(VENV)
@@ -21,7 +21,17 @@ demo: install
 	$(VENV)/bin/uni6d demo --out outputs/demo
 
 test: install
-	$(PY) -m pytest
+	$(PY) -m pytest --durations=15
+
+# the tests marked `training` (their outcome depends on the CPU's kernels and the thread count)
+# as each machine of our kind runs them: 1 and 2 threads, with this CPU's kernels and with
+# PyTorch's and oneDNN's AVX2 kernels (an AVX2-only machine), every combination must pass
+test-threads: install
+	@set -e; for isa in native avx2; do for t in 1 2; do \
+	  echo "== $$t thread(s), $$isa kernels"; \
+	  if [ $$isa = avx2 ]; then env="ATEN_CPU_CAPABILITY=avx2 ONEDNN_MAX_CPU_ISA=AVX2"; else env=; fi; \
+	  env $$env OMP_NUM_THREADS=$$t MKL_NUM_THREADS=$$t $(PY) -m pytest -m training -p no:cacheprovider; \
+	done; done
 
 # the study of docs/results.md from nothing (many CPU hours; resumable: rerun to continue).
 # JOBS=2: two workers share it, each with one thread per core they get (locks in outputs/repro/locks)

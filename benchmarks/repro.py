@@ -148,6 +148,7 @@ class Study:
     weights: Path
     preset: str = "lite"  # the synth, seg and pose presets (tests: "tiny")
     threads: int = 0  # torch intra-op threads of this worker (0: torch's default)
+    overrides: tuple[str, ...] = ()  # appended to every run's (--set; tests: a shorter run)
 
     def run_dir(self, name: str) -> Path:
         return self.out / "runs" / name
@@ -287,7 +288,7 @@ def _train(run: Run, study: Study, data: Path) -> None:
     """Train the run (resuming its ``last.pth``) unless ``final.pth`` exists, then export its
     inference copy and record its resolved config and training log in the store."""
     from uni6d.config import PoseConfig, SegConfig, load_config
-    from uni6d.engine.checkpoint import export_weights
+    from uni6d.engine.checkpoint import export_weights, publish_weights
     from uni6d.engine.distributed import cleanup
     from uni6d.engine.pose_task import run_pose_training
     from uni6d.engine.seg_task import run_seg_training
@@ -298,11 +299,11 @@ def _train(run: Run, study: Study, data: Path) -> None:
         resume = (run_dir / "last.pth").is_file()
         start = time.perf_counter()
         if run.step == "seg":
-            cfg = load_config(SegConfig, "seg", study.preset, run.config_overrides(study.threads))
+            cfg = load_config(SegConfig, "seg", study.preset, [*run.config_overrides(study.threads), *study.overrides])
             run_seg_training(cfg, run_dir, data_path=str(data), resume=resume)
         else:
             overrides = [f"method={run.method}", f"seg_checkpoint={study.model(run.seg).resolve()}",
-                         *run.config_overrides(study.threads)]  # fmt: skip
+                         *run.config_overrides(study.threads), *study.overrides]  # fmt: skip
             cfg = load_config(PoseConfig, "pose", study.preset, overrides)
             run_pose_training(cfg, run_dir, data_path=str(data), resume=resume)
         cleanup()
@@ -312,7 +313,15 @@ def _train(run: Run, study: Study, data: Path) -> None:
         if (run_dir / name).is_file():
             _copy(run_dir / name, record / name)
     study.model(run.name).parent.mkdir(parents=True, exist_ok=True)
-    export_weights(run_dir / "final.pth", study.model(run.name), half=True)
+    if run.name in KEEP:  # published: no machine path, the objects for the overlays
+        from uni6d.data import open_dataset
+
+        seg = study.model(run.seg) if run.step == "pose" else None
+        publish_weights(run_dir / "final.pth", study.model(run.name), seg_checkpoint=seg,
+                        models=open_dataset(data, split="train_pbr").models() if run.step == "pose" else None,
+                        half=True)  # fmt: skip
+    else:
+        export_weights(run_dir / "final.pth", study.model(run.name), half=True)
 
 
 def _write_rotation_spread(target: Path, results: dict) -> None:
@@ -438,6 +447,9 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--weights", help="folder of the kept runs' fp16 weights (default OUT/weights)")
     parser.add_argument("--preset", default="lite", help="synth / seg / pose preset (default lite; tiny for a check)")
     parser.add_argument("--report", metavar="FILE.md", help="write the study's tables from the finished runs")
+    parser.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
+                        help="a config override for every run, after the run's own (e.g. a short check: "
+                             "--set optim.max_iters=4)")  # fmt: skip
 
     parser.add_argument("--threads", type=int, default=0,
                         help="torch threads of this worker (default: torch's); start several workers "
@@ -445,7 +457,8 @@ def main(argv: list[str] | None = None) -> int:
     args = parser.parse_args(argv)
     out = Path(args.out)
     study = Study(out, Path(args.store) if args.store else out / "store",
-                  Path(args.weights) if args.weights else out / "weights", args.preset, args.threads)  # fmt: skip
+                  Path(args.weights) if args.weights else out / "weights", args.preset, args.threads,
+                  tuple(args.set))  # fmt: skip
     runs = select(args.only)
     if args.list:
         print(_list(runs, study))

@@ -20,6 +20,7 @@ def exported(tmp_path_factory):
     return net, OnnxPoseNet(path, threads=1)
 
 
+@pytest.mark.training
 def test_onnxruntime_matches_pytorch_for_any_instance_count_and_level(exported):
     net, session = exported
     g = torch.Generator().manual_seed(1)
@@ -68,11 +69,10 @@ def test_feature_level_networks_do_not_export():
         PoseCropGraph(build_pose_network(cfg, 2))
 
 
-def test_cli_exports_a_step2_checkpoint_and_refuses_what_it_cannot(tmp_path, capsys):
+def test_cli_exports_a_step2_checkpoint_and_refuses_what_it_cannot(tiny_runs, tmp_path, capsys):
     from uni6d.cli import main
 
-    tiny = tmp_path / "run"
-    assert main(["train", "--step", "pose", "--config", "tiny", "--out", str(tiny), "--set", "optim.max_iters=1"]) == 0
+    tiny = tiny_runs["uni6dv2"]
     out = tmp_path / "pose.onnx"
     assert main(["export", "--checkpoint", str(tiny / "final.pth"), "--format", "onnx", "--out", str(out)]) == 0
     assert "checked against PyTorch" in capsys.readouterr().out and out.stat().st_size > 1e5
@@ -81,6 +81,7 @@ def test_cli_exports_a_step2_checkpoint_and_refuses_what_it_cannot(tmp_path, cap
     assert "--half goes with --format pth" in capsys.readouterr().err
 
 
+@pytest.mark.training
 def test_a_normalised_rt_head_exports(tmp_path):
     torch.manual_seed(0)
     net = build_pose_network(load_config(PoseConfig, "pose", "tiny", ["model.rt_head_norm=true"]), 2).eval()

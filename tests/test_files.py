@@ -36,3 +36,12 @@ def test_written_files_get_the_usual_permissions(tmp_path):
     os.umask(umask)
     path = write_text_atomic(tmp_path / "shared.txt", "x")
     assert path.stat().st_mode & 0o777 == 0o666 & ~umask
+
+
+def test_missing_folders_are_what_a_mkdir_would_create(tmp_path):
+    from uni6d.files import missing_folders
+
+    assert missing_folders(tmp_path) == []
+    assert missing_folders(tmp_path / "a" / "b") == [tmp_path / "a", tmp_path / "a" / "b"]
+    (tmp_path / "a").mkdir()
+    assert missing_folders(tmp_path / "a" / "b") == [tmp_path / "a" / "b"]

@@ -15,19 +15,10 @@ pytest.importorskip("onnxruntime")
 
 
 @pytest.fixture(scope="module")
-def tiny(tmp_path_factory):
-    """Tiny frames; step 1, Uni6Dv2 step 2 and Uni6D trained on them for a few steps."""
-    from uni6d.synth.generate import generate_dataset, synth_preset
-
-    root = tmp_path_factory.mktemp("onnx_backend")
-    data = root / "data"
-    generate_dataset(data, synth_preset("tiny", seed=0), workers=1, progress=False)
-    common = ["--config", "tiny", "--data", str(data), "--set", "optim.max_iters=4"]
-    assert main(["train", "--step", "seg", *common, "--out", str(root / "seg")]) == 0
-    for method in ("uni6dv2", "uni6d"):
-        assert main(["train", "--step", "pose", "--method", method, *common, "--out", str(root / method),
-                     "--set", f"seg_checkpoint={root / 'seg' / 'final.pth'}"]) == 0  # fmt: skip
-    return data, root
+def tiny(tiny_data, tiny_runs):
+    """Tiny frames; step 1, Uni6Dv2 step 2 and Uni6D trained on them for a few steps (the
+    session's runs of conftest.py: ``root / "seg" | "uni6dv2" | "uni6d" / "final.pth"``)."""
+    return tiny_data, tiny_runs["seg"].parent
 
 
 def _angle_deg(Ra, Rb):
@@ -47,6 +38,7 @@ def _assert_same_poses(ref, got):
             assert (a.mask != b.mask).mean() < 1e-3
 
 
+@pytest.mark.training
 @pytest.mark.parametrize("method", ["uni6dv2", "uni6d"])
 def test_onnxruntime_backend_reproduces_the_pytorch_poses(tiny, tmp_path, method):
     data, root = tiny

@@ -69,3 +69,90 @@ def test_frames_from_folders_pair_by_name(tmp_path):
         list(frames_from_files(tmp_path / "rgb", tmp_path / "depth", cam))
     with pytest.raises(ValueError, match="--rgb .*nope: no such file or folder"):
         list(frames_from_files(tmp_path / "nope", tmp_path / "depth", cam))
+
+
+def test_camera_errors_name_the_camera_file(tmp_path):
+    cases = [
+        ({"K": [[100, 0, "a"], [0, 100, 23.5], [0, 0, 1]]}, r"cam.json: 'K' must hold numbers"),
+        ({"fx": "100", "fy": 100, "cx": 31.5, "cy": 23.5}, r"cam.json: fx, fy, cx, cy must hold numbers"),
+        ({"K": [[100, 0, 31.5], [0, 100, 23.5]]}, r"cam.json: 'K' must hold 9 numbers .*got 6"),
+        ({"K": [[100, 0, 31.5], [0, 100], [0, 0, 1]]}, r"cam.json: 'K' must hold numbers"),  # ragged
+        ({"fx": 0, "fy": 100, "cx": 31.5, "cy": 23.5}, r"cam.json: K must have positive focal lengths"),
+        ({"K": [100, 0, 31.5, 0, 100, 23.5, 0, 0, 2]}, r"cam.json: K last row must be \[0, 0, 1\]"),
+    ]  # fmt: skip
+    cam = tmp_path / "cam.json"
+    for data, message in cases:
+        cam.write_text(json.dumps(data))
+        with pytest.raises(ValueError, match=message):
+            read_camera(cam)
+    cam.write_text('{"K": [NaN, 0, 31.5, 0, 100, 23.5, 0, 0, 1]}')  # Python's json reads NaN
+    with pytest.raises(ValueError, match=r"cam.json: 'K' must hold finite numbers"):
+        read_camera(cam)
+    cam.write_bytes(b"\xff\xfe\x00")
+    with pytest.raises(ValueError, match=r"camera file .*cam.json: cannot read it as JSON"):
+        read_camera(cam)
+
+
+def _write_frames(root, sizes, depth_mm=1234):
+    (root / "rgb").mkdir(parents=True, exist_ok=True)
+    (root / "depth").mkdir(exist_ok=True)
+    for k, (rgb_size, depth_size) in enumerate(sizes):
+        cv2.imwrite(str(root / "rgb" / f"{k:06d}.png"), np.full((*rgb_size, 3), 7, np.uint8))
+        cv2.imwrite(str(root / "depth" / f"{k:06d}.png"), np.full(depth_size, depth_mm, np.uint16))
+    cam = root / "camera.json"
+    cam.write_text(json.dumps({"K": K.tolist()}))
+    return root / "rgb", root / "depth", cam
+
+
+def test_frame_files_are_checked_before_any_frame_is_used(tmp_path):
+    rgb, depth, cam = _write_frames(tmp_path, [((8, 10), (8, 10)), ((8, 10), (8, 10)), ((8, 10), (6, 10))])
+    files = frames_from_files(rgb, depth, cam)
+    assert len(files) == 3
+    with pytest.raises(ValueError, match=r"depth/000002.png: depth is \(6, 10\), the rgb 000002.png is \(8, 10\)"):
+        files.check()
+    (depth / "000002.png").unlink()
+    cv2.imwrite(str(depth / "000002.png"), np.full((8, 10), 1234, np.uint16))
+    with pytest.raises(ValueError, match=r"000000.png looks like millimetres.*--depth-scale"):
+        frames_from_files(rgb, depth, cam, depth_scale=1.0).check()
+    with pytest.raises(ValueError, match=r"--depth-scale must be a number > 0"):
+        frames_from_files(rgb, depth, cam, depth_scale=0.0)
+
+
+class _Estimator:
+    """Stands in for a PoseEstimator: one pose per frame; fails on frame ``fail_at``."""
+
+    method, precision, device, min_score = "uni6dv2", "fp32", "cpu", 0.3
+
+    def __init__(self, fail_at=None):
+        self.fail_at, self.calls = fail_at, 0
+
+    def predict(self, rgb, depth_m, K):
+        if self.calls == self.fail_at:
+            raise ValueError(f"frame {self.calls} is bad")
+        self.calls += 1
+        return [PoseEstimate(obj_id=3, R_m2c=np.eye(3), t_m2c=np.array([0.0, 0.0, 0.5]), score=0.9,
+                             box=np.array([1.0, 2, 30, 40]), timings_ms={"total": 5.0})]  # fmt: skip
+
+
+def test_predict_writes_all_or_nothing(tmp_path):
+    from uni6d.predict import predict_frames
+
+    rgb, depth, cam = _write_frames(tmp_path / "in", [((48, 64), (48, 64))] * 3, depth_mm=500)
+    out = tmp_path / "new" / "pred"
+    with pytest.raises(ValueError, match="frame 2 is bad"):
+        predict_frames(_Estimator(fail_at=2), frames_from_files(rgb, depth, cam), out, models={3: _cube_model()},
+                       progress=False)  # fmt: skip
+    assert not (tmp_path / "new").exists()  # nothing of frames 0 and 1, not even the folders it made
+    # into an existing folder: its other files stay, and a failure adds nothing
+    out.mkdir(parents=True)
+    (out / "notes.txt").write_text("mine")
+    with pytest.raises(ValueError):
+        predict_frames(_Estimator(fail_at=1), frames_from_files(rgb, depth, cam), out, progress=False)
+    assert sorted(p.name for p in out.iterdir()) == ["notes.txt"]
+    record = predict_frames(_Estimator(), frames_from_files(rgb, depth, cam), out, models={3: _cube_model()},
+                            names={3: "cube"}, progress=False)  # fmt: skip
+    assert sorted(p.name for p in out.iterdir()) == ["notes.txt", "overlays", "predictions.json"]
+    assert sorted(p.name for p in (out / "overlays").iterdir()) == ["000000.png", "000001.png", "000002.png"]
+    assert json.loads((out / "predictions.json").read_text()) == record
+    assert record["n_frames"] == 3 and record["frames"][1]["poses"][0]["name"] == "cube"
+    assert record["frames"][1]["poses"][0]["t_m"] == [0.0, 0.0, 0.5]

@@ -31,11 +31,8 @@ def probes():
 
 
 @pytest.fixture(scope="module")
-def tiny_run(tmp_path_factory):
-    from uni6d.synth.generate import generate_dataset, synth_preset
-
-    data = tmp_path_factory.mktemp("probe_data")
-    generate_dataset(data, synth_preset("tiny", seed=0), workers=1, progress=False)
+def tiny_run(tiny_data, tmp_path_factory):
+    data = tiny_data
     out = tmp_path_factory.mktemp("probe_run")
     args = ["train", "--step", "pose", "--config", "tiny", "--data", str(data), "--out", str(out),
             "--set", "optim.max_iters=1", *(a for o in SMALL for a in ("--set", o))]  # fmt: skip
@@ -43,6 +40,7 @@ def tiny_run(tmp_path_factory):
     return data, out / "final.pth"
 
 
+@pytest.mark.training
 def test_activation_probe_sees_a_head_that_ignores_its_input(probes, tiny_run, tmp_path):
     probe_rt_head, _, _ = probes
     data, ckpt = tiny_run
@@ -82,6 +80,7 @@ def test_rotation_readout_finds_a_linear_rotation_and_no_other(probes):
     assert min(rows[2][f"ridge_{a:g}"] for a in readout_mod.ALPHAS) > 0.8 * rows[2]["mean_rotation"]
 
 
+@pytest.mark.training
 @pytest.mark.parametrize("loss", ["gs", "mse"])
 def test_a_head_on_frozen_features_learns_a_rotation_that_is_in_them(probes, loss):
     *_, head_probe = probes

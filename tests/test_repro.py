@@ -43,13 +43,22 @@ def test_dependencies_and_stage_order(repro, tmp_path):
         repro.select(["v3"])
 
 
-def test_study_runs_resumes_from_its_store_and_reports(repro, tmp_path, capsys):
+def test_study_runs_resumes_from_its_store_and_reports(repro, tiny_data, tmp_path, capsys):
     out, store, weights = tmp_path / "out", tmp_path / "store", tmp_path / "weights"
-    args = ["--out", str(out), "--store", str(store), "--weights", str(weights), "--preset", "tiny"]
+    # the tiny presets on the session's tiny frames, 4 iterations a run (what is checked here is
+    # the study's bookkeeping, not what the networks learn)
+    args = ["--out", str(out), "--store", str(store), "--weights", str(weights), "--preset", "tiny",
+            "--data", str(tiny_data), "--set", "optim.max_iters=4"]  # fmt: skip
     assert repro.main([*args, "--only", "uni6d"]) == 0
     # published fp16 copies for the kept runs; the records of every evaluation in the store
     for name in ("seg_lite.pth", "uni6d_lite.pth"):
         assert (weights / name).stat().st_size > 0
+    # published as files that travel: the step-1 file beside it, no training-data path
+    import torch
+
+    published = torch.load(weights / "uni6d_lite.pth", map_location="cpu", weights_only=True)
+    assert published["config"]["seg_checkpoint"] == "seg_lite.pth" and published["config"]["data"]["path"] == ""
+    assert str(tmp_path) not in repr(published["config"]) and published["extra_state"]["objects"]
     seg = json.loads((store / "runs" / "seg_rgbd" / "eval_test" / "seg_results.json").read_text())
     det = json.loads((store / "runs" / "uni6d" / "eval_det" / "results.json").read_text())
     gt = json.loads((store / "runs" / "uni6d" / "eval_gt" / "results.json").read_text())

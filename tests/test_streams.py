@@ -15,15 +15,9 @@ from uni6d.structures import RGBDFrame
 
 
 @pytest.fixture(scope="module")
-def tiny(tmp_path_factory):
-    """Tiny frames and a Uni6D network trained on them for one step (one checkpoint, no step 1)."""
-    from uni6d.synth.generate import generate_dataset, synth_preset
-
-    root = tmp_path_factory.mktemp("live")
-    generate_dataset(root / "data", synth_preset("tiny", seed=0), workers=1, progress=False)
-    assert main(["train", "--step", "pose", "--method", "uni6d", "--config", "tiny", "--data", str(root / "data"),
-                 "--out", str(root / "run"), "--set", "optim.max_iters=1"]) == 0  # fmt: skip
-    return root / "data", root / "run" / "final.pth"
+def tiny(tiny_data, tiny_runs):
+    """Tiny frames and a Uni6D network trained on them (one checkpoint, no step 1)."""
+    return tiny_data, tiny_runs["uni6d"] / "final.pth"
 
 
 def _record(path, frames, depth_scale=0.001):
@@ -134,7 +128,8 @@ def test_bad_frames_are_skipped_and_counted(tiny, tmp_path):
     good = open_dataset(data, split="test").load_frame(open_dataset(data, split="test").frame_ids()[0])
     # what a broken source can deliver (RGBDFrame itself refuses a size mismatch)
     bad_shape = types.SimpleNamespace(rgb=good.rgb, depth_m=good.depth_m[:-1], K=good.K, frame_id="bad1")
-    in_mm = RGBDFrame(rgb=good.rgb, depth_m=good.depth_m * 1000, K=good.K, frame_id="bad2")  # millimetres
+    # millimetres (RGBDFrame refuses them too, so a source that builds no RGBDFrame)
+    in_mm = types.SimpleNamespace(rgb=good.rgb, depth_m=good.depth_m * 1000, K=good.K, frame_id="bad2")
     stats = run_stream(est, [good, bad_shape, in_mm, good], out_dir=tmp_path, progress=False)
     assert (stats.frames, stats.skipped) == (2, 2) and len(stats.frame_ms) == 2 and stats.fps > 0
 
@@ -162,3 +157,51 @@ def test_live_mistakes_are_one_line_errors(tiny, tmp_path, capsys):
     assert "no such file" in capsys.readouterr().err
     assert main(["live", "--checkpoint", str(ckpt), "--data", str(data), "--split", "test", "--show"]) == 2
     assert "--show needs OpenCV with a GUI" in capsys.readouterr().err
+
+
+class _FakeVideo:
+    """A pyrealsense2 depth or colour frame, as far as ``RealSenseStream._convert`` reads it."""
+
+    def __init__(self, data):
+        self.data = data
+        intrinsics = types.SimpleNamespace(fx=50.0, fy=50.0, ppx=7.5, ppy=5.5)
+        self.profile = types.SimpleNamespace(as_video_stream_profile=lambda: types.SimpleNamespace(intrinsics=intrinsics))
+
+    def get_data(self):
+        return self.data
+
+
+def _frameset(z):
+    rgb = np.full((*z.shape, 3), 128, np.uint8)
+    return types.SimpleNamespace(get_depth_frame=lambda: _FakeVideo(z), get_color_frame=lambda: _FakeVideo(rgb))
+
+
+def test_realsense_depth_goes_through_the_unit_rule():
+    from uni6d.streams import RealSenseStream
+
+    stream = RealSenseStream()
+    stream.depth_scale = 0.001
+    z = np.full((12, 16), 800, np.uint16)  # 0.8 m
+    z[3, 4] = 65535  # one saturated pixel (65.5 m): missing, not a reason to drop the frame
+    frame = stream._convert(_frameset(z), 1)
+    assert frame is not None and frame.depth_m[3, 4] == 0 and frame.depth_m[0, 0] == np.float32(0.8)
+    assert frame.depth_stats.n_out_of_range == 1 and frame.depth_stats.n_valid == 12 * 16 - 1
+    # a camera's first framesets can carry no depth: skipped with the reason, not yielded
+    assert stream._convert(_frameset(np.zeros((12, 16), np.uint16)), 2) is None
+    assert "no valid pixel" in stream.last_skip_reason
+    stream.depth_scale = 1e-6  # a scale 1000x too small: objects at 0.8 mm
+    assert stream._convert(_frameset(z), 3) is None and "depth scale looks wrong" in stream.last_skip_reason
+
+
+def test_run_stream_counts_the_out_of_range_depth_pixels():
+    from uni6d.streams import run_stream
+
+    depth = np.full((6, 8), 0.7, np.float32)
+    depth[0, :3] = 65.535  # three saturated pixels
+    frame = RGBDFrame(rgb=np.zeros((6, 8, 3), np.uint8), depth_m=depth, K=np.diag([50.0, 50.0, 1.0]))
+    seen = []
+    estimator = types.SimpleNamespace(predict=lambda rgb, d, K: seen.append(d.copy()) or [])
+    stats = run_stream(estimator, [frame, frame], progress=False)
+    assert (stats.frames, stats.depth_out_of_range_px) == (2, 6)
+    assert "6 depth pixels out of range" in stats.summary()
+    assert all((d[0, :3] == 0).all() and (d[1:] == np.float32(0.7)).all() for d in seen)  # the estimator gets 0 there

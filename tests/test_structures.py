@@ -69,3 +69,76 @@ def test_bop_box_width_is_last_minus_first_column():
     mask[2:5, 3:10] = True
     np.testing.assert_array_equal(box_from_bop_xywh([3, 2, 6, 2]), box_from_mask(mask))
     np.testing.assert_array_equal(box_from_bop_xywh([-1, -1, -1, -1]), [0, 0, 0, 0])
+
+
+# ------------------------------------------------------------------ depth unit rule, K, rgb hint
+def _depth(value=0.8, h=4, w=6):
+    depth = np.full((h, w), value, np.float32)
+    depth[0, 0] = 0.0
+    return depth
+
+
+def test_frame_depth_far_pixels_are_missing_and_counted():
+    import dataclasses
+
+    rgb = np.zeros((4, 6, 3), np.uint8)
+    depth = _depth()
+    depth[1, 2] = 65.535  # a saturated sensor value: one far pixel must not reject the frame
+    depth[2, 3] = np.nan
+    frame = RGBDFrame(rgb, depth, np.eye(3))
+    assert frame.depth_m[1, 2] == 0 and frame.depth_m[2, 3] == 0 and depth[1, 2] == np.float32(65.535)
+    stats = frame.depth_stats
+    assert (stats.n_valid, stats.n_out_of_range, stats.n_nonfinite) == (24 - 3, 1, 1)
+    assert stats.median_m == pytest.approx(0.8)
+    # dataclasses.replace (e.g. a hole-completed depth) re-runs the rule on the new map
+    replaced = dataclasses.replace(frame, depth_m=np.full((4, 6), 0.5, np.float32))
+    assert (replaced.depth_stats.n_valid, replaced.depth_stats.n_out_of_range) == (24, 0)
+
+
+def test_frame_depth_unit_errors_name_the_frame():
+    from uni6d.geometry import DepthUnitError
+
+    rgb = np.zeros((4, 6, 3), np.uint8)
+    with pytest.raises(DepthUnitError, match=r"depth_m looks like millimetres.*\(frame 000001/000002\)"):
+        RGBDFrame(rgb, _depth(800.0), np.eye(3), frame_id="000001/000002")
+    with pytest.raises(DepthUnitError, match=r"implausibly small.*depth scale looks wrong"):
+        RGBDFrame(rgb, _depth(0.0008), np.eye(3))  # a scale 1000x too small
+    with pytest.raises(DepthUnitError, match=">= 0"):
+        RGBDFrame(rgb, _depth(-0.5), np.eye(3))
+    empty = RGBDFrame(rgb, np.zeros((4, 6), np.float32), np.eye(3))  # crops and renders may be empty
+    assert empty.depth_stats.n_valid == 0
+    with pytest.raises(DepthUnitError, match="no valid pixel.*frame f1") as err:  # a frame from a sensor
+        RGBDFrame(rgb, np.zeros((4, 6), np.float32), np.eye(3), frame_id="f1", require_depth=True)
+    assert err.value.kind == "no-valid"
+
+
+def test_frame_checks_K():
+    rgb, depth = np.zeros((4, 6, 3), np.uint8), _depth()
+    with pytest.raises(ValueError, match=r"K is singular.*\(frame a/b\)"):
+        RGBDFrame(rgb, depth, [[1, 1, 0], [1, 1, 0], [0, 0, 1]], frame_id="a/b")
+    with pytest.raises(TypeError, match="K must be a 3x3 numeric"):
+        RGBDFrame(rgb, depth, [[1, 0, "a"], [0, 1, 0], [0, 0, 1]])
+    with pytest.raises(ValueError, match=r"K must have shape|K must be a 3x3"):
+        RGBDFrame(rgb, depth, np.eye(4))
+
+
+@pytest.mark.parametrize(
+    "image",
+    [
+        np.linspace(0.0, 1.0, 4 * 6 * 3).reshape(4, 6, 3),  # floats in [0, 1]
+        np.linspace(0.0, 254.6, 4 * 6 * 3).reshape(4, 6, 3).astype(np.float32),  # floats already 0-255
+        np.linspace(0, 65535, 4 * 6 * 3).reshape(4, 6, 3).astype(np.uint16),
+    ],
+)
+def test_rgb_hint_is_a_correct_conversion(image):
+    from uni6d.structures import uint8_conversion_hint
+
+    expected = (np.round(image * 255) if image.max() <= 1 else np.round(image / 257 if image.dtype == np.uint16 else image))
+    with pytest.raises(ValueError, match="convert with") as err:
+        RGBDFrame(image, _depth(), np.eye(3))
+    hint = uint8_conversion_hint(image)
+    assert hint in str(err.value)
+    converted = eval(hint.split(" (")[0], {"np": np, "x": image})  # the expression the user is told to run
+    assert converted.dtype == np.uint8
+    np.testing.assert_array_equal(converted, expected.astype(np.uint8))
+    assert "x * 255" not in hint or image.max() <= 1  # * 255 on 0-255 floats would overflow

@@ -218,6 +218,10 @@ def _run_demo(args: argparse.Namespace) -> int:
 
         if args.quick or args.skip_train or args.checkpoints:
             raise ValueError("--geometry runs no network: --quick, --skip-train and --checkpoints do not apply")
+        if args.size and min(args.size) < 64:
+            raise ValueError(f"--size: the demo image must be at least 64x64 pixels, got {args.size[0]}x{args.size[1]}")
+        if args.estimates is not None and args.estimates < 1:
+            raise ValueError(f"--estimates must be >= 1, got {args.estimates}")
         size = args.size or (480, 640)
         result = run_demo(args.out, height=size[0], width=size[1], seed=0 if args.seed is None else args.seed,
                           n_estimates=200 if args.estimates is None else args.estimates)  # fmt: skip
@@ -234,16 +238,62 @@ def _run_demo(args: argparse.Namespace) -> int:
     return 0
 
 
-def _run_train(args: argparse.Namespace) -> int:
-    from uni6d.config import PoseConfig, SegConfig, load_config
-    from uni6d.engine.distributed import cleanup
+def _load_config(cls: type, kind: str, args: argparse.Namespace, overrides: list[str]):
+    """The training config of --config and the overrides; an error in a --set value names it."""
+    from uni6d.config import ConfigError, load_config
 
+    try:
+        return load_config(cls, kind, args.config, overrides)
+    except ConfigError as exc:
+        given = [o for o in args.overrides if exc.key and o.split("=", 1)[0].strip() == exc.key.split("[")[0]]
+        if not given:  # an override that does not parse or names no key: the --set that fails alone
+            for item in args.overrides:
+                try:
+                    load_config(cls, kind, args.config, [item])
+                except ConfigError:
+                    given = [item]
+                    break
+        raise ConfigError(f"--set {given[-1]}: {exc}" if given else str(exc), key=exc.key) from None
+
+
+def _check_step1_checkpoint(path: str) -> None:
+    """--seg-checkpoint is a step-1 checkpoint (read now, before any data is made or trained)."""
+    from uni6d.engine.checkpoint import load_checkpoint
+
+    try:
+        task = (load_checkpoint(path).get("extra_state") or {}).get("task")
+    except ValueError as exc:
+        raise ValueError(f"--seg-checkpoint {exc}") from None
+    if task != "seg":
+        raise ValueError(f"--seg-checkpoint {path}: a {task or 'non-uni6d'} checkpoint, expected a step-1 (seg) one "
+                         "written by uni6d train --step seg")  # fmt: skip
+
+
+def _check_run_folder(out: Path, resume: bool) -> None:
+    """--out and --resume agree with what the folder holds (checked before anything is written)."""
+    if out.exists() and not out.is_dir():
+        raise ValueError(f"--out {out} exists and is not a folder")
+    if resume and not (out / "last.pth").is_file():
+        raise ValueError(f"--resume: {out} holds no last.pth to continue from; run without --resume to start it")
+    if not resume and (out / "last.pth").exists():
+        raise ValueError(f"--out {out} already holds a run (last.pth): add --resume to continue it, or choose "
+                         "another --out")  # fmt: skip
+
+
+def _run_train(args: argparse.Namespace) -> int:
+    import shutil
+
+    from uni6d.config import PoseConfig, SegConfig
+    from uni6d.engine.distributed import cleanup
+    from uni6d.files import missing_folders
+
+    # every check first: a refused value leaves nothing behind (the tiny presets generate data)
     if args.step == "seg":
         from uni6d.engine.seg_task import run_seg_training as run
 
         if args.method or args.seg_checkpoint:
             raise ValueError("--method and --seg-checkpoint belong to --step pose")
-        cfg = load_config(SegConfig, "seg", args.config, args.overrides)
+        cfg = _load_config(SegConfig, "seg", args, list(args.overrides))
     else:
         from uni6d.engine.pose_task import run_pose_training as run
 
@@ -253,10 +303,21 @@ def _run_train(args: argparse.Namespace) -> int:
         if args.seg_checkpoint:
             if not os.path.isfile(args.seg_checkpoint):
                 raise ValueError(f"--seg-checkpoint {args.seg_checkpoint}: no such file")
+            _check_step1_checkpoint(args.seg_checkpoint)
             overrides.insert(0, f"seg_checkpoint={os.path.abspath(args.seg_checkpoint)}")
-        cfg = load_config(PoseConfig, "pose", args.config, overrides)
+        cfg = _load_config(PoseConfig, "pose", args, overrides)
+    out = Path(args.out)
+    _check_run_folder(out, args.resume)
+    if args.data is not None and not Path(args.data).exists():
+        raise ValueError(f"--data {args.data}: no such file or folder")
+    data = os.path.abspath(args.data) if args.data else None  # the checkpoints record it: from any folder
+    created = missing_folders(out)
     try:
-        result = run(cfg, args.out, data_path=args.data, resume=args.resume, progress=sys.stderr.isatty())
+        result = run(cfg, args.out, data_path=data, resume=args.resume, progress=sys.stderr.isatty())
+    except (ValueError, TypeError, OSError):
+        if created and os.environ.get("RANK", "0") == "0" and not (out / "last.pth").exists():
+            shutil.rmtree(created[0], ignore_errors=True)  # a refused run leaves no half-made folder
+        raise
     finally:
         cleanup()
     if result.final_checkpoint and os.environ.get("RANK", "0") == "0":  # rank 0 reports under torchrun
@@ -268,6 +329,12 @@ def _run_train(args: argparse.Namespace) -> int:
 
 def _run_evaluate(args: argparse.Namespace) -> int:
     from uni6d.engine.seg_task import evaluate_seg_checkpoint
+
+    _check_checkpoint_flags(args)
+    if args.max_frames < 0:
+        raise ValueError(f"--max-frames must be >= 0 (0 = all), got {args.max_frames}")
+    if args.data is None:
+        _recorded_data(args.checkpoint)
 
     if args.step == "pose":
         from uni6d.evaluation import evaluate_checkpoint
@@ -290,6 +357,19 @@ def _run_evaluate(args: argparse.Namespace) -> int:
     return 0
 
 
+def _recorded_data(checkpoint: str) -> str:
+    """The dataset a checkpoint was trained on (its config's data.path), when it is still there."""
+    from uni6d.engine.checkpoint import read_checkpoint_config, resolve_recorded_path
+
+    recorded = str((read_checkpoint_config(checkpoint).get("data") or {}).get("path") or "")
+    if not recorded:
+        raise ValueError(f"{checkpoint} records no dataset (published weights carry none): give --data PATH")
+    path = resolve_recorded_path(checkpoint, recorded)
+    if not Path(path).exists():
+        raise ValueError(f"{checkpoint}: its config's data.path {recorded!r} does not exist; pass --data")
+    return path
+
+
 def _load_estimator(args: argparse.Namespace, path: str | None = None, seg_only_for_uni6dv2: bool = False,
                     backend: str | None = None):  # fmt: skip
     """The estimator of ``path`` (default --checkpoint) with --seg-checkpoint, else the step-1
@@ -300,10 +380,16 @@ def _load_estimator(args: argparse.Namespace, path: str | None = None, seg_only_
     from uni6d.estimator import PoseEstimator
 
     path = path or args.checkpoint
+    _check_checkpoint_flags(args)
     pose = load_pose_checkpoint(path)
-    seg_path = args.seg_checkpoint or (pose.cfg.seg_checkpoint if pose.method == "uni6dv2" else None)
-    if pose.method == "uni6dv2" and not seg_path:
-        raise ValueError(f"{path} is a Uni6Dv2 step-2 checkpoint: give its step-1 --seg-checkpoint")
+    seg_path = args.seg_checkpoint
+    if not seg_path and pose.method == "uni6dv2":
+        seg_path = pose.cfg.seg_checkpoint  # resolved beside the checkpoint when relative
+        if not seg_path:
+            raise ValueError(f"{path} is a Uni6Dv2 step-2 checkpoint that records no step-1 checkpoint: give its "
+                             "--seg-checkpoint")  # fmt: skip
+        if not Path(seg_path).is_file():
+            raise ValueError(f"{path}: its config's seg_checkpoint {seg_path!r} does not exist; pass --seg-checkpoint")
     if seg_only_for_uni6dv2 and pose.method != "uni6dv2":
         seg_path = None
     estimator = PoseEstimator.from_checkpoints(seg_path, path, device=args.device, precision=args.precision,
@@ -311,24 +397,45 @@ def _load_estimator(args: argparse.Namespace, path: str | None = None, seg_only_
     return estimator, pose
 
 
-def _overlay_models(args: argparse.Namespace, pose, models: dict) -> dict:
-    """--models, else the given dataset's, else the training dataset's models (none: labels only)."""
+def _check_checkpoint_flags(args: argparse.Namespace) -> None:
+    """The checkpoint files the flags name exist (before anything slow runs)."""
+    for flag in ("checkpoint", "seg_checkpoint", "uni6d_checkpoint"):
+        value = getattr(args, flag, None)
+        if value and not Path(value).is_file():
+            raise ValueError(f"--{flag.replace('_', '-')} {value}: no such file")
+
+
+def _overlay_models(args: argparse.Namespace, checkpoint: str, pose, models: dict, names: dict) -> tuple[dict, dict]:
+    """The object models and names the overlays draw: --models, else the --data dataset's, else
+    the ones the checkpoint carries, else the training dataset's; none: one warning line."""
     from uni6d.data.detect import open_dataset
+    from uni6d.engine.checkpoint import read_checkpoint_objects
 
     if args.models:
         from uni6d.models3d import load_bop_models
 
-        return load_bop_models(args.models)
-    if not models and pose.cfg.data.path:
+        return load_bop_models(args.models), names
+    if models:
+        return models, names
+    stored = read_checkpoint_objects(checkpoint)
+    if stored:
+        return stored, names or {i: m.name for i, m in stored.items()}
+    data = pose.cfg.data.path
+    if data:
         try:
-            return open_dataset(pose.cfg.data.path, split=pose.cfg.data.train_split).models()
+            dataset = open_dataset(data, split=pose.cfg.data.train_split)
+            return dataset.models(), names or dict(dataset.info.obj_names)
         except (ValueError, OSError):
-            return {}
-    return models
+            pass
+    where = f"and its training data {data} is not here" if data else "and records no training data"
+    print(f"uni6d {args.command}: warning: the overlays show labels only, without model points, boxes or axes: "
+          f"{checkpoint} carries no object models {where}; pass --models DIR (a BOP models folder)", file=sys.stderr)
+    return {}, names
 
 
-def _frames_of(args: argparse.Namespace):
-    """(frames, total, models, names) of --data or --rgb/--depth/--camera."""
+def _frames_of(args: argparse.Namespace, check: bool = False):
+    """(frames, total, models, names) of --data or --rgb/--depth/--camera; ``check``: read every
+    file pair once now, so that a bad one fails before the networks load."""
     import numpy as np
 
     from uni6d.data.detect import open_dataset
@@ -340,7 +447,10 @@ def _frames_of(args: argparse.Namespace):
         if args.max_frames and len(ids) > args.max_frames:
             ids = [ids[i] for i in np.linspace(0, len(ids) - 1, args.max_frames).round().astype(int)]
         return (dataset.load_frame(i) for i in ids), len(ids), dataset.models(), dict(dataset.info.obj_names)
-    return frames_from_files(args.rgb, args.depth, args.camera, depth_scale=args.depth_scale), None, {}, {}
+    files = frames_from_files(args.rgb, args.depth, args.camera, depth_scale=args.depth_scale)
+    if check:
+        files.check()
+    return files, len(files), {}, {}
 
 
 def _run_predict(args: argparse.Namespace) -> int:
@@ -349,9 +459,15 @@ def _run_predict(args: argparse.Namespace) -> int:
     from_files = [args.rgb, args.depth, args.camera]
     if (args.data is None) == all(v is None for v in from_files) or (args.data is None and None in from_files):
         raise ValueError("give either --data PATH, or --rgb, --depth and --camera together")
+    if args.max_frames < 0:
+        raise ValueError(f"--max-frames must be >= 0 (0 = all), got {args.max_frames}")
+    if args.models is not None and not Path(args.models).is_dir():
+        raise ValueError(f"--models {args.models}: no such folder")
+    _check_checkpoint_flags(args)
+    frames, total, models, names = _frames_of(args, check=True)  # the inputs first, then the networks
     estimator, pose = _load_estimator(args)
-    frames, total, models, names = _frames_of(args)
-    models = _overlay_models(args, pose, models)
+    if not args.no_overlays:
+        models, names = _overlay_models(args, args.checkpoint, pose, models, names)
     record = predict_frames(estimator, frames, args.out, models=models, names=names, overlays=not args.no_overlays,
                             total=total, progress=sys.stderr.isatty())
     n = sum(len(f["poses"]) for f in record["frames"])
@@ -373,8 +489,8 @@ def _run_live(args: argparse.Namespace) -> int:
     if args.realsense is not None or args.bag is not None:
         frames = RealSenseStream(path=args.bag, serial=args.realsense or None, max_frames=args.max_frames)
     else:
-        frames, _, models, names = _frames_of(args)
-    models = _overlay_models(args, pose, models)
+        frames, _, models, names = _frames_of(args, check=True)  # a bad image file fails before any overlay
+    models, names = _overlay_models(args, args.checkpoint, pose, models, names)
     try:
         stats = run_stream(estimator, frames, out_dir=args.out, models=models, names=names, show=args.show,
                            progress=sys.stderr.isatty())  # fmt: skip
@@ -393,6 +509,7 @@ def _run_benchmark(args: argparse.Namespace) -> int:
 
     if not args.checkpoint and not args.uni6d_checkpoint:
         raise ValueError("give --checkpoint (Uni6Dv2 or Uni6D) and/or --uni6d-checkpoint")
+    _check_checkpoint_flags(args)
     estimators = {}
     for path in (args.checkpoint, args.uni6d_checkpoint):
         for backend in dict.fromkeys(args.backend):
@@ -427,6 +544,9 @@ def _run_export(args: argparse.Namespace) -> int:
         return 0
     if args.size:
         raise ValueError("--size goes with --format onnx")
+    _check_checkpoint_flags(args)
+    if Path(args.out).exists() and Path(args.out).resolve() == Path(args.checkpoint).resolve():
+        raise ValueError(f"--out {args.out} is the source checkpoint (--checkpoint); choose another file")
     out = export_weights(args.checkpoint, args.out, half=args.half)
     before, after = Path(args.checkpoint).stat().st_size, out.stat().st_size
     print(f"wrote {out} ({after / 1e6:.1f} MB; {args.checkpoint}: {before / 1e6:.1f} MB)")
@@ -454,16 +574,29 @@ def _run_synth(args: argparse.Namespace) -> int:
     return 0 if summary.complete else 1
 
 
+def _silence_opencv_logging() -> None:
+    """OpenCV logs its own warnings ("PNG input buffer is incomplete") to stderr; the error we
+    raise for the file says it in one line. (libpng's own messages: :mod:`uni6d.predict`.)"""
+    import cv2
+
+    try:
+        cv2.utils.logging.setLogLevel(cv2.utils.logging.LOG_LEVEL_SILENT)
+    except AttributeError:  # an OpenCV without the utils.logging module
+        cv2.setLogLevel(0)
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     """Entry point of the ``uni6d`` command; returns the exit status."""
     args = build_parser().parse_args(argv)
+    _silence_opencv_logging()
     handlers = {"demo": _run_demo, "data": _run_data, "train": _run_train, "evaluate": _run_evaluate,
                 "predict": _run_predict, "benchmark": _run_benchmark, "export": _run_export, "live": _run_live,
                 "synth": _run_synth}
     try:
         return handlers[args.command](args)
     except (ValueError, TypeError, OSError) as exc:  # user mistakes; DatasetError is a ValueError
-        print(f"uni6d {args.command}: error: {exc}", file=sys.stderr)
+        message = " ".join(str(exc).split()) or type(exc).__name__  # one line, whatever the message
+        print(f"uni6d {args.command}: error: {message}", file=sys.stderr)
         return 2
 
 

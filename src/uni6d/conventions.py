@@ -30,7 +30,9 @@ Boxes
     count (``x + w``).
 
 Images and maps
-    RGB: (H, W, 3) uint8. Depth: (H, W) float32 metres, 0 = missing. Masks: (H, W) bool.
+    RGB: (H, W, 3) uint8. Depth: (H, W) float32 metres, 0 = missing; a frame's unit is judged
+    from the median of its valid pixels (in [0.05, 20] m, else a wrong depth scale) and pixels
+    beyond 20 m are missing (:mod:`uni6d.geometry.depth_units`). Masks: (H, W) bool.
     Network inputs: (C, H, W) float32, channels first.
 
 Shape letters in docstrings

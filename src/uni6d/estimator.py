@@ -10,7 +10,18 @@ from the network, batched over the frame's instances, with no post-processing (S
 ``refine="icp"`` asks for it.
 
 Precision: ``"fp32"`` (the numerical reference), ``"bf16"`` (CPU autocast, with channels_last:
-several times faster on CPUs with AVX-512 / AMX) or ``"fp16"`` (CUDA autocast).
+several times faster on CPUs with AVX-512 / AMX) or ``"fp16"`` (CUDA autocast). Under autocast the
+backbones and heads compute in half precision; box decoding, NMS, masks, rotations and
+translations stay fp32.
+
+Denormal floats (process-wide): :class:`PoseEstimator` turns on flushing them to zero
+(``torch.set_flush_denormal(True)``: FTZ / DAZ, the CPU's SSE3 flags) when it is built, loaded
+and on every :meth:`~PoseEstimator.predict`, and leaves it on. Denormals (|x| < 1.2e-38 in fp32)
+make CPU arithmetic several times slower; flushed, they read as 0, far below any output's
+precision. The flag is per CPU thread and torch sets the calling thread's: threads started after
+it (torch's OpenMP pool, when it starts later) inherit it, so
+:meth:`~PoseEstimator.from_checkpoints` sets it before it loads anything. On CPUs without the
+flags (``set_flush_denormal`` returns False) nothing changes.
 """
 
 from __future__ import annotations
@@ -29,16 +40,14 @@ from uni6d.engine.seg_task import SegCheckpoint, detect_frame, load_seg_checkpoi
 from uni6d.geometry import fill_depth_holes
 from uni6d.models3d import ObjectModel
 from uni6d.refine import IcpConfig, ModelSurface, observed_points, refine_pose_icp
-from uni6d.structures import Detections, PoseEstimate, RGBDFrame
+from uni6d.geometry._checks import check_intrinsics
+from uni6d.structures import Detections, PoseEstimate, RGBDFrame, uint8_conversion_hint
 
 __all__ = ["BACKENDS", "PRECISIONS", "REFINEMENTS", "PoseEstimator"]
 
 PRECISIONS = ("fp32", "bf16", "fp16")
 REFINEMENTS = ("none", "icp")
 BACKENDS = ("torch", "onnxruntime")
-_MAX_PLAUSIBLE_DEPTH_M = 20.0  # beyond this a depth map is in millimetres, not metres
-
-
 def _resolve_device(device: str | torch.device) -> torch.device:
     if str(device) == "auto":
         return torch.device("cuda" if torch.cuda.is_available() else "cpu")
@@ -72,6 +81,11 @@ class PoseEstimator:
             frame (a few seconds); the Uni6D network runs on its own detections only.
         onnx_dir: where the ONNX graphs are written (default: a temporary folder that lives as
             long as the estimator).
+
+    Building one turns on flushing denormal floats to zero for the process (module docstring).
+
+    Attributes:
+        flush_denormal: whether this CPU flushes denormals (``torch.set_flush_denormal``).
     """
 
     def __init__(self, pose: PoseCheckpoint, seg: SegCheckpoint | None = None, device: str | torch.device = "cpu",
@@ -80,6 +94,7 @@ class PoseEstimator:
                  backend: str = "torch", onnx_dir: str | Path | None = None) -> None:  # fmt: skip
         if not isinstance(pose, PoseCheckpoint):
             raise TypeError(f"pose must be a PoseCheckpoint (load_pose_checkpoint), got {type(pose).__name__}")
+        self.flush_denormal = torch.set_flush_denormal(True)  # process-wide (module docstring)
         if pose.method == "uni6d" and seg is not None:
             raise ValueError("the Uni6D baseline is one network: give no step-1 checkpoint")
         if precision not in PRECISIONS:
@@ -131,6 +146,7 @@ class PoseEstimator:
                          models: Mapping[int, ObjectModel] | None = None, backend: str = "torch",
                          onnx_dir: str | Path | None = None) -> "PoseEstimator":  # fmt: skip
         """Load the checkpoints written by ``uni6d train`` (``seg_checkpoint`` None for Uni6D)."""
+        torch.set_flush_denormal(True)  # before torch starts its worker threads (module docstring)
         for name, path in (("pose_checkpoint", pose_checkpoint), ("seg_checkpoint", seg_checkpoint)):
             if path is not None and not Path(path).is_file():
                 raise FileNotFoundError(f"{name} {path}: no such file")
@@ -172,7 +188,9 @@ class PoseEstimator:
             (metres), score, box, mask, and ``timings_ms`` of the frame (``preprocess``,
             ``step1``, ``crop_mask``, ``step2``, ``total``; Uni6D: ``preprocess``, ``network``,
             ``total``; plus ``refine`` with ICP), the same dict for every estimate of the frame.
+            Denormal floats are flushed to zero from here on (module docstring).
         """
+        torch.set_flush_denormal(True)  # in the calling thread, which may not be the one that built this
         if detections is None and self.seg is None and self.method == "uni6dv2":
             raise ValueError("this Uni6Dv2 estimator has no step-1 checkpoint: pass detections=..., or build it with "
                              "PoseEstimator.from_checkpoints(seg_checkpoint, pose_checkpoint)")  # fmt: skip
@@ -228,24 +246,14 @@ class PoseEstimator:
             got = f"{rgb.shape} {rgb.dtype}" if isinstance(rgb, np.ndarray) else type(rgb).__name__
             raise ValueError(f"rgb must be an (H, W, 3) uint8 array, got {got}")
         if rgb.dtype != np.uint8:
-            raise TypeError(f"rgb must be uint8 (0-255), got {rgb.dtype}; convert with (x * 255).astype(np.uint8)")
+            raise TypeError(f"rgb must be uint8 (0-255), got {rgb.dtype}; convert with {uint8_conversion_hint(rgb)}")
         if not isinstance(depth_m, np.ndarray) or depth_m.shape != rgb.shape[:2]:
             got = depth_m.shape if isinstance(depth_m, np.ndarray) else type(depth_m).__name__
             raise ValueError(f"depth_m must be an (H, W) = {rgb.shape[:2]} array (the rgb's size), got {got}")
         if not np.issubdtype(depth_m.dtype, np.floating):
             raise TypeError(f"depth_m must be float metres, got {depth_m.dtype} (a uint16 PNG is usually millimetres: "
                             "divide by 1000)")  # fmt: skip
-        finite = depth_m[np.isfinite(depth_m)]
-        if finite.size != depth_m.size:
-            raise ValueError("depth_m holds NaN or inf; use 0 for missing depth")
-        if finite.size and (finite.min() < 0 or finite.max() > _MAX_PLAUSIBLE_DEPTH_M):
-            raise ValueError(
-                f"depth_m must be metres in [0, {_MAX_PLAUSIBLE_DEPTH_M:g}] (0 = missing), got values in "
-                f"[{finite.min():g}, {finite.max():g}]" + (" -- millimetres? divide by 1000" if finite.max() > 100 else "")
-            )
-        K = np.asarray(K, dtype=np.float64)
-        valid = K.shape == (3, 3) and np.isfinite(K).all() and K[0, 0] > 0 and K[1, 1] > 0 and np.allclose(K[2], [0, 0, 1])
-        if not valid:
-            raise ValueError(f"K must be a (3, 3) intrinsic matrix [[fx, 0, cx], [0, fy, cy], [0, 0, 1]] with fx, "
-                             f"fy > 0, got {K.tolist() if K.size == 9 else K.shape}")  # fmt: skip
-        return RGBDFrame(rgb=rgb, depth_m=depth_m.astype(np.float32, copy=False), K=K)
+        # the one depth rule (uni6d.geometry.depth_units): the unit judged from the median of the
+        # valid pixels, beyond-range / NaN pixels made missing and counted in frame.depth_stats,
+        # no valid pixel at all refused
+        return RGBDFrame(rgb=rgb, depth_m=depth_m, K=check_intrinsics(K, "K"), require_depth=True)

@@ -3,7 +3,9 @@
 Every writer of results, datasets and checkpoints goes through :func:`atomic_write`: the
 content goes to a temporary file in the destination folder, is flushed to disk, and only then
 renamed over the destination (``os.replace`` is atomic on POSIX and Windows), so a crash or a
-Ctrl-C leaves either the old file or the new one, never a torn one.
+Ctrl-C leaves either the old file or the new one, never a torn one. A command that writes many
+files notes the folders it is about to create (:func:`missing_folders`) and removes them again
+when it fails, so a failure leaves no partial output.
 """
 
 from __future__ import annotations
@@ -16,7 +18,7 @@ from collections.abc import Iterator
 from pathlib import Path
 from typing import IO, Any
 
-__all__ = ["atomic_write", "write_text_atomic", "write_json_atomic"]
+__all__ = ["atomic_write", "write_text_atomic", "write_json_atomic", "missing_folders"]
 
 
 @contextlib.contextmanager
@@ -60,6 +62,17 @@ def write_text_atomic(path: str | os.PathLike, text: str) -> Path:
 def write_json_atomic(path: str | os.PathLike, obj: Any, indent: int = 2) -> Path:
     """Write ``obj`` as JSON to ``path`` atomically (``inf``/``NaN`` are written as null)."""
     return write_text_atomic(path, json.dumps(_finite_or_none(obj), indent=indent) + "\n")
+
+
+def missing_folders(path: str | os.PathLike) -> list[Path]:
+    """``path`` and those of its ancestors that do not exist yet, outermost first (empty when
+    ``path`` exists): what creating ``path`` makes, and what to remove to undo it."""
+    path = Path(os.path.abspath(path))
+    missing = []
+    while not path.exists() and path != path.parent:
+        missing.append(path)
+        path = path.parent
+    return missing[::-1]
 
 
 def _finite_or_none(obj: Any) -> Any:

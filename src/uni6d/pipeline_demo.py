@@ -5,12 +5,14 @@
 2. train step 1 into ``out/seg`` and step 2 (Uni6Dv2) into ``out/pose``, each skipped when its
    ``final.pth`` exists and resumed from its ``last.pth`` after an interruption; ``--skip-train``
    / ``checkpoints`` use trained weights instead (``--skip-train`` on a fresh folder: the
-   published ``lite`` models of ``weights/``, trained on a superset of these frames);
+   published ``lite`` models of ``weights/``, trained on a superset of these frames). Once a
+   step is trained only its ``final.pth`` is kept, without optimiser state (no ``last.pth`` /
+   ``iter_*.pth``): the quick demo's folder holds about 100 MB (two 45 MB checkpoints), not 700;
 3. evaluate step 1 (mask AP) and the pipeline (step-1 detections) on the ``test`` split into
    ``out/report`` (:func:`uni6d.evaluation.evaluate_split`: tables, results.json, BOP CSV, curves);
 4. predict a few test frames and tile their overlays into ``out/report/overlays_grid.png``;
-5. write ``out/report/summary.md`` and ``summary.json`` (stage times, the headline numbers, the
-   commands that rerun each stage).
+5. write ``out/report/summary.md`` and ``summary.json`` (stage times, the headline numbers, which
+   weights were evaluated and where they came from, the command that reruns the evaluation).
 
 Two modes (:data:`DEMO_MODES`):
 
@@ -34,7 +36,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-__all__ = ["DEMO_MODES", "DemoMode", "format_summary", "overlay_grid", "run_pipeline_demo"]
+__all__ = ["DEMO_MODES", "DemoMode", "WEIGHT_SOURCES", "format_summary", "overlay_grid", "run_pipeline_demo"]
 
 
 @dataclass(frozen=True)
@@ -84,26 +86,50 @@ def published_checkpoints() -> tuple[Path, Path] | None:
     return paths if all(p.is_file() for p in paths) else None  # type: ignore[return-value]
 
 
+WEIGHT_SOURCES = ("trained", "published", "given")
+"""Where the evaluated weights come from: trained by the demo in ``OUT`` (now or by an earlier
+run), the published study weights (``--skip-train`` on a fresh folder), or ``--checkpoints``."""
+
+
 def _checkpoints(out: Path, checkpoints: tuple[str, str] | None, skip_train: bool,
-                 published: bool = False) -> tuple[Path, Path, bool]:  # fmt: skip
-    """The step-1 and step-2 checkpoints to use, and whether training may run. With
-    ``skip_train`` and nothing trained in ``out``, ``published`` allows the published weights."""
+                 published: bool = False) -> tuple[Path, Path, bool, str]:  # fmt: skip
+    """The step-1 and step-2 checkpoints to use, whether training may run, and where the weights
+    come from (:data:`WEIGHT_SOURCES`). With ``skip_train`` and nothing trained in ``out``,
+    ``published`` allows the published weights."""
     if checkpoints is not None:
         seg_ckpt, pose_ckpt = (Path(p) for p in checkpoints)
         for p in (seg_ckpt, pose_ckpt):
             if not p.is_file():
                 raise ValueError(f"--checkpoints: {p} is not a file")
-        return seg_ckpt, pose_ckpt, False
+        return seg_ckpt, pose_ckpt, False, "given"
     seg_ckpt, pose_ckpt = out / "seg" / "final.pth", out / "pose" / "final.pth"
     if skip_train:
         stored = published_checkpoints() if published else None
         if stored is not None and not seg_ckpt.is_file() and not pose_ckpt.is_file():
-            return *stored, False
+            return *stored, False, "published"
         for p in (seg_ckpt, pose_ckpt):
             if not p.is_file():
                 raise ValueError(f"--skip-train: {p} does not exist; train first (uni6d demo --out {out}) "
                                  "or name the weights with --checkpoints SEG POSE")  # fmt: skip
-    return seg_ckpt, pose_ckpt, not skip_train
+    return seg_ckpt, pose_ckpt, not skip_train, "trained"
+
+
+def _prune_run(run_dir: Path, export: bool = False) -> None:
+    """Keep only ``final.pth`` of a finished demo run: its ``last.pth`` and ``iter_*.pth`` (90 MB
+    each for the tiny networks) only serve to resume, and so do the temporary files of an
+    interrupted write. ``export``: also rewrite ``final.pth`` without its optimiser state
+    (:func:`uni6d.engine.checkpoint.export_weights`; half the size, and all the report reads)."""
+    from uni6d.engine.checkpoint import export_weights, remove_stale_temporaries
+
+    final = run_dir / "final.pth"
+    if not final.is_file():
+        return
+    for stale in [run_dir / "last.pth", *run_dir.glob("iter_*.pth")]:
+        stale.unlink(missing_ok=True)
+    remove_stale_temporaries(run_dir)
+    if export:
+        lean = export_weights(final, run_dir / ".final.export.pth")
+        os.replace(lean, final)
 
 
 def run_pipeline_demo(out_dir: str | Path, mode: str = "full", checkpoints: tuple[str, str] | None = None,
@@ -131,7 +157,7 @@ def run_pipeline_demo(out_dir: str | Path, mode: str = "full", checkpoints: tupl
         raise ValueError(f"mode must be one of {sorted(DEMO_MODES)}, got {mode!r}")
     demo = DEMO_MODES[mode]
     out = Path(out_dir)
-    seg_ckpt, pose_ckpt, may_train = _checkpoints(out, checkpoints, skip_train, published=mode == "full")
+    seg_ckpt, pose_ckpt, may_train, source = _checkpoints(out, checkpoints, skip_train, published=mode == "full")
     start = time.perf_counter()
     seconds: dict[str, float | None] = {}
 
@@ -144,17 +170,22 @@ def run_pipeline_demo(out_dir: str | Path, mode: str = "full", checkpoints: tupl
     data = out / "data"
     timed("generate", generate_dataset, data, synth_preset(demo.synth_preset, seed=None),
           workers=min(2, os.cpu_count() or 1), progress=progress)  # fmt: skip
+    lean = ["train.keep_checkpoints=false"]  # only last.pth while training, removed once final.pth is written
     for name, ckpt in (("train_seg", seg_ckpt), ("train_pose", pose_ckpt)):
         seconds[name] = None  # reused weights
         if not may_train or ckpt.is_file():
             continue
         resume = (ckpt.parent / "last.pth").is_file()
         if name == "train_seg":
-            cfg = load_config(SegConfig, "seg", demo.seg_preset)
+            cfg = load_config(SegConfig, "seg", demo.seg_preset, lean)
             timed(name, run_seg_training, cfg, ckpt.parent, data_path=str(data), resume=resume, progress=progress)
         else:
-            cfg = load_config(PoseConfig, "pose", demo.pose_preset, [f"seg_checkpoint={seg_ckpt.resolve()}"])
+            cfg = load_config(PoseConfig, "pose", demo.pose_preset, [f"seg_checkpoint={seg_ckpt.resolve()}", *lean])
             timed(name, run_pose_training, cfg, ckpt.parent, data_path=str(data), resume=resume, progress=progress)
+        _prune_run(ckpt.parent, export=True)
+    if source == "trained":
+        for ckpt in (seg_ckpt, pose_ckpt):  # also what an earlier run (or version) of the demo left
+            _prune_run(ckpt.parent)
 
     report = out / "report"
     seg_record = timed("evaluate_seg", evaluate_seg_checkpoint, seg_ckpt, report / "seg", data_path=str(data),
@@ -174,6 +205,7 @@ def run_pipeline_demo(out_dir: str | Path, mode: str = "full", checkpoints: tupl
         "mode": demo.name,
         "out": str(out),
         "presets": {"synth": demo.synth_preset, "seg": demo.seg_preset, "pose": demo.pose_preset},
+        "weights": source,
         "data": str(data),
         "seg_checkpoint": str(seg_ckpt),
         "pose_checkpoint": str(pose_ckpt),
@@ -203,8 +235,8 @@ def format_summary(summary: dict) -> str:
     total_ms = summary["timings_ms"].get("total", {}).get("median")
     per_frame = f", {total_ms:.0f} ms per frame (median, CPU fp32)" if total_ms is not None else ""
     lines = [
-        f"uni6d demo ({summary['mode']}: synth preset {summary['presets']['synth']}, training presets "
-        f"seg {summary['presets']['seg']} + pose {summary['presets']['pose']}, Uni6Dv2 on step-1 detections)",
+        f"uni6d demo ({summary['mode']}: synth preset {summary['presets']['synth']}, {_weights_phrase(summary)}, "
+        "Uni6Dv2 on step-1 detections)",
         f"  data     {summary['data']} ({took('generate')})",
         f"  step 1   {summary['seg_checkpoint']} ({took('train_seg')}): mask AP {s1['mask_ap']:.1f}, "
         f"box AP {s1['box_ap']:.1f} on {s1['n_images']} test frames",
@@ -218,16 +250,43 @@ def format_summary(summary: dict) -> str:
     return "\n".join(lines)
 
 
+def _weights_phrase(summary: dict) -> str:
+    """Which weights the demo evaluated, in words (the first line of its output)."""
+    source = summary.get("weights", "trained")
+    if source == "published":
+        return "the published lite weights of weights/ (no training)"
+    if source == "given":
+        return "the --checkpoints weights (no training)"
+    return f"training presets seg {summary['presets']['seg']} + pose {summary['presets']['pose']}"
+
+
+def _weights_sentence(summary: dict) -> str:
+    """Which weights were evaluated and where they come from (summary.md)."""
+    source = summary.get("weights", "trained")
+    seg, pose = summary["seg_checkpoint"], summary["pose_checkpoint"]
+    if source == "published":
+        return (f"evaluated the published study weights `{seg}` (step 1) and `{pose}` (step 2, Uni6Dv2): the "
+                "`lite` models of docs/results.md, trained on a superset of these frames (nothing trained here)")
+    if source == "given":
+        return f"evaluated the given checkpoints `{seg}` (step 1) and `{pose}` (step 2, Uni6Dv2; nothing trained here)"
+    return (f"step 1 trained with preset `seg_{summary['presets']['seg']}`, step 2 (Uni6Dv2) with "
+            f"`pose_{summary['presets']['pose']}`")
+
+
 def _summary_markdown(summary: dict) -> str:
     s, p, m, s1 = summary["seconds"], summary["pooled"], summary["mean_of_objects"], summary["step1"]
     rows = [(k, "reused" if v is None else f"{v:.1f}") for k, v in s.items()]
     out = summary["out"]
     quick = " --quick" if summary["mode"] == "quick" else ""
+    if summary.get("weights") == "given":
+        pair = f"{summary['seg_checkpoint']} {summary['pose_checkpoint']}"
+        rerun = f"`uni6d demo{quick} --checkpoints {pair} --out {out}`"
+    else:
+        rerun = f"`uni6d demo{quick} --skip-train --out {out}`"
     return "\n".join([
         f"# uni6d demo ({summary['mode']})",
         "",
-        f"Synth preset `{summary['presets']['synth']}` in `{summary['data']}`; step 1 trained with preset "
-        f"`seg_{summary['presets']['seg']}`, step 2 (Uni6Dv2) with `pose_{summary['presets']['pose']}`; "
+        f"Synth preset `{summary['presets']['synth']}` in `{summary['data']}`; {_weights_sentence(summary)}; "
         f"evaluated on the `test` split with step-1 detections (score >= {summary['min_score']}).",
         "",
         "| result | value |",
@@ -247,7 +306,6 @@ def _summary_markdown(summary: dict) -> str:
         "",
         "![overlays](overlays_grid.png)",
         "",
-        "Rerun the evaluation on these weights: "
-        f"`uni6d demo{quick} --skip-train --out {out}`",
+        f"Rerun the evaluation on these weights: {rerun}",
         "",
     ])

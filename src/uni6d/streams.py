@@ -8,9 +8,11 @@ plays through the same pipeline, not in real time, so no frame is dropped. The w
 pyrealsense2 link against the system's ``libusb-1.0``; where it is missing, the copy shipped by
 ``libusb-package`` is preloaded.
 
-A frame that cannot be used (no depth or no colour in the frameset, mismatched sizes, or a
-frame the estimator rejects) is skipped and counted, never fatal: :func:`run_stream` reports
-the count.
+A frame that cannot be used (no depth or no colour in the frameset, mismatched sizes, a depth
+that fails the unit rule of :mod:`uni6d.geometry.depth_units` — e.g. no valid pixel, as in the
+first framesets of a camera — or a frame the estimator rejects) is skipped and counted, never
+fatal: :func:`run_stream` reports the count, and the depth pixels beyond the sensor range that
+the frames set to missing (``RGBDFrame.depth_stats``).
 """
 
 from __future__ import annotations
@@ -22,6 +24,7 @@ from pathlib import Path
 
 import numpy as np
 
+from uni6d.geometry.depth_units import check_metres_per_unit
 from uni6d.structures import RGBDFrame
 
 __all__ = ["RealSenseStream", "StreamStats", "import_pyrealsense2", "run_stream"]
@@ -73,6 +76,7 @@ class RealSenseStream:
         self.serial, self.width, self.height, self.fps = serial, width, height, fps
         self.timeout_ms, self.max_frames = timeout_ms, max_frames
         self.skipped = 0
+        self.last_skip_reason = ""
         self.depth_scale: float | None = None
 
     def __iter__(self) -> Iterator[RGBDFrame]:
@@ -94,7 +98,8 @@ class RealSenseStream:
             device = profile.get_device()
             if self.path is not None:
                 device.as_playback().set_real_time(False)
-            self.depth_scale = float(device.first_depth_sensor().get_depth_scale())
+            self.depth_scale = check_metres_per_unit(device.first_depth_sensor().get_depth_scale(),
+                                                     "the RealSense depth scale (metres per unit)")  # fmt: skip
             align = rs.align(rs.stream.color)
             n = 0
             while not self.max_frames or n < self.max_frames:
@@ -120,11 +125,17 @@ class RealSenseStream:
         z = np.asanyarray(depth.get_data())
         rgb = np.asanyarray(color.get_data())
         if z.ndim != 2 or rgb.ndim != 3 or rgb.shape[2] != 3 or z.shape != rgb.shape[:2] or rgb.dtype != np.uint8:
+            self.last_skip_reason = f"frameset {n}: depth {z.shape} and colour {rgb.shape} {rgb.dtype} do not match"
             return None
         i = color.profile.as_video_stream_profile().intrinsics
         K = np.array([[i.fx, 0.0, i.ppx], [0.0, i.fy, i.ppy], [0.0, 0.0, 1.0]])
         depth_m = (z.astype(np.float32) * np.float32(self.depth_scale))
-        return RGBDFrame(rgb=np.ascontiguousarray(rgb), depth_m=depth_m, K=K, frame_id=f"{n:06d}")
+        try:  # the depth unit rule; a camera's first framesets often have no depth yet
+            return RGBDFrame(rgb=np.ascontiguousarray(rgb), depth_m=depth_m, K=K, frame_id=f"{n:06d}",
+                             require_depth=True)  # fmt: skip
+        except (ValueError, TypeError) as exc:
+            self.last_skip_reason = str(exc)
+            return None
 
 
 @dataclass
@@ -136,6 +147,7 @@ class StreamStats:
     poses: int = 0
     seconds: float = 0.0
     frame_ms: list[float] = field(default_factory=list)
+    depth_out_of_range_px: int = 0  # depth pixels beyond the sensor range, set to missing (all frames)
 
     @property
     def fps(self) -> float:
@@ -144,8 +156,9 @@ class StreamStats:
 
     def summary(self) -> str:
         median = f", median {np.median(self.frame_ms):.0f} ms per frame" if self.frame_ms else ""
+        far = f", {self.depth_out_of_range_px} depth pixels out of range (missing)" if self.depth_out_of_range_px else ""
         return (f"{self.frames} frames, {self.skipped} skipped, {self.poses} poses, {self.fps:.2f} FPS"
-                f"{median}")  # fmt: skip
+                f"{median}{far}")  # fmt: skip
 
 
 def run_stream(estimator, frames: Iterable[RGBDFrame], out_dir: str | Path | None = None, models=None,
@@ -180,6 +193,8 @@ def run_stream(estimator, frames: Iterable[RGBDFrame], out_dir: str | Path | Non
             continue
         stats.frames += 1
         stats.poses += len(estimates)
+        depth_stats = getattr(frame, "depth_stats", None)
+        stats.depth_out_of_range_px += depth_stats.n_out_of_range if depth_stats is not None else 0
         if out is not None or show:
             picture = draw_poses(frame.rgb, frame.K, estimates, models or {}, names)
             if out is not None:

@@ -10,11 +10,14 @@ made (naming the field) instead of deep inside a model.
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import InitVar, dataclass, field
 
 import numpy as np
 
-__all__ = ["Instance", "RGBDFrame", "Detections", "PoseEstimate", "box_from_xywh", "box_from_bop_xywh", "box_from_mask", "encode_mask_rle", "FrameAnnotation"]
+from uni6d.geometry._checks import check_intrinsics
+from uni6d.geometry.depth_units import DepthStats, DepthUnitError, sanitize_depth_m
+
+__all__ = ["Instance", "RGBDFrame", "Detections", "PoseEstimate", "box_from_xywh", "box_from_bop_xywh", "box_from_mask", "encode_mask_rle", "FrameAnnotation", "uint8_conversion_hint"]
 
 
 def _as_array(value, name: str, shape: tuple, dtype=np.float64) -> np.ndarray:
@@ -35,6 +38,23 @@ def _check_mask(mask, name: str, hw: tuple[int, int] | None) -> np.ndarray | Non
     if hw is not None and mask.shape != hw:
         raise ValueError(f"{name} must match the image size {hw}, got {mask.shape}")
     return mask.astype(bool, copy=False)
+
+
+def uint8_conversion_hint(image: np.ndarray) -> str:
+    """The numpy expression that turns ``image`` (a non-uint8 array) into uint8, for error messages.
+
+    Floats with a maximum <= 1 are scaled by 255; other floats are taken as 0-255 already (so
+    ``x * 255`` would overflow them); uint16 is divided by 257 (65535 -> 255). All are clipped.
+    """
+    image = np.asarray(image)
+    if np.issubdtype(image.dtype, np.floating):
+        top = float(np.nanmax(image)) if image.size and not np.isnan(image).all() else 0.0
+        if top <= 1.0:
+            return "np.clip(x * 255, 0, 255).round().astype(np.uint8) (floats in [0, 1])"
+        return "np.clip(x, 0, 255).round().astype(np.uint8) (floats in [0, 255])"
+    if image.dtype == np.uint16:
+        return "(x / 257).round().astype(np.uint8) (16-bit)"
+    return "np.clip(x, 0, 255).astype(np.uint8)"
 
 
 def box_from_xywh(xywh) -> np.ndarray:
@@ -133,6 +153,15 @@ class RGBDFrame:
             errors by it; unique within a dataset split).
         scene_id, im_id: the BOP scene and image ids (the results CSV needs them); for the
             original YCB-Video the video and frame numbers, for LineMOD the object and frame.
+        depth_stats: set on construction (not an argument): what the depth unit rule saw
+            (:class:`~uni6d.geometry.depth_units.DepthStats`): valid pixels, and how many pixels
+            beyond the sensor range (> 20 m, e.g. a saturated 65535 mm) or NaN/inf were set to 0.
+            It describes the map given to this constructor (``dataclasses.replace`` counts again).
+
+    Construction validates the arrays: rgb uint8, K a finite invertible pinhole matrix, and the
+    depth through the unit rule of :mod:`uni6d.geometry.depth_units` (median of the valid pixels
+    in [0.05, 20] m, no negative value). An all-zero depth is accepted (crops, renders) unless
+    ``require_depth=True``, which a frame fresh from a sensor or a file should pass.
     """
 
     rgb: np.ndarray
@@ -142,12 +171,15 @@ class RGBDFrame:
     frame_id: str = ""
     scene_id: int = 0
     im_id: int = 0
+    require_depth: InitVar[bool] = False
+    depth_stats: DepthStats = field(init=False, repr=False, compare=False)
 
-    def __post_init__(self) -> None:
+    def __post_init__(self, require_depth: bool) -> None:
         where = f" (frame {self.frame_id})" if self.frame_id else ""
         rgb = np.asarray(self.rgb)
         if rgb.ndim != 3 or rgb.shape[2] != 3 or rgb.dtype != np.uint8:
-            raise ValueError(f"rgb must be (H, W, 3) uint8, got {rgb.shape} {rgb.dtype}{where}")
+            hint = "" if rgb.dtype == np.uint8 else f"; convert with {uint8_conversion_hint(rgb)}"
+            raise ValueError(f"rgb must be (H, W, 3) uint8, got {rgb.shape} {rgb.dtype}{hint}{where}")
         depth = np.asarray(self.depth_m)
         if depth.shape != rgb.shape[:2]:
             raise ValueError(f"depth_m must have the image size {rgb.shape[:2]}, got {depth.shape}{where}")
@@ -155,9 +187,15 @@ class RGBDFrame:
             raise TypeError(
                 f"depth_m must be float32 metres, got {depth.dtype} — apply the dataset's depth_scale first{where}"
             )
+        try:
+            self.depth_m, self.depth_stats = sanitize_depth_m(depth, "depth_m", require_valid=bool(require_depth))
+        except DepthUnitError as exc:
+            raise DepthUnitError(f"{exc}{where}", exc.kind) from None
         self.rgb = rgb
-        self.depth_m = depth.astype(np.float32, copy=False)
-        self.K = _as_array(self.K, "K", (3, 3))
+        try:
+            self.K = check_intrinsics(self.K, "K")
+        except (TypeError, ValueError) as exc:
+            raise type(exc)(f"{exc}{where}") from None
         for inst in self.instances:
             if inst.mask_visib is not None and inst.mask_visib.shape != rgb.shape[:2]:
                 raise ValueError(

@@ -54,8 +54,55 @@ def test_overrides_parse_yaml_values():
 
 
 def test_dataclass_validation_is_reported_with_the_section():
-    with pytest.raises(ConfigError, match=r"data: real_share must lie in \[0, 1\]"):
+    with pytest.raises(ConfigError, match=r"^data.real_share must be a number in \[0, 1\], got 1.5$"):
         apply_overrides(SegConfig, {}, ["data.real_share=1.5"])
+    with pytest.raises(ConfigError, match="optim: milestones must be increasing"):  # a rule across fields
+        apply_overrides(SegConfig, {}, ["optim.milestones=[20, 10]"])
+
+
+@pytest.mark.parametrize(("override", "message"), [
+    ("optim.max_iters=-5", r"optim.max_iters must be an integer >= 0 \(0 = count epochs\), got -5"),
+    ("optim.lr=0", r"optim.lr must be a number > 0, got 0.0"),
+    ("optim.lr=.nan", r"optim.lr must be a number > 0, got nan"),
+    ("optim.lr=.inf", r"optim.lr must be a number > 0, got inf"),
+    ("optim.batch_size=0", r"optim.batch_size must be an integer >= 1, got 0"),
+    ("optim.epochs=0", r"optim.epochs must be an integer >= 1, got 0"),
+    ("optim.momentum=1.5", r"optim.momentum must be a number in \[0, 1\), got 1.5"),
+    ("optim.milestones=[10, -1]", r"optim.milestones\[1\] must be an integer >= 0, got -1"),
+    ("train.checkpoint_every=-10", r"train.checkpoint_every must be an integer >= 0 \(0 = at every epoch end\)"),
+    ("train.log_every=0", r"train.log_every must be an integer >= 1, got 0"),
+    ("train.max_bad_steps=0", r"train.max_bad_steps must be an integer >= 1"),
+    ("train.seed=-1", r"train.seed must be an integer in \[0, 2147483648\), got -1"),
+    ("data.num_workers=-1", r"data.num_workers must be an integer >= 0"),
+    ("model.trainable_layers=6", r"model.trainable_layers must be an integer in \[0, 5\] \(5 = all stages\)"),
+    ("model.roi_size=1", r"model.roi_size must be an integer >= 2, got 1"),
+    ("detector.box_score_thresh=2", r"detector.box_score_thresh must be a number in \[0, 1\], got 2.0"),
+    ("instance.short_sides=[64, 0]", r"instance.short_sides\[1\] must be an integer >= 1, got 0"),
+    ("aug.photometric_p=-0.1", r"aug.photometric_p must be a number in \[0, 1\]"),
+    ("loss.n_points=2", r"loss.n_points must be an integer >= 3, got 2"),
+    ("loss.lambda_abc=-1", r"loss.lambda_abc must be a number >= 0"),
+])  # fmt: skip
+def test_numeric_ranges_are_declared_once_and_name_the_full_key(override, message):
+    from uni6d.config import PoseConfig
+
+    with pytest.raises(ConfigError, match="^" + message) as info:
+        load_config(PoseConfig, "pose", "tiny", [override])
+    assert info.value.key == str(info.value).split(" must")[0]  # the dotted key, for the CLI's --set hint
+
+
+def test_ranges_hold_for_python_built_configs_and_every_preset():
+    from uni6d.config import OptimConfig, PoseConfig, TrainConfig, preset_names
+
+    with pytest.raises(ConfigError, match=r"^max_iters must be an integer >= 0"):
+        OptimConfig(max_iters=-5)
+    with pytest.raises(ConfigError, match=r"^log_every must be an integer >= 1, got 0"):
+        TrainConfig(log_every=0)
+    with pytest.raises(ConfigError, match=r"^lr must be a number > 0, got 'fast'"):
+        OptimConfig(lr="fast")
+    for kind, cls in (("seg", SegConfig), ("pose", PoseConfig)):  # the defaults and presets lie in their ranges
+        cls()
+        for name in preset_names(kind):
+            load_config(cls, kind, name)
 
 
 def test_load_config_from_file_and_save(tmp_path):

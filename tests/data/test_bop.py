@@ -223,6 +223,59 @@ def test_truncated_rgb_names_file_and_frame(tmp_path):
     assert "rgb/000002.png" in str(err.value) and "000001/000002" in str(err.value)
 
 
+def _scene_camera(root: Path, im_id: str, **changes) -> None:
+    path = root / "test" / "000001" / "scene_camera.json"
+    cams = json.loads(path.read_text())
+    cams[im_id].update(changes)
+    path.write_text(json.dumps(cams))
+
+
+def test_saturated_depth_pixels_are_missing_not_an_error(tmp_path):
+    root = _writable_copy(tmp_path)
+    path = root / "test" / "000001" / "depth" / "000001.png"
+    raw = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
+    far = np.zeros(raw.shape, bool)
+    far[:2, :5] = True
+    cv2.imwrite(str(path), np.where(far, np.uint16(65535), raw // 10).astype(np.uint16))
+    _scene_camera(root, "1", depth_scale=1.0)  # whole mm: 65535 = 65.5 m, beyond any sensor
+    frame = BopDataset(root).load_frame("000001/000001")
+    assert (frame.depth_m[far] == 0).all() and frame.depth_stats.n_out_of_range == 10
+    np.testing.assert_allclose(frame.depth_m[~far], (raw // 10)[~far] * 1e-3, rtol=1e-6)
+    assert frame.depth_stats.n_valid == int(((raw // 10) > 0)[~far].sum())
+
+
+@pytest.mark.parametrize(
+    "depth_scale, why",
+    [(1e-4, "too small"), (1000.0, "millimetres")],  # 1000x too small / 10000x too large
+)
+def test_wrong_depth_scale_names_file_frame_and_flag(tmp_path, depth_scale, why):
+    root = _writable_copy(tmp_path)
+    _scene_camera(root, "2", depth_scale=depth_scale)
+    d = BopDataset(root)
+    d.load_frame("000001/000001")  # the others still read
+    with pytest.raises(DatasetError) as err:
+        d.load_frame("000001/000002")
+    msg = str(err.value)
+    assert "depth/000002.png" in msg and "000001/000002" in msg and "check --depth-scale / the dataset's depth_scale" in msg
+    assert ("implausibly small" if why == "too small" else "looks like millimetres") in msg
+    assert err.value.path.endswith("depth/000002.png")
+
+
+def test_depth_without_a_valid_pixel_is_an_error(tmp_path):
+    root = _writable_copy(tmp_path)
+    path = root / "test" / "000001" / "depth" / "000003.png"
+    cv2.imwrite(str(path), np.zeros((480, 640), np.uint16))
+    with pytest.raises(DatasetError, match=r"depth/000003\.png \(frame 000001/000003\) has no valid pixel"):
+        BopDataset(root).load_frame("000001/000003")
+
+
+def test_singular_cam_K_names_the_file(tmp_path):
+    root = _writable_copy(tmp_path)
+    _scene_camera(root, "1", cam_K=[1, 1, 0, 1, 1, 0, 0, 0, 1])
+    with pytest.raises(DatasetError, match=r"scene_camera\.json \(frame 000001/000001\) cam_K is singular"):
+        BopDataset(root).load_frame("000001/000001")
+
+
 def test_mask_of_wrong_size_names_mask_and_frame(tmp_path):
     root = _writable_copy(tmp_path)
     path = root / "test" / "000001" / "mask_visib" / "000003_000001.png"

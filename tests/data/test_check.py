@@ -84,7 +84,34 @@ def test_check_reports_every_planted_defect(tmp_path):
     assert "not a rotation" in by_frame["000001/000004"].message and "gt_id 0" in by_frame["000001/000004"].message
     assert by_frame["000001/000005"].kind == "model" and "obj_id 9" in by_frame["000001/000005"].message
     assert by_frame["000001/000005"].file.endswith("scene_gt.json")
-    assert report.summary["frames_read"] == 2  # frames 1 and 5 load; 2, 3, 4 cannot
+    # the reader refuses the millimetre depth (the one unit rule), naming the file and the fix
+    assert by_frame["000001/000001"].file.endswith("depth/000001.png")
+    assert "depth_scale" in by_frame["000001/000001"].message
+    assert report.summary["frames_read"] == 1  # frame 5 loads; 1, 2, 3, 4 cannot
+
+
+def test_check_depth_rule_no_valid_pixel_and_saturated_pixels(tmp_path):
+    import cv2
+
+    root = tmp_path / "bop_depth"
+    shutil.copytree(_need(REF / "bop_mini"), root)
+    depth_dir = root / "test" / "000001" / "depth"
+    cv2.imwrite(str(depth_dir / "000002.png"), np.zeros((480, 640), np.uint16))  # the sensor gave nothing
+    raw = cv2.imread(str(depth_dir / "000003.png"), cv2.IMREAD_UNCHANGED)
+    raw[:3, :4] = 65535  # 6.5 m at 0.1 mm per unit: within range, kept
+    cv2.imwrite(str(depth_dir / "000003.png"), raw)
+    cam_path = root / "test" / "000001" / "scene_camera.json"
+    cam = json.loads(cam_path.read_text())
+    raw = cv2.imread(str(depth_dir / "000004.png"), cv2.IMREAD_UNCHANGED) // 10
+    raw[:2, :5] = 65535  # 65.5 m at 1 mm per unit: beyond the sensor range, set to missing
+    cv2.imwrite(str(depth_dir / "000004.png"), raw)
+    cam["4"]["depth_scale"] = 1.0
+    cam_path.write_text(json.dumps(cam))
+    report = check_dataset(root)
+    assert [(p.kind, p.frame) for p in report.errors] == [("depth", "000001/000002")], report.to_text()
+    assert report.errors[0].file.endswith("depth/000002.png") and "no valid pixel" in report.errors[0].message
+    assert report.summary["frames_read"] == 4 and report.summary["depth_out_of_range_px"] == 10
+    assert "beyond the sensor range (set to missing): 10" in report.to_text()
 
 
 def test_check_empty_split(tmp_path):

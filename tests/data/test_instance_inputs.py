@@ -337,3 +337,91 @@ def test_error_paths(scene):
         build_target_batch(targets[::-1], build_instance_batch(stack, frame))
     with pytest.raises(ValueError, match="mask_jitter_kernels must be odd"):
         InstanceCropConfig(mask_jitter_kernels=(3, 4))
+
+
+# --------------------------------------------------------------------------------------------
+# the fast warp equals the straightforward computation (issue 21)
+# --------------------------------------------------------------------------------------------
+def shifted(mask: np.ndarray, dx: int) -> np.ndarray:
+    """The mask moved dx px to the right (no wrap-around)."""
+    out = np.zeros_like(mask)
+    out[:, dx:] = mask[:, : mask.shape[1] - dx]
+    return out
+
+
+def reference_batch(stack: InputStack, frame: RGBDFrame, dets: Detections, cfg: InstanceCropConfig, batch):
+    """Inputs, masks and centroids of ``batch`` computed item by item the plain way: each group warped
+    by ``apply_image`` as one (H, W, c) image (rgb linear; d, x, y, normals nearest), u, v, PE
+    written over the whole crop then zeroed where the warp has no content, then every masked
+    channel zeroed outside the warped mask; centroids by ``inv(K)`` over the full mask."""
+    from uni6d.data.instance_inputs import _encode_channel, _source_coords  # the closed-form values
+
+    names = stack.channels
+    groups = {"linear": [i for i, c in enumerate(names) if c in ("r", "g", "b")],
+              "nearest": [i for i, c in enumerate(names) if c in ("d", "x", "y", "nx", "ny", "nz")]}  # fmt: skip
+    closed = [i for i, c in enumerate(names) if c in ("u", "v") or c.startswith("pe_")]
+    inputs, masks, centroids = [], [], []
+    for b, t in enumerate(batch.transforms):
+        w, h = t.out_size
+        data = np.zeros((len(names), h, w), np.float32)
+        for interpolation, idx in groups.items():
+            hwc = np.ascontiguousarray(stack.data[idx].transpose(1, 2, 0))
+            data[idx] = t.apply_image(hwc, interpolation).reshape(h, w, -1).transpose(2, 0, 1)
+        u, v = _source_coords(t, W, H)
+        for i in closed:
+            c = names[i]
+            if c in ("u", "v"):
+                data[i] = u[None, :] if c == "u" else v[:, None]
+            else:
+                data[i] = _encode_channel(c, u, v)[None, :] if c.endswith("_u") else _encode_channel(c, u, v)[:, None]
+        content = t.apply_image(np.ones((H, W), np.uint8), "nearest") > 0
+        data[closed] = np.where(content, data[closed], np.float32(0))
+        k = int(batch.indices[b])
+        mask_full = dets.masks[k]
+        mask = t.apply_image(mask_full.astype(np.uint8), "nearest") > 0
+        if cfg.apply_mask and cfg.crop:
+            unmasked_pe = "pe" in cfg.unmasked_groups(dets.obj_ids[k])
+            rows = [i for i, c in enumerate(names) if not (c.startswith("pe_") and unmasked_pe)]
+            data[rows] = np.where(mask, data[rows], np.float32(0))
+        vv, uu = np.nonzero(mask_full & (frame.depth_m > 0))
+        rays = np.linalg.inv(frame.K) @ np.stack([uu, vv, np.ones_like(uu)])
+        inputs.append(data)
+        masks.append(mask)
+        centroids.append((rays * frame.depth_m[vv, uu]).mean(axis=1))
+    return np.stack(inputs), np.stack(masks), np.array(centroids)
+
+
+@pytest.mark.parametrize(
+    "cfg", [LINEMOD_CROP_CONFIG, InstanceCropConfig(apply_mask=False), InstanceCropConfig(crop=False)],
+    ids=["mask_linemod", "box_only", "no_crop"],
+)
+def test_fast_crops_equal_the_straightforward_computation(scene, cfg):
+    frame, stack, _, _ = scene
+    masks = [inst.mask_visib for inst in frame.instances]
+    x0, _, x1, _ = box_from_mask(masks[0])
+    masks += [shifted(masks[0], int(W - (x0 + x1) / 2)), shifted(masks[2], 9)]  # one cut by the right border
+    masks = np.stack(masks)
+    boxes = np.stack([box_from_mask(m) for m in masks])
+    boxes[5] += [-3.3, 1.7, 2.1, -0.6]  # a box that is not the tight box of its mask
+    dets = Detections(obj_ids=[1, 2, 10, 5, 1, 10], scores=np.linspace(0.9, 0.4, 6), boxes=boxes, masks=masks)
+    empty = dataclasses.replace(frame, instances=[])
+    batch = build_instance_batch(stack, empty, cfg, detections=dets)
+    assert len(batch) == 6 and batch.inputs.dtype == torch.float32
+    if cfg.crop:
+        assert not (batch.transforms[4].apply_image(np.ones((H, W), np.uint8), "nearest") > 0).all()
+    inputs, masks_crop, centroids = reference_batch(stack, empty, dets, cfg, batch)
+    assert np.array_equal(batch.inputs.numpy(), inputs)
+    assert np.array_equal(np.signbit(batch.inputs.numpy()), np.signbit(inputs))  # no -0.0 where the reference has 0
+    assert np.array_equal(batch.masks_crop.numpy(), masks_crop)
+    assert np.allclose(batch.centroids.numpy(), centroids, rtol=0, atol=1e-6)
+    for b, t in enumerate(batch.transforms):  # the public warp of one crop is the same warp, unmasked
+        if not (cfg.apply_mask and cfg.crop):
+            assert np.array_equal(warp_input_stack(stack, t).data, inputs[b])
+
+
+def test_a_singular_K_is_refused_by_name(scene):
+    frame, stack, _, _ = scene
+    broken = dataclasses.replace(frame)
+    broken.K = np.array([[0.0, 0, 80], [0, 100.0, 60], [0, 0, 1]])  # fx = 0: no inverse
+    with pytest.raises(ValueError, match="frame.K"):
+        build_instance_batch(stack, broken)

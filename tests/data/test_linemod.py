@@ -175,6 +175,24 @@ def test_wrong_length_rotation(tmp_path):
     assert len(ds.load_frame("01/0001").instances) == 1
 
 
+def _edit_info(root: Path, frame: int, **changes) -> None:
+    info_path = root / "data" / "01" / "info.yml"
+    info = yaml.safe_load(info_path.read_text())
+    info[frame].update(changes)
+    info_path.write_text(yaml.safe_dump(info))
+
+
+def test_wrong_depth_scale_and_singular_K_name_the_file(tmp_path):
+    root = _copy(tmp_path)
+    _edit_info(root, 1, depth_scale=0.001)  # 1000x too small: objects at ~1 mm
+    _edit_info(root, 2, cam_K=[1.0, 1, 0, 1, 1, 0, 0, 0, 1])
+    ds = LinemodDataset(root)
+    with pytest.raises(DatasetError, match=r"depth/0001\.png \(frame 01/0001\) is implausibly small.*--depth-scale"):
+        ds.load_frame("01/0001")
+    with pytest.raises(DatasetError, match=r"info\.yml frame 2 \(01/0002\): cam_K is singular"):
+        ds.load_frame("01/0002")
+
+
 def test_truncated_rgb_and_unknown_split_and_obj(tmp_path):
     root = _copy(tmp_path)
     rgb = root / "data" / "01" / "rgb" / "0001.png"

@@ -203,6 +203,29 @@ def test_meta_without_poses_names_the_key(tmp_path):
     assert len(ds.load_frame("0048/000001").instances) == 4
 
 
+def _edit_meta(root: Path, frame: str, **changes) -> None:
+    meta_path = root / "data" / "0048" / f"{frame}-meta.mat"
+    meta = {k: v for k, v in scipy.io.loadmat(meta_path).items() if not k.startswith("__")}
+    meta.update(changes)
+    scipy.io.savemat(meta_path, meta)
+
+
+def test_wrong_factor_depth_names_the_depth_file(tmp_path):
+    root = _copy(tmp_path)
+    _edit_meta(root, "000002", factor_depth=np.array([[10.0]]))  # 1000x too small a divisor: "millimetres"
+    ds = YcbvDataset(root)
+    with pytest.raises(DatasetError, match=r"000002-depth\.png \(frame 0048/000002\) looks like millimetres.*--depth-scale"):
+        ds.load_frame("0048/000002")
+    assert ds.load_frame("0048/000001").depth_stats.n_valid > 0
+
+
+def test_singular_intrinsic_matrix_names_the_meta_file(tmp_path):
+    root = _copy(tmp_path)
+    _edit_meta(root, "000003", intrinsic_matrix=np.array([[1.0, 1, 0], [1, 1, 0], [0, 0, 1]]))
+    with pytest.raises(DatasetError, match=r"000003-meta\.mat.*'intrinsic_matrix' is singular"):
+        YcbvDataset(root).load_frame("0048/000003")
+
+
 def test_truncated_color_png_names_file_and_frame(tmp_path):
     root = _copy(tmp_path)
     color = root / "data" / "0048" / "000001-color.png"

@@ -60,20 +60,128 @@ def test_load_errors_name_the_file(tmp_path):
         load_checkpoint(tmp_path / "missing.pth")
     text = tmp_path / "notes.pth"
     text.write_text("these are not weights\n")
-    with pytest.raises(ValueError, match=r"notes.pth is not a PyTorch checkpoint"):
+    with pytest.raises(ValueError, match=r"^\S*notes.pth: not a uni6d checkpoint \(expected a torch .pth file written "
+                                         r"by uni6d train, got text \('these are not weights'...\)\)$"):
         load_checkpoint(text)
+    (tmp_path / "empty.pth").write_bytes(b"")
+    with pytest.raises(ValueError, match=r"empty.pth: not a uni6d checkpoint .* got an empty file\)$"):
+        load_checkpoint(tmp_path / "empty.pth")
     code = tmp_path / "code.pth"
     torch.save({"obj": _Opaque()}, code)  # needs the class, i.e. code, to load
-    with pytest.raises(ValueError, match=r"code.pth holds pickled Python objects.*weights_only=True"):
+    with pytest.raises(ValueError, match=r"code.pth: refused: it asks to run Python code when loaded .*_Opaque\).*"
+                                         r"weights_only=True\) and never runs code") as info:
         load_checkpoint(code)
+    assert "\n" not in str(info.value)
     torn = tmp_path / "torn.pth"
     torn.write_bytes(save_checkpoint(tmp_path / "whole.pth", {"w": torch.zeros(100)}).read_bytes()[:300])
-    with pytest.raises(ValueError, match=r"torn.pth is not a PyTorch checkpoint \(or is truncated\)"):
+    torn_message = r"torn.pth: a truncated or corrupt checkpoint \(RuntimeError: PytorchStreamReader failed reading zip"
+    with pytest.raises(ValueError, match=torn_message + r" archive[^.]*\); copy or export") as info:
         load_checkpoint(torn)
+    assert "\n" not in str(info.value)
     a_list = tmp_path / "list.pth"
     torch.save([torch.zeros(1)], a_list)
     with pytest.raises(ValueError, match="list.pth holds a list, expected a dict"):
         load_checkpoint(a_list)
+
+
+def test_a_pickle_that_runs_code_is_refused_without_running_it(tmp_path):
+    import os
+    import pickle
+
+    marker = tmp_path / "ran"
+
+    class Evil:
+        def __reduce__(self):
+            return (os.mkdir, (str(marker),))
+
+    for name, write in (("zip.pth", lambda p: torch.save({"x": Evil()}, p)),
+                        ("legacy.pth", lambda p: p.write_bytes(pickle.dumps(Evil(), protocol=4)))):  # fmt: skip
+        write(tmp_path / name)
+        with pytest.raises(ValueError, match=rf"{name}: refused: it asks to run Python code when loaded"):
+            load_checkpoint(tmp_path / name)
+    assert not marker.exists()
+
+
+def test_stale_temporaries_of_killed_writes_are_removed(tmp_path):
+    from uni6d.engine.checkpoint import remove_stale_temporaries
+
+    run = tmp_path / "run"
+    save_checkpoint(run / "last.pth", {"epoch": 1})
+    stale = [run / ".iter_0000010.pth.k2j3h4g5.tmp", run / ".last.pth.abcdefgh.tmp"]
+    for p in stale:
+        p.write_bytes(b"half a checkpoint")
+    (run / "sub").mkdir()
+    (run / "sub" / ".x.pth.aaaaaaaa.tmp").write_bytes(b"")  # another folder: not this run's
+    (run / "notes.tmp").write_text("mine")  # not an atomic_write temporary (no leading dot)
+    assert sorted(remove_stale_temporaries(run)) == sorted(stale)
+    assert sorted(p.name for p in run.iterdir()) == ["last.pth", "notes.tmp", "sub"]
+    assert remove_stale_temporaries(tmp_path / "nowhere") == []
+
+
+def test_resume_and_save_remove_the_temporaries_a_kill_left(tmp_path):
+    from uni6d.config import OptimConfig, TrainConfig
+    from uni6d.engine import train
+
+    data = torch.utils.data.TensorDataset(torch.randn(8, 3), torch.randn(8))
+
+    def loss_fn(model, batch, ctx):
+        x, y = batch
+        return {"mse": ((model(x).squeeze(-1) - y) ** 2).mean()}
+
+    optim, cfg = OptimConfig(lr=0.01, batch_size=4, epochs=1, milestones=()), TrainConfig(device="cpu", log_every=1)
+    train(nn.Linear(3, 1), data, None, loss_fn, optim, cfg, tmp_path, {}, progress=False)
+    killed = tmp_path / ".last.pth.x1y2z3w4.tmp"  # what kill -9 during a checkpoint write leaves
+    killed.write_bytes(b"\0" * 1000)
+    more = OptimConfig(lr=0.01, batch_size=4, epochs=2, milestones=())
+    train(nn.Linear(3, 1), data, None, loss_fn, more, cfg, tmp_path, {}, resume=True, progress=False)
+    assert not killed.exists() and not list(tmp_path.glob(".*.tmp"))
+    assert load_checkpoint(tmp_path / "final.pth")["iteration"] == 4
+
+
+def test_publish_weights_records_no_machine_path_and_carries_the_objects(tmp_path):
+    from uni6d.engine.checkpoint import publish_weights, read_checkpoint_objects
+    from uni6d.models3d import ObjectModel
+
+    elsewhere, weights = tmp_path / "runs" / "v2", tmp_path / "weights"
+    seg = save_checkpoint(weights / "seg.pth", {"format": "uni6d-checkpoint", "model": {}})
+    src = save_checkpoint(elsewhere / "final.pth", {
+        "format": "uni6d-checkpoint", "model": {"w": torch.ones(2)}, "optimizer": {"state": {}}, "rng": [],
+        "config": {"seg_checkpoint": str(seg), "data": {"path": str(tmp_path / "data"), "train_split": "train"},
+                   "model": {"pretrained": "/home/me/resnet18.pth", "fpn_channels": 32}},
+        "extra_state": {"task": "pose", "class_ids": [3], "seg_checkpoint": str(seg)}})  # fmt: skip
+    pts = np.array([[0.0, 0, 0], [0.02, 0, 0], [0, 0.03, 0], [0, 0, 0.04]])
+    cube = ObjectModel(obj_id=3, name="cube", vertices=pts, faces=None, points=pts, diameter=0.05,
+                       bbox_min=np.zeros(3), bbox_size=np.array([0.02, 0.03, 0.04]))  # fmt: skip
+    out = publish_weights(src, weights / "pose.pth", models={3: cube})
+    ckpt = load_checkpoint(out)
+    assert "optimizer" not in ckpt and "rng" not in ckpt
+    assert ckpt["config"]["seg_checkpoint"] == ckpt["extra_state"]["seg_checkpoint"] == "seg.pth"
+    assert ckpt["config"]["data"] == {"path": "", "train_split": "train"}
+    assert ckpt["config"]["model"] == {"pretrained": "", "fpn_channels": 32}
+    assert ckpt["exported"] == {"from": "v2/final.pth", "half": False}
+    objects = read_checkpoint_objects(out)
+    assert list(objects) == [3] and objects[3].name == "cube" and objects[3].diameter == 0.05
+    np.testing.assert_allclose(objects[3].points, pts, atol=1e-7)
+    np.testing.assert_allclose(objects[3].bbox_size, [0.02, 0.03, 0.04])
+    assert read_checkpoint_objects(src) == {}
+    # publishing again in place changes nothing; a step-1 file outside the folder is refused
+    again = publish_weights(out, out)
+    assert load_checkpoint(again)["config"] == ckpt["config"]
+    with pytest.raises(ValueError, match=r"seg.pth must lie in .*weights2 \(or below\)"):
+        publish_weights(src, tmp_path / "weights2" / "pose.pth")
+
+
+def test_relative_recorded_paths_are_looked_up_beside_the_checkpoint(tmp_path, monkeypatch):
+    from uni6d.engine.checkpoint import resolve_recorded_path
+
+    (tmp_path / "w").mkdir()
+    (tmp_path / "w" / "seg.pth").write_bytes(b"x")
+    ckpt = tmp_path / "w" / "pose.pth"
+    assert resolve_recorded_path(ckpt, "seg.pth") == str(tmp_path / "w" / "seg.pth")
+    assert resolve_recorded_path(ckpt, "/abs/seg.pth") == "/abs/seg.pth"
+    assert resolve_recorded_path(ckpt, "") == ""
+    monkeypatch.chdir(tmp_path)
+    assert resolve_recorded_path(ckpt, "data/old") == "data/old"  # older runs: relative to where they ran
 
 
 def _net() -> nn.Module:

@@ -84,6 +84,7 @@ def test_sampler_shares_one_seeded_permutation():
     assert list(single) != perm
 
 
+@pytest.mark.training
 def test_two_gloo_processes_match_one_process(tmp_path):
     env = {**os.environ, "OMP_NUM_THREADS": "1", "PYTHONUNBUFFERED": "1"}
     for name in ("RANK", "WORLD_SIZE", "LOCAL_RANK", "MASTER_ADDR", "MASTER_PORT"):

@@ -28,22 +28,7 @@ from uni6d.estimator import PoseEstimator
 from uni6d.metrics.pose_errors import add, add_s
 from uni6d.structures import Instance, RGBDFrame
 
-# a tiny network that still has every part (fast on one core)
-SMALL = [
-    "model.fpn_channels=16", "model.roi_size=7", "model.rt_conv_channels=16", "model.rt_fc_channels=64",
-    "model.abc_head_channels=16", "detector.fpn_channels=16", "detector.representation_size=32",
-    "detector.mask_head_channels=16", "detector.rpn_batch_size=32", "detector.box_batch_size=32",
-    "instance.short_sides=[64]", "instance.test_short_side=64", "instance.max_long=96", "loss.n_points=100",
-]  # fmt: skip
-
-
-@pytest.fixture(scope="module")
-def tiny_data(tmp_path_factory):
-    from uni6d.synth.generate import generate_dataset, synth_preset
-
-    root = tmp_path_factory.mktemp("pose_tiny_data")
-    generate_dataset(root, synth_preset("tiny", seed=0), workers=1, progress=False)
-    return root
+from conftest import SMALL_POSE as SMALL  # tests/conftest.py, which also holds the tiny_data fixture
 
 
 def _cfg(tiny_data, *overrides) -> PoseConfig:
@@ -243,6 +228,7 @@ def _overfit(tiny_data, method: str, steps: int, frames: int) -> tuple[float, fl
     return float(np.mean(ratios)), len(ratios)
 
 
+@pytest.mark.training
 @pytest.mark.parametrize("method,steps,frames", [("uni6dv2", 100, 2), ("uni6d", 150, 1)])
 def test_a_tiny_model_overfits_a_handful_of_instances(tiny_data, method, steps, frames):
     mean_ratio, n = _overfit(tiny_data, method, steps, frames)
@@ -272,16 +258,9 @@ def test_match_estimates_per_object_by_score_and_box_overlap():
 # the CLI
 # --------------------------------------------------------------------------------------------
 @pytest.fixture(scope="module")
-def cli_runs(tiny_data, tmp_path_factory):
-    runs = {}
-    for method in ("uni6dv2", "uni6d"):
-        out = tmp_path_factory.mktemp(f"pose_{method}")
-        args = ["train", "--step", "pose", "--method", method, "--config", "tiny", "--data", str(tiny_data),
-                "--out", str(out), "--set", "optim.max_iters=4", "--set", "train.checkpoint_every=2"]
-        args += [a for o in SMALL for a in ("--set", o)]
-        assert main(args) == 0
-        runs[method] = out
-    return runs
+def cli_runs(tiny_runs):
+    """Both methods trained through the CLI for 4 iterations (conftest.py's session runs)."""
+    return {method: tiny_runs[method] for method in ("uni6dv2", "uni6d")}
 
 
 def test_cli_train_writes_checkpoints_with_method_and_classes(cli_runs):
@@ -423,11 +402,8 @@ def test_estimator_checks_its_inputs(cli_runs, tiny_data):
 
 
 @pytest.fixture(scope="module")
-def seg_run(tiny_data, tmp_path_factory):
-    out = tmp_path_factory.mktemp("seg_for_pose")
-    assert main(["train", "--step", "seg", "--config", "tiny", "--data", str(tiny_data), "--out", str(out),
-                 "--set", "optim.max_iters=1"]) == 0  # fmt: skip
-    return out / "final.pth"
+def seg_run(tiny_runs):
+    return tiny_runs["seg"] / "final.pth"
 
 
 def test_cli_benchmark_times_both_methods_in_one_run(cli_runs, seg_run, tiny_data, tmp_path, capsys):
@@ -444,6 +420,7 @@ def test_cli_benchmark_times_both_methods_in_one_run(cli_runs, seg_run, tiny_dat
     assert "threads" in text and "fp32" in text and "**FPS**" in capsys.readouterr().out
 
 
+@pytest.mark.training
 def test_two_runs_of_one_config_start_and_end_with_the_same_weights(tiny_data, tmp_path):
     def final_weights(step: str, name: str, seed: int) -> dict:
         out = tmp_path / name

@@ -10,6 +10,8 @@ from uni6d.cli import main
 from uni6d.engine.checkpoint import load_checkpoint
 from uni6d.engine.seg_task import load_seg_checkpoint, to_detections
 
+from conftest import SMALL_SEG, sets  # tests/conftest.py
+
 
 def test_to_detections_maps_labels_to_obj_ids_and_thresholds_masks():
     out = {
@@ -28,7 +30,7 @@ def test_to_detections_maps_labels_to_obj_ids_and_thresholds_masks():
 def tiny_run(tmp_path_factory):
     out = tmp_path_factory.mktemp("seg_tiny")
     assert main(["train", "--step", "seg", "--config", "tiny", "--out", str(out), "--set", "optim.max_iters=6",
-                 "--set", "train.checkpoint_every=3"]) == 0
+                 "--set", "train.checkpoint_every=3", *sets(SMALL_SEG)]) == 0
     return out
 
 
@@ -85,7 +87,7 @@ def test_config_mistakes_are_clean_errors(tmp_path, capsys):
     assert "shipped presets" in capsys.readouterr().err
 
 
-def test_torchrun_two_processes_through_the_cli(tmp_path):
+def test_torchrun_two_processes_through_the_cli(tiny_data, tmp_path):
     """`torchrun --no-python uni6d train ...`: 2 gloo processes, rank 0 alone writes and reports."""
     import os
     import subprocess
@@ -99,8 +101,8 @@ def test_torchrun_two_processes_through_the_cli(tmp_path):
     env = {**os.environ, "OMP_NUM_THREADS": "1"}
     proc = subprocess.run(
         [sys.executable, "-m", "torch.distributed.run", "--standalone", "--nproc_per_node=2", "--no-python",
-         str(uni6d), "train", "--step", "seg", "--config", "tiny", "--out", str(out),
-         "--set", "optim.max_iters=2", "--set", "train.checkpoint_every=0"],
+         str(uni6d), "train", "--step", "seg", "--config", "tiny", "--data", str(tiny_data), "--out", str(out),
+         "--set", "optim.max_iters=2", "--set", "train.checkpoint_every=0", *sets(SMALL_SEG)],
         capture_output=True, text=True, env=env, timeout=300,
     )
     assert proc.returncode == 0, proc.stderr[-2000:]

@@ -167,6 +167,7 @@ def test_backbone_lr_factor_slows_the_backbone_and_follows_the_schedule():
 # --- training -------------------------------------------------------------------------------
 
 
+@pytest.mark.training
 def test_regression_converges_logs_every_term_and_writes_tensorboard(tmp_path):
     torch.manual_seed(0)
     model = nn.Linear(3, 1)
@@ -379,6 +380,7 @@ def _resume_run(out_dir: Path, kill_at: int | None = None, resume: bool = False)
     return model, seen
 
 
+@pytest.mark.training
 def test_resume_after_a_kill_equals_an_uninterrupted_run(tmp_path):
     model_a, seen_a = _resume_run(tmp_path / "a")
     with pytest.raises(_Killed):  # 4 steps per epoch, checkpoints at 3, 6, 9: killed mid-epoch 1

@@ -342,6 +342,7 @@ def test_normalisation_and_channels_travel_in_the_state_dict():
 # --------------------------------------------------------------------------------------------
 # overfitting a handful of frames
 # --------------------------------------------------------------------------------------------
+@pytest.mark.training
 def test_a_tiny_model_overfits_two_frames():
     """resnet18 + a 64-channel FPN + slim heads on two 96x128 frames (two objects each): 50 Adam
     iterations, about 12 s on 2 free CPU cores. Measured: after 50 iterations the mask IoUs are

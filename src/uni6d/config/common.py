@@ -5,6 +5,8 @@ from __future__ import annotations
 from dataclasses import dataclass
 from typing import Literal
 
+from .core import check_ranges, ranged
+
 __all__ = ["DataConfig", "InputConfig", "OptimConfig", "TrainConfig"]
 
 
@@ -28,16 +30,15 @@ class DataConfig:
     path: str = ""
     train_split: str = "train_pbr"
     real_split: str = ""
-    real_share: float = 1.0
+    real_share: float = ranged(1.0, ge=0, le=1)
     val_split: str = "test"
-    obj_ids: tuple[int, ...] = ()
-    min_visib_fract: float = 0.1
-    max_frames: int = 0
-    num_workers: int = 0
+    obj_ids: tuple[int, ...] = ranged((), ge=1)
+    min_visib_fract: float = ranged(0.1, ge=0, le=1)
+    max_frames: int = ranged(0, ge=0, note="0 = all")
+    num_workers: int = ranged(0, ge=0, note="0 = in the main process")
 
     def __post_init__(self) -> None:
-        if not 0.0 <= self.real_share <= 1.0:
-            raise ValueError(f"real_share must lie in [0, 1], got {self.real_share}")
+        check_ranges(self)
 
 
 @dataclass(frozen=True)
@@ -50,9 +51,12 @@ class InputConfig:
     xy: bool = False
     nrm: bool = False
     pe: bool = False
-    pe_levels: int = 4
-    depth_divisor: float = 2.0
+    pe_levels: int = ranged(4, ge=1)
+    depth_divisor: float = ranged(2.0, gt=0)
     fill: Literal["multiscale", "fast", "none"] = "multiscale"
+
+    def __post_init__(self) -> None:
+        check_ranges(self)
 
     def spec(self):
         """The :class:`uni6d.geometry.InputSpec` these switches describe."""
@@ -75,24 +79,21 @@ class OptimConfig:
     """
 
     optimizer: Literal["sgd", "adamw"] = "sgd"
-    lr: float = 0.005
-    momentum: float = 0.9
-    weight_decay: float = 1e-4
-    batch_size: int = 4
-    epochs: int = 40
-    max_iters: int = 0
-    warmup: int = 4
-    warmup_factor: float = 0.001
-    milestones: tuple[int, ...] = (15, 25, 35)
-    gamma: float = 0.1
-    grad_clip_norm: float = 0.0
-    backbone_lr_factor: float = 1.0
+    lr: float = ranged(0.005, gt=0)
+    momentum: float = ranged(0.9, ge=0, lt=1)
+    weight_decay: float = ranged(1e-4, ge=0)
+    batch_size: int = ranged(4, ge=1)
+    epochs: int = ranged(40, ge=1)
+    max_iters: int = ranged(0, ge=0, note="0 = count epochs")
+    warmup: int = ranged(4, ge=0)
+    warmup_factor: float = ranged(0.001, gt=0, le=1)
+    milestones: tuple[int, ...] = ranged((15, 25, 35), ge=0)
+    gamma: float = ranged(0.1, gt=0)
+    grad_clip_norm: float = ranged(0.0, ge=0, note="0 = no clipping")
+    backbone_lr_factor: float = ranged(1.0, gt=0)
 
     def __post_init__(self) -> None:
-        if self.lr <= 0 or self.batch_size < 1:
-            raise ValueError(f"lr must be > 0 and batch_size >= 1, got lr={self.lr}, batch_size={self.batch_size}")
-        if not self.backbone_lr_factor > 0:
-            raise ValueError(f"backbone_lr_factor must be > 0, got {self.backbone_lr_factor}")
+        check_ranges(self)
         if list(self.milestones) != sorted(self.milestones):
             raise ValueError(f"milestones must be increasing, got {list(self.milestones)}")
 
@@ -116,12 +117,15 @@ class TrainConfig:
         threads: torch intra-op threads on CPU (0 = torch's default).
     """
 
-    seed: int = 0
+    seed: int = ranged(0, ge=0, lt=2**31)  # seed + rank seeds numpy, which takes [0, 2**32)
     device: Literal["auto", "cpu", "cuda"] = "auto"
     amp: bool = True
     cpu_bf16: bool | Literal["auto"] = False
-    log_every: int = 20
-    checkpoint_every: int = 0
+    log_every: int = ranged(20, ge=1)
+    checkpoint_every: int = ranged(0, ge=0, note="0 = at every epoch end")
     keep_checkpoints: bool = True
-    max_bad_steps: int = 10
-    threads: int = 0
+    max_bad_steps: int = ranged(10, ge=1)
+    threads: int = ranged(0, ge=0, note="0 = torch's default")
+
+    def __post_init__(self) -> None:
+        check_ranges(self)

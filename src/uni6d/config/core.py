@@ -9,12 +9,18 @@ checkpoint and result stores, and :func:`from_dict` reads it back exactly.
 
 Presets are YAML files shipped in ``uni6d/config/presets/`` named ``<kind>_<name>.yaml``
 (e.g. ``seg_lite.yaml``); each is complete on its own (no inheritance chains).
+
+A numeric field's allowed range is declared once, on the field (:func:`ranged`); every config
+class checks its ranged fields in ``__post_init__`` (:func:`check_ranges`), so a config built
+from YAML, an override, a checkpoint or Python code is refused alike, and :func:`from_dict` names
+the full key ("optim.max_iters must be an integer >= 0 (0 = count epochs), got -5").
 """
 
 from __future__ import annotations
 
 import dataclasses
 import difflib
+import math
 import types
 import typing
 from pathlib import Path
@@ -22,14 +28,94 @@ from typing import Any, TypeVar
 
 import yaml
 
-__all__ = ["ConfigError", "from_dict", "to_dict", "apply_overrides", "load_config", "preset_names", "save_config"]
+__all__ = [
+    "ConfigError",
+    "ranged",
+    "check_ranges",
+    "from_dict",
+    "to_dict",
+    "apply_overrides",
+    "load_config",
+    "preset_names",
+    "save_config",
+]
 
 T = TypeVar("T")
 PRESET_DIR = Path(__file__).resolve().parent / "presets"
 
 
 class ConfigError(ValueError):
-    """A config file, preset or override is invalid; the message names the key."""
+    """A config file, preset or override is invalid; the message names the key.
+
+    ``key`` is the dotted key at fault when one is known (``"optim.max_iters"``), else None.
+    """
+
+    def __init__(self, message: str, key: str | None = None, detail: str | None = None) -> None:
+        super().__init__(message)
+        self.key = key
+        self.detail = detail  # the message without the key, to re-prefix it with the section
+
+
+@dataclasses.dataclass(frozen=True)
+class _Range:
+    ge: float | None = None
+    gt: float | None = None
+    le: float | None = None
+    lt: float | None = None
+    note: str = ""
+
+    def contains(self, v: float) -> bool:  # written so that NaN is outside every range
+        return ((self.ge is None or v >= self.ge) and (self.gt is None or v > self.gt)
+                and (self.le is None or v <= self.le) and (self.lt is None or v < self.lt))  # fmt: skip
+
+    def describe(self, integer: bool) -> str:
+        kind = "an integer" if integer else "a number"
+        low = f"[{_num(self.ge)}" if self.ge is not None else f"({_num(self.gt)}" if self.gt is not None else ""
+        high = f"{_num(self.le)}]" if self.le is not None else f"{_num(self.lt)})" if self.lt is not None else ""
+        if low and high:
+            text = f"{kind} in {low}, {high}"
+        elif low:
+            text = f"{kind} {'>=' if self.ge is not None else '>'} {low[1:]}"
+        elif high:
+            text = f"{kind} {'<=' if self.le is not None else '<'} {high[:-1]}"
+        else:
+            text = f"a finite {'integer' if integer else 'number'}"
+        return text + (f" ({self.note})" if self.note else "")
+
+
+def _num(x: float) -> str:
+    return str(x) if isinstance(x, int) else f"{x:g}"
+
+
+def ranged(default: Any, *, ge: float | None = None, gt: float | None = None, le: float | None = None,
+           lt: float | None = None, note: str = "") -> Any:  # fmt: skip
+    """A dataclass field whose value (every item, for a tuple) must lie in a range.
+
+    ``ge``/``gt``/``le``/``lt``: the bounds (>=, >, <=, <); ``note``: what a special value means,
+    shown in the error ("0 = count epochs"). Floats must also be finite. Checked by
+    :func:`check_ranges`, which every config class calls in ``__post_init__``.
+    """
+    return dataclasses.field(default=default, metadata={"range": _Range(ge, gt, le, lt, note)})
+
+
+def check_ranges(config: Any) -> None:
+    """Raise :class:`ConfigError` naming the first field of ``config`` outside its declared range."""
+    for f in dataclasses.fields(config):
+        bounds = f.metadata.get("range")
+        if bounds is None:
+            continue
+        integer = "int" in str(f.type)  # the annotation: "int", "tuple[int, ...]" or "float", ...
+        value = getattr(config, f.name)
+        items = list(enumerate(value)) if isinstance(value, (list, tuple)) else [(None, value)]
+        for i, v in items:
+            name = f.name if i is None else f"{f.name}[{i}]"
+            if isinstance(v, bool) or not isinstance(v, (int, float)):
+                numeric = False
+            else:
+                numeric = isinstance(v, int) if integer else math.isfinite(v)
+            if not numeric or not bounds.contains(v):
+                detail = f"must be {bounds.describe(integer)}, got {v!r}"
+                raise ConfigError(f"{name} {detail}", key=name, detail=detail)
 
 
 def _hints(cls: type) -> dict[str, Any]:
@@ -108,9 +194,11 @@ def _build(cls: type[T], data: dict, prefix: str = "") -> T:
     kwargs = {k: _coerce(v, hints[k], prefix + k) for k, v in data.items()}
     try:
         return cls(**kwargs)
-    except (TypeError, ValueError) as exc:
-        if isinstance(exc, ConfigError):
+    except ConfigError as exc:
+        if exc.detail is None or exc.key is None:
             raise
+        raise ConfigError(f"{prefix}{exc.key} {exc.detail}", key=prefix + exc.key, detail=exc.detail) from None
+    except (TypeError, ValueError) as exc:
         raise ConfigError(f"{prefix.rstrip('.') or cls.__name__}: {exc}") from exc
 
 

@@ -22,6 +22,7 @@ from dataclasses import dataclass, field
 from typing import Literal
 
 from .common import DataConfig, InputConfig, OptimConfig, TrainConfig
+from .core import check_ranges, ranged
 from .seg import SegModelConfig
 
 __all__ = [
@@ -48,10 +49,6 @@ _CHOICES = {
     "translation": ("absolute", "centroid_residual"),
     "denoising_level": ("image", "feature"),
 }
-_INTS = {  # field -> smallest valid value
-    "trainable_layers": 0, "fpn_channels": 1, "roi_size": 2, "roi_canonical_scale": 1, "denoiser_blocks": 1,
-    "denoiser_channels": 0, "rt_conv_channels": 1, "rt_fc_channels": 1, "abc_head_layers": 0, "abc_head_channels": 1,
-}  # fmt: skip
 
 
 @dataclass(frozen=True)
@@ -91,33 +88,28 @@ class PoseModelConfig:
     backbone: Literal["resnet18", "resnet34", "resnet50", "mobilenet_v3_large"] = "resnet50"
     norm: Literal["batch", "group", "frozen"] = "batch"
     pretrained: str = ""
-    trainable_layers: int = 5
-    fpn_channels: int = 256
-    roi_size: int = 14
-    roi_canonical_scale: int = 224
+    trainable_layers: int = ranged(5, ge=0, le=5, note="5 = all stages")
+    fpn_channels: int = ranged(256, ge=1)
+    roi_size: int = ranged(14, ge=2)
+    roi_canonical_scale: int = ranged(224, ge=1)
     denoiser: bool = True
-    denoiser_blocks: int = 2
-    denoiser_channels: int = 0
+    denoiser_blocks: int = ranged(2, ge=1)
+    denoiser_channels: int = ranged(0, ge=0, note="0 = fpn_channels")
     aux_targets: tuple[Literal["depth", "xy", "nrm"], ...] = AUX_TARGETS
-    rt_conv_channels: int = 256
-    rt_fc_channels: int = 1024
+    rt_conv_channels: int = ranged(256, ge=1)
+    rt_fc_channels: int = ranged(1024, ge=1)
     rt_head_norm: bool = False
     translation: Literal["absolute", "centroid_residual"] = "absolute"
     abc: bool = True
-    abc_head_layers: int = 4
-    abc_head_channels: int = 256
+    abc_head_layers: int = ranged(4, ge=0)
+    abc_head_channels: int = ranged(256, ge=1)
     denoising_level: Literal["image", "feature"] = "image"
 
     def __post_init__(self) -> None:
         for name, choices in _CHOICES.items():
             if getattr(self, name) not in choices:
                 raise ValueError(f"{name} must be one of {choices}, got {getattr(self, name)!r}")
-        for name, low in _INTS.items():
-            value = getattr(self, name)
-            if isinstance(value, bool) or not isinstance(value, int) or value < low:
-                raise ValueError(f"{name} must be an int >= {low}, got {value!r}")
-        if self.trainable_layers > 5:
-            raise ValueError(f"trainable_layers must be in [0, 5] (5 = all stages), got {self.trainable_layers}")
+        check_ranges(self)
         for name in ("denoiser", "abc"):
             if not isinstance(getattr(self, name), bool):
                 raise ValueError(f"{name} must be a bool, got {getattr(self, name)!r}")
@@ -145,13 +137,16 @@ class PoseInstanceConfig:
         mask_jitter_p, mask_jitter_kernels: training mask dilation / erosion (p = 0.75; 3, 5, 7).
     """
 
-    short_sides: tuple[int, ...] = (180, 200, 224, 250, 270)
-    test_short_side: int = 224
-    max_long: int = 360
-    expand: float = 0.3
+    short_sides: tuple[int, ...] = ranged((180, 200, 224, 250, 270), ge=1)
+    test_short_side: int = ranged(224, ge=1)
+    max_long: int = ranged(360, ge=1)
+    expand: float = ranged(0.3, ge=0)
     apply_mask: bool = True
-    mask_jitter_p: float = 0.75
-    mask_jitter_kernels: tuple[int, ...] = (3, 5, 7)
+    mask_jitter_p: float = ranged(0.75, ge=0, le=1)
+    mask_jitter_kernels: tuple[int, ...] = ranged((3, 5, 7), ge=1)
+
+    def __post_init__(self) -> None:
+        check_ranges(self)
 
 
 @dataclass(frozen=True)
@@ -161,8 +156,11 @@ class PoseAugConfig:
     depth holes and photometric noise (0 in the paper presets)."""
 
     background_dir: str = ""
-    depth_holes_p: float = 0.0
-    photometric_p: float = 0.0
+    depth_holes_p: float = ranged(0.0, ge=0, le=1)
+    photometric_p: float = ranged(0.0, ge=0, le=1)
+
+    def __post_init__(self) -> None:
+        check_ranges(self)
 
 
 @dataclass(frozen=True)
@@ -182,26 +180,23 @@ class PoseLossConfig:
         target_cache: folder of the re-projected target cache; ``""`` = ``<data>/targets_cache``.
     """
 
-    lambda0_milestones: tuple[int, ...] = (15, 25, 35)
-    lambda0_values: tuple[float, ...] = (1.0, 5.0, 10.0, 20.0)
-    lambda_abc: float = 1.0
-    lambda_depth: float = 1.0
-    n_points: int = 500
+    lambda0_milestones: tuple[int, ...] = ranged((15, 25, 35), ge=0)
+    lambda0_values: tuple[float, ...] = ranged((1.0, 5.0, 10.0, 20.0), ge=0)
+    lambda_abc: float = ranged(1.0, ge=0)
+    lambda_depth: float = ranged(1.0, ge=0)
+    n_points: int = ranged(500, ge=3)
     visib_mode: Literal["render", "dataset"] = "render"
     normals: Literal["depth", "mesh"] = "depth"
     target_cache: str = ""
 
     def __post_init__(self) -> None:
+        check_ranges(self)
         ms = list(self.lambda0_milestones)
-        if any(m < 0 for m in ms) or any(b <= a for a, b in zip(ms, ms[1:])):
+        if any(b <= a for a, b in zip(ms, ms[1:])):
             raise ValueError(f"lambda0_milestones must be strictly increasing ints >= 0, got {ms}")
         if len(self.lambda0_values) != len(ms) + 1:
             raise ValueError(f"lambda0_values must hold len(lambda0_milestones) + 1 = {len(ms) + 1} weights, "
                              f"got {list(self.lambda0_values)}")  # fmt: skip
-        if self.lambda_abc < 0 or self.lambda_depth < 0:
-            raise ValueError(f"lambda_abc and lambda_depth must be >= 0, got {self.lambda_abc}, {self.lambda_depth}")
-        if self.n_points < 3:
-            raise ValueError(f"n_points must be >= 3, got {self.n_points}")
 
 
 def _all_groups() -> InputConfig:

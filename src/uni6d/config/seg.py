@@ -6,6 +6,7 @@ from dataclasses import dataclass, field
 from typing import Literal
 
 from .common import DataConfig, InputConfig, OptimConfig, TrainConfig
+from .core import check_ranges, ranged
 
 __all__ = ["SegModelConfig", "SegAugConfig", "SegConfig"]
 
@@ -38,22 +39,25 @@ class SegModelConfig:
     backbone: Literal["resnet18", "resnet34", "resnet50", "mobilenet_v3_large"] = "resnet50"
     norm: Literal["batch", "group", "frozen"] = "batch"
     pretrained: str = ""
-    min_size: int = 0
-    max_size: int = 1333
-    fpn_channels: int = 256
-    anchor_sizes: tuple[int, int, int, int, int] = (32, 64, 128, 256, 512)
-    rpn_pre_nms_train: int = 2000
-    rpn_post_nms_train: int = 2000
-    rpn_pre_nms_test: int = 1000
-    rpn_post_nms_test: int = 1000
-    rpn_batch_size: int = 256
-    box_batch_size: int = 512
-    representation_size: int = 1024
-    mask_head_layers: int = 4
-    mask_head_channels: int = 256
-    trainable_layers: int = 5
-    box_detections_per_img: int = 100
-    box_score_thresh: float = 0.05
+    min_size: int = ranged(0, ge=0, note="0 = native resolution")
+    max_size: int = ranged(1333, ge=1)
+    fpn_channels: int = ranged(256, ge=1)
+    anchor_sizes: tuple[int, int, int, int, int] = ranged((32, 64, 128, 256, 512), ge=1)
+    rpn_pre_nms_train: int = ranged(2000, ge=1)
+    rpn_post_nms_train: int = ranged(2000, ge=1)
+    rpn_pre_nms_test: int = ranged(1000, ge=1)
+    rpn_post_nms_test: int = ranged(1000, ge=1)
+    rpn_batch_size: int = ranged(256, ge=1)
+    box_batch_size: int = ranged(512, ge=1)
+    representation_size: int = ranged(1024, ge=1)
+    mask_head_layers: int = ranged(4, ge=0)
+    mask_head_channels: int = ranged(256, ge=1)
+    trainable_layers: int = ranged(5, ge=0, le=5, note="5 = all stages")
+    box_detections_per_img: int = ranged(100, ge=1)
+    box_score_thresh: float = ranged(0.05, ge=0, le=1)
+
+    def __post_init__(self) -> None:
+        check_ranges(self)
 
 
 @dataclass(frozen=True)
@@ -61,12 +65,15 @@ class SegAugConfig:
     """Step-1 augmentations (SPEC §2.4): multi-scale, random crop keeping all objects,
     background replacement of synthetic frames, synthetic depth holes, photometric noise."""
 
-    short_sides: tuple[int, ...] = (320, 400, 480, 600, 720)
-    max_long: int = 900
-    crop_p: float = 0.3
+    short_sides: tuple[int, ...] = ranged((320, 400, 480, 600, 720), ge=1)
+    max_long: int = ranged(900, ge=1)
+    crop_p: float = ranged(0.3, ge=0, le=1)
     background_dir: str = ""
-    depth_holes_p: float = 0.5
-    photometric_p: float = 0.5
+    depth_holes_p: float = ranged(0.5, ge=0, le=1)
+    photometric_p: float = ranged(0.5, ge=0, le=1)
+
+    def __post_init__(self) -> None:
+        check_ranges(self)
 
 
 @dataclass(frozen=True)

@@ -40,6 +40,7 @@ from uni6d.data.image_io import read_depth_m, read_mask, read_rgb
 from uni6d.data.presets import PRESETS, preset_info
 from uni6d.files import write_text_atomic
 from uni6d.geometry import is_rotation_matrix
+from uni6d.geometry._checks import check_intrinsics
 from uni6d.models3d import ObjectModel, load_bop_models
 from uni6d.structures import Instance, RGBDFrame, box_from_bop_xywh
 
@@ -342,6 +343,10 @@ class BopDataset(PoseDataset):
         if not isinstance(entry, dict) or "cam_K" not in entry:
             raise DatasetError(f"{where}: the entry must be an object with 'cam_K', got {entry!r}")
         K = _numbers(entry["cam_K"], 9, f"{where} cam_K").reshape(3, 3)
+        try:
+            K = check_intrinsics(K, f"{where} cam_K")
+        except ValueError as exc:
+            raise DatasetError(str(exc), path=path, frame=frame_id) from exc
         if "depth_scale" in entry:
             depth_scale = _numbers(entry["depth_scale"], 1, f"{where} depth_scale")[0]
         else:  # optional per image; the dataset-wide camera.json has it

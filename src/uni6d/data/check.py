@@ -6,13 +6,17 @@ the frame:
 
 - errors: the folder or split cannot be opened, the split is empty, an image is missing or
   unreadable (truncated PNG), a mask has the wrong size, a pose is not a rotation, the depth
-  or a translation is obviously in millimetres, an annotated object id has no model, the
-  models cannot be read;
-- warnings: a frame has no valid depth at all, an instance's visible mask is empty although it
-  is annotated as visible.
+  fails the unit rule of :mod:`uni6d.geometry.depth_units` (kind ``depth-unit``: median in
+  millimetres or below 5 cm, i.e. a wrong depth_scale; kind ``depth``: no valid pixel at all),
+  a translation is obviously in millimetres, an annotated object id has no model, the models
+  cannot be read;
+- warnings: an instance's visible mask is empty although it is annotated as visible.
 
-The summary counts frames, instances and instances per object, and a histogram of the
-visible fractions.
+The depth rule is the readers' own (they refuse such a frame), applied again to every frame
+read, so a reader that does not go through :func:`~uni6d.data.image_io.read_depth_m` is checked
+the same way. The summary counts frames, instances and instances per object, a histogram of
+the visible fractions, and the depth pixels beyond the sensor range that the frames set to
+missing (``depth_out_of_range_px``).
 """
 
 from __future__ import annotations
@@ -27,11 +31,12 @@ from tqdm import tqdm
 from uni6d.data.base import DatasetError, PoseDataset
 from uni6d.data.detect import detect_format, open_dataset
 from uni6d.geometry import is_rotation_matrix
+from uni6d.geometry.depth_units import DepthUnitError, check_depth_units
 
 __all__ = ["Problem", "CheckReport", "check_dataset"]
 
-# Beyond these, a depth map or a translation is in millimetres (no RGB-D benchmark sees > 20 m).
-_MAX_DEPTH_M = 20.0
+# Beyond this a translation is in millimetres (no RGB-D benchmark sees > 20 m); the depth unit
+# rule is uni6d.geometry.depth_units'.
 _MAX_TRANSLATION_M = 20.0
 _VISIB_BINS = np.linspace(0.0, 1.0, 11)
 
@@ -82,6 +87,8 @@ class CheckReport:
             lines.append("  instances per object: " + ", ".join(f"{k}: {v}" for k, v in s["instances_per_object"].items()))
             hist = s["visib_fract_histogram"]
             lines.append("  visible fraction: " + "  ".join(f"{b}: {n}" for b, n in hist.items()))
+            if s.get("depth_out_of_range_px"):
+                lines.append(f"  depth pixels beyond the sensor range (set to missing): {s['depth_out_of_range_px']}")
         lines.append("OK" if self.ok else f"FAILED with {len(self.errors)} error(s)")
         return "\n".join(lines)
 
@@ -89,6 +96,15 @@ class CheckReport:
 def _file_of(exc: Exception) -> str:
     """The path a reader error names, if it names one (readers put it in the message)."""
     return str(getattr(exc, "path", None) or getattr(exc, "filename", None) or "")
+
+
+def _depth_kind(exc: BaseException | None) -> str | None:
+    """The check kind of an error caused by the depth unit rule (anywhere in its cause chain)."""
+    while exc is not None:
+        if isinstance(exc, DepthUnitError):
+            return "depth" if exc.kind == "no-valid" else "depth-unit"
+        exc = exc.__cause__
+    return None
 
 
 def check_dataset(
@@ -142,22 +158,22 @@ def check_dataset(
     unknown_visib = 0
     missing_models: set[int] = set()
     frames_read = 0
+    out_of_range_px = 0
     for frame_id in tqdm(frame_ids, desc="check", disable=not progress):
         try:
             frame = dataset.load_frame(frame_id)
         except (DatasetError, ValueError, OSError) as exc:
-            report.problems.append(Problem("error", "frame", str(exc), file=_file_of(exc), frame=frame_id))
+            kind = _depth_kind(exc) or "frame"
+            report.problems.append(Problem("error", kind, str(exc), file=_file_of(exc), frame=frame_id))
             continue
         frames_read += 1
         ann_file = str(dataset.annotation_path(frame_id) or "")
-        valid = frame.depth_m[frame.depth_m > 0]
-        if valid.size == 0:
-            report.problems.append(Problem("warning", "depth", "no valid depth pixel", frame=frame_id))
-        elif float(np.median(valid)) > _MAX_DEPTH_M:
-            report.problems.append(Problem(
-                "error", "depth-unit",
-                f"depth looks like millimetres (median {float(np.median(valid)):.1f} 'm'); check the depth scale",
-                frame=frame_id))
+        try:
+            check_depth_units(frame.depth_m, "depth", hint="check the dataset's depth_scale")
+        except DepthUnitError as exc:
+            report.problems.append(Problem("error", _depth_kind(exc), str(exc), frame=frame_id))
+        stats = getattr(frame, "depth_stats", None)
+        out_of_range_px += 0 if stats is None else stats.n_out_of_range
         for inst in frame.instances:
             who = f"gt_id {inst.gt_id} (obj_id {inst.obj_id})"
             per_object[inst.obj_id] += 1
@@ -195,5 +211,6 @@ def check_dataset(
         "instances": int(sum(per_object.values())),
         "instances_per_object": {int(k): int(v) for k, v in sorted(per_object.items())},
         "visib_fract_histogram": hist,
+        "depth_out_of_range_px": out_of_range_px,
     }
     return report

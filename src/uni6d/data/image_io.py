@@ -2,7 +2,11 @@
 
 Depth PNGs are uint16; the caller gives the factor that turns the stored value into metres
 (BOP: ``depth_scale`` mm per unit -> ``depth_scale / 1000``; YCB-Video: ``1 / factor_depth``;
-LineMOD: 1 mm -> ``1e-3``), applied once here. Writers go through a temporary file and a
+LineMOD: 1 mm -> ``1e-3``), applied once here, and the result goes through the depth unit rule of
+:mod:`uni6d.geometry.depth_units` (median of the valid pixels in [0.05, 20] m, at least one valid
+pixel): a wrong factor fails here, naming the file, instead of giving poses in the wrong unit.
+Pixels beyond the sensor range are kept; :class:`~uni6d.structures.RGBDFrame` marks them
+missing and counts them. Writers go through a temporary file and a
 rename (:mod:`uni6d.files`), so an interrupted run never leaves a torn image.
 """
 
@@ -15,6 +19,7 @@ import numpy as np
 
 from uni6d.data.base import DatasetError
 from uni6d.files import atomic_write
+from uni6d.geometry.depth_units import DepthUnitError, check_depth_units, check_metres_per_unit
 
 __all__ = ["read_rgb", "read_depth_m", "read_mask", "read_label", "write_png", "write_depth_png"]
 
@@ -46,13 +51,29 @@ def read_rgb(path: str | Path, frame: str = "") -> np.ndarray:
 
 
 def read_depth_m(path: str | Path, metres_per_unit: float, frame: str = "") -> np.ndarray:
-    """A 16-bit depth PNG as (H, W) float32 metres (0 = missing), ``value * metres_per_unit``."""
+    """A 16-bit depth PNG as (H, W) float32 metres (0 = missing), ``value * metres_per_unit``.
+
+    Raises:
+        ValueError: ``metres_per_unit`` is not a finite number > 0.
+        DatasetError: the file is missing or not a 16-bit single-channel image, or the depth
+            in metres fails the unit rule (no valid pixel, median in millimetres or below 5 cm);
+            the message names the file and says to check the depth scale.
+    """
+    scale = check_metres_per_unit(metres_per_unit, f"metres_per_unit for {path} (check --depth-scale / the dataset's depth_scale)")
+    where = f" (frame {frame})" if frame else ""
     image = _imread(path, cv2.IMREAD_UNCHANGED, "depth", frame)
     if image.ndim != 2:
-        raise DatasetError(f"depth image {path} must be single-channel, got shape {image.shape}")
+        raise DatasetError(f"depth image {path} must be single-channel, got shape {image.shape}{where}",
+                           path=path, frame=frame or None)  # fmt: skip
     if image.dtype != np.uint16:
-        raise DatasetError(f"depth image {path} must be 16-bit, got {image.dtype}")
-    return image.astype(np.float32) * np.float32(metres_per_unit)
+        raise DatasetError(f"depth image {path} must be 16-bit, got {image.dtype}{where}", path=path, frame=frame or None)
+    depth_m = image.astype(np.float32) * np.float32(scale)
+    try:
+        check_depth_units(depth_m, f"depth image {path}{where}",
+                          hint=f"{scale:g} m per unit was applied: check --depth-scale / the dataset's depth_scale")  # fmt: skip
+    except DepthUnitError as exc:
+        raise DatasetError(str(exc), path=path, frame=frame or None) from exc
+    return depth_m
 
 
 def read_mask(path: str | Path, frame: str = "") -> np.ndarray:
@@ -88,6 +109,7 @@ def write_png(path: str | Path, image: np.ndarray) -> Path:
 
 def write_depth_png(path: str | Path, depth_m: np.ndarray, metres_per_unit: float) -> Path:
     """Write (H, W) metres as a uint16 PNG of ``round(depth / metres_per_unit)``; errors on overflow."""
+    metres_per_unit = check_metres_per_unit(metres_per_unit, "metres_per_unit")
     units = np.round(np.asarray(depth_m, np.float64) / metres_per_unit)
     if units.max(initial=0) > 65535:
         raise ValueError(

@@ -61,6 +61,7 @@ import types
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 
+import cv2
 import numpy as np
 import torch
 from torchvision.ops import roi_align
@@ -76,6 +77,8 @@ from uni6d.data.transforms import (
     instance_crop,
     jitter_mask,
 )
+from uni6d.geometry._checks import check_intrinsics
+from uni6d.geometry.camera import box_to_affine
 from uni6d.geometry.input_maps import GROUPS as INPUT_GROUPS
 from uni6d.geometry.input_maps import InputStack
 from uni6d.models3d import ObjectModel
@@ -322,18 +325,64 @@ def _hwc(data: np.ndarray, idx: list[int]) -> np.ndarray | None:
     return np.ascontiguousarray(data[idx].transpose(1, 2, 0))
 
 
-def _warp_channels(image_hwc: np.ndarray, transform: GeometricTransform, interpolation: str) -> np.ndarray:
-    """(H, W, c) -> (c, h', w'); OpenCV takes at most 128 channels per call."""
-    parts = [
-        transform.apply_image(np.ascontiguousarray(image_hwc[..., i : i + 128]), interpolation)
-        for i in range(0, image_hwc.shape[2], 128)
-    ]
-    out = np.concatenate([p.reshape(p.shape[:2] + (-1,)) for p in parts], axis=2)
-    return out.transpose(2, 0, 1)
+_CV2_FLAGS = {"linear": cv2.INTER_LINEAR, "nearest": cv2.INTER_NEAREST}
+
+
+def _true_window(mask: np.ndarray) -> tuple[slice, slice]:
+    """The (rows, cols) slices of the bounding window of a (h, w) bool mask (empty for none)."""
+    rows, cols = np.flatnonzero(mask.any(axis=1)), np.flatnonzero(mask.any(axis=0))
+    if rows.size == 0:
+        return slice(0, 0), slice(0, 0)
+    return slice(rows[0], rows[-1] + 1), slice(cols[0], cols[-1] + 1)
+
+
+def _window(values: np.ndarray, win: tuple[slice, slice]) -> np.ndarray:
+    """``values`` (h, w), (1, w) or (h, 1) cut to ``win`` along its non-broadcast axes."""
+    return values[tuple(w if n > 1 else slice(None) for n, w in zip(values.shape, win))]
+
+
+class _Warp:
+    """One transform's pixel warp, the 2x3 matrix computed once for every map it warps.
+
+    For an :class:`AffineCrop` the maps go straight to ``cv2.warpAffine`` with the matrix and
+    flags :meth:`GeometricTransform.apply_image` uses (its equivalent crop box through
+    ``box_to_affine``, border 0), so the pixels are the same, without the per-call box checks;
+    any other transform (e.g. a ``Compose`` that restricts its content) goes through
+    ``apply_image`` itself.
+    """
+
+    def __init__(self, transform: GeometricTransform) -> None:
+        self.transform = transform
+        self.out_size = transform.out_size
+        self.matrix = None
+        if isinstance(transform, AffineCrop):  # as apply_image: the input region that lands on the output
+            A = transform.matrix
+            width, height = transform.out_size
+            x0 = 0.5 - (A[0, 2] + 0.5) / A[0, 0]
+            y0 = 0.5 - (A[1, 2] + 0.5) / A[1, 1]
+            box = np.array([x0, y0, x0 + width / A[0, 0], y0 + height / A[1, 1]], dtype=np.float64)
+            self.matrix = box_to_affine(box, (width, height))
+
+    def __call__(self, image: np.ndarray, interpolation: str) -> np.ndarray:
+        """(H, W[, c]) float32 / uint8 map -> (h', w'[, c]) of its dtype (c <= 128, OpenCV's
+        limit: rgb has 3 channels, the nearest maps 6)."""
+        if self.matrix is None:
+            return self.transform.apply_image(image, interpolation)
+        out = cv2.warpAffine(np.ascontiguousarray(image), self.matrix, self.out_size, flags=_CV2_FLAGS[interpolation],
+                             borderMode=cv2.BORDER_CONSTANT, borderValue=0)  # fmt: skip
+        return out.reshape(out.shape[:2] + image.shape[2:])
 
 
 class _StackWarper:
-    """Warps one stack with many transforms; the (H, W, c) copies are made once per stack."""
+    """Warps one stack with many transforms; the (H, W, c) copies are made once per stack.
+
+    Speed (``build_instance_batch`` runs it for every instance of a frame): each output channel
+    is written once, straight into its slot of the batch, with the instance masking folded into
+    that write (no stacked copies, no second masking pass); u, v and PE are written from their
+    1-D closed form. rgb and the nearest maps are each warped as ONE multi-channel image, as
+    ``apply_image`` of their (H, W, c) stack would: OpenCV may take another code path (e.g. IPP)
+    for another channel count, which can round a source pixel differently.
+    """
 
     def __init__(self, stack: InputStack) -> None:
         self.stack = _check_stack(stack)
@@ -347,29 +396,60 @@ class _StackWarper:
         self._nearest_hwc = _hwc(stack.data, self.nearest)
         self._ones = np.ones((self.height, self.width), np.uint8)
 
-    def warp(self, transform: GeometricTransform) -> np.ndarray:
-        """(C, h', w') float32, channels as in the stack (see the module docstring)."""
-        out_w, out_h = transform.out_size
-        out = np.zeros((len(self.groups), out_h, out_w), np.float32)
-        if self._linear_hwc is not None:
-            out[self.linear] = _warp_channels(self._linear_hwc, transform, "linear")
-        if self._nearest_hwc is not None:
-            out[self.nearest] = _warp_channels(self._nearest_hwc, transform, "nearest")
+    def warp(self, transform: GeometricTransform | _Warp, out: np.ndarray | None = None,
+             keep: np.ndarray | None = None, masked: Sequence[bool] | None = None) -> np.ndarray:  # fmt: skip
+        """(C, h', w') float32, channels as in the stack (see the module docstring).
+
+        Args:
+            transform: the transform (or its :class:`_Warp`).
+            out: a zero-filled (C, h', w') float32 array to write into (e.g. a slot of the
+                batch), or None for a new one.
+            keep: (h', w') bool, the warped instance mask: the channels flagged in ``masked``
+                are 0 where it is False ("box + mask"); None = no masking.
+            masked: per channel, whether ``keep`` applies (default: every channel).
+        """
+        warp = transform if isinstance(transform, _Warp) else _Warp(transform)
+        out_w, out_h = warp.out_size
+        n_channels = len(self.groups)
+        if out is None:
+            out = np.zeros((n_channels, out_h, out_w), np.float32)
+        masked = [keep is not None] * n_channels if masked is None or keep is None else list(masked)
+        win = _true_window(keep) if keep is not None else None
+
+        def put(i: int, values: np.ndarray, where: np.ndarray | None) -> None:
+            # a masked write into the zeros, not a product: exact zeros (no -0.0) whatever the values;
+            # outside the mask's bounding window everything stays 0, so only that window is written
+            if masked[i]:
+                np.copyto(out[i][win], _window(values, win), where=keep[win])
+            elif where is not None:
+                np.copyto(out[i], values, where=where)
+            else:
+                out[i] = values
+
+        if self._linear_hwc is not None:  # rgb as one 3-channel image (bilinear)
+            rgb = warp(self._linear_hwc, "linear")
+            for k, i in enumerate(self.linear):
+                put(i, rgb[..., k], None)
+        if self._nearest_hwc is not None:  # d, x, y, normals as one image (nearest)
+            nearest = warp(self._nearest_hwc, "nearest").reshape(out_h, out_w, -1)
+            for k, i in enumerate(self.nearest):
+                put(i, nearest[..., k], None)
         if self.closed:
-            u, v = _source_coords(transform, self.width, self.height)
-            content = transform.apply_image(self._ones, "nearest") > 0
+            u, v = _source_coords(warp.transform, self.width, self.height)
+            # no content (past the image border) is 0 in every channel, as the warped maps are;
+            # the instance mask lies inside the content (nearest samples of image pixels)
+            content = warp(self._ones, "nearest") > 0
             for i in self.closed:
                 name = self.stack.channels[i]
                 if name == "u":
-                    out[i] = u[None, :]
+                    values = u[None, :]
                 elif name == "v":
-                    out[i] = v[:, None]
+                    values = v[:, None]
                 elif name.endswith("_u"):
-                    out[i] = _encode_channel(name, u, v)[None, :]
+                    values = _encode_channel(name, u, v)[None, :]
                 else:
-                    out[i] = _encode_channel(name, u, v)[:, None]
-            # no content (past the image border) is 0 in every channel, as the warped maps are
-            out[self.closed] = np.where(content[None], out[self.closed], np.float32(0))
+                    values = _encode_channel(name, u, v)[:, None]
+                put(i, values, content)
         return out
 
 
@@ -455,14 +535,22 @@ def _widen(crop: AffineCrop, out_size: tuple[int, int]) -> AffineCrop:
 
 
 def _centroid(mask: np.ndarray, depth_m: np.ndarray, K: np.ndarray) -> tuple[np.ndarray, bool]:
-    """Mean camera-frame XYZ (3,) m of the mask's pixels with depth > 0, and whether any exist."""
-    valid = mask & (depth_m > 0)
+    """Mean camera-frame XYZ (3,) m of the mask's pixels with depth > 0, and whether any exist.
+
+    ``K`` is a validated pinhole matrix (``check_intrinsics``); its inverse is in closed form.
+    Only the rows and columns the mask touches are read (same pixels, same order: the sums are
+    those over the whole image).
+    """
+    win = _true_window(mask)
+    valid = mask[win] & (depth_m[win] > 0)
     v, u = np.nonzero(valid)
     if u.size == 0:
         return np.zeros(3), False
-    z = depth_m[v, u].astype(np.float64)
-    rays = np.linalg.inv(K) @ np.stack([u, v, np.ones_like(u)]).astype(np.float64)  # (3, N), z-row 1
-    return (rays * z).mean(axis=1), True
+    z = depth_m[win][v, u].astype(np.float64)
+    fx, s, cx, fy, cy = K[0, 0], K[0, 1], K[0, 2], K[1, 1], K[1, 2]
+    y = ((v + win[0].start) - cy) / fy  # the pinhole inverse ray (x, y, 1) of pixel (u, v)
+    x = ((u + win[1].start) - cx - s * y) / fx
+    return np.stack([x * z, y * z, z]).mean(axis=1), True
 
 
 def build_instance_batch(
@@ -506,6 +594,7 @@ def build_instance_batch(
         raise TypeError(f"frame must be an RGBDFrame, got {type(frame).__name__}")
     if not isinstance(cfg, InstanceCropConfig):
         raise TypeError(f"cfg must be an InstanceCropConfig, got {type(cfg).__name__}")
+    K = check_intrinsics(frame.K, "frame.K")
     height, width = frame.height, frame.width
     if stack.data.shape[1:] != (height, width):
         raise ValueError(
@@ -562,29 +651,30 @@ def build_instance_batch(
     else:
         crops = [AffineCrop.identity((width, height)) for _ in kept]
 
-    inputs, masks, boxes_crop, Ks, centroids, valid = [], [], [], [], [], []
-    for s, crop in zip(kept, crops):
-        data = warper.warp(crop)
+    n = len(kept)
+    out_w, out_h = crops[0].out_size if crops else (short, short)
+    # every crop is warped straight into its slot of the batch (all crops share the size)
+    inputs = np.zeros((n, len(warper.groups), out_h, out_w), np.float32)
+    masks = np.zeros((n, out_h, out_w), bool)
+    boxes_crop, Ks, centroids, valid = [], [], [], []
+    for b, (s, crop) in enumerate(zip(kept, crops)):
+        warp = _Warp(crop)
         mask_full = s.mask if s.mask is not None else _box_mask(s.box, width, height)
-        mask = crop.apply_image(mask_full.astype(np.uint8), "nearest") > 0
+        masks[b] = warp(mask_full.view(np.uint8) if mask_full.dtype == bool else mask_full.astype(np.uint8),
+                        "nearest") > 0  # fmt: skip
         if masked:
             unmasked = cfg.unmasked_groups(s.obj_id)
-            rows = [i for i, g in enumerate(warper.groups) if g not in unmasked]
-            # where, not a product: exact zeros (no -0.0) whatever the values
-            data[rows] = np.where(mask[None], data[rows], np.float32(0))
-        inputs.append(data)
-        masks.append(mask)
+            warper.warp(warp, out=inputs[b], keep=masks[b], masked=[g not in unmasked for g in warper.groups])
+        else:
+            warper.warp(warp, out=inputs[b])
         boxes_crop.append(crop.apply_box(s.box))
-        Ks.append(crop.apply_intrinsics(frame.K))
-        c, ok = _centroid(mask_full, frame.depth_m, np.asarray(frame.K, float))
+        Ks.append(crop.apply_intrinsics(K))
+        c, ok = _centroid(mask_full, frame.depth_m, K)
         centroids.append(c)
         valid.append(ok)
 
-    n = len(kept)
-    out_w, out_h = crops[0].out_size if crops else (short, short)
-    c_in = len(warper.groups)
     return InstanceBatch(
-        inputs=torch.from_numpy(np.stack(inputs)) if n else torch.zeros((0, c_in, out_h, out_w)),
+        inputs=torch.from_numpy(inputs),
         channels=tuple(stack.channels),
         boxes_crop=torch.as_tensor(np.array(boxes_crop, np.float32).reshape(n, 4)),
         boxes_image=torch.as_tensor(np.array([s.box for s in kept], np.float32).reshape(n, 4)),
@@ -593,7 +683,7 @@ def build_instance_batch(
         obj_ids=torch.tensor([s.obj_id for s in kept], dtype=torch.int64),
         indices=torch.tensor([s.index for s in kept], dtype=torch.int64),
         scores=torch.tensor([s.score for s in kept], dtype=torch.float32),
-        masks_crop=torch.from_numpy(np.stack(masks)) if n else torch.zeros((0, out_h, out_w), dtype=torch.bool),
+        masks_crop=torch.from_numpy(masks),
         centroids=torch.as_tensor(np.array(centroids, np.float32).reshape(n, 3)),
         centroid_valid=torch.tensor(valid, dtype=torch.bool),
         valid_hw=torch.tensor([[out_h, out_w]] * n, dtype=torch.int64).reshape(n, 2),

@@ -40,6 +40,7 @@ from uni6d.conventions import M_PER_MM
 from uni6d.data.base import DatasetError, DatasetInfo, FrameAnnotation, PoseDataset
 from uni6d.data.image_io import read_depth_m, read_mask, read_rgb
 from uni6d.data.presets import LINEMOD_OBJECTS, PRESETS
+from uni6d.geometry._checks import check_intrinsics
 from uni6d.models3d import ObjectModel, load_mesh
 from uni6d.structures import Instance, RGBDFrame, box_from_bop_xywh
 
@@ -264,6 +265,10 @@ class LinemodDataset(PoseDataset):
         if "cam_K" not in cam:
             raise DatasetError(f"{where}: no key 'cam_K'")
         K = _numbers(cam["cam_K"], 9, "cam_K", where).reshape(3, 3)
+        try:
+            K = check_intrinsics(K, f"{where}: cam_K")
+        except ValueError as exc:
+            raise DatasetError(str(exc)) from exc
         return K, float(_numbers(cam.get("depth_scale", 1.0), 1, "depth_scale", where)[0])
 
     def _target_instance(self, obj_id: int, im_id: int, frame_id: str, mask: np.ndarray | None) -> Instance:

@@ -40,6 +40,7 @@ from uni6d.data.base import DatasetError, DatasetInfo, FrameAnnotation, PoseData
 from uni6d.data.image_io import read_depth_m, read_label, read_rgb
 from uni6d.data.presets import PRESETS, YCBV_CAMERAS, YCBV_OBJECTS
 from uni6d.geometry import is_rotation_matrix
+from uni6d.geometry._checks import check_intrinsics
 from uni6d.models3d import ObjectModel, compute_bbox, compute_diameter
 from uni6d.structures import Instance, RGBDFrame, box_from_mask
 
@@ -330,9 +331,10 @@ class YcbvDataset(PoseDataset):
             raise DatasetError(f"{where}: 'poses' holds a 3x3 block that is not a rotation matrix")
 
         if "intrinsic_matrix" in meta:
-            K = np.asarray(meta["intrinsic_matrix"], dtype=np.float64)
-            if K.shape != (3, 3):
-                raise DatasetError(f"{where}: 'intrinsic_matrix' must be (3, 3), got {K.shape}")
+            try:
+                K = check_intrinsics(meta["intrinsic_matrix"], f"{where}: 'intrinsic_matrix'")
+            except (TypeError, ValueError) as exc:
+                raise DatasetError(str(exc)) from exc
         else:
             K = ycbv_camera_for_video(scene_id)
 

@@ -260,16 +260,25 @@ class PoseCheckpoint:
 
 
 def load_pose_checkpoint(path: str | Path, device: str | torch.device = "cpu") -> PoseCheckpoint:
-    """Rebuild the network of a step-2 checkpoint (``weights_only`` loading) in eval mode."""
+    """Rebuild the network of a step-2 checkpoint (``weights_only`` loading) in eval mode.
+
+    The config's ``seg_checkpoint`` and ``data.path``, when relative, are looked up beside the
+    checkpoint first (:func:`uni6d.engine.checkpoint.resolve_recorded_path`)."""
+    from uni6d.engine.checkpoint import resolve_recorded_path
+
     ckpt = load_checkpoint(path, map_location="cpu")
     extra = ckpt.get("extra_state") or {}
     if extra.get("task") != TASK:
         raise ValueError(f"{path} is not a step-2 (pose) checkpoint (task {extra.get('task')!r}); "
                          "a step-1 checkpoint goes to --seg-checkpoint")  # fmt: skip
+    if not isinstance(ckpt.get("config"), dict) or not isinstance(extra.get("class_ids"), list):
+        raise ValueError(f"{path} is not a complete uni6d step-2 checkpoint (no config or class ids)")
     cfg = from_dict(PoseConfig, ckpt["config"])
-    no_pretrained = {"model": {**to_dict(cfg.model), "pretrained": ""},
-                     "detector": {**to_dict(cfg.detector), "pretrained": ""}}  # fmt: skip
-    cfg = from_dict(PoseConfig, {**to_dict(cfg), **no_pretrained})
+    resolved = {"seg_checkpoint": resolve_recorded_path(path, cfg.seg_checkpoint),
+                "data": {**to_dict(cfg.data), "path": resolve_recorded_path(path, cfg.data.path)},
+                "model": {**to_dict(cfg.model), "pretrained": ""},
+                "detector": {**to_dict(cfg.detector), "pretrained": ""}}  # fmt: skip
+    cfg = from_dict(PoseConfig, {**to_dict(cfg), **resolved})
     class_ids = tuple(int(c) for c in extra["class_ids"])
     model = build_pose_network(cfg, len(class_ids))
     load_model_weights(model, ckpt["model"])

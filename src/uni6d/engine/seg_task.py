@@ -136,13 +136,19 @@ class SegCheckpoint:
 
 
 def load_seg_checkpoint(path: str | Path, device: str | torch.device = "cpu") -> SegCheckpoint:
-    """Rebuild the detector of a step-1 checkpoint (``weights_only`` loading) in eval mode."""
+    """Rebuild the detector of a step-1 checkpoint (``weights_only`` loading) in eval mode
+    (a relative ``data.path`` is looked up beside the checkpoint first, as for step 2)."""
+    from uni6d.engine.checkpoint import resolve_recorded_path
+
     ckpt = load_checkpoint(path, map_location="cpu")
     extra = ckpt.get("extra_state") or {}
     if extra.get("task") != TASK:
         raise ValueError(f"{path} is not a step-1 (seg) checkpoint (task {extra.get('task')!r})")
+    if not isinstance(ckpt.get("config"), dict) or not isinstance(extra.get("class_ids"), list):
+        raise ValueError(f"{path} is not a complete uni6d step-1 checkpoint (no config or class ids)")
     cfg = from_dict(SegConfig, ckpt["config"])
-    cfg = from_dict(SegConfig, {**to_dict(cfg), "model": {**to_dict(cfg.model), "pretrained": ""}})
+    cfg = from_dict(SegConfig, {**to_dict(cfg), "model": {**to_dict(cfg.model), "pretrained": ""},
+                                "data": {**to_dict(cfg.data), "path": resolve_recorded_path(path, cfg.data.path)}})
     class_ids = tuple(int(c) for c in extra["class_ids"])
     model = build_seg_model(cfg, num_classes=len(class_ids))
     load_model_weights(model, ckpt["model"])

@@ -38,7 +38,8 @@ others wait in a collective (the process-group timeout, 30 min, bounds an evalua
 **Outputs** (rank 0 only): ``log.jsonl`` (one JSON object per line: ``event`` "train" every
 ``log_every`` steps with the window means of the losses, lr and images/s; "bad_step"; "eval"),
 TensorBoard scalars in ``tb/``, ``last.pth`` (every ``checkpoint_every`` iterations together with
-``iter_NNNNNNN.pth`` unless ``keep_checkpoints`` is off, or at every epoch end when it is 0) and ``final.pth`` at the end. A logged
+``iter_NNNNNNN.pth`` unless ``keep_checkpoints`` is off, or at every epoch end when it is 0) and ``final.pth`` at the end
+(the temporary files of checkpoint writes killed mid-way are removed on resume and save). A logged
 ``iteration`` is the 0-based index of the step (``ctx.iteration``); a checkpoint's
 ``iteration`` counts the steps done. On resume, log lines and TensorBoard events past the
 checkpoint are dropped (they are redone), so the logs read like one uninterrupted run. See
@@ -75,7 +76,14 @@ from uni6d.config.common import OptimConfig, TrainConfig
 from uni6d.config.core import to_dict
 from uni6d.files import write_text_atomic
 
-from .checkpoint import CHECKPOINT_FORMAT, check_plain_data, load_checkpoint, load_model_weights, save_checkpoint
+from .checkpoint import (
+    CHECKPOINT_FORMAT,
+    check_plain_data,
+    load_checkpoint,
+    load_model_weights,
+    remove_stale_temporaries,
+    save_checkpoint,
+)
 from .distributed import (
     DistInfo,
     all_gather_objects,
@@ -293,9 +301,9 @@ def _check_args(model: Any, dataset: Any, collate_fn: Any, loss_fn: Any, optim_c
         raise TypeError(f"train_cfg must be a TrainConfig, got {type(train_cfg).__name__}")
     _check_int(eval_every_epochs, "eval_every_epochs", 0)
     _check_int(num_workers, "num_workers", 0)
-    _check_int(train_cfg.log_every, "train_cfg.log_every", 1)
-    _check_int(train_cfg.checkpoint_every, "train_cfg.checkpoint_every", 0)
-    _check_int(train_cfg.max_bad_steps, "train_cfg.max_bad_steps", 1)
+    _check_int(train_cfg.log_every, "train.log_every", 1)
+    _check_int(train_cfg.checkpoint_every, "train.checkpoint_every", 0)
+    _check_int(train_cfg.max_bad_steps, "train.max_bad_steps", 1)
     if not isinstance(out_dir, (str, os.PathLike)):
         raise TypeError(f"out_dir must be a path, got {type(out_dir).__name__}")
     out = Path(out_dir)
@@ -388,7 +396,7 @@ class _Run:
         world = self.info.world_size
         if optim_cfg.batch_size % world:
             raise ValueError(
-                f"optim_cfg.batch_size is the global batch and must divide among the {world} processes, "
+                f"optim.batch_size is the global batch and must divide among the {world} processes, "
                 f"got {optim_cfg.batch_size}"
             )
         self.global_batch = optim_cfg.batch_size
@@ -455,6 +463,7 @@ class _Run:
         if not self.info.is_main:
             return
         state = self._state(rng)
+        remove_stale_temporaries(self.out_dir)  # of writes killed mid-way (only rank 0 writes here)
         for name in names:
             save_checkpoint(self.out_dir / name, state)
 
@@ -462,6 +471,8 @@ class _Run:
         path = self.out_dir / "last.pth"
         if not path.is_file():
             raise FileNotFoundError(f"resume=True but there is no checkpoint to resume from: {path}")
+        if self.info.is_main:
+            remove_stale_temporaries(self.out_dir)
         ckpt = load_checkpoint(path)
         if ckpt.get("format") != CHECKPOINT_FORMAT:
             raise ValueError(f"{path} is not a uni6d training checkpoint (no format {CHECKPOINT_FORMAT!r})")

@@ -6,51 +6,54 @@ names the argument, what was expected and what came (STYLE.md), never an ``asser
 
 from __future__ import annotations
 
+import numbers
+
 import numpy as np
 
-# A depth map whose largest value exceeds this is almost surely in millimetres
-# (no RGB-D sensor we target sees beyond ~20 m).
-MAX_PLAUSIBLE_DEPTH_M = 20.0
+from .depth_units import MAX_MEDIAN_DEPTH_M, check_depth_m  # noqa: F401  (the depth rule lives there)
 
+# Kept for old imports: the median above which a depth map is millimetres (depth_units).
+MAX_PLAUSIBLE_DEPTH_M = MAX_MEDIAN_DEPTH_M
 
-def check_depth_m(depth_m, name: str = "depth_m") -> np.ndarray:
-    """Validate a (H, W) float depth map in metres; returns it as float32 (no copy if already)."""
-    if not isinstance(depth_m, np.ndarray):
-        raise TypeError(f"{name} must be a numpy array (H, W) float32 metres, got {type(depth_m).__name__}")
-    if depth_m.ndim != 2:
-        raise ValueError(f"{name} must have shape (H, W), got {depth_m.shape}")
-    if not np.issubdtype(depth_m.dtype, np.floating):
-        raise TypeError(
-            f"{name} must be float32 metres, got {depth_m.dtype} — apply the dataset's depth_scale first"
-        )
-    if depth_m.size == 0:
-        raise ValueError(f"{name} must not be empty, got shape {depth_m.shape}")
-    # fast path: plain min/max; only when they are not finite (NaN/inf holes) filter first
-    top, low = float(depth_m.max()), float(depth_m.min())
-    if not (np.isfinite(top) and np.isfinite(low)):
-        finite = depth_m[np.isfinite(depth_m)]
-        top = float(finite.max()) if finite.size else 0.0
-        low = float(finite.min()) if finite.size else 0.0
-    if top > MAX_PLAUSIBLE_DEPTH_M:
-        raise ValueError(
-            f"{name} looks like millimetres, not metres (max {top:g}); divide by 1000 "
-            f"(or apply the dataset's depth_scale) first"
-        )
-    if low < 0:
-        raise ValueError(f"{name} must be >= 0 (0 = missing), got min {low:g}")
-    return depth_m.astype(np.float32, copy=False)
+# |det K| below this fraction of fx * fy: K cannot be inverted reliably (skew / rows that nearly
+# coincide). A pinhole K = [[fx, s, cx], [0, fy, cy], [0, 0, 1]] has det = fx * fy exactly.
+_MIN_RELATIVE_DET = 1e-6
 
 
 def check_intrinsics(K, name: str = "K") -> np.ndarray:
-    """Validate a 3x3 pinhole matrix in pixels; returns float64."""
-    K = np.asarray(K)
-    if K.shape != (3, 3):
-        raise ValueError(f"{name} must be a 3x3 intrinsics matrix in pixels, got shape {K.shape}")
-    K = K.astype(np.float64)
-    if not (K[0, 0] > 0 and K[1, 1] > 0):
-        raise ValueError(f"{name} must have positive focal lengths, got fx={K[0, 0]:g}, fy={K[1, 1]:g}")
+    """Validate a 3x3 pinhole matrix in pixels; returns float64.
+
+    Refuses non-numeric content (TypeError), a shape other than (3, 3), NaN/inf, fx or fy <= 0,
+    a last row other than [0, 0, 1], and a singular or ill-conditioned K (|det| < 1e-6 fx fy).
+    """
+    try:
+        arr = np.asarray(K)
+    except Exception as exc:  # e.g. a ragged list
+        raise TypeError(f"{name} must be a 3x3 numeric intrinsics matrix in pixels, got {type(K).__name__}: {exc}") from exc
+    if arr.dtype == object:  # e.g. a list mixing numbers and None or other objects
+        odd = [v for v in arr.flat if not isinstance(v, numbers.Real) or isinstance(v, bool)]
+        if odd:
+            raise TypeError(f"{name} must be a 3x3 numeric intrinsics matrix in pixels, got non-numeric "
+                            f"entries {odd[:3]!r}")  # fmt: skip
+        arr = arr.astype(np.float64)
+    if not (np.issubdtype(arr.dtype, np.floating) or np.issubdtype(arr.dtype, np.integer)):
+        raise TypeError(f"{name} must be a 3x3 numeric intrinsics matrix in pixels, got non-numeric dtype {arr.dtype}")
+    if arr.shape != (3, 3):
+        raise ValueError(f"{name} must be a 3x3 intrinsics matrix in pixels, got shape {arr.shape}")
+    K = arr.astype(np.float64)
+    if not np.isfinite(K).all():
+        raise ValueError(f"{name} must be finite, got {K.tolist()}")
+    fx, fy = K[0, 0], K[1, 1]
+    if not (fx > 0 and fy > 0):
+        raise ValueError(f"{name} must have positive focal lengths, got fx={fx:g}, fy={fy:g}")
     if not np.allclose(K[2], [0.0, 0.0, 1.0]):
         raise ValueError(f"{name} last row must be [0, 0, 1], got {K[2].tolist()}")
+    det = float(np.linalg.det(K))
+    if not abs(det) >= _MIN_RELATIVE_DET * fx * fy:
+        raise ValueError(
+            f"{name} is singular or ill-conditioned (det {det:g}, expected about fx * fy = {fx * fy:g}); "
+            f"a pinhole K is [[fx, 0, cx], [0, fy, cy], [0, 0, 1]], got {K.tolist()}"
+        )
     return K
 
 

@@ -265,10 +265,16 @@ class RTHead(nn.Module):
 
     def forward(self, x: Tensor, labels: Tensor) -> tuple[Tensor, Tensor]:
         """(R, W, s, s) features and (R,) int64 labels 1..K -> ``rot6d`` (R, 6) and ``t_out``
-        (R, 3) of each RoI's class; ``t_out`` is metres, camera frame, absolute or a centroid
-        residual (:func:`uni6d.losses.decode_translation`)."""
+        (R, 3) of each RoI's class, in the predictor's dtype (float32) also under autocast;
+        ``t_out`` is metres, camera frame, absolute or a centroid residual
+        (:func:`uni6d.losses.decode_translation`)."""
         if x.ndim != 4 or tuple(x.shape[-2:]) != (self.roi_size, self.roi_size):
             raise ValueError(f"x must be (R, W, {self.roi_size}, {self.roi_size}) RoI features, got {tuple(x.shape)}")
         labels = _check_labels(labels, x.shape[0], self.num_classes)
-        out = _select_class(self.predictor(self.fcs(self.convs(x))), labels, self.num_classes)
+        hidden = self.fcs(self.convs(x))
+        # the last layer in fp32 also under autocast: a bf16 translation of 0.5-2 m has a 4-8 mm
+        # step, a bf16 rotation entry of 0.5-1 a step of 0.004 (this layer is 1024 x 9K: cheap)
+        with torch.autocast(device_type=x.device.type, enabled=False):
+            out = self.predictor(hidden.to(self.predictor.weight.dtype))
+        out = _select_class(out, labels, self.num_classes)
         return out[:, :6], out[:, 6:]

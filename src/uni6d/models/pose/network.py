@@ -208,10 +208,15 @@ class MultiLevelRoIAlign(nn.Module):
             boxes: N tensors (k_i, 4) float, input pixels, ``aligned=True`` convention.
 
         Returns:
-            (sum k_i, W, s, s), the boxes of image 0 first, each image's in its order.
+            (sum k_i, W, s, s) of the maps' dtype, the boxes of image 0 first, each image's in
+            its order.
         """
         maps = [features[name] for name in self.featmap_names]
-        boxes = [b.to(device=maps[0].device, dtype=maps[0].dtype) for b in boxes]
+        # the boxes stay (at least) fp32 when the maps are half (autocast): a bf16 coordinate at
+        # x >= 256 px lies on a 2-px grid; a half map is read in fp32 (as torchvision's autocast
+        # RoIAlign does)
+        dtype = torch.promote_types(maps[0].dtype, torch.float32)
+        boxes = [b.to(device=maps[0].device, dtype=dtype) for b in boxes]
         image_index = torch.cat([torch.full_like(b[:, :1], i) for i, b in enumerate(boxes)])
         rois = torch.cat([image_index, torch.cat(boxes)], dim=1)
         levels = self.map_levels(boxes) if len(maps) > 1 else torch.zeros_like(rois[:, 0], dtype=torch.int64)
@@ -221,7 +226,7 @@ class MultiLevelRoIAlign(nn.Module):
             idx = torch.where(levels == level)[0]
             if idx.numel() == 0:
                 continue
-            pooled = roi_align(fmap, rois[idx], (s, s), spatial_scale=1.0 / stride,
+            pooled = roi_align(fmap.to(dtype), rois[idx], (s, s), spatial_scale=1.0 / stride,
                                sampling_ratio=self.sampling_ratio, aligned=True)  # fmt: skip
             out = out.index_put((idx,), pooled.to(out.dtype))
         return out
@@ -272,9 +277,10 @@ class PoseOutput:
     """What :class:`PoseNet` predicts for R RoIs (in the order of the boxes, image by image).
 
     Attributes:
-        rot6d: (R, 6) raw 6D rotation, the first two columns of R_m2c (r11, r21, r31, r12, r22, r32).
+        rot6d: (R, 6) raw 6D rotation, the first two columns of R_m2c (r11, r21, r31, r12, r22, r32);
+            float32 (also under autocast: the RT head's last layer runs in fp32).
         R: (R, 3, 3) model-to-camera rotation, Gram-Schmidt of ``rot6d`` (at least float32).
-        t_out: (R, 3) raw translation output, metres, camera frame: t_m2c itself
+        t_out: (R, 3) float32 raw translation output, metres, camera frame: t_m2c itself
             (``translation_mode == "absolute"``) or t_m2c minus the crop's XYZ centroid
             (``"centroid_residual"``); decode with :meth:`translation`.
         translation_mode: how ``t_out`` is parametrised (``uni6d.losses.TRANSLATION_MODES``).
@@ -302,7 +308,7 @@ class PoseOutput:
                    aux: Tensor | None = None, aux_channels: Sequence[str] = (),
                    abc: Tensor | None = None) -> "PoseOutput":  # fmt: skip
         """The output of the heads, with ``R`` the Gram-Schmidt of ``rot6d`` in at least float32
-        (under bf16 / fp16 autocast the heads' outputs are half)."""
+        (a half ``rot6d`` is decoded in float32)."""
         R = rotation_6d_to_matrix(rot6d.to(torch.promote_types(rot6d.dtype, torch.float32)))
         return cls(rot6d=rot6d, R=R, t_out=t_out, translation_mode=translation_mode, aux=aux,
                    aux_channels=tuple(aux_channels), abc=abc, features=features)  # fmt: skip

@@ -25,6 +25,12 @@ Normalisation (:func:`channel_normalisation`), ``x' = (x - mean) / std`` per cha
 
 Targets, per image: ``boxes`` (N, 4) float (x_min, y_min, x_max, y_max) px, ``labels`` (N,)
 int64 in 1..K (0 is background), ``masks`` (N, H, W) uint8.
+
+Precision under autocast (bf16 on CPU, fp16 on CUDA): the backbone and the heads' convolutions
+and linear layers run in the autocast dtype; box decoding, NMS, the mask paste and the returned
+boxes, scores and masks stay fp32 (:func:`decode_in_fp32`, applied by :class:`RGBDMaskRCNN`).
+A bf16 box coordinate at x >= 512 px lies on a 4-px grid, and the proposal NMS over such boxes
+keeps fewer proposals.
 """
 
 from __future__ import annotations
@@ -64,6 +70,7 @@ __all__ = [
     "build_roi_heads",
     "RGBDTransform",
     "RGBDMaskRCNN",
+    "decode_in_fp32",
     "PretrainedReport",
     "load_pretrained_state",
 ]
@@ -415,6 +422,48 @@ class RGBDTransform(nn.Module):
 
 
 # --------------------------------------------------------------------------------------------
+# fp32 decoding under autocast
+# --------------------------------------------------------------------------------------------
+def _to_fp32(value: Any) -> Any:
+    """Tensors (in lists / tuples) of a half dtype -> float32; others unchanged (the same objects)."""
+    if isinstance(value, Tensor):
+        return value.float() if value.dtype in (torch.float16, torch.bfloat16) else value
+    if isinstance(value, (list, tuple)):
+        return type(value)(_to_fp32(v) for v in value)
+    return value
+
+
+def _outputs_to_fp32(module: nn.Module, args: Any, output: Any) -> Any:
+    """Forward hook: a head's half-precision outputs (autocast) as float32."""
+    return _to_fp32(output)
+
+
+def _fp32_grid(module: nn.Module, args: Any) -> Any:
+    """Forward pre-hook of the anchor generator: the anchors take the dtype of the feature maps,
+    of which it reads only the shape, dtype and device; under autocast the maps are half, so it
+    is given zero-stride float32 stand-ins of the same shapes (no copy of the pyramid)."""
+    if len(args) != 2:
+        return None
+    image_list, feature_maps = args
+    if all(f.dtype not in (torch.float16, torch.bfloat16) for f in feature_maps):
+        return None
+    stand_ins = [torch.empty((), dtype=torch.float32, device=f.device).expand(f.shape) for f in feature_maps]
+    return image_list, stand_ins
+
+
+def decode_in_fp32(rpn: RegionProposalNetwork, roi_heads: RoIHeads) -> None:
+    """Keep box decoding, NMS and the mask paste in fp32 under autocast, in place (hooks).
+
+    The RPN head, the box predictor and the mask predictor still compute in the autocast dtype;
+    their logits and box regressions are cast to float32 before torchvision decodes them, and
+    the anchors are float32. Without autocast nothing changes (the hooks pass fp32 through).
+    """
+    rpn.anchor_generator.register_forward_pre_hook(_fp32_grid)
+    for head in (rpn.head, roi_heads.box_predictor, roi_heads.mask_predictor):
+        head.register_forward_hook(_outputs_to_fp32)
+
+
+# --------------------------------------------------------------------------------------------
 # the model
 # --------------------------------------------------------------------------------------------
 class RGBDMaskRCNN(nn.Module):
@@ -430,6 +479,8 @@ class RGBDMaskRCNN(nn.Module):
             extra state and checked when one is loaded.
 
     Use :meth:`losses` to train (``model.train()``) and :meth:`detect` to infer (``model.eval()``).
+    Under autocast the boxes are decoded in fp32 (:func:`decode_in_fp32` is applied to ``rpn``
+    and ``roi_heads``).
     """
 
     def __init__(
@@ -448,6 +499,7 @@ class RGBDMaskRCNN(nn.Module):
             )
         if not roi_heads.has_mask():
             raise ValueError("roi_heads must have mask_roi_pool, mask_head and mask_predictor (a Mask R-CNN)")
+        decode_in_fp32(rpn, roi_heads)
         self.transform = transform
         self.backbone = backbone
         self.rpn = rpn
@@ -507,10 +559,10 @@ class RGBDMaskRCNN(nn.Module):
             images: B tensors (C, H_i, W_i) float, natural units.
 
         Returns:
-            B dicts in each input's own pixels: ``boxes`` (N, 4) float xyxy px, ``labels`` (N,)
-            int64 in 1..K, ``scores`` (N,) in [0, 1], ``masks`` (N, H_i, W_i) float mask
-            probabilities (threshold 0.5 for a binary mask); sorted by score, at most
-            ``box_detections_per_img``.
+            B dicts in each input's own pixels: ``boxes`` (N, 4) float32 xyxy px, ``labels`` (N,)
+            int64 in 1..K, ``scores`` (N,) float32 in [0, 1], ``masks`` (N, H_i, W_i) float32
+            mask probabilities (threshold 0.5 for a binary mask); sorted by score, at most
+            ``box_detections_per_img``. float32 under autocast too (module docstring).
         """
         if self.training:
             raise RuntimeError("RGBDMaskRCNN.detect needs eval mode: call model.eval() first")

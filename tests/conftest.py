@@ -1,0 +1,63 @@
+"""Fixtures shared by the whole suite, built once per test run.
+
+The tiny generated dataset and the networks trained on it for a few steps are what most
+end-to-end tests read (train, evaluate, predict, export, ONNX, live). Building them once per
+session instead of once per module saves about two minutes of the suite on 2 CPU cores. They are
+read-only by convention: a test that changes a run copies it first (``shutil.copytree``).
+
+Tests that train to a measured quality (overfitting, probes) carry the ``training`` marker;
+``make test-threads`` runs them under 1 and 2 threads and under the AVX2 kernels, since their
+outcome is where a machine's kernels and thread count show (see the Makefile).
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import pytest
+
+# a tiny network that still has every part (fast on one core); the same parts as the `tiny`
+# presets, narrower
+SMALL_POSE = [
+    "model.fpn_channels=16", "model.roi_size=7", "model.rt_conv_channels=16", "model.rt_fc_channels=64",
+    "model.abc_head_channels=16", "detector.fpn_channels=16", "detector.representation_size=32",
+    "detector.mask_head_channels=16", "detector.rpn_batch_size=32", "detector.box_batch_size=32",
+    "instance.short_sides=[64]", "instance.test_short_side=64", "instance.max_long=96", "loss.n_points=100",
+]  # fmt: skip
+SMALL_SEG = ["model.fpn_channels=16", "model.representation_size=32", "model.mask_head_channels=16",
+             "model.rpn_batch_size=32", "model.box_batch_size=32"]  # fmt: skip
+
+
+def sets(overrides: list[str]) -> list[str]:
+    """``["a=1", "b=2"]`` -> ``["--set", "a=1", "--set", "b=2"]``."""
+    return [a for o in overrides for a in ("--set", o)]
+
+
+@pytest.fixture(scope="session")
+def tiny_data(tmp_path_factory) -> Path:
+    """The `tiny` synthetic dataset (seed 0), generated once per test run."""
+    from uni6d.synth.generate import generate_dataset, synth_preset
+
+    root = tmp_path_factory.mktemp("tiny_data")
+    generate_dataset(root, synth_preset("tiny", seed=0), workers=1, progress=False)
+    return root
+
+
+@pytest.fixture(scope="session")
+def tiny_runs(tiny_data, tmp_path_factory) -> dict[str, Path]:
+    """Run folders of step 1 (``seg``), Uni6Dv2 (``uni6dv2``, on that step 1) and Uni6D
+    (``uni6d``), each trained for 4 iterations on :func:`tiny_data` (checkpoints every 2) with the
+    narrow networks of ``SMALL_SEG`` / ``SMALL_POSE``. Each folder has ``final.pth``,
+    ``last.pth``, ``config.yaml`` and ``log.jsonl``."""
+    from uni6d.cli import main
+
+    root = tmp_path_factory.mktemp("tiny_runs")
+    common = ["--config", "tiny", "--data", str(tiny_data), "--set", "optim.max_iters=4",
+              "--set", "train.checkpoint_every=2"]  # fmt: skip
+    runs = {name: root / name for name in ("seg", "uni6dv2", "uni6d")}
+    assert main(["train", "--step", "seg", *common, *sets(SMALL_SEG), "--out", str(runs["seg"])]) == 0
+    for method in ("uni6dv2", "uni6d"):
+        seg = ["--set", f"seg_checkpoint={runs['seg'] / 'final.pth'}"] if method == "uni6dv2" else []
+        assert main(["train", "--step", "pose", "--method", method, *common, *sets(SMALL_POSE), *seg,
+                     "--out", str(runs[method])]) == 0  # fmt: skip
+    return runs
