@@ -244,7 +244,9 @@ def evaluate_checkpoint(checkpoint: str | Path, out_dir: str | Path, data_path: 
         raise ValueError(f"{checkpoint} is a Uni6Dv2 step-2 checkpoint: give its step-1 --seg-checkpoint "
                          "(or evaluate with --oracle masks)")  # fmt: skip
     if seg_path and not Path(seg_path).is_file():
-        raise ValueError(f"step-1 checkpoint {seg_path}: no such file (pass --seg-checkpoint)")
+        if seg_checkpoint:
+            raise ValueError(f"--seg-checkpoint {seg_path}: no such file")
+        raise ValueError(f"{checkpoint}: its config's seg_checkpoint {seg_path!r} does not exist; pass --seg-checkpoint")
     seg = load_seg_checkpoint(seg_path) if seg_path and pose.method == "uni6dv2" else None
     path = data_path or pose.cfg.data.path
     # the training data's val split; another dataset's own default split (keyframe for YCB-V)

@@ -22,7 +22,6 @@ import contextlib
 import json
 import os
 import shutil
-import sys
 import tempfile
 from collections.abc import Iterable, Iterator, Mapping
 from pathlib import Path
@@ -85,26 +84,6 @@ def _numbers(values) -> list[float] | None:
     return flat if len(flat) == len(values) else None
 
 
-@contextlib.contextmanager
-def _native_stderr_silenced() -> Iterator[None]:
-    """Silence file descriptor 2 for a moment: libpng prints its own "libpng error: ..." there
-    (OpenCV's log level does not reach it), while the error raised afterwards says it all."""
-    try:
-        sys.stderr.flush()
-        saved = os.dup(2)
-    except (OSError, ValueError):  # no usable fd 2: nothing to silence
-        yield
-        return
-    devnull = os.open(os.devnull, os.O_WRONLY)
-    try:
-        os.dup2(devnull, 2)
-        yield
-    finally:
-        os.dup2(saved, 2)
-        os.close(saved)
-        os.close(devnull)
-
-
 def _files(path: Path, flag: str) -> list[Path]:
     if path.is_dir():
         files = sorted(p for p in path.iterdir() if p.suffix.lower() in _IMAGE_SUFFIXES)
@@ -142,9 +121,8 @@ class FrameFiles:
         return len(self.pairs)
 
     def _read(self, rgb_path: Path, depth_path: Path) -> RGBDFrame:
-        with _native_stderr_silenced():
-            image = read_rgb(rgb_path)
-            depth_m = read_depth_m(depth_path, self.depth_scale)
+        image = read_rgb(rgb_path)  # libpng's own stderr lines are silenced there
+        depth_m = read_depth_m(depth_path, self.depth_scale)
         if depth_m.shape != image.shape[:2]:
             raise ValueError(f"{depth_path}: depth is {depth_m.shape}, the rgb {rgb_path.name} is {image.shape[:2]}")
         return RGBDFrame(rgb=image, depth_m=depth_m, K=self.K, frame_id=rgb_path.stem)

@@ -335,8 +335,18 @@ def test_cli_predict_writes_json_and_overlays(cli_runs, tiny_data, tmp_path):
 
 def test_cli_pose_errors_are_one_line(cli_runs, tmp_path, capsys):
     ckpt = str(cli_runs["uni6dv2"] / "final.pth")
-    assert main(["evaluate", "--step", "pose", "--checkpoint", ckpt, "--out", str(tmp_path)]) == 2
+    # a Uni6Dv2 checkpoint that records no step 1, and one whose recorded step 1 is gone
+    state = load_checkpoint(ckpt)
+    for name, recorded in (("no_seg.pth", ""), ("gone_seg.pth", str(tmp_path / "gone.pth"))):
+        state["config"]["seg_checkpoint"] = state["extra_state"]["seg_checkpoint"] = recorded
+        torch.save(state, tmp_path / name)
+    assert main(["evaluate", "--step", "pose", "--checkpoint", str(tmp_path / "no_seg.pth"), "--out",
+                 str(tmp_path / "e")]) == 2  # fmt: skip
     assert "--seg-checkpoint" in capsys.readouterr().err
+    assert main(["evaluate", "--step", "pose", "--checkpoint", str(tmp_path / "gone_seg.pth"), "--out",
+                 str(tmp_path / "e")]) == 2  # fmt: skip
+    err = capsys.readouterr().err
+    assert "gone_seg.pth: its config's seg_checkpoint" in err and "gone.pth" in err and "--seg-checkpoint" in err
     assert main(["evaluate", "--step", "seg", "--checkpoint", ckpt, "--out", str(tmp_path)]) == 2
     assert "not a step-1" in capsys.readouterr().err or "seg" in capsys.readouterr().err
     assert main(["train", "--step", "pose", "--config", "tiny", "--out", str(tmp_path / "x"),
@@ -505,7 +515,12 @@ def test_export_keeps_what_inference_reads_and_drops_the_training_state(cli_runs
     assert "wrote" in capsys.readouterr().out
     original, exported = load_checkpoint(src), load_checkpoint(full)
     assert not {"optimizer", "scheduler", "rng"} & set(exported)
-    assert exported["config"] == original["config"] and exported["extra_state"] == original["extra_state"]
+    assert exported["config"] == original["config"]
+    extra, objects = dict(exported["extra_state"]), exported["extra_state"]["objects"]
+    assert {k: v for k, v in extra.items() if k != "objects"} == {
+        k: v for k, v in original["extra_state"].items() if k != "objects"}
+    assert len(objects) == 7 and all(torch.equal(a["points"], b["points"]) and a["diameter"] == b["diameter"]
+                                     for a, b in zip(objects, original["extra_state"]["objects"]))  # fmt: skip
     assert src.stat().st_size > 1.9 * full.stat().st_size and full.stat().st_size > 1.9 * half.stat().st_size
     # the exported networks estimate the same poses: exactly (fp32), to fp16 rounding (half)
     records = {}

@@ -344,9 +344,15 @@ def test_normalisation_and_channels_travel_in_the_state_dict():
 # --------------------------------------------------------------------------------------------
 @pytest.mark.training
 def test_a_tiny_model_overfits_two_frames():
-    """resnet18 + a 64-channel FPN + slim heads on two 96x128 frames (two objects each): 50 Adam
-    iterations, about 12 s on 2 free CPU cores. Measured: after 50 iterations the mask IoUs are
-    0.86-0.93, the box IoUs 0.78-0.89, the loss fell about 20x."""
+    """resnet18 + a 64-channel FPN + slim heads on two 96x128 frames (two objects each): 100 Adam
+    iterations at 1e-3, the last 30 at 1e-4, about 25 s on 2 free CPU cores.
+
+    The schedule is what makes the outcome hold on every machine of ours: 50 iterations at a
+    constant 2e-3 ended anywhere from mask IoU 0.63 to 0.95 on the same instance depending on the
+    CPU's kernels and the thread count (training from scratch amplifies float rounding). Measured
+    with this schedule on an AMD EPYC under 1 and 2 threads, with its AVX-512 kernels, PyTorch's
+    AVX2 ones and the default ones (ATEN_CPU_CAPABILITY), every instance: mask IoU 0.90-0.96 with
+    the AVX-512 and AVX2 kernels, 0.77-0.96 with the default ones; the loss fell 22-28x."""
     images, targets = batch(2, 96, 128)
     mean, std = channel_normalisation(RGBD)
     fpn = 64
@@ -358,13 +364,15 @@ def test_a_tiny_model_overfits_two_frames():
                         batch_size_per_image=64, detections_per_img=20),
         RGBD,
     ).train()  # fmt: skip
-    optimiser = torch.optim.Adam(model.parameters(), lr=2e-3)
+    optimiser = torch.optim.Adam(model.parameters(), lr=1e-3)
+    schedule = torch.optim.lr_scheduler.MultiStepLR(optimiser, milestones=[70], gamma=0.1)
     history = []
-    for _ in range(50):
+    for _ in range(100):
         loss = sum(model.losses(images, targets).values())
         optimiser.zero_grad()
         loss.backward()
         optimiser.step()
+        schedule.step()
         history.append(loss.item())
     assert np.mean(history[-5:]) < np.mean(history[:5]) / 5
 

@@ -12,6 +12,10 @@ rename (:mod:`uni6d.files`), so an interrupted run never leaves a torn image.
 
 from __future__ import annotations
 
+import contextlib
+import os
+import sys
+from collections.abc import Iterator
 from pathlib import Path
 
 import cv2
@@ -24,13 +28,34 @@ from uni6d.geometry.depth_units import DepthUnitError, check_depth_units, check_
 __all__ = ["read_rgb", "read_depth_m", "read_mask", "read_label", "write_png", "write_depth_png"]
 
 
+@contextlib.contextmanager
+def native_stderr_silenced() -> Iterator[None]:
+    """Silence file descriptor 2 for a moment: libpng prints its own "libpng error: ..." there
+    (OpenCV's log level does not reach it), while the error raised afterwards says it all."""
+    try:
+        sys.stderr.flush()
+        saved = os.dup(2)
+    except (OSError, ValueError):  # no usable fd 2: nothing to silence
+        yield
+        return
+    devnull = os.open(os.devnull, os.O_WRONLY)
+    try:
+        os.dup2(devnull, 2)
+        yield
+    finally:
+        os.dup2(saved, 2)
+        os.close(saved)
+        os.close(devnull)
+
+
 def _imread(path: str | Path, flags: int, what: str, frame: str = "") -> np.ndarray:
     path = Path(path)
     where = f" (frame {frame})" if frame else ""
     if not path.is_file():
         raise DatasetError(f"{what} image not found: {path}{where}", path=path, frame=frame or None)
     data = np.fromfile(path, dtype=np.uint8)
-    image = cv2.imdecode(data, flags) if data.size else None
+    with native_stderr_silenced():  # a truncated PNG: our error below says it, not libpng's
+        image = cv2.imdecode(data, flags) if data.size else None
     if image is None:
         raise DatasetError(
             f"cannot decode {what} image {path}{where}: the file is truncated or not an image", path=path, frame=frame or None

@@ -33,7 +33,7 @@ from torchvision.ops import box_iou
 from uni6d.config import PoseConfig, from_dict, save_config, to_dict
 from uni6d.data.instance_inputs import InstanceCropConfig, build_instance_batch
 from uni6d.data.pose_dataset import PoseBatch, PoseTrainingSet, instance_crop_config, pose_collate
-from uni6d.engine.checkpoint import load_checkpoint, load_model_weights
+from uni6d.engine.checkpoint import load_checkpoint, load_model_weights, object_records
 from uni6d.engine.distributed import init_distributed
 from uni6d.engine.seg_task import prepare_run, seg_training_frames
 from uni6d.engine.train import StepContext, TrainResult, train
@@ -233,6 +233,9 @@ def run_pose_training(cfg: PoseConfig, out_dir: str | Path, data_path: str | Non
         "channels": list(model.channels),
         "dataset": frames.info.name,
         "seg_checkpoint": cfg.seg_checkpoint,
+        # name, diameter, box and a few points per object: what the overlays of predict / live
+        # draw without --models (about 4 KB per object)
+        "objects": object_records(train_set.models),
     }
     loss_fn = functools.partial(pose_loss, cfg=cfg, objects=objects)
     # at image level the FPN rule pools every crop box from one or two levels, and a frame
