@@ -517,3 +517,14 @@ def test_estimator_refuses_bad_arrays_naming_the_argument(entry, make, expect, e
     assert message.startswith(f"{expect[0]} ") or f" {expect[0]} " in message, message  # names the argument
     for text in expect[1:]:
         assert text in message, f"{text!r} not in {message!r}"
+
+
+def test_predict_counts_the_pixels_the_depth_rule_made_missing(tmp_path, capfd, loaded_once):
+    # two saturated pixels (65.535 m): the frame is used, and predictions.json says what was cut
+    depth = _with(_with(DEPTH_MM, (5, 5), 65535), (7, 9), 65535)
+    argv = ["predict", "--checkpoint", str(POSE), *frames(depth=depth)(tmp_path), "--out", str(tmp_path / "out")]
+    assert main(argv) == 0, capfd.readouterr().err
+    stats = json.loads((tmp_path / "out" / "predictions.json").read_text())["frames"][0]["depth"]
+    assert stats["out_of_range_px"] == 2 and stats["nonfinite_px"] == 0
+    assert stats["valid_px"] == int((DEPTH_MM > 0).sum()) - 2
+    assert stats["median_m"] == pytest.approx(float(np.median(DEPTH_MM[DEPTH_MM > 0])) / 1000, rel=0.02)
