@@ -25,11 +25,11 @@ test: install
 
 # the tests marked `training` (their outcome depends on the CPU's kernels and the thread count)
 # as each machine of our kind runs them: 1 and 2 threads, with this CPU's kernels and with
-# PyTorch's and oneDNN's AVX2 kernels (an AVX2-only machine), every combination must pass
+# PyTorch's, oneDNN's and MKL's AVX2 kernels (an AVX2-only machine); every combination must pass
 test-threads: install
 	@set -e; for isa in native avx2; do for t in 1 2; do \
 	  echo "== $$t thread(s), $$isa kernels"; \
-	  if [ $$isa = avx2 ]; then env="ATEN_CPU_CAPABILITY=avx2 ONEDNN_MAX_CPU_ISA=AVX2"; else env=; fi; \
+	  if [ $$isa = avx2 ]; then env="ATEN_CPU_CAPABILITY=avx2 ONEDNN_MAX_CPU_ISA=AVX2 MKL_ENABLE_INSTRUCTIONS=AVX2"; else env=; fi; \
 	  env $$env OMP_NUM_THREADS=$$t MKL_NUM_THREADS=$$t $(PY) -m pytest -m training -p no:cacheprovider; \
 	done; done
 

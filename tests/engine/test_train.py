@@ -406,14 +406,14 @@ def test_resume_after_a_kill_equals_an_uninterrupted_run(tmp_path):
 
 
 def test_resume_requires_a_checkpoint_and_fresh_runs_refuse_an_old_one(tmp_path):
-    with pytest.raises(FileNotFoundError, match="last.pth"):
+    with pytest.raises(FileNotFoundError, match=r"--resume.*last\.pth"):  # the API's and the CLI's names
         train(nn.Linear(3, 1), _regression(8), None, _mse, OptimConfig(batch_size=4, epochs=1), CPU, tmp_path, {},
               resume=True, progress=False)
     (tmp_path / "log.jsonl").write_text('{"event": "train", "iteration": 99, "losses": {}}\n')  # a stale log
     train(nn.Linear(3, 1), _regression(8), None, _mse, OptimConfig(batch_size=4, epochs=1), CPU, tmp_path, {},
           progress=False)
     assert [r["iteration"] for r in _records(tmp_path, "train")] == [0, 1]  # a fresh run starts a fresh log
-    with pytest.raises(ValueError, match="already holds a run"):
+    with pytest.raises(ValueError, match=r"\(--out\) .* already holds a run.*\(--resume\)"):
         train(nn.Linear(3, 1), _regression(8), None, _mse, OptimConfig(batch_size=4, epochs=1), CPU, tmp_path, {},
               progress=False)
 
@@ -474,7 +474,7 @@ def test_consecutive_nan_losses_stop_the_run(tmp_path):
     with pytest.raises(RuntimeError, match=r"3 consecutive steps.*iteration 2.*rt=-?(nan|inf)") as err:
         train(nn.Linear(3, 1), _regression(16), None, loss_fn, OptimConfig(batch_size=4, epochs=2), cfg, tmp_path,
               {}, progress=False)
-    assert "abc=0.5" in str(err.value)
+    assert "abc=0.5" in str(err.value) and "(train.max_bad_steps=3)" in str(err.value)  # the config key
     assert calls == [0, 1, 2]
     assert not (tmp_path / "last.pth").exists()
 

@@ -37,7 +37,7 @@ def schedule_iterations(optim_cfg: OptimConfig, iters_per_epoch: int) -> tuple[i
     if isinstance(iters_per_epoch, bool) or not isinstance(iters_per_epoch, int) or iters_per_epoch < 1:
         raise ValueError(f"iters_per_epoch must be a positive integer in epoch mode, got {iters_per_epoch!r}")
     if optim_cfg.epochs < 1:
-        raise ValueError(f"optim_cfg.epochs must be >= 1 when max_iters is 0, got {optim_cfg.epochs}")
+        raise ValueError(f"optim.epochs must be >= 1 when optim.max_iters is 0, got {optim_cfg.epochs}")
     total = optim_cfg.epochs * iters_per_epoch
     warmup = max(optim_cfg.warmup, 0) * iters_per_epoch
     milestones = tuple(m * iters_per_epoch for m in optim_cfg.milestones)

@@ -470,7 +470,7 @@ class _Run:
     def restore(self) -> None:
         path = self.out_dir / "last.pth"
         if not path.is_file():
-            raise FileNotFoundError(f"resume=True but there is no checkpoint to resume from: {path}")
+            raise FileNotFoundError(f"resume (--resume) asks to continue a run, but there is no checkpoint to resume from: {path}")
         if self.info.is_main:
             remove_stale_temporaries(self.out_dir)
         ckpt = load_checkpoint(path)
@@ -611,7 +611,7 @@ class _Run:
         if self.consecutive_bad >= self.train_cfg.max_bad_steps:
             raise RuntimeError(
                 f"training stopped: {self.consecutive_bad} consecutive steps with a {reason} "
-                f"(train_cfg.max_bad_steps={self.train_cfg.max_bad_steps}); the last, iteration {ctx.iteration} "
+                f"(train.max_bad_steps={self.train_cfg.max_bad_steps}); the last, iteration {ctx.iteration} "
                 f"(epoch {ctx.epoch}), had {shown}. Lower optim.lr, set optim.grad_clip_norm, or check the data"
             )
         return None
@@ -799,7 +799,7 @@ def train(
     if not isinstance(resume, bool):
         raise TypeError(f"resume must be True or False, got {resume!r}")
     if not resume and (out / "last.pth").exists():
-        raise ValueError(f"out_dir {out} already holds a run (last.pth); pass resume=True or choose another out_dir")
+        raise ValueError(f"out_dir (--out) {out} already holds a run (last.pth); resume it (--resume) or choose another out_dir")
 
     run = _Run(model, dataset, collate_fn, loss_fn, optim_cfg, train_cfg, out, config, extra, evaluate_fn,
                eval_every_epochs, progress, num_workers, find_unused_parameters, decay_norm_and_bias)
