@@ -139,17 +139,22 @@ def test_train_refuses_bad_values_before_it_generates_anything(tmp_path, capsys)
 
 def test_overlays_without_models_say_so_once(tmp_path, capsys):
     from uni6d.cli import _overlay_models
-    from uni6d.engine.checkpoint import save_checkpoint
+    from uni6d.engine.checkpoint import read_checkpoint_objects, save_checkpoint
 
     args = SimpleNamespace(models=None, command="predict")
-    pose = SimpleNamespace(cfg=SimpleNamespace(data=SimpleNamespace(path="", train_split="train_pbr")))
+
+    def loaded(path):  # what load_pose_checkpoint gives the overlays: the objects the file carries
+        return SimpleNamespace(cfg=SimpleNamespace(data=SimpleNamespace(path="", train_split="train_pbr")),
+                               objects=read_checkpoint_objects(path))  # fmt: skip
+
     bare = save_checkpoint(tmp_path / "bare.pth", {"extra_state": {"task": "pose"}})
-    assert _overlay_models(args, str(bare), pose, {}, {}) == ({}, {})
+    assert _overlay_models(args, str(bare), loaded(bare), {}, {}) == ({}, {})
     err = capsys.readouterr().err.splitlines()
     assert err == [f"uni6d predict: warning: the overlays show labels only, without model points, boxes or axes: "
                    f"{bare} carries no object models and records no training data; pass --models DIR (a BOP models "
                    "folder)"]  # fmt: skip
-    models, names = _overlay_models(args, str(WEIGHTS / "uni6dv2_lite.pth"), pose, {}, {})
+    published = WEIGHTS / "uni6dv2_lite.pth"
+    models, names = _overlay_models(args, str(published), loaded(published), {}, {})
     assert sorted(models) == [1, 2, 3, 4, 5, 6, 7] and names[1] == "can" and names[6] == "ring"
     assert capsys.readouterr().err == ""  # the published weights carry their objects: no warning
 

@@ -376,7 +376,7 @@ def _load_estimator(args: argparse.Namespace, path: str | None = None, seg_only_
     checkpoint recorded at training (predict, live, benchmark); returns it and the step-2 checkpoint.
     A Uni6D checkpoint given --seg-checkpoint is an error, unless ``seg_only_for_uni6dv2`` (the
     benchmark times a Uni6Dv2 and a Uni6D checkpoint with one --seg-checkpoint)."""
-    from uni6d.engine.pose_task import load_pose_checkpoint
+    from uni6d.engine.pose_task import load_pose_checkpoint, recorded_seg_checkpoint
     from uni6d.estimator import PoseEstimator
 
     path = path or args.checkpoint
@@ -384,12 +384,7 @@ def _load_estimator(args: argparse.Namespace, path: str | None = None, seg_only_
     pose = load_pose_checkpoint(path)
     seg_path = args.seg_checkpoint
     if not seg_path and pose.method == "uni6dv2":
-        seg_path = pose.cfg.seg_checkpoint  # resolved beside the checkpoint when relative
-        if not seg_path:
-            raise ValueError(f"{path} is a Uni6Dv2 step-2 checkpoint that records no step-1 checkpoint: give its "
-                             "--seg-checkpoint")  # fmt: skip
-        if not Path(seg_path).is_file():
-            raise ValueError(f"{path}: its config's seg_checkpoint {seg_path!r} does not exist; pass --seg-checkpoint")
+        seg_path = recorded_seg_checkpoint(pose, path)
     if seg_only_for_uni6dv2 and pose.method != "uni6dv2":
         seg_path = None
     estimator = PoseEstimator.from_checkpoints(seg_path, path, device=args.device, precision=args.precision,
@@ -407,9 +402,9 @@ def _check_checkpoint_flags(args: argparse.Namespace) -> None:
 
 def _overlay_models(args: argparse.Namespace, checkpoint: str, pose, models: dict, names: dict) -> tuple[dict, dict]:
     """The object models and names the overlays draw: --models, else the --data dataset's, else
-    the ones the checkpoint carries, else the training dataset's; none: one warning line."""
+    the ones the checkpoint carries (``pose.objects``), else the training dataset's; none: one
+    warning line."""
     from uni6d.data.detect import open_dataset
-    from uni6d.engine.checkpoint import read_checkpoint_objects
 
     if args.models:
         from uni6d.models3d import load_bop_models
@@ -417,7 +412,7 @@ def _overlay_models(args: argparse.Namespace, checkpoint: str, pose, models: dic
         return load_bop_models(args.models), names
     if models:
         return models, names
-    stored = read_checkpoint_objects(checkpoint)
+    stored = pose.objects
     if stored:
         return stored, names or {i: m.name for i, m in stored.items()}
     data = pose.cfg.data.path
@@ -576,7 +571,7 @@ def _run_synth(args: argparse.Namespace) -> int:
 
 def _silence_opencv_logging() -> None:
     """OpenCV logs its own warnings ("PNG input buffer is incomplete") to stderr; the error we
-    raise for the file says it in one line. (libpng's own messages: :mod:`uni6d.predict`.)"""
+    raise for the file says it in one line. (libpng's own messages: :mod:`uni6d.data.image_io`.)"""
     import cv2
 
     try:

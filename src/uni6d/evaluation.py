@@ -234,19 +234,16 @@ def evaluate_checkpoint(checkpoint: str | Path, out_dir: str | Path, data_path: 
     ``val_split`` on that data, else to the reader's default split of ``data_path``.
     """
     from uni6d.data.detect import detect_format, open_dataset
-    from uni6d.engine.pose_task import load_pose_checkpoint
+    from uni6d.engine.pose_task import load_pose_checkpoint, recorded_seg_checkpoint
     from uni6d.engine.seg_task import load_seg_checkpoint
 
     torch.set_flush_denormal(True)
     pose = load_pose_checkpoint(checkpoint)
-    seg_path = seg_checkpoint or (pose.cfg.seg_checkpoint if pose.method == "uni6dv2" and oracle == "none" else "")
-    if pose.method == "uni6dv2" and oracle == "none" and not seg_path:
-        raise ValueError(f"{checkpoint} is a Uni6Dv2 step-2 checkpoint: give its step-1 --seg-checkpoint "
-                         "(or evaluate with --oracle masks)")  # fmt: skip
+    seg_path = seg_checkpoint or ""
     if seg_path and not Path(seg_path).is_file():
-        if seg_checkpoint:
-            raise ValueError(f"--seg-checkpoint {seg_path}: no such file")
-        raise ValueError(f"{checkpoint}: its config's seg_checkpoint {seg_path!r} does not exist; pass --seg-checkpoint")
+        raise ValueError(f"--seg-checkpoint {seg_path}: no such file")
+    if not seg_path and pose.method == "uni6dv2" and oracle == "none":
+        seg_path = recorded_seg_checkpoint(pose, checkpoint, hint=" (or evaluate with --oracle masks)")
     seg = load_seg_checkpoint(seg_path) if seg_path and pose.method == "uni6dv2" else None
     path = data_path or pose.cfg.data.path
     # the training data's val split; another dataset's own default split (keyframe for YCB-V)

@@ -250,16 +250,32 @@ def run_pose_training(cfg: PoseConfig, out_dir: str | Path, data_path: str | Non
 # --------------------------------------------------------------------------------------------
 @dataclass(frozen=True)
 class PoseCheckpoint:
-    """A loaded step-2 network (eval mode), its config and the obj_id of each label."""
+    """A loaded step-2 network (eval mode), its config, the obj_id of each label and the object
+    summaries the file carries (``{obj_id: ObjectModel}`` point clouds for the overlays; empty
+    when it carries none: :func:`uni6d.engine.checkpoint.read_checkpoint_objects`)."""
 
     model: nn.Module
     cfg: PoseConfig
     class_ids: tuple[int, ...]
     crop_cfg: InstanceCropConfig
+    objects: dict = dataclasses.field(default_factory=dict)
 
     @property
     def method(self) -> str:
         return self.cfg.method
+
+
+def recorded_seg_checkpoint(pose: PoseCheckpoint, checkpoint: str | Path, hint: str = "") -> str:
+    """The step-1 checkpoint that the Uni6Dv2 checkpoint ``checkpoint`` records (already resolved
+    beside it by :func:`load_pose_checkpoint`); a ValueError naming the file when it records none
+    or the recorded file is gone. ``hint`` is added to the first message (e.g. another way out)."""
+    path = pose.cfg.seg_checkpoint
+    if not path:
+        raise ValueError(f"{checkpoint} is a Uni6Dv2 step-2 checkpoint that records no step-1 checkpoint: give its "
+                         f"--seg-checkpoint{hint}")  # fmt: skip
+    if not Path(path).is_file():
+        raise ValueError(f"{checkpoint}: its config's seg_checkpoint {path!r} does not exist; pass --seg-checkpoint")
+    return path
 
 
 def load_pose_checkpoint(path: str | Path, device: str | torch.device = "cpu") -> PoseCheckpoint:
@@ -267,7 +283,7 @@ def load_pose_checkpoint(path: str | Path, device: str | torch.device = "cpu") -
 
     The config's ``seg_checkpoint`` and ``data.path``, when relative, are looked up beside the
     checkpoint first (:func:`uni6d.engine.checkpoint.resolve_recorded_path`)."""
-    from uni6d.engine.checkpoint import resolve_recorded_path
+    from uni6d.engine.checkpoint import read_checkpoint_objects, resolve_recorded_path
 
     ckpt = load_checkpoint(path, map_location="cpu")
     extra = ckpt.get("extra_state") or {}
@@ -286,7 +302,8 @@ def load_pose_checkpoint(path: str | Path, device: str | torch.device = "cpu") -
     model = build_pose_network(cfg, len(class_ids))
     load_model_weights(model, ckpt["model"])
     return PoseCheckpoint(model=model.to(device).eval(), cfg=cfg, class_ids=class_ids,
-                          crop_cfg=instance_crop_config(cfg, str(extra.get("dataset", ""))))  # fmt: skip
+                          crop_cfg=instance_crop_config(cfg, str(extra.get("dataset", ""))),
+                          objects=read_checkpoint_objects(ckpt))  # fmt: skip
 
 
 def gt_detections(frame: RGBDFrame) -> Detections:
