@@ -6,7 +6,7 @@ PY := $(VENV)/bin/python
 # resolve the open range in pyproject.toml to a multi-GB download of a different build.
 TORCH_SPEC ?= torch==2.14.1 torchvision==0.29.1
 
-.PHONY: demo test test-threads install clean bench repro
+.PHONY: demo test test-threads lint format install clean bench repro
 
 $(VENV)/.installed: pyproject.toml
 	test -x $(PY) || $(PYTHON) -m venv $(VENV)
@@ -22,6 +22,17 @@ demo: install
 
 test: install
 	$(PY) -m pytest --durations=15
+
+# the formatter and the import sorter (ruff, configured in pyproject.toml) in check mode; CI runs it
+LINTED := src tests benchmarks
+lint: install
+	$(VENV)/bin/ruff format --check $(LINTED)
+	$(VENV)/bin/ruff check $(LINTED)
+
+# rewrite the files as lint wants them
+format: install
+	$(VENV)/bin/ruff check --fix $(LINTED)
+	$(VENV)/bin/ruff format $(LINTED)
 
 # the tests marked `training` (their outcome depends on the CPU's kernels and the thread count)
 # as each machine of our kind runs them: 1 and 2 threads, with this CPU's kernels and with

@@ -13,15 +13,34 @@ import time
 from uni6d.benchmark import append_section, cpu_name  # noqa: F401  (re-exported for the scripts)
 
 
-def table_section(title: str, script: str, argv: list[str] | None, bullets: list[str], columns: list[str],
-                  align: str, rows: list[str], write: str | None = None) -> str:  # fmt: skip
+def table_section(
+    title: str,
+    script: str,
+    argv: list[str] | None,
+    bullets: list[str],
+    columns: list[str],
+    align: str,
+    rows: list[str],
+    write: str | None = None,
+) -> str:
     """A dated Markdown section: its command line, ``bullets`` (lines starting with "- "), then a
     table of ``columns`` (``align``: one ``l`` or ``r`` per column) and ``rows``; appended to
     ``write`` when given. Returns the section."""
     command = f"python benchmarks/{script} " + " ".join(sys.argv[1:] if argv is None else argv)
     rule = "|" + "|".join("---:" if a == "r" else "---" for a in align) + "|"
-    text = "\n".join([f"## {title} ({dt.date.today().isoformat()})", "", f"- Command: `{command.strip()}`.",
-                      *bullets, "", "| " + " | ".join(columns) + " |", rule, *rows, ""])  # fmt: skip
+    text = "\n".join(
+        [
+            f"## {title} ({dt.date.today().isoformat()})",
+            "",
+            f"- Command: `{command.strip()}`.",
+            *bullets,
+            "",
+            "| " + " | ".join(columns) + " |",
+            rule,
+            *rows,
+            "",
+        ]
+    )
     if write:
         append_section(write, text)
     return text

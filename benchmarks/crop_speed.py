@@ -38,8 +38,12 @@ def make_frame(height: int, width: int, n_instances: int = 6):
     shifts = [(k // 2 + 1) * width // 8 * (1 if k % 2 == 0 else -1) for k in range(n_instances - 4)]
     masks += [np.roll(masks[0], s, axis=1) for s in shifts]
     masks = np.stack(masks)
-    detections = Detections(obj_ids=np.arange(1, n_instances + 1), scores=np.linspace(0.9, 0.4, n_instances),
-                            boxes=np.stack([box_from_mask(m) for m in masks]), masks=masks)  # fmt: skip
+    detections = Detections(
+        obj_ids=np.arange(1, n_instances + 1),
+        scores=np.linspace(0.9, 0.4, n_instances),
+        boxes=np.stack([box_from_mask(m) for m in masks]),
+        masks=masks,
+    )
     return stack, RGBDFrame(rgb=render.rgb, depth_m=render.depth_m, K=render.K), detections
 
 
@@ -59,17 +63,26 @@ def main(argv=None) -> str:
         times = time_calls(lambda _: build_instance_batch(stack, frame, cfg, detections=dets), [None], args.repeats, 3)
         q = statistics.quantiles(times, n=10)
         b, c, h, w = batch.inputs.shape
-        rows.append(f"| {height}x{width} | {b} | {c} x {h} x {w} | {statistics.median(times):.1f} | {min(times):.1f} "
-                    f"| {q[0]:.1f} | {q[-1]:.1f} |")  # fmt: skip
+        rows.append(
+            f"| {height}x{width} | {b} | {c} x {h} x {w} | {statistics.median(times):.1f} | {min(times):.1f} "
+            f"| {q[0]:.1f} | {q[-1]:.1f} |"
+        )
         print(rows[-1], flush=True)
     bullets = [
         f"- {args.repeats} timed frames per size after 3 warm-up frames, `build_instance_batch` at test time.",
         f"- Machine: {cpu_name()}, {os.cpu_count()} cores visible, one thread (OpenCV, torch); Python "
         f"{platform.python_version()}, numpy {np.__version__}, OpenCV {cv2.__version__}.",
     ]
-    text = table_section("Step-2 instance inputs (crop_mask) per frame", "crop_speed.py", argv, bullets,
-                         ["frame", "instances", "crop (C x h x w)", "median ms", "min ms", "p10 ms", "p90 ms"],
-                         "lrlrrrr", rows, args.write)  # fmt: skip
+    text = table_section(
+        "Step-2 instance inputs (crop_mask) per frame",
+        "crop_speed.py",
+        argv,
+        bullets,
+        ["frame", "instances", "crop (C x h x w)", "median ms", "min ms", "p10 ms", "p90 ms"],
+        "lrlrrrr",
+        rows,
+        args.write,
+    )
     print(text)
     return text
 

@@ -46,8 +46,10 @@ def main(argv=None) -> str:
     torch.set_flush_denormal(True)
     rows = []
     lite = load_config(PoseConfig, "pose", "lite")
-    for name, cfg, side in (("lite preset (resnet18, FPN 64)", lite, lite.instance.test_short_side),
-                            ("paper heads (resnet50, FPN 256)", PoseConfig(), 224)):  # fmt: skip
+    for name, cfg, side in (
+        ("lite preset (resnet18, FPN 64)", lite, lite.instance.test_short_side),
+        ("paper heads (resnet50, FPN 256)", PoseConfig(), 224),
+    ):
         net = build_pose_network(cfg, N_CLASSES).eval()
         graph = PoseCropGraph(net).eval()
         with tempfile.TemporaryDirectory() as tmp:
@@ -63,11 +65,14 @@ def main(argv=None) -> str:
                 ms = {
                     "torch fp32": statistics.median(time_calls(torch_call, [None], args.runs, 3)),
                     "torch bf16": statistics.median(time_calls(lambda x: torch_call(x, True), [None], args.runs, 3)),
-                    "onnxruntime fp32": statistics.median(time_calls(lambda _: session.run(*arrays), [None],
-                                                                     args.runs, 3)),
-                }  # fmt: skip
-                rows.append(f"| Uni6Dv2 step 2, {name} | {side}x{side} | {n} | {ms['torch fp32']:.1f} | "
-                            f"{ms['torch bf16']:.1f} | {ms['onnxruntime fp32']:.1f} |")  # fmt: skip
+                    "onnxruntime fp32": statistics.median(
+                        time_calls(lambda _: session.run(*arrays), [None], args.runs, 3)
+                    ),
+                }
+                rows.append(
+                    f"| Uni6Dv2 step 2, {name} | {side}x{side} | {n} | {ms['torch fp32']:.1f} | "
+                    f"{ms['torch bf16']:.1f} | {ms['onnxruntime fp32']:.1f} |"
+                )
                 print(rows[-1], flush=True)
     import onnxruntime
 
@@ -79,8 +84,16 @@ def main(argv=None) -> str:
         "warm-up calls.",
     ]
     columns = ["network", "crop", "B", "torch fp32 ms", "torch bf16 ms", "onnxruntime fp32 ms"]
-    return table_section("Step 2 on CPU: PyTorch against onnxruntime", "onnx_speed.py", argv, bullets, columns,
-                         "llrrrr", rows, args.write)  # fmt: skip
+    return table_section(
+        "Step 2 on CPU: PyTorch against onnxruntime",
+        "onnx_speed.py",
+        argv,
+        bullets,
+        columns,
+        "llrrrr",
+        rows,
+        args.write,
+    )
 
 
 if __name__ == "__main__":

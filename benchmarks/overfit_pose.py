@@ -36,8 +36,14 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--data", required=True, help="the dataset folder (e.g. the lite frames)")
     parser.add_argument("--frames", type=int, default=2, help="training frames in the fixed batch (2)")
     parser.add_argument("--iters", type=int, default=200, help="optimiser steps (200)")
-    parser.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
-                        help="override a lite-preset value (repeatable)")  # fmt: skip
+    parser.add_argument(
+        "--set",
+        dest="overrides",
+        action="append",
+        default=[],
+        metavar="KEY=VALUE",
+        help="override a lite-preset value (repeatable)",
+    )
     parser.add_argument("--json", help="also write the log here (one object per logged step)")
     args = parser.parse_args(argv)
     if not (Path(args.data) / "train_pbr").is_dir():
@@ -58,8 +64,9 @@ def main(argv: list[str] | None = None) -> int:
     print(f"{len(batch)} instances of {args.frames} frames, labels {batch.labels.tolist()}")
     log = []
     for it in range(args.iters):
-        ctx = StepContext(epoch=0, iteration=it, iters_per_epoch=args.iters, total_iters=args.iters,
-                          device=torch.device("cpu"))  # fmt: skip
+        ctx = StepContext(
+            epoch=0, iteration=it, iters_per_epoch=args.iters, total_iters=args.iters, device=torch.device("cpu")
+        )
         start = time.perf_counter()
         losses = pose_loss(model, batch, ctx, cfg=cfg, objects=objects)
         optimizer.zero_grad()
@@ -68,10 +75,13 @@ def main(argv: list[str] | None = None) -> int:
             torch.nn.utils.clip_grad_norm_(model.parameters(), cfg.optim.grad_clip_norm)
         optimizer.step()
         if it % 10 == 0 or it == args.iters - 1:
-            row = {"iteration": it, "rt_m": round(float(losses["rt"]), 4),
-                   "abc": round(float(losses["abc"]), 3) if "abc" in losses else None,
-                   **{f"live_{k}": int((outputs[k] > 0).any(0).sum()) for k in ("fc1", "fc2")},
-                   "seconds": round(time.perf_counter() - start, 2)}  # fmt: skip
+            row = {
+                "iteration": it,
+                "rt_m": round(float(losses["rt"]), 4),
+                "abc": round(float(losses["abc"]), 3) if "abc" in losses else None,
+                **{f"live_{k}": int((outputs[k] > 0).any(0).sum()) for k in ("fc1", "fc2")},
+                "seconds": round(time.perf_counter() - start, 2),
+            }
             log.append(row)
             print(json.dumps(row), flush=True)
     if args.json:

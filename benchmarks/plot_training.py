@@ -1,6 +1,6 @@
 """Plot the loss terms and learning rate of a training run's log.jsonl as a PNG.
 
-    python benchmarks/plot_training.py outputs/seg_lite --out docs/images/seg_lite_losses.png
+python benchmarks/plot_training.py outputs/seg_lite --out docs/images/seg_lite_losses.png
 """
 
 from __future__ import annotations

@@ -100,21 +100,39 @@ def main(argv=None) -> str:
         model = build_pose_network(cfg, N_CLASSES)
         for bf16 in precisions:
             one = time_pose_net(model, 1, 224, args.runs, bf16)
-            row(f"Uni6Dv2 step 2, {backbone}, paper heads (FPN 256)", "224x224 crop", bf16, one,
-                time_pose_net(model, n, 224, args.runs, bf16))
+            row(
+                f"Uni6Dv2 step 2, {backbone}, paper heads (FPN 256)",
+                "224x224 crop",
+                bf16,
+                one,
+                time_pose_net(model, n, 224, args.runs, bf16),
+            )
     lite = load_config(PoseConfig, "pose", "lite")
     model = build_pose_network(lite, N_CLASSES)
     side = lite.instance.test_short_side
     for bf16 in precisions:
-        row("Uni6Dv2 step 2, lite preset (resnet18, FPN 64)", f"{side}x{side} crop", bf16,
-            time_pose_net(model, 1, side, args.runs, bf16), time_pose_net(model, n, side, args.runs, bf16))
+        row(
+            "Uni6Dv2 step 2, lite preset (resnet18, FPN 64)",
+            f"{side}x{side} crop",
+            bf16,
+            time_pose_net(model, 1, side, args.runs, bf16),
+            time_pose_net(model, n, side, args.runs, bf16),
+        )
     for name, base in (("paper heads (R50-FPN 256)", paper), ("lite preset (R18-FPN 64)", lite)):
-        cfg = apply_overrides(PoseConfig, to_dict(base), ["method=uni6d", f"detector.box_detections_per_img={n}",
-                                                          "detector.box_score_thresh=0.0"])
+        cfg = apply_overrides(
+            PoseConfig,
+            to_dict(base),
+            ["method=uni6d", f"detector.box_detections_per_img={n}", "detector.box_score_thresh=0.0"],
+        )
         model = build_pose_network(cfg, N_CLASSES)
         for bf16 in precisions:
-            row(f"Uni6D one network (detection + pose), {name}", "480x640 frame", bf16,
-                time_uni6d(model, args.runs, bf16), None)
+            row(
+                f"Uni6D one network (detection + pose), {name}",
+                "480x640 frame",
+                bf16,
+                time_uni6d(model, args.runs, bf16),
+                None,
+            )
 
     command = "python benchmarks/pose_speed.py " + " ".join(sys.argv[1:] if argv is None else argv)
     lines = [

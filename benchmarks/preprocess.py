@@ -45,7 +45,9 @@ def load_frames() -> tuple[list[tuple[np.ndarray, np.ndarray, np.ndarray]], str]
     if path.exists():
         data = np.load(path)
         keys = sorted(k for k in data.files if k.startswith("depth_m_"))
-        return [(render.rgb, data[k], YCB_K1) for k in keys], f"{len(keys)} maps of shared/reference/depth_fill.npz (YCB K1)"
+        return [
+            (render.rgb, data[k], YCB_K1) for k in keys
+        ], f"{len(keys)} maps of shared/reference/depth_fill.npz (YCB K1)"
     frames = [(render.rgb, punch_holes(render.depth_m, render.labels, seed=s), render.K) for s in range(6)]
     return frames, "6 analytic tabletop frames with punched holes (uni6d.synth.analytic)"
 
@@ -64,8 +66,16 @@ def main(argv=None) -> str:
         ("hole completion, fill_depth_fast (ip_basic fill_in_fast)", lambda f: fill_depth_fast(f[1]), frames),
         ("hole completion, fill_depth_multiscale (YCB-V variant)", lambda f: fill_depth_multiscale(f[1]), frames),
         ("normals, depth_normals (normalSpeed algorithm)", lambda f: depth_normals(f[1], f[2]), filled),
-        (f"input stack, {spec.num_channels} ch (RGB, D, UV, XY, NRM, PE L={spec.pe_levels})", lambda f: build_input_stack(*f, spec), filled),
-        ("**whole preprocessing** (multiscale fill + input stack)", lambda f: preprocess_frame(*f, spec, fill="multiscale"), frames),
+        (
+            f"input stack, {spec.num_channels} ch (RGB, D, UV, XY, NRM, PE L={spec.pe_levels})",
+            lambda f: build_input_stack(*f, spec),
+            filled,
+        ),
+        (
+            "**whole preprocessing** (multiscale fill + input stack)",
+            lambda f: preprocess_frame(*f, spec, fill="multiscale"),
+            frames,
+        ),
     ]
     rows = []
     for name, fn, data in stages:

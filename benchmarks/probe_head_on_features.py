@@ -37,9 +37,9 @@ from pathlib import Path
 
 import numpy as np
 import torch
+
 from probe_rotation_readout import _angle_deg, _project, readout
 from repro_report import rotation_spread
-
 from uni6d.data import open_dataset
 from uni6d.engine.pose_task import PoseObjects, build_pose_network, estimate_frame, gt_detections, load_pose_checkpoint
 from uni6d.geometry.rotations import rotation_6d_to_matrix
@@ -108,8 +108,17 @@ def _target_6d(objects: PoseObjects, k: torch.Tensor, R_pred: torch.Tensor, R_gt
     return torch.cat([R_ref[:, :, 0], R_ref[:, :, 1]], dim=1)
 
 
-def train_head(crops: Crops, objects: PoseObjects, loss: str, norm: bool, dims: dict, steps: int, batch: int,
-               lr: float, seed: int = 0) -> tuple[RTHead, list[float]]:  # fmt: skip
+def train_head(
+    crops: Crops,
+    objects: PoseObjects,
+    loss: str,
+    norm: bool,
+    dims: dict,
+    steps: int,
+    batch: int,
+    lr: float,
+    seed: int = 0,
+) -> tuple[RTHead, list[float]]:
     """A fresh RT head trained on the frozen crops with one rotation loss (AdamW, cosine lr)."""
     torch.manual_seed(seed)
     head = RTHead(crops.x.shape[1], dims["classes"], crops.x.shape[-1], dims["conv"], dims["fc"], norm=norm)
@@ -127,8 +136,17 @@ def train_head(crops: Crops, objects: PoseObjects, loss: str, norm: bool, dims: 
         t0 = torch.zeros(batch, 3)
         terms = []
         if "gs" in loss or loss == "mse":
-            per = rt_loss(objects.points[k], R, t0, R_gt, t0, objects.sym_R[k], objects.sym_t[k],
-                          use_nearest=objects.use_nearest[k], reduction="none")  # fmt: skip
+            per = rt_loss(
+                objects.points[k],
+                R,
+                t0,
+                R_gt,
+                t0,
+                objects.sym_R[k],
+                objects.sym_t[k],
+                use_nearest=objects.use_nearest[k],
+                reduction="none",
+            )
             if loss == "mse":  # ADD-S-style items only: they have no GT equivalent to regress
                 per = per * objects.use_nearest[k]
             terms.append(per.mean())
@@ -149,8 +167,11 @@ def train_head(crops: Crops, objects: PoseObjects, loss: str, norm: bool, dims: 
 def evaluate(head: RTHead, crops: Crops, symmetric: set[int]) -> dict[int, dict]:
     """Per non-symmetric object: median angle from the GT and spread of the estimates (deg)."""
     with torch.no_grad():
-        R = rotation_6d_to_matrix(torch.cat([head(crops.x[s:s + 256], crops.labels[s:s + 256])[0]
-                                             for s in range(0, len(crops.labels), 256)])).numpy()  # fmt: skip
+        R = rotation_6d_to_matrix(
+            torch.cat(
+                [head(crops.x[s : s + 256], crops.labels[s : s + 256])[0] for s in range(0, len(crops.labels), 256)]
+            )
+        ).numpy()
     out = {}
     for obj in sorted(set(crops.obj_ids.tolist()) - symmetric):
         sel = np.flatnonzero(crops.obj_ids == obj)
@@ -173,13 +194,18 @@ def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--checkpoint", required=True, help="a Uni6Dv2 step-2 checkpoint (its config and classes)")
     parser.add_argument("--data", required=True, help="the dataset folder")
-    parser.add_argument("--pretrained", default="",
-                        help="rebuild the checkpoint's network from its config with this model.pretrained (a step-1 "
-                             "checkpoint) and random heads: the features a run starts from")  # fmt: skip
-    parser.add_argument("--untrained", action="store_true",
-                        help="rebuild it from its config with random weights (no --pretrained)")
-    parser.add_argument("--variants", nargs="+", default=["gs", "mse"],
-                        help=f"LOSS[:norm] with LOSS in {LOSSES} (default: gs mse)")
+    parser.add_argument(
+        "--pretrained",
+        default="",
+        help="rebuild the checkpoint's network from its config with this model.pretrained (a step-1 "
+        "checkpoint) and random heads: the features a run starts from",
+    )
+    parser.add_argument(
+        "--untrained", action="store_true", help="rebuild it from its config with random weights (no --pretrained)"
+    )
+    parser.add_argument(
+        "--variants", nargs="+", default=["gs", "mse"], help=f"LOSS[:norm] with LOSS in {LOSSES} (default: gs mse)"
+    )
     parser.add_argument("--train-frames", type=int, default=300, help="train_pbr frames trained on (300)")
     parser.add_argument("--val-frames", type=int, default=60, help="held-out train_pbr frames (60)")
     parser.add_argument("--test-frames", type=int, default=60, help="test frames (60)")
@@ -229,16 +255,27 @@ def main(argv: list[str] | None = None) -> int:
     head = pose.model.rt_head
     dims = {"classes": head.num_classes, "conv": head.convs[0][0].out_channels, "fc": head.predictor.in_features}
 
-    rows: dict = {"crops": {"train": len(train.labels), "val": len(val.labels), "test": len(test.labels)},
-                  "mean_rotation": {}, "ridge": {}, "variants": {}}  # fmt: skip
+    rows: dict = {
+        "crops": {"train": len(train.labels), "val": len(val.labels), "test": len(test.labels)},
+        "mean_rotation": {},
+        "ridge": {},
+        "variants": {},
+    }
     for split, crops in (("train", train), ("val", val), ("test", test)):
         rows["mean_rotation"][split] = _mean_rotation_error(train, crops, symmetric)
     for split, crops in (("val", val), ("test", test)):
-        ridge = readout((train.pooled(), train.R.reshape(-1, 9).numpy(), train.obj_ids),
-                        (crops.pooled(), crops.R.reshape(-1, 9).numpy(), crops.obj_ids), symmetric)  # fmt: skip
-        rows["ridge"][split] = {obj: min(v for key, v in r.items() if key.startswith("ridge_")) for obj, r in ridge.items()}
-    print(f"{len(train.labels)} training crops, {len(val.labels)} held-out train_pbr crops, {len(test.labels)} test "
-          f"crops; features {tuple(train.x.shape[1:])}; median angle from the GT (deg) per non-symmetric object")
+        ridge = readout(
+            (train.pooled(), train.R.reshape(-1, 9).numpy(), train.obj_ids),
+            (crops.pooled(), crops.R.reshape(-1, 9).numpy(), crops.obj_ids),
+            symmetric,
+        )
+        rows["ridge"][split] = {
+            obj: min(v for key, v in r.items() if key.startswith("ridge_")) for obj, r in ridge.items()
+        }
+    print(
+        f"{len(train.labels)} training crops, {len(val.labels)} held-out train_pbr crops, {len(test.labels)} test "
+        f"crops; features {tuple(train.x.shape[1:])}; median angle from the GT (deg) per non-symmetric object"
+    )
     for split in ("train", "val", "test"):
         print(f"  mean rotation, {split}: {rows['mean_rotation'][split]}")
     for split in ("val", "test"):
@@ -246,15 +283,21 @@ def main(argv: list[str] | None = None) -> int:
     for name, loss, norm in variants:
         start = time.perf_counter()
         trained, history = train_head(train, objects, loss, norm, dims, args.steps, args.batch, args.lr)
-        result = {split: evaluate(trained, crops, symmetric) for split, crops in
-                  (("train", train), ("val", val), ("test", test))}  # fmt: skip
+        result = {
+            split: evaluate(trained, crops, symmetric)
+            for split, crops in (("train", train), ("val", val), ("test", test))
+        }
         result["loss_first_last"] = [round(float(np.mean(history[:20])), 4), round(float(np.mean(history[-20:])), 4)]
         rows["variants"][name] = result
-        print(f"  {name}: loss {result['loss_first_last'][0]} -> {result['loss_first_last'][1]} "
-              f"({time.perf_counter() - start:.0f} s)")
+        print(
+            f"  {name}: loss {result['loss_first_last'][0]} -> {result['loss_first_last'][1]} "
+            f"({time.perf_counter() - start:.0f} s)"
+        )
         for split in ("train", "val", "test"):
-            print(f"    {split}: " + ", ".join(f"{o}: {r['median_deg']} (spread {r['spread_deg']})"
-                                              for o, r in result[split].items()))  # fmt: skip
+            print(
+                f"    {split}: "
+                + ", ".join(f"{o}: {r['median_deg']} (spread {r['spread_deg']})" for o, r in result[split].items())
+            )
     if args.json:
         tmp = Path(args.json).with_suffix(".tmp")
         tmp.write_text(json.dumps(rows, indent=1, default=str) + "\n")

@@ -26,9 +26,8 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from uni6d.data import open_dataset
 from probe_rt_head import untrained
-
+from uni6d.data import open_dataset
 from uni6d.engine.pose_task import PoseCheckpoint, estimate_frame, gt_detections, load_pose_checkpoint
 
 ALPHAS = (1.0, 10.0, 100.0, 1000.0)
@@ -86,13 +85,17 @@ def readout(train, test, symmetric: set[int]) -> dict[int, dict]:
         A, B = (Xtr[tr] - mu) / sd, (Xte[te] - mu) / sd
         y_mean = Ytr[tr].mean(0)
         mean_R = _project(y_mean)
-        row = {"train": int(tr.sum()), "test": int(te.sum()),
-               "mean_rotation": round(float(np.median([_angle_deg(mean_R, y.reshape(3, 3)) for y in Yte[te]])), 1)}
+        row = {
+            "train": int(tr.sum()),
+            "test": int(te.sum()),
+            "mean_rotation": round(float(np.median([_angle_deg(mean_R, y.reshape(3, 3)) for y in Yte[te]])), 1),
+        }
         for alpha in ALPHAS:
             W = np.linalg.solve(A.T @ A + alpha * np.eye(A.shape[1]), A.T @ (Ytr[tr] - y_mean))
             pred = B @ W + y_mean
-            row[f"ridge_{alpha:g}"] = round(float(np.median([_angle_deg(_project(p), y.reshape(3, 3))
-                                                             for p, y in zip(pred, Yte[te])])), 1)  # fmt: skip
+            row[f"ridge_{alpha:g}"] = round(
+                float(np.median([_angle_deg(_project(p), y.reshape(3, 3)) for p, y in zip(pred, Yte[te])])), 1
+            )
         out[obj] = row
     return out
 
@@ -101,9 +104,12 @@ def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--checkpoint", required=True, help="a step-2 checkpoint (Uni6Dv2)")
     parser.add_argument("--data", required=True, help="the dataset folder")
-    parser.add_argument("--untrained", action="store_true",
-                        help="rebuild the checkpoint's network from its config instead (random heads; the backbone "
-                             "from model.pretrained when the config names one)")  # fmt: skip
+    parser.add_argument(
+        "--untrained",
+        action="store_true",
+        help="rebuild the checkpoint's network from its config instead (random heads; the backbone "
+        "from model.pretrained when the config names one)",
+    )
     parser.add_argument("--train-split", default="train_pbr", help="crops the readout is fitted on (train_pbr)")
     parser.add_argument("--test-split", default="test", help="crops it is tested on (test)")
     parser.add_argument("--train-frames", type=int, default=200, help="frames of the training split (200)")
@@ -123,11 +129,15 @@ def main(argv: list[str] | None = None) -> int:
     train = collect(pose, args.data, args.train_split, args.train_frames)
     test = collect(pose, args.data, args.test_split, args.test_frames)
     rows = readout(train, test, symmetric)
-    print(f"{args.checkpoint}{' (untrained heads)' if args.untrained else ''}: {len(train[0])} training crops, "
-          f"{len(test[0])} test crops, {train[0].shape[1]} features; median angle from the GT, degrees")
+    print(
+        f"{args.checkpoint}{' (untrained heads)' if args.untrained else ''}: {len(train[0])} training crops, "
+        f"{len(test[0])} test crops, {train[0].shape[1]} features; median angle from the GT, degrees"
+    )
     for obj, row in rows.items():
         ridge = ", ".join(f"alpha {a:g}: {row[f'ridge_{a:g}']}" for a in ALPHAS)
-        print(f"  obj {obj} ({row['train']} / {row['test']} crops): mean rotation {row['mean_rotation']}; ridge {ridge}")
+        print(
+            f"  obj {obj} ({row['train']} / {row['test']} crops): mean rotation {row['mean_rotation']}; ridge {ridge}"
+        )
     if args.json:
         tmp = Path(args.json).with_suffix(".tmp")
         tmp.write_text(json.dumps({str(k): v for k, v in rows.items()}, indent=1) + "\n")

@@ -33,8 +33,8 @@ from pathlib import Path
 
 import numpy as np
 import torch
-from repro_report import rotation_spread
 
+from repro_report import rotation_spread
 from uni6d.data import open_dataset
 from uni6d.engine.checkpoint import load_checkpoint
 from uni6d.engine.pose_task import (
@@ -76,8 +76,14 @@ def _fresh_rt_head(pose: PoseCheckpoint) -> PoseCheckpoint:
     return dataclasses.replace(pose, model=model.eval())
 
 
-def probe(checkpoint: str | Path, data: str | Path, split: str = "test", frames: int = 4,
-          fresh_head: bool = False, start: bool = False) -> dict:  # fmt: skip
+def probe(
+    checkpoint: str | Path,
+    data: str | Path,
+    split: str = "test",
+    frames: int = 4,
+    fresh_head: bool = False,
+    start: bool = False,
+) -> dict:
     """The statistics of the module docstring, as a dict (``layers``, ``spread_deg``, ``crops``);
     ``fresh_head``: of a newly initialised RT head on the checkpoint's features; ``start``: of
     the network the checkpoint's config starts from (:func:`untrained`)."""
@@ -119,8 +125,15 @@ def probe(checkpoint: str | Path, data: str | Path, split: str = "test", frames:
     spread = {str(k): round(v, 2) for k, v in rotation_spread(several).items()}
     crops = sum(len(v) for v in rotations.values())
     predictor_rms = float(head.predictor.weight.detach().float().pow(2).mean().sqrt())
-    return {"checkpoint": str(checkpoint), "split": split, "frames": frames, "crops": crops, "layers": layers,
-            "spread_deg": spread, "predictor_rms": round(predictor_rms, 6)}  # fmt: skip
+    return {
+        "checkpoint": str(checkpoint),
+        "split": split,
+        "frames": frames,
+        "crops": crops,
+        "layers": layers,
+        "spread_deg": spread,
+        "predictor_rms": round(predictor_rms, 6),
+    }
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -129,12 +142,18 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--data", required=True, help="the dataset folder")
     parser.add_argument("--split", default="test", help="split (default test)")
     parser.add_argument("--frames", type=int, default=4, help="frames probed (default 4)")
-    parser.add_argument("--fresh-head", action="store_true",
-                        help="probe a newly initialised RT head on the checkpoint's RoI features instead (does the "
-                             "backbone still vary with the crop?)")  # fmt: skip
-    parser.add_argument("--untrained", action="store_true",
-                        help="probe the network the checkpoint's config starts from instead (random weights, the "
-                             "backbone from its model.pretrained)")  # fmt: skip
+    parser.add_argument(
+        "--fresh-head",
+        action="store_true",
+        help="probe a newly initialised RT head on the checkpoint's RoI features instead (does the "
+        "backbone still vary with the crop?)",
+    )
+    parser.add_argument(
+        "--untrained",
+        action="store_true",
+        help="probe the network the checkpoint's config starts from instead (random weights, the "
+        "backbone from its model.pretrained)",
+    )
     parser.add_argument("--json", help="also write the statistics here")
     args = parser.parse_args(argv)
     for flag, path in (("--checkpoint", args.checkpoint), ("--data", args.data)):
@@ -145,8 +164,10 @@ def main(argv: list[str] | None = None) -> int:
     stats = probe(args.checkpoint, args.data, args.split, args.frames, args.fresh_head, args.untrained)
     print(f"{stats['checkpoint']}: {stats['crops']} crops of {stats['frames']} {stats['split']} frames")
     for name, s in stats["layers"].items():
-        print(f"  {name:6s} zero {s['zero']:.3f}  live {s['live']:4d} / {s['units']:4d}  sd {s['sd']:.4f}  "
-              f"crop_sd {s['crop_sd']:.4f}")
+        print(
+            f"  {name:6s} zero {s['zero']:.3f}  live {s['live']:4d} / {s['units']:4d}  sd {s['sd']:.4f}  "
+            f"crop_sd {s['crop_sd']:.4f}"
+        )
     print(f"  predictor weight rms {stats['predictor_rms']:.5f}")
     print("  rotation spread per object (deg): " + ", ".join(f"{k}: {v}" for k, v in stats["spread_deg"].items()))
     if args.json:

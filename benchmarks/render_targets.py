@@ -56,8 +56,13 @@ def load_frames(scale: float, with_full: bool) -> list[RGBDFrame]:
             K = scale_intrinsics(K, scale)
         read = lambda g: cv2.imread(str(SCENE / "mask" / f"{i:06d}_{g:06d}.png"), cv2.IMREAD_GRAYSCALE) > 0
         instances = [
-            Instance(a["obj_id"], np.array(a["cam_R_m2c"]).reshape(3, 3), np.array(a["cam_t_m2c"]) / 1000.0,
-                     mask_full=read(g) if with_full else None, gt_id=g)
+            Instance(
+                a["obj_id"],
+                np.array(a["cam_R_m2c"]).reshape(3, 3),
+                np.array(a["cam_t_m2c"]) / 1000.0,
+                mask_full=read(g) if with_full else None,
+                gt_id=g,
+            )
             for g, a in enumerate(gts[im])
         ]
         frames.append(RGBDFrame(rgb, depth, K, instances, frame_id=f"000001/{i:06d}", scene_id=1, im_id=i))
@@ -85,16 +90,30 @@ def main(argv=None) -> str:
         stages = [
             ("`compute_targets`, no full masks in the frame", lambda f: compute_targets(f, models, renderer), bare),
             ("`compute_targets`, full masks from the frame", lambda f: compute_targets(f, models, renderer), full),
-            ("`compute_targets`, no full masks, `normals=\"mesh\"`", lambda f: compute_targets(f, models, renderer, normals="mesh"), bare),
-            ("renderer: scene render (all instances)", lambda f: renderer.render(f.K, f.width, f.height, objs(f)), bare),
-            ("renderer: `render_each` (every instance alone)", lambda f: renderer.render_each(f.K, f.width, f.height, objs(f)), bare),
+            (
+                '`compute_targets`, no full masks, `normals="mesh"`',
+                lambda f: compute_targets(f, models, renderer, normals="mesh"),
+                bare,
+            ),
+            (
+                "renderer: scene render (all instances)",
+                lambda f: renderer.render(f.K, f.width, f.height, objs(f)),
+                bare,
+            ),
+            (
+                "renderer: `render_each` (every instance alone)",
+                lambda f: renderer.render_each(f.K, f.width, f.height, objs(f)),
+                bare,
+            ),
         ]
         if scale != 1.0:  # the dataset's masks exist at 640x480 only
             stages.pop(1)
         for name, fn, frames in stages:
             times = time_calls(fn, frames, args.repeats * len(frames), warmup=len(frames))
             med = statistics.median(times)
-            rows.append(f"| {w}x{h} | {name} | {med:.1f} | {med / n_inst:.1f} | {statistics.quantiles(times, n=10)[-1]:.1f} |")
+            rows.append(
+                f"| {w}x{h} | {name} | {med:.1f} | {med / n_inst:.1f} | {statistics.quantiles(times, n=10)[-1]:.1f} |"
+            )
             print(rows[-1], flush=True)
     renderer.close()
 

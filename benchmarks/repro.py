@@ -97,40 +97,84 @@ METHODS = {"v2": "uni6dv2", "uni6d": "uni6d"}
 
 
 def _seed_run(method: str, seed: int) -> Run:
-    return Run(f"{method}_seed{seed}", method=METHODS[method], overrides=(f"train.seed={seed}",),
-               purpose=f"seed spread of {method} (seed {seed})")
+    return Run(
+        f"{method}_seed{seed}",
+        method=METHODS[method],
+        overrides=(f"train.seed={seed}",),
+        purpose=f"seed spread of {method} (seed {seed})",
+    )
+
 
 RUNS: tuple[Run, ...] = (
     Run("seg_rgbd", step="seg", evals=(Eval("test"),), purpose="step 1, RGB-D input (Tables 5-9 detections, Table 7)"),
-    Run("v2", evals=(DET, GT, FAR_DET, Eval("det_uv", seg="seg_rgbd_uv")),
-        purpose="Uni6Dv2: box + mask + depth denoiser, aux D/XY/NRM, centroid_residual t (every table)"),
+    Run(
+        "v2",
+        evals=(DET, GT, FAR_DET, Eval("det_uv", seg="seg_rgbd_uv")),
+        purpose="Uni6Dv2: box + mask + depth denoiser, aux D/XY/NRM, centroid_residual t (every table)",
+    ),
     Run("uni6d", method="uni6d", purpose="the Uni6D baseline (Tables 4, 5, 9)"),
-    Run("v2_box", overrides=("instance.apply_mask=false", "model.denoiser=false", "model.aux_targets=[]"),
-        purpose="box crop only (Table 5 row 2)"),
-    Run("v2_box_mask", overrides=("model.denoiser=false", "model.aux_targets=[]"),
-        purpose="box crop + mask (Table 5 row 3; Table 8 row 1)"),
+    Run(
+        "v2_box",
+        overrides=("instance.apply_mask=false", "model.denoiser=false", "model.aux_targets=[]"),
+        purpose="box crop only (Table 5 row 2)",
+    ),
+    Run(
+        "v2_box_mask",
+        overrides=("model.denoiser=false", "model.aux_targets=[]"),
+        purpose="box crop + mask (Table 5 row 3; Table 8 row 1)",
+    ),
     # seed 1 of both methods right after Table 5: every verdict needs the seed-to-seed spread, so it
     # comes before the other single-run rows (seed 2 tightens it at the end)
     *(_seed_run(m, 1) for m in ("v2", "uni6d")),
-    Run("v2_feature", overrides=("model.denoising_level=feature", "model.denoiser=false", "model.aux_targets=[]"),
-        purpose="feature-level instance-outside denoising, no depth denoiser (Table 6, beside v2_box_mask)"),
-    Run("v2_abs", overrides=("model.translation=absolute",), evals=(DET, GT, FAR_DET),
-        purpose="absolute translation (paper-faithful) vs centroid_residual, near and far test splits"),
-    Run("seg_rgbd_uv", step="seg", overrides=("input.uv=true",), evals=(Eval("test"),),
-        purpose="step 1 with RGB-D + UV input (Table 7)"),
+    Run(
+        "v2_feature",
+        overrides=("model.denoising_level=feature", "model.denoiser=false", "model.aux_targets=[]"),
+        purpose="feature-level instance-outside denoising, no depth denoiser (Table 6, beside v2_box_mask)",
+    ),
+    Run(
+        "v2_abs",
+        overrides=("model.translation=absolute",),
+        evals=(DET, GT, FAR_DET),
+        purpose="absolute translation (paper-faithful) vs centroid_residual, near and far test splits",
+    ),
+    Run(
+        "seg_rgbd_uv",
+        step="seg",
+        overrides=("input.uv=true",),
+        evals=(Eval("test"),),
+        purpose="step 1 with RGB-D + UV input (Table 7)",
+    ),
     Run("v2_aux_d", overrides=("model.aux_targets=[depth]",), evals=(DET,), purpose="aux {D} (Table 8)"),
     Run("v2_aux_dxy", overrides=("model.aux_targets=[depth,xy]",), evals=(DET,), purpose="aux {D, XY} (Table 8)"),
     Run("v2_aux_dnrm", overrides=("model.aux_targets=[depth,nrm]",), evals=(DET,), purpose="aux {D, NRM} (Table 8)"),
     # Table 9: both steps see only p % of the sensor-domain frames, so step 1 of the same share
     # gives the detections (seg_rgbd saw them all)
-    *(run for p in (10, 1, 0) for run in (
-        Run(f"seg_rgbd_real{p}", step="seg", overrides=(f"data.real_share={p / 100}",), evals=(Eval("test"),),
-            purpose=f"step 1 on {p} % of the sensor-domain training frames (Table 9)"),
-        *(Run(f"{m}_real{p}", method=METHODS[m], overrides=(f"data.real_share={p / 100}",),
-              evals=(Eval("det", seg=f"seg_rgbd_real{p}"),), seg=f"seg_rgbd_real{p}",
-              purpose=f"{p} % of the sensor-domain training frames (Table 9)") for m in ("v2", "uni6d")))),
+    *(
+        run
+        for p in (10, 1, 0)
+        for run in (
+            Run(
+                f"seg_rgbd_real{p}",
+                step="seg",
+                overrides=(f"data.real_share={p / 100}",),
+                evals=(Eval("test"),),
+                purpose=f"step 1 on {p} % of the sensor-domain training frames (Table 9)",
+            ),
+            *(
+                Run(
+                    f"{m}_real{p}",
+                    method=METHODS[m],
+                    overrides=(f"data.real_share={p / 100}",),
+                    evals=(Eval("det", seg=f"seg_rgbd_real{p}"),),
+                    seg=f"seg_rgbd_real{p}",
+                    purpose=f"{p} % of the sensor-domain training frames (Table 9)",
+                )
+                for m in ("v2", "uni6d")
+            ),
+        )
+    ),
     *(_seed_run(m, 2) for m in ("v2", "uni6d")),
-)  # fmt: skip
+)
 
 
 # the runs whose fp16 inference copies are published (weights/ in the repository), and their files
@@ -272,16 +316,33 @@ def _write_train_record(run_dir: Path, cpu_bf16, seconds: float, resumed: bool, 
     from uni6d.engine.train import resolve_cpu_bf16
     from uni6d.files import write_json_atomic
 
-    cpu = next((line.split(":", 1)[1].strip() for line in Path("/proc/cpuinfo").read_text().splitlines()
-                if line.startswith("model name")), platform.processor()) if Path("/proc/cpuinfo").is_file() else \
-        platform.processor()  # fmt: skip
+    cpu = (
+        next(
+            (
+                line.split(":", 1)[1].strip()
+                for line in Path("/proc/cpuinfo").read_text().splitlines()
+                if line.startswith("model name")
+            ),
+            platform.processor(),
+        )
+        if Path("/proc/cpuinfo").is_file()
+        else platform.processor()
+    )
     cuda = torch.cuda.is_available()
-    write_json_atomic(run_dir / "train.json", {
-        "date": datetime.date.today().isoformat(), "cpu": cpu, "threads": torch.get_num_threads(),
-        "device": torch.cuda.get_device_name(0) if cuda else "cpu", "torch": torch.__version__,
-        "precision": "fp32 / cuda amp" if cuda else ("bf16 autocast" if resolve_cpu_bf16(cpu_bf16) else "fp32"),
-        "seconds": round(seconds, 1), "resumed": resumed, "shared_cpu": shared,
-    })  # fmt: skip
+    write_json_atomic(
+        run_dir / "train.json",
+        {
+            "date": datetime.date.today().isoformat(),
+            "cpu": cpu,
+            "threads": torch.get_num_threads(),
+            "device": torch.cuda.get_device_name(0) if cuda else "cpu",
+            "torch": torch.__version__,
+            "precision": "fp32 / cuda amp" if cuda else ("bf16 autocast" if resolve_cpu_bf16(cpu_bf16) else "fp32"),
+            "seconds": round(seconds, 1),
+            "resumed": resumed,
+            "shared_cpu": shared,
+        },
+    )
 
 
 def _train(run: Run, study: Study, data: Path) -> None:
@@ -302,8 +363,12 @@ def _train(run: Run, study: Study, data: Path) -> None:
             cfg = load_config(SegConfig, "seg", study.preset, [*run.config_overrides(study.threads), *study.overrides])
             run_seg_training(cfg, run_dir, data_path=str(data), resume=resume)
         else:
-            overrides = [f"method={run.method}", f"seg_checkpoint={study.model(run.seg).resolve()}",
-                         *run.config_overrides(study.threads), *study.overrides]  # fmt: skip
+            overrides = [
+                f"method={run.method}",
+                f"seg_checkpoint={study.model(run.seg).resolve()}",
+                *run.config_overrides(study.threads),
+                *study.overrides,
+            ]
             cfg = load_config(PoseConfig, "pose", study.preset, overrides)
             run_pose_training(cfg, run_dir, data_path=str(data), resume=resume)
         cleanup()
@@ -317,9 +382,13 @@ def _train(run: Run, study: Study, data: Path) -> None:
         from uni6d.data import open_dataset
 
         seg = study.model(run.seg) if run.step == "pose" else None
-        publish_weights(run_dir / "final.pth", study.model(run.name), seg_checkpoint=seg,
-                        models=open_dataset(data, split="train_pbr").models() if run.step == "pose" else None,
-                        half=True)  # fmt: skip
+        publish_weights(
+            run_dir / "final.pth",
+            study.model(run.name),
+            seg_checkpoint=seg,
+            models=open_dataset(data, split="train_pbr").models() if run.step == "pose" else None,
+            half=True,
+        )
     else:
         export_weights(run_dir / "final.pth", study.model(run.name), half=True)
 
@@ -328,12 +397,13 @@ def _write_rotation_spread(target: Path, results: dict) -> None:
     """``rotation_spread.json`` beside an evaluation's ``results.json`` (``results``): per object,
     the median angle of its rotation estimates from their mean (``repro_report.rotation_spread``)."""
     from repro_report import estimate_rotations, rotation_spread
-
     from uni6d.files import write_json_atomic
 
     csv = target / results["bop_results"]
-    write_json_atomic(target / "rotation_spread.json",
-                      {str(k): round(v, 3) for k, v in rotation_spread(estimate_rotations(csv)).items()})
+    write_json_atomic(
+        target / "rotation_spread.json",
+        {str(k): round(v, 3) for k, v in rotation_spread(estimate_rotations(csv)).items()},
+    )
 
 
 def _evaluate(run: Run, ev: Eval, study: Study, data: Path) -> None:
@@ -345,9 +415,14 @@ def _evaluate(run: Run, ev: Eval, study: Study, data: Path) -> None:
         evaluate_seg_checkpoint(study.model(run.name), target, data_path=str(data), split=ev.split)
     else:
         seg = _detector(run, ev)
-        results = evaluate_checkpoint(study.model(run.name), target, data_path=str(data), split=ev.split,
-                                      seg_checkpoint=None if seg is None else str(study.model(seg)),
-                                      oracle=ev.oracle)  # fmt: skip
+        results = evaluate_checkpoint(
+            study.model(run.name),
+            target,
+            data_path=str(data),
+            split=ev.split,
+            seg_checkpoint=None if seg is None else str(study.model(seg)),
+            oracle=ev.oracle,
+        )
         _write_rotation_spread(target, results)
     record = study.record_dir(run.name) / f"eval_{ev.name}"
     record.mkdir(parents=True, exist_ok=True)
@@ -374,8 +449,12 @@ def _stages(runs: list[Run], study: Study) -> list[tuple[Run, Eval | None]]:
             if _eval_done(study, run, ev):
                 continue
             dep = _detector(run, ev)
-            if dep and dep != run.name and not study.trained(dep) and \
-                    not any(r.name == dep for r, e in left if e is None):
+            if (
+                dep
+                and dep != run.name
+                and not study.trained(dep)
+                and not any(r.name == dep for r, e in left if e is None)
+            ):
                 waiting.setdefault(dep, []).append((run, ev))
             else:
                 left.append((run, ev))
@@ -392,8 +471,12 @@ def _model_needed(run: Run, runs: list[Run], study: Study) -> bool:
     for other in runs:
         if other is run:
             continue
-        if other.step == "pose" and other.seg == run.name and not study.trained(other.name) \
-                and _model_needed(other, runs, study):
+        if (
+            other.step == "pose"
+            and other.seg == run.name
+            and not study.trained(other.name)
+            and _model_needed(other, runs, study)
+        ):
             return True
         if any(_detector(other, ev) == run.name and not _eval_done(study, other, ev) for ev in other.evals):
             return True
@@ -429,9 +512,17 @@ def _alone(study: Study) -> bool:
 def _list(runs: list[Run], study: Study) -> str:
     lines = []
     for run in runs:
-        trained = "trained" if study.trained(run.name) else (
-            "partial" if (study.run_dir(run.name) / "last.pth").is_file() else
-            "to train" if _model_needed(run, runs, study) else "recorded")  # recorded: in the store, model not kept
+        trained = (
+            "trained"
+            if study.trained(run.name)
+            else (
+                "partial"
+                if (study.run_dir(run.name) / "last.pth").is_file()
+                else "to train"
+                if _model_needed(run, runs, study)
+                else "recorded"
+            )
+        )  # recorded: in the store, model not kept
         evals = ", ".join(f"{e.name}{'' if _eval_done(study, run, e) else ' (to do)'}" for e in run.evals)
         lines.append(f"{run.name:15s} {trained:9s} evals: {evals:40s} {run.purpose}")
     return "\n".join(lines)
@@ -447,18 +538,31 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--weights", help="folder of the kept runs' fp16 weights (default OUT/weights)")
     parser.add_argument("--preset", default="lite", help="synth / seg / pose preset (default lite; tiny for a check)")
     parser.add_argument("--report", metavar="FILE.md", help="write the study's tables from the finished runs")
-    parser.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
-                        help="a config override for every run, after the run's own (e.g. a short check: "
-                             "--set optim.max_iters=4)")  # fmt: skip
+    parser.add_argument(
+        "--set",
+        action="append",
+        default=[],
+        metavar="KEY=VALUE",
+        help="a config override for every run, after the run's own (e.g. a short check: --set optim.max_iters=4)",
+    )
 
-    parser.add_argument("--threads", type=int, default=0,
-                        help="torch threads of this worker (default: torch's); start several workers "
-                             "on one study, e.g. two with --threads 1 on 2 cores")  # fmt: skip
+    parser.add_argument(
+        "--threads",
+        type=int,
+        default=0,
+        help="torch threads of this worker (default: torch's); start several workers "
+        "on one study, e.g. two with --threads 1 on 2 cores",
+    )
     args = parser.parse_args(argv)
     out = Path(args.out)
-    study = Study(out, Path(args.store) if args.store else out / "store",
-                  Path(args.weights) if args.weights else out / "weights", args.preset, args.threads,
-                  tuple(args.set))  # fmt: skip
+    study = Study(
+        out,
+        Path(args.store) if args.store else out / "store",
+        Path(args.weights) if args.weights else out / "weights",
+        args.preset,
+        args.threads,
+        tuple(args.set),
+    )
     runs = select(args.only)
     if args.list:
         print(_list(runs, study))
@@ -467,8 +571,13 @@ def main(argv: list[str] | None = None) -> int:
         from repro_report import write_report
 
         pending = any(stage for stage in _stages(list(RUNS), study))
-        write_report(study, Path(args.report), RUNS, data=Path(args.data) if args.data else out / "data",
-                     status=_list(list(RUNS), study) if pending else "")  # fmt: skip
+        write_report(
+            study,
+            Path(args.report),
+            RUNS,
+            data=Path(args.data) if args.data else out / "data",
+            status=_list(list(RUNS), study) if pending else "",
+        )
         print(f"wrote {args.report}")
         return 0
 
@@ -513,16 +622,40 @@ def main(argv: list[str] | None = None) -> int:
     if stages:
         print(f"{len(stages)} stages left to other workers: " + ", ".join(_label(r, e) for r, e in stages))
     timing = study.store / "timing.md"
-    if study.trained("v2") and study.trained("uni6d") and not timing.is_file() and _alone(study) \
-            and study.claim("timing"):  # Table 4: one run, same frames, on otherwise idle cores
+    if (
+        study.trained("v2")
+        and study.trained("uni6d")
+        and not timing.is_file()
+        and _alone(study)
+        and study.claim("timing")
+    ):  # Table 4: one run, same frames, on otherwise idle cores
         from uni6d.cli import main as uni6d
 
         torch.set_num_threads(all_threads)
         work = out / "timing.md"
         try:
-            status = uni6d(["benchmark", "--checkpoint", str(study.model("v2")), "--seg-checkpoint",
-                            str(study.model("seg_rgbd")), "--uni6d-checkpoint", str(study.model("uni6d")), "--data",
-                            str(data), "--split", "test", "--size", "480", "640", "--frames", "50", "--write", str(work)])  # fmt: skip
+            status = uni6d(
+                [
+                    "benchmark",
+                    "--checkpoint",
+                    str(study.model("v2")),
+                    "--seg-checkpoint",
+                    str(study.model("seg_rgbd")),
+                    "--uni6d-checkpoint",
+                    str(study.model("uni6d")),
+                    "--data",
+                    str(data),
+                    "--split",
+                    "test",
+                    "--size",
+                    "480",
+                    "640",
+                    "--frames",
+                    "50",
+                    "--write",
+                    str(work),
+                ]
+            )
             if status:
                 raise SystemExit(f"the timing run failed (status {status})")
             _copy(work, timing)

@@ -19,8 +19,17 @@ from pathlib import Path
 from uni6d.engine import read_log
 from uni6d.files import write_text_atomic
 
-__all__ = ["CLAIMS", "PAPER", "estimate_rotations", "gt_rotations", "logged_seconds", "rotation_spread", "seed_sd",
-           "verdict", "write_report"]
+__all__ = [
+    "CLAIMS",
+    "PAPER",
+    "estimate_rotations",
+    "gt_rotations",
+    "logged_seconds",
+    "rotation_spread",
+    "seed_sd",
+    "verdict",
+    "write_report",
+]
 
 # The paper's numbers (ADD-S AUC, ADD(S) AUC), YCB-Video, "based on DT" unless named.
 PAPER = {
@@ -32,12 +41,19 @@ PAPER = {
     },
     "t6": {"uni6d": (95.18, 88.83), "v2_feature": (96.25, 90.21), "v2_box_mask": (96.52, 91.27)},
     "t7": {"seg_rgbd_uv": (78.15, 96.52, 91.28), "seg_rgbd": (80.43, 96.77, 91.51)},  # mIoU, ADD-S, ADD(S)
-    "t8": {"v2_box_mask": (96.52, 91.27), "v2_aux_d": (96.51, 90.30), "v2_aux_dxy": (96.74, 91.26),
-           "v2_aux_dnrm": (96.74, 91.23), "v2": (96.77, 91.51)},
-    "t9": {"uni6d": {100: (95.18, 88.83), 10: (91.84, 81.47), 1: (89.95, 77.98), 0: (73.52, 54.71)},
-           "v2": {100: (96.77, 91.51), 10: (95.60, 88.02), 1: (95.22, 86.41), 0: (93.63, 84.19)}},
+    "t8": {
+        "v2_box_mask": (96.52, 91.27),
+        "v2_aux_d": (96.51, 90.30),
+        "v2_aux_dxy": (96.74, 91.26),
+        "v2_aux_dnrm": (96.74, 91.23),
+        "v2": (96.77, 91.51),
+    },
+    "t9": {
+        "uni6d": {100: (95.18, 88.83), 10: (91.84, 81.47), 1: (89.95, 77.98), 0: (73.52, 54.71)},
+        "v2": {100: (96.77, 91.51), 10: (95.60, 88.02), 1: (95.22, 86.41), 0: (93.63, 84.19)},
+    },
     "t4": {"uni6d": (39, 25.64), "v2": (47, 21.27)},  # network ms, FPS (one GPU)
-}  # fmt: skip
+}
 
 PENDING = "pending"
 
@@ -77,7 +93,7 @@ CLAIMS = (
     ("Uni6Dv2 beats Uni6D with 1 % real frames (Table 9)", ("v2_real1", "det"), ("uni6d_real1", "det")),
     ("Uni6Dv2 beats Uni6D with no real frames (Table 9)", ("v2_real0", "det"), ("uni6d_real0", "det")),
     ("centroid-residual t beats absolute t on the far split [ours]", ("v2", "far_det"), ("v2_abs", "far_det")),
-)  # fmt: skip
+)
 KEYS = (("add_s_auc", "ADD-S AUC"), ("add_or_add_s_auc", "ADD(S) AUC"))
 
 
@@ -208,17 +224,24 @@ def _rotation_section(study, runs, data: Path | None) -> list[str]:
             rows[run.name] = {int(k): v for k, v in json.loads(path.read_text()).items()}
     if not rows:
         return []
-    names = {o["obj_id"]: (f"**{o['name']}**" if o["symmetric"] else o["name"])
-             for o in _load(study, next(iter(rows)), "det")["per_object"]}  # fmt: skip
+    names = {
+        o["obj_id"]: (f"**{o['name']}**" if o["symmetric"] else o["name"])
+        for o in _load(study, next(iter(rows)), "det")["per_object"]
+    }
     if data is not None and (Path(data) / "test").is_dir():
         rows = {"test set, GT rotations": rotation_spread(gt_rotations(data)), **rows}
-    lines = ["## Do the step-2 networks use their input?", "",
-             "Median angle, in degrees, of each run's rotation estimates (on step-1 detections) from their mean, "
-             "per object: 0 means the network gives every instance of the class the same rotation whatever it "
-             "sees; the first row is the spread of the true rotations of the test set, which a network that got "
-             "the rotations right would match. Symmetric objects in bold (their rotation about the symmetry "
-             "axis is arbitrary, so their spread need not match).", "",
-             f"| run | {' | '.join(names.values())} |", "|---|" + "---:|" * len(names)]  # fmt: skip
+    lines = [
+        "## Do the step-2 networks use their input?",
+        "",
+        "Median angle, in degrees, of each run's rotation estimates (on step-1 detections) from their mean, "
+        "per object: 0 means the network gives every instance of the class the same rotation whatever it "
+        "sees; the first row is the spread of the true rotations of the test set, which a network that got "
+        "the rotations right would match. Symmetric objects in bold (their rotation about the symmetry "
+        "axis is arbitrary, so their spread need not match).",
+        "",
+        f"| run | {' | '.join(names.values())} |",
+        "|---|" + "---:|" * len(names),
+    ]
     for name, spread in rows.items():
         lines.append(f"| {name} | {' | '.join(f'{spread[o]:.0f}' if o in spread else '-' for o in names)} |")
     return lines
@@ -247,8 +270,13 @@ def _seed_counts(study) -> tuple[str, int]:
 
 
 # Table 8's rows: run, label
-TABLE8 = {"v2_box_mask": "none", "v2_aux_d": "{D}", "v2_aux_dxy": "{D, XY}", "v2_aux_dnrm": "{D, NRM}",
-          "v2": "{D, XY, NRM}"}  # fmt: skip
+TABLE8 = {
+    "v2_box_mask": "none",
+    "v2_aux_d": "{D}",
+    "v2_aux_dxy": "{D, XY}",
+    "v2_aux_dnrm": "{D, NRM}",
+    "v2": "{D, XY, NRM}",
+}
 
 
 def _table8_order(ours: dict[str, float], sd: float) -> str:
@@ -265,9 +293,11 @@ def _table8_order(ours: dict[str, float], sd: float) -> str:
         return text
 
     span = max(ours.values()) - min(ours.values())
-    return (f" Ordered by ADD-S AUC, ours: {order(ours)}; the paper's: {order(paper)}. The whole span here is "
-            f"{span:.1f} points, against a margin of {_margin(sd):.2f} for one pair: "
-            "an order of five single runs, not a verdict.")
+    return (
+        f" Ordered by ADD-S AUC, ours: {order(ours)}; the paper's: {order(paper)}. The whole span here is "
+        f"{span:.1f} points, against a margin of {_margin(sd):.2f} for one pair: "
+        "an order of five single runs, not a verdict."
+    )
 
 
 def _findings(study) -> list[str]:
@@ -281,8 +311,10 @@ def _findings(study) -> list[str]:
     near, far = _auc(study, "v2"), _auc(study, "v2", "far_det")
     abs_near, abs_far = _auc(study, "v2_abs"), _auc(study, "v2_abs", "far_det")
     if None in (near, far, abs_near, abs_far):
-        bullets.append("- **Translation, centroid-residual against absolute [ours].** Pending (`v2`, `v2_abs` with "
-                       "their far-split evaluations).")
+        bullets.append(
+            "- **Translation, centroid-residual against absolute [ours].** Pending (`v2`, `v2_abs` with "
+            "their far-split evaluations)."
+        )
     else:
         bullets.append(
             "- **Translation, centroid-residual against absolute [ours].** The one verdict about a mechanism "
@@ -293,21 +325,31 @@ def _findings(study) -> list[str]:
             f"the claim {judge(near, abs_near)} near and {judge(far, abs_far)} far. The absolute head keeps "
             f"{100 * abs_far[0] / abs_near[0]:.0f} % of its near-split score on the far split, the residual "
             f"{100 * far[0] / near[0]:.0f} %"
-            + (": the residual's translation carries to unseen distances, the absolute head's does not."
-               if far[0] / near[0] > 2 * abs_far[0] / abs_near[0] else "."))
+            + (
+                ": the residual's translation carries to unseen distances, the absolute head's does not."
+                if far[0] / near[0] > 2 * abs_far[0] / abs_near[0]
+                else "."
+            )
+        )
 
     feature, image = _auc(study, "v2_feature"), _auc(study, "v2_box_mask")
     if feature is None or image is None:
         bullets.append("- **Table 6.** Pending (`v2_feature`, `v2_box_mask`).")
     else:
         spreads = [_range_of_spread(study, run) for run in ("v2_feature", "v2_box_mask")]
-        spread = ("" if None in spreads else f" Its RT head's rotations vary {spreads[0]} degrees from their class "
-                  f"mean (per object) against {spreads[1]} for `v2_box_mask` (the table above): a difference of "
-                  "two single runs whose heads collapsed to different degrees says which run escaped the collapse "
-                  "more, not which denoising a network that learns rotation prefers.")  # fmt: skip
-        bullets.append(f"- **Table 6.** Feature-level denoising scores {fmt(feature)} against image-level "
-                       f"{fmt(image)} ({feature[0] - image[0]:+.1f} ADD-S AUC; the claim, image-level above "
-                       f"feature-level, is {judge(image, feature)}).{spread}")
+        spread = (
+            ""
+            if None in spreads
+            else f" Its RT head's rotations vary {spreads[0]} degrees from their class "
+            f"mean (per object) against {spreads[1]} for `v2_box_mask` (the table above): a difference of "
+            "two single runs whose heads collapsed to different degrees says which run escaped the collapse "
+            "more, not which denoising a network that learns rotation prefers."
+        )
+        bullets.append(
+            f"- **Table 6.** Feature-level denoising scores {fmt(feature)} against image-level "
+            f"{fmt(image)} ({feature[0] - image[0]:+.1f} ADD-S AUC; the claim, image-level above "
+            f"feature-level, is {judge(image, feature)}).{spread}"
+        )
 
     uv, rgbd = _seg(study, "seg_rgbd_uv"), _seg(study, "seg_rgbd")
     det_uv, det = _auc(study, "v2", "det_uv"), _auc(study, "v2")
@@ -320,7 +362,8 @@ def _findings(study) -> list[str]:
             f"{rgbd['miou_mean_of_objects']:.1f} and mask AP {uv['mask_ap']:.1f} against {rgbd['mask_ap']:.1f} "
             "(step 1's own run-to-run spread was 64.8-65.9 mask AP, docs/benchmarks.md), and Uni6Dv2 on its "
             f"detections scores {fmt(det_uv)} against {fmt(det)} on the RGB-D step 1's ({judge(det, det_uv)}); "
-            f"the paper saw UV lower its mIoU by {paper:.1f} points.")
+            f"the paper saw UV lower its mIoU by {paper:.1f} points."
+        )
 
     table8 = {run: _auc(study, run) for run in TABLE8}
     spreads = {run: _range_of_spread(study, run) for run in TABLE8}
@@ -332,21 +375,28 @@ def _findings(study) -> list[str]:
         if pair is None or none is None or full is None:
             continue
         spread = "" if spreads[run] is None else f"; rotations vary {spreads[run]} degrees from the class mean"
-        parts.append(f"{TABLE8[run]} scores {fmt(pair)} ({pair[0] - none[0]:+.1f} ADD-S AUC against no auxiliary "
-                     f"target, {judge(pair, none)}; {pair[0] - full[0]:+.1f} against {{D, XY, NRM}}, "
-                     f"{judge(pair, full)}{spread})")  # fmt: skip
+        parts.append(
+            f"{TABLE8[run]} scores {fmt(pair)} ({pair[0] - none[0]:+.1f} ADD-S AUC against no auxiliary "
+            f"target, {judge(pair, none)}; {pair[0] - full[0]:+.1f} against {{D, XY, NRM}}, "
+            f"{judge(pair, full)}{spread})"
+        )
     if parts:
         paper = PAPER["t8"]
         bullets.append(
             f"- **Table 8.** Against no auxiliary target ({fmt(none)}) and all three ({fmt(full)}): "
-            + "; ".join(parts) + ". The paper: {D} alone "
+            + "; ".join(parts)
+            + ". The paper: {D} alone "
             f"{paper['v2_aux_d'][0] - paper['v2_box_mask'][0]:+.2f} ADD-S AUC, {{D, XY}} and {{D, NRM}} "
             f"{paper['v2_aux_dxy'][0] - paper['v2'][0]:+.2f} and {paper['v2_aux_dnrm'][0] - paper['v2'][0]:+.2f} "
             "against all three. The targets train only the depth denoiser; how far each run's RT head "
             f"collapsed is in the table above (all three: {spreads['v2'] or 'pending'} degrees, "
             f"none: {spreads['v2_box_mask'] or 'pending'})."
-            + (f" Still to run: {', '.join(pending)}." if pending else
-               _table8_order({run: pair[0] for run, pair in table8.items()}, sd)))
+            + (
+                f" Still to run: {', '.join(pending)}."
+                if pending
+                else _table8_order({run: pair[0] for run, pair in table8.items()}, sd)
+            )
+        )
     else:
         bullets.append("- **Table 8.** Pending (`v2_box_mask`, `v2`, `v2_aux_*`).")
 
@@ -358,10 +408,12 @@ def _findings(study) -> list[str]:
             shares.append(f"{share} %: {fmt(v2)} against {fmt(uni6d)} ({v2[0] - uni6d[0]:+.1f}, {judge(v2, uni6d)})")
     if shares:
         gaps = {p: PAPER["t9"]["v2"][p][0] - PAPER["t9"]["uni6d"][p][0] for p in (100, 0)}
-        bullets.append("- **Table 9.** Uni6Dv2 against Uni6D by share of sensor-domain training frames (ADD-S / "
-                       "ADD(S) AUC, each on the step-1 run of its share): " + "; ".join(shares) + ". The paper's "
-                       f"gap widens as the share falls ({gaps[100]:+.1f} ADD-S AUC at 100 %, {gaps[0]:+.1f} at 0 %)."
-                       + _table9_spans(study, table9, sd))
+        bullets.append(
+            "- **Table 9.** Uni6Dv2 against Uni6D by share of sensor-domain training frames (ADD-S / "
+            "ADD(S) AUC, each on the step-1 run of its share): " + "; ".join(shares) + ". The paper's "
+            f"gap widens as the share falls ({gaps[100]:+.1f} ADD-S AUC at 100 %, {gaps[0]:+.1f} at 0 %)."
+            + _table9_spans(study, table9, sd)
+        )
     else:
         bullets.append("- **Table 9.** Pending (the `*_real10`, `*_real1`, `*_real0` runs).")
 
@@ -374,7 +426,8 @@ def _findings(study) -> list[str]:
             f"- **The seed spread.** The seed sd rests on {provenance}, so the margin (2 x sqrt(2) x sd, "
             f"{_margin(sd):.2f} ADD-S AUC points) is itself uncertain: with {dof} degrees of freedom a 90 % confidence "
             f"interval of the true sd runs from {low:.2f} to {high:.1f} times the estimate (chi-square), so verdicts "
-            "near the margin are provisional.")
+            "near the margin are provisional."
+        )
     return bullets
 
 
@@ -387,40 +440,52 @@ def _table9_spans(study, table9: dict[str, dict[int, tuple[float, float] | None]
     seg = [_seg(study, _share_run("seg_rgbd", p)) for p in SHARES]
     if sd is None or None in [*table9["v2"].values(), *table9["uni6d"].values(), *seg]:
         return ""
-    span = {m: (min(a[0] for a in by_share.values()), max(a[0] for a in by_share.values()))
-            for m, by_share in table9.items()}  # fmt: skip
+    span = {
+        m: (min(a[0] for a in by_share.values()), max(a[0] for a in by_share.values()))
+        for m, by_share in table9.items()
+    }
     change = {m: by_share[0][0] - by_share[100][0] for m, by_share in table9.items()}  # the paper's ends
     aps = [s["mask_ap"] for s in seg]
     moved = [name for m, name in (("v2", "Uni6Dv2"), ("uni6d", "Uni6D")) if verdict(change[m], sd) != "within noise"]
     paper = {m: PAPER["t9"][m][100][0] - PAPER["t9"][m][0][0] for m in ("v2", "uni6d")}
-    head = (f" From 100 % to 0 % Uni6Dv2 changes by {change['v2']:+.1f} ADD-S AUC and Uni6D by "
-            f"{change['uni6d']:+.1f} (all four shares: {span['v2'][0]:.1f}-{span['v2'][1]:.1f} and "
-            f"{span['uni6d'][0]:.1f}-{span['uni6d'][1]:.1f}; step 1 {min(aps):.1f}-{max(aps):.1f} mask AP), ")
+    head = (
+        f" From 100 % to 0 % Uni6Dv2 changes by {change['v2']:+.1f} ADD-S AUC and Uni6D by "
+        f"{change['uni6d']:+.1f} (all four shares: {span['v2'][0]:.1f}-{span['v2'][1]:.1f} and "
+        f"{span['uni6d'][0]:.1f}-{span['uni6d'][1]:.1f}; step 1 {min(aps):.1f}-{max(aps):.1f} mask AP), "
+    )
     if moved:
-        return (head + f"{' and '.join(moved)} beyond the margin ({_margin(sd):.2f}); the paper's Uni6D loses "
-                f"{paper['uni6d']:.1f} points from 100 % to 0 % and its Uni6Dv2 {paper['v2']:.1f}.")
-    return (head + f"both within noise (margin {_margin(sd):.2f}), where the paper's Uni6D loses "
-            f"{paper['uni6d']:.1f} points and its Uni6Dv2 {paper['v2']:.1f}. Why, we think: "
-            "the sensor-domain frames here are the clean renders (same renderer, materials and lighting) passed "
-            "through `uni6d.synth.noise`: Kinect-v1 axial depth noise of 1.2-1.6 mm at the test split's "
-            "0.45-0.85 m, dropouts at depth edges and grazing angles, 0-3 holes, and in the image read noise "
-            "of 2 DN, shot noise and 3 % colour gains, no blur or JPEG. That is a far smaller step than from "
-            "the paper's synthetic frames to real YCB-V ones (materials, lighting, the sensor's systematic "
-            "errors), so the clean frames already train both networks for the test domain, and the gap that "
-            "Uni6Dv2's denoising closes in the paper is not there to close. The share is the knob "
-            "`data.real_share`; a harsher sensor model (`SynthConfig.depth_noise` and `photometric_noise`, "
-            "Python API) would be the test of the claim.")
+        return (
+            head + f"{' and '.join(moved)} beyond the margin ({_margin(sd):.2f}); the paper's Uni6D loses "
+            f"{paper['uni6d']:.1f} points from 100 % to 0 % and its Uni6Dv2 {paper['v2']:.1f}."
+        )
+    return (
+        head + f"both within noise (margin {_margin(sd):.2f}), where the paper's Uni6D loses "
+        f"{paper['uni6d']:.1f} points and its Uni6Dv2 {paper['v2']:.1f}. Why, we think: "
+        "the sensor-domain frames here are the clean renders (same renderer, materials and lighting) passed "
+        "through `uni6d.synth.noise`: Kinect-v1 axial depth noise of 1.2-1.6 mm at the test split's "
+        "0.45-0.85 m, dropouts at depth edges and grazing angles, 0-3 holes, and in the image read noise "
+        "of 2 DN, shot noise and 3 % colour gains, no blur or JPEG. That is a far smaller step than from "
+        "the paper's synthetic frames to real YCB-V ones (materials, lighting, the sensor's systematic "
+        "errors), so the clean frames already train both networks for the test domain, and the gap that "
+        "Uni6Dv2's denoising closes in the paper is not there to close. The share is the knob "
+        "`data.real_share`; a harsher sensor model (`SynthConfig.depth_noise` and `photometric_noise`, "
+        "Python API) would be the test of the claim."
+    )
 
 
 def _claims(study) -> list[str]:
     sds = {key: seed_sd(study, key) for key, _ in KEYS}
     spread = ", ".join(f"{name} {'-' if sds[k] is None else f'{sds[k]:.2f}'}" for k, name in KEYS)
-    lines = ["## Which of the paper's claims hold here", "",
-             f"Each claim compares two runs (pooled AUC, the first minus the second). A single-run difference is "
-             f"claimed only beyond 2 standard deviations of a difference, 2 x sqrt(2) x the seed-to-seed sd "
-             f"(the seeds 0-2 of both methods that are done, pooled; n in Table 5): sd = {spread} points.", "",
-             "| claim | ADD-S AUC: difference | verdict | ADD(S) AUC: difference | verdict |",
-             "|---|---:|---|---:|---|"]  # fmt: skip
+    lines = [
+        "## Which of the paper's claims hold here",
+        "",
+        f"Each claim compares two runs (pooled AUC, the first minus the second). A single-run difference is "
+        f"claimed only beyond 2 standard deviations of a difference, 2 x sqrt(2) x the seed-to-seed sd "
+        f"(the seeds 0-2 of both methods that are done, pooled; n in Table 5): sd = {spread} points.",
+        "",
+        "| claim | ADD-S AUC: difference | verdict | ADD(S) AUC: difference | verdict |",
+        "|---|---:|---|---:|---|",
+    ]
     findings = [textwrap.fill(b, width=100, subsequent_indent="  ", break_on_hyphens=False) for b in _findings(study)]
     tail = ["", "How to read the verdicts:", "", READING.rstrip(), *findings, READING_TAIL]
     for claim, a, b in CLAIMS:
@@ -581,9 +646,16 @@ def _plot_curves(study, path: Path) -> Path | None:
 
     from uni6d.metrics.accuracy import accuracy_curve
 
-    runs = [(run, ev, label) for run, ev, label in (("v2", "det", "Uni6Dv2, DT"), ("uni6d", "det", "Uni6D, DT"),
-                                                    ("v2", "gt", "Uni6Dv2, GT"), ("uni6d", "gt", "Uni6D, GT"))
-            if _load(study, run, ev) is not None]  # fmt: skip
+    runs = [
+        (run, ev, label)
+        for run, ev, label in (
+            ("v2", "det", "Uni6Dv2, DT"),
+            ("uni6d", "det", "Uni6D, DT"),
+            ("v2", "gt", "Uni6Dv2, GT"),
+            ("uni6d", "gt", "Uni6D, GT"),
+        )
+        if _load(study, run, ev) is not None
+    ]
     if not runs:
         return None
     fig, axes = plt.subplots(1, 2, figsize=(10, 4), sharey=True)
@@ -646,8 +718,15 @@ def _overlays(study, data: Path, images: Path) -> list[tuple[str, Path]]:
     for label, frame_ids in (("successes", ranked[:3]), ("failures", ranked[-3:])):
         folder = study.out / "report_overlays" / label
         by_id = {f: test.load_frame(f) for f in frame_ids}
-        predict_frames(est, (by_id[f] for f in frame_ids), folder, models=models, names=dict(test.info.obj_names),
-                       total=len(frame_ids), progress=False)  # fmt: skip
+        predict_frames(
+            est,
+            (by_id[f] for f in frame_ids),
+            folder,
+            models=models,
+            names=dict(test.info.obj_names),
+            total=len(frame_ids),
+            progress=False,
+        )
         grid = overlay_grid(sorted((folder / "overlays").glob("*.png")), folder / "grid.png")
         shown.append((label, _half_size_jpeg(grid, images / f"results_{label}.jpg")))
     return shown
@@ -668,7 +747,7 @@ def write_report(study, path: Path, runs, data: Path | None = None, status: str 
         "Cells: **ADD-S AUC / ADD(S) AUC**, percent, pooled over the test instances (VOCap, 0-10 cm; misses "
         "count as infinite error). Ours: the synthetic `lite` benchmark (train on clean synthetic + sensor-domain "
         "frames, test on sensor-domain frames), `lite` presets (R18-FPN 64 from random weights, 1200 step-2 "
-        "iterations on 2 CPU cores; bf16 autocast where the CPU has it, see \"The runs\" at the end). Paper: real "
+        'iterations on 2 CPU cores; bf16 autocast where the CPU has it, see "The runs" at the end). Paper: real '
         "YCB-Video, R50 from pretrained weights, 40 epochs on 16 GPUs, given for reference only: the two are not "
         "comparable in level, only in direction.",
         "",
@@ -678,38 +757,70 @@ def write_report(study, path: Path, runs, data: Path | None = None, status: str 
         "| Box | Mask | Depth | ours, based on GT | ours, based on DT | paper, GT | paper, DT |",
         "|:-:|:-:|:-:|---:|---:|---:|---:|",
     ]
-    for run, marks in (("uni6d", ("", "", "")), ("v2_box", ("x", "", "")), ("v2_box_mask", ("x", "x", "")),
-                       ("v2", ("x", "x", "x"))):  # fmt: skip
+    for run, marks in (
+        ("uni6d", ("", "", "")),
+        ("v2_box", ("x", "", "")),
+        ("v2_box_mask", ("x", "x", "")),
+        ("v2", ("x", "x", "x")),
+    ):
         gt, det = PAPER["t5"][run]
-        lines.append(f"| {' | '.join(marks)} | {_pair(load(run, 'gt'))} | {_pair(load(run))} | {_paper(gt)} | "
-                     f"{_paper(det)} |")  # fmt: skip
-    lines += ["", "Seed spread (seeds 0, 1, 2 where done; mean ± standard deviation over n runs):", "",
-              "| method | based on GT | based on DT |", "|---|---:|---:|"]  # fmt: skip
+        lines.append(
+            f"| {' | '.join(marks)} | {_pair(load(run, 'gt'))} | {_pair(load(run))} | {_paper(gt)} | {_paper(det)} |"
+        )
+    lines += [
+        "",
+        "Seed spread (seeds 0, 1, 2 where done; mean ± standard deviation over n runs):",
+        "",
+        "| method | based on GT | based on DT |",
+        "|---|---:|---:|",
+    ]
     for name, method in (("Uni6Dv2", "v2"), ("Uni6D", "uni6d")):
         seeds = [method, f"{method}_seed1", f"{method}_seed2"]
         lines.append(f"| {name} | {_spread(study, seeds, 'gt')} | {_spread(study, seeds, 'det')} |")
-    lines += ["", "## Table 6: feature-level vs image-level instance-outside denoising (no depth denoiser)", "",
-              "| strategy | ours | paper |", "|---|---:|---:|"]  # fmt: skip
-    for run, name in (("uni6d", "no denoising (Uni6D)"), ("v2_feature", "feature-level"),
-                      ("v2_box_mask", "image-level")):  # fmt: skip
+    lines += [
+        "",
+        "## Table 6: feature-level vs image-level instance-outside denoising (no depth denoiser)",
+        "",
+        "| strategy | ours | paper |",
+        "|---|---:|---:|",
+    ]
+    for run, name in (
+        ("uni6d", "no denoising (Uni6D)"),
+        ("v2_feature", "feature-level"),
+        ("v2_box_mask", "image-level"),
+    ):
         lines.append(f"| {name} | {_pair(load(run))} | {_paper(PAPER['t6'][run])} |")
-    lines += ["", "## Table 7: step-1 input, RGB-D vs RGB-D + UV", "",
-              "| step-1 input | ours: mIoU | ours: mask AP | ours: Uni6Dv2 on its detections | paper: mIoU | paper |",
-              "|---|---:|---:|---:|---:|---:|"]  # fmt: skip
+    lines += [
+        "",
+        "## Table 7: step-1 input, RGB-D vs RGB-D + UV",
+        "",
+        "| step-1 input | ours: mIoU | ours: mask AP | ours: Uni6Dv2 on its detections | paper: mIoU | paper |",
+        "|---|---:|---:|---:|---:|---:|",
+    ]
     for seg, ev, name in (("seg_rgbd_uv", "det_uv", "RGB-D with UV"), ("seg_rgbd", "det", "RGB-D")):
         s = _seg(study, seg)
         miou = f"{s['miou_mean_of_objects']:.1f}" if s else PENDING
         ap = f"{s['mask_ap']:.1f}" if s else PENDING
         p = PAPER["t7"][seg]
         lines.append(f"| {name} | {miou} | {ap} | {_pair(load('v2', ev))} | {p[0]:.2f} | {_paper(p[1:])} |")
-    lines += ["", "## Table 8: auxiliary targets of the depth denoiser", "",
-              "| D | XY | NRM | ours | paper |", "|:-:|:-:|:-:|---:|---:|"]  # fmt: skip
+    lines += [
+        "",
+        "## Table 8: auxiliary targets of the depth denoiser",
+        "",
+        "| D | XY | NRM | ours | paper |",
+        "|:-:|:-:|:-:|---:|---:|",
+    ]
     for run, label in TABLE8.items():
         targets = () if label == "none" else label.strip("{}").split(", ")
         marks = ["x" if target in targets else "" for target in ("D", "XY", "NRM")]
         lines.append(f"| {' | '.join(marks)} | {_pair(load(run))} | {_paper(PAPER['t8'][run])} |")
-    lines += ["", "## Table 9: share of sensor-domain (\"real\") training frames", "",
-              "| method | 100 % | 10 % | 1 % | 0 % |", "|---|---:|---:|---:|---:|"]  # fmt: skip
+    lines += [
+        "",
+        '## Table 9: share of sensor-domain ("real") training frames',
+        "",
+        "| method | 100 % | 10 % | 1 % | 0 % |",
+        "|---|---:|---:|---:|---:|",
+    ]
     for method, name in (("uni6d", "Uni6D"), ("v2", "Uni6Dv2")):
         ours = [_pair(load(_share_run(method, p))) for p in SHARES]
         paper = [_paper(PAPER["t9"][method][p]) for p in SHARES]
@@ -717,26 +828,43 @@ def write_report(study, path: Path, runs, data: Path | None = None, status: str 
         lines.append(f"| {name}, paper | {' | '.join(paper)} |")
     aps = [_seg(study, _share_run("seg_rgbd", p)) for p in SHARES]
     aps = [PENDING if ap is None else f"{ap['mask_ap']:.1f}" for ap in aps]
-    lines += [f"| step 1 of the same share, ours: mask AP | {' | '.join(aps)} |", "",
-              "Each share trains both steps on it: the Uni6Dv2 rows use the detections of a step-1 run of the same "
-              "share (`seg_rgbd_real10`, ...), Uni6D its own."]  # fmt: skip
+    lines += [
+        f"| step 1 of the same share, ours: mask AP | {' | '.join(aps)} |",
+        "",
+        "Each share trains both steps on it: the Uni6Dv2 rows use the detections of a step-1 run of the same "
+        "share (`seg_rgbd_real10`, ...), Uni6D its own.",
+    ]
     plot = _plot_real_share(study, path.parent / "images" / "results_real_share.png")
     if plot is not None:
-        lines += ["", f"![AUC vs share of sensor-domain frames](images/{plot.name})", "",
-                  "Pooled AUC based on DT; the bars are +-1 seed-to-seed sd (\"Which of the paper's claims hold "
-                  "here\"): two points less than 2.8 bar half-lengths apart (the margin, 2 x sqrt(2) sd) "
-                  "are within noise."]  # fmt: skip
-    lines += ["", "## Translation: absolute vs centroid residual, near and far test splits", "",
-              "`test`: camera distances 0.45-0.85 m, as in training; `test_far`: 0.95-1.25 m, outside it.", "",
-              "| translation | test, based on DT | test, based on GT | test_far, based on DT |", "|---|---:|---:|---:|"]
+        lines += [
+            "",
+            f"![AUC vs share of sensor-domain frames](images/{plot.name})",
+            "",
+            "Pooled AUC based on DT; the bars are +-1 seed-to-seed sd (\"Which of the paper's claims hold "
+            'here"): two points less than 2.8 bar half-lengths apart (the margin, 2 x sqrt(2) sd) '
+            "are within noise.",
+        ]
+    lines += [
+        "",
+        "## Translation: absolute vs centroid residual, near and far test splits",
+        "",
+        "`test`: camera distances 0.45-0.85 m, as in training; `test_far`: 0.95-1.25 m, outside it.",
+        "",
+        "| translation | test, based on DT | test, based on GT | test_far, based on DT |",
+        "|---|---:|---:|---:|",
+    ]
     for run, name in (("v2", "centroid_residual [ours]"), ("v2_abs", "absolute (paper)")):
         lines.append(f"| {name} | {_pair(load(run))} | {_pair(load(run, 'gt'))} | {_pair(load(run, 'far_det'))} |")
     lines += ["", "## Table 4: time per frame", ""]
     timing = study.store / "timing.md"
     if timing.is_file():
-        lines += ["Ours: `uni6d benchmark`, both methods in one run (below); paper: one GPU, network ms / FPS: "
-                  f"Uni6D {PAPER['t4']['uni6d'][0]} ms / {PAPER['t4']['uni6d'][1]}, Uni6Dv2 {PAPER['t4']['v2'][0]} ms / "
-                  f"{PAPER['t4']['v2'][1]}.", "", _timing_section(timing)]
+        lines += [
+            "Ours: `uni6d benchmark`, both methods in one run (below); paper: one GPU, network ms / FPS: "
+            f"Uni6D {PAPER['t4']['uni6d'][0]} ms / {PAPER['t4']['uni6d'][1]}, Uni6Dv2 {PAPER['t4']['v2'][0]} ms / "
+            f"{PAPER['t4']['v2'][1]}.",
+            "",
+            _timing_section(timing),
+        ]
     else:
         lines.append(PENDING)
     rotation = _rotation_section(study, runs, data)
@@ -747,23 +875,36 @@ def write_report(study, path: Path, runs, data: Path | None = None, status: str 
     if data is not None:
         shown = _overlays(study, data, path.parent / "images")
         if shown:
-            lines += ["", "## Typical successes and failures (Uni6Dv2, step-1 detections)", "",
-                      "The three test frames with the lowest and the three with the highest mean ADD(S) / diameter "
-                      "(a missed instance counts as 1 d): model points, 3D box and axes at the estimated pose.", ""]
+            lines += [
+                "",
+                "## Typical successes and failures (Uni6Dv2, step-1 detections)",
+                "",
+                "The three test frames with the lowest and the three with the highest mean ADD(S) / diameter "
+                "(a missed instance counts as 1 d): model points, 3D box and axes at the estimated pose.",
+                "",
+            ]
             lines += [f"{label.capitalize()}:\n\n![{label}](images/{grid.name})\n" for label, grid in shown]
-    lines += ["", "## The runs", "", "Where and how each finished run trained (`train.json` in the store; "
-              "threads: torch threads of its worker, \"shared\" when another worker of the study trained or "
-              "evaluated on the same cores at the time, which lengthens its minutes; a resumed run's minutes add up "
-              "all its parts from the images/s in its `log.jsonl`, its last part's own time beside them):", "",
-              "| run | purpose | overrides | precision | CPU | threads | training, min | date |",
-              "|---|---|---|---|---|---:|---:|---|"]
+    lines += [
+        "",
+        "## The runs",
+        "",
+        "Where and how each finished run trained (`train.json` in the store; "
+        'threads: torch threads of its worker, "shared" when another worker of the study trained or '
+        "evaluated on the same cores at the time, which lengthens its minutes; a resumed run's minutes add up "
+        "all its parts from the images/s in its `log.jsonl`, its last part's own time beside them):",
+        "",
+        "| run | purpose | overrides | precision | CPU | threads | training, min | date |",
+        "|---|---|---|---|---|---:|---:|---|",
+    ]
     for run in runs:
         info = _train_info(study, run.name)
         if info is not None:
             overrides = ", ".join(f"`{o}`" for o in run.overrides) or "-"
             threads = f"{info['threads']}{' shared' if info.get('shared_cpu') else ''}"
-            lines.append(f"| {run.name} | {run.purpose} | {overrides} | {info['precision']} | {info['cpu']} | "
-                         f"{threads} | {_train_minutes(study, run.name, info)} | {info['date']} |")  # fmt: skip
+            lines.append(
+                f"| {run.name} | {run.purpose} | {overrides} | {info['precision']} | {info['cpu']} | "
+                f"{threads} | {_train_minutes(study, run.name, info)} | {info['date']} |"
+            )
     lines += ["", "## Per object, based on DT", ""]
     lines += _per_object(study, [r.name for r in runs if r.step == "pose"], "det") or [PENDING]
     lines.append("")

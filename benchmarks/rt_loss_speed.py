@@ -58,9 +58,11 @@ def main(argv: list[str] | None = None) -> int:
         full, loss_full = _time(args, inputs)
     if abs(loss_full - loss_per_set) > 1e-6 * max(1.0, abs(loss_full)):
         raise SystemExit(f"the two searches disagree: {loss_full} vs {loss_per_set}")
-    print(f"{cpu_name()}, torch {torch.__version__}, one thread; {args.items} items of {args.points} points, "
-          f"padded to {sym_R.shape[1]} symmetries: full padded search {full:.0f} ms, per item's set {per_set:.0f} ms "
-          f"(forward + backward; loss {loss_full:.6f} both)")  # fmt: skip
+    print(
+        f"{cpu_name()}, torch {torch.__version__}, one thread; {args.items} items of {args.points} points, "
+        f"padded to {sym_R.shape[1]} symmetries: full padded search {full:.0f} ms, per item's set {per_set:.0f} ms "
+        f"(forward + backward; loss {loss_full:.6f} both)"
+    )
     return 0
 
 

@@ -71,16 +71,24 @@ def main(argv=None) -> str:
     image = _image()
     lite = load_config(SegConfig, "seg", "lite")
     rows = []
-    configs = [(f"{b}, paper heads (FPN 256)", apply_overrides(SegConfig, {}, [f"model.backbone={b}"])) for b in BACKBONES]
-    configs += [(f"{b}, lite heads (FPN 64)", apply_overrides(SegConfig, to_dict(lite), [f"model.backbone={b}"]))
-                for b in ("resnet18", "mobilenet_v3_large")]
+    configs = [
+        (f"{b}, paper heads (FPN 256)", apply_overrides(SegConfig, {}, [f"model.backbone={b}"])) for b in BACKBONES
+    ]
+    configs += [
+        (f"{b}, lite heads (FPN 64)", apply_overrides(SegConfig, to_dict(lite), [f"model.backbone={b}"]))
+        for b in ("resnet18", "mobilenet_v3_large")
+    ]
     models = [(name, build_seg_model(cfg, num_classes=7)) for name, cfg in configs]
     if args.checkpoint:
-        models.append((f"trained lite checkpoint ({args.checkpoint.parent.name})", load_seg_checkpoint(args.checkpoint).model))
+        models.append(
+            (f"trained lite checkpoint ({args.checkpoint.parent.name})", load_seg_checkpoint(args.checkpoint).model)
+        )
     for name, model in models:
-        for bf16 in ((False,) if args.no_bf16 else (False, True)):
+        for bf16 in (False,) if args.no_bf16 else (False, True):
             med, p10, p90 = time_model(model, image, args.frames, bf16)
-            rows.append(f"| {name} | {'bf16 + channels_last' if bf16 else 'fp32'} | {med:.0f} | {p10:.0f} | {p90:.0f} |")
+            rows.append(
+                f"| {name} | {'bf16 + channels_last' if bf16 else 'fp32'} | {med:.0f} | {p10:.0f} | {p90:.0f} |"
+            )
             print(rows[-1], flush=True)
 
     lines = [

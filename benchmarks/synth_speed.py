@@ -43,9 +43,15 @@ def sampled(config: SynthConfig, n_scenes: int | None) -> SynthConfig:
 def machine() -> str:
     cpu = cpu_name()
     cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count()
-    load = f", load average {os.getloadavg()[0]:.1f} at the start (the cores are shared)" if hasattr(os, "getloadavg") else ""
-    return (f"{cpu}, {cores} cores visible{load}; Python {platform.python_version()}, numpy {np.__version__}, "
-            f"pybullet {metadata.version('pybullet')} TinyRenderer (CPU)")
+    load = (
+        f", load average {os.getloadavg()[0]:.1f} at the start (the cores are shared)"
+        if hasattr(os, "getloadavg")
+        else ""
+    )
+    return (
+        f"{cpu}, {cores} cores visible{load}; Python {platform.python_version()}, numpy {np.__version__}, "
+        f"pybullet {metadata.version('pybullet')} TinyRenderer (CPU)"
+    )
 
 
 def picture(root: Path, path: Path, n_frames: int = 2) -> None:
@@ -61,8 +67,21 @@ def picture(root: Path, path: Path, n_frames: int = 2) -> None:
         ids = ds.frame_ids()
         for k in np.linspace(0, len(ids) - 1, n_frames).round().astype(int):
             rows.append((label, ids[k], ds.load_frame(ids[k])))
-    colours = np.array([[230, 25, 75], [60, 180, 75], [255, 225, 25], [0, 130, 200], [245, 130, 48],
-                        [145, 30, 180], [70, 240, 240], [240, 50, 230], [210, 245, 60], [0, 128, 128]], np.uint8)
+    colours = np.array(
+        [
+            [230, 25, 75],
+            [60, 180, 75],
+            [255, 225, 25],
+            [0, 130, 200],
+            [245, 130, 48],
+            [145, 30, 180],
+            [70, 240, 240],
+            [240, 50, 230],
+            [210, 245, 60],
+            [0, 128, 128],
+        ],
+        np.uint8,
+    )
     fig, axes = plt.subplots(len(rows), 3, figsize=(9.6, 2.5 * len(rows)))
     for r, (label, fid, frame) in enumerate(rows):
         masks = np.zeros_like(frame.rgb)
@@ -86,24 +105,37 @@ def picture(root: Path, path: Path, n_frames: int = 2) -> None:
     plt.close(fig)
 
 
-def section(preset: str, config: SynthConfig, sample: int | None, runs: list[tuple[int, SynthSummary]], command: str) -> str:
+def section(
+    preset: str, config: SynthConfig, sample: int | None, runs: list[tuple[int, SynthSummary]], command: str
+) -> str:
     total_frames = sum(s.n_frames for s in config.splits)
-    lines = [f"<!-- synth-speed:{preset}:begin -->",
-             f"### Preset `{preset}` ({dt.date.today().isoformat()})", "",
-             f"- Command: `{command}`",
-             f"- Machine: {machine()}.",
-             f"- Preset: {total_frames} frames of {config.camera.width}x{config.camera.height} "
-             f"({', '.join(f'{s.name} {s.n_frames}' for s in config.splits)})."]
+    lines = [
+        f"<!-- synth-speed:{preset}:begin -->",
+        f"### Preset `{preset}` ({dt.date.today().isoformat()})",
+        "",
+        f"- Command: `{command}`",
+        f"- Machine: {machine()}.",
+        f"- Preset: {total_frames} frames of {config.camera.width}x{config.camera.height} "
+        f"({', '.join(f'{s.name} {s.n_frames}' for s in config.splits)}).",
+    ]
     if sample is not None:
-        lines.append(f"- Timed on a sample: the first {sample} scene(s) of every split "
-                     f"({runs[0][1].frames_generated} frames); the full preset's time is extrapolated at the "
-                     f"sample's frames/s, start-up included (so slightly pessimistic).")
-    lines += ["", "| workers | frames | instances | seconds | frames/s | whole preset, min |", "|---:|---:|---:|---:|---:|---:|"]
+        lines.append(
+            f"- Timed on a sample: the first {sample} scene(s) of every split "
+            f"({runs[0][1].frames_generated} frames); the full preset's time is extrapolated at the "
+            f"sample's frames/s, start-up included (so slightly pessimistic)."
+        )
+    lines += [
+        "",
+        "| workers | frames | instances | seconds | frames/s | whole preset, min |",
+        "|---:|---:|---:|---:|---:|---:|",
+    ]
     for workers, s in runs:
         instances = sum(x.instances for x in s.splits)
         full_min = total_frames / s.frames_per_s / 60 if s.frames_per_s > 0 else float("nan")
-        lines.append(f"| {workers} | {s.frames_generated} | {instances} | {s.seconds:.1f} | {s.frames_per_s:.2f} | "
-                     f"{full_min:.1f}{' (extrapolated)' if sample is not None else ''} |")
+        lines.append(
+            f"| {workers} | {s.frames_generated} | {instances} | {s.seconds:.1f} | {s.frames_per_s:.2f} | "
+            f"{full_min:.1f}{' (extrapolated)' if sample is not None else ''} |"
+        )
     lines.append(f"<!-- synth-speed:{preset}:end -->")
     return "\n".join(lines)
 
@@ -129,8 +161,10 @@ def main() -> None:
     config = sampled(preset, args.sample_scenes)
     objects = default_object_set()  # loaded once, outside the timings
     command = "python benchmarks/synth_speed.py " + " ".join(
-        [f"--preset {args.preset}"] + ([f"--sample-scenes {args.sample_scenes}"] if args.sample_scenes else [])
-        + [f"--workers {' '.join(map(str, args.workers))}"])
+        [f"--preset {args.preset}"]
+        + ([f"--sample-scenes {args.sample_scenes}"] if args.sample_scenes else [])
+        + [f"--workers {' '.join(map(str, args.workers))}"]
+    )
     runs = []
     tmp = Path(tempfile.mkdtemp(prefix="uni6d_synth_speed_"))
     try:

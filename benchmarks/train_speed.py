@@ -76,8 +76,11 @@ def time_steps(name: str, data: str, steps: int) -> dict:
             opt.step()
             if k >= 2:
                 times[mode].append((time.perf_counter() - t) * 1e3)
-    return {"fp32": statistics.median(times["fp32"]), "bf16": statistics.median(times["bf16"]),
-            "load": statistics.median(load_ms[2:])}  # fmt: skip
+    return {
+        "fp32": statistics.median(times["fp32"]),
+        "bf16": statistics.median(times["bf16"]),
+        "load": statistics.median(load_ms[2:]),
+    }
 
 
 def main(argv=None) -> str:
@@ -100,8 +103,16 @@ def main(argv=None) -> str:
         "precision after 2 warm-up steps. Data loading (building one batch, one process) is timed apart.",
     ]
     columns = ["network", "fp32 ms / step", "bf16 ms / step", "speed-up", "batch loading ms"]
-    return table_section("Training-step time, fp32 and bf16 autocast, on CPU", "train_speed.py", argv, bullets,
-                         columns, "lrrrr", rows, args.write)  # fmt: skip
+    return table_section(
+        "Training-step time, fp32 and bf16 autocast, on CPU",
+        "train_speed.py",
+        argv,
+        bullets,
+        columns,
+        "lrrrr",
+        rows,
+        args.write,
+    )
 
 
 if __name__ == "__main__":

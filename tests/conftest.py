@@ -19,13 +19,28 @@ import pytest
 # a tiny network that still has every part (fast on one core); the same parts as the `tiny`
 # presets, narrower
 SMALL_POSE = [
-    "model.fpn_channels=16", "model.roi_size=7", "model.rt_conv_channels=16", "model.rt_fc_channels=64",
-    "model.abc_head_channels=16", "detector.fpn_channels=16", "detector.representation_size=32",
-    "detector.mask_head_channels=16", "detector.rpn_batch_size=32", "detector.box_batch_size=32",
-    "instance.short_sides=[64]", "instance.test_short_side=64", "instance.max_long=96", "loss.n_points=100",
-]  # fmt: skip
-SMALL_SEG = ["model.fpn_channels=16", "model.representation_size=32", "model.mask_head_channels=16",
-             "model.rpn_batch_size=32", "model.box_batch_size=32"]  # fmt: skip
+    "model.fpn_channels=16",
+    "model.roi_size=7",
+    "model.rt_conv_channels=16",
+    "model.rt_fc_channels=64",
+    "model.abc_head_channels=16",
+    "detector.fpn_channels=16",
+    "detector.representation_size=32",
+    "detector.mask_head_channels=16",
+    "detector.rpn_batch_size=32",
+    "detector.box_batch_size=32",
+    "instance.short_sides=[64]",
+    "instance.test_short_side=64",
+    "instance.max_long=96",
+    "loss.n_points=100",
+]
+SMALL_SEG = [
+    "model.fpn_channels=16",
+    "model.representation_size=32",
+    "model.mask_head_channels=16",
+    "model.rpn_batch_size=32",
+    "model.box_batch_size=32",
+]
 
 
 def sets(overrides: list[str]) -> list[str]:
@@ -52,12 +67,35 @@ def tiny_runs(tiny_data, tmp_path_factory) -> dict[str, Path]:
     from uni6d.cli import main
 
     root = tmp_path_factory.mktemp("tiny_runs")
-    common = ["--config", "tiny", "--data", str(tiny_data), "--set", "optim.max_iters=4",
-              "--set", "train.checkpoint_every=2"]  # fmt: skip
+    common = [
+        "--config",
+        "tiny",
+        "--data",
+        str(tiny_data),
+        "--set",
+        "optim.max_iters=4",
+        "--set",
+        "train.checkpoint_every=2",
+    ]
     runs = {name: root / name for name in ("seg", "uni6dv2", "uni6d")}
     assert main(["train", "--step", "seg", *common, *sets(SMALL_SEG), "--out", str(runs["seg"])]) == 0
     for method in ("uni6dv2", "uni6d"):
         seg = ["--set", f"seg_checkpoint={runs['seg'] / 'final.pth'}"] if method == "uni6dv2" else []
-        assert main(["train", "--step", "pose", "--method", method, *common, *sets(SMALL_POSE), *seg,
-                     "--out", str(runs[method])]) == 0  # fmt: skip
+        assert (
+            main(
+                [
+                    "train",
+                    "--step",
+                    "pose",
+                    "--method",
+                    method,
+                    *common,
+                    *sets(SMALL_POSE),
+                    *seg,
+                    "--out",
+                    str(runs[method]),
+                ]
+            )
+            == 0
+        )
     return runs

@@ -145,8 +145,12 @@ FRAME_ROWS = [
     row("depth-png-cut-in-header", edits(cut("depth/000000.png", 40)), DEPTH_FILE, "truncated"),
     row("rgb-random-bytes", frames(rgb=np.random.default_rng(1).bytes(3000)), RGB_FILE, "not an image"),
     row("rgb-empty-file", frames(rgb=b""), RGB_FILE, "not an image"),
-    row("second-frame-truncated", edits(add("rgb/000001.png", RGB), add("depth/000001.png", DEPTH_MM),
-                                        cut("depth/000001.png", -20)), "{tmp}/in/depth/000001.png", "truncated"),
+    row(
+        "second-frame-truncated",
+        edits(add("rgb/000001.png", RGB), add("depth/000001.png", DEPTH_MM), cut("depth/000001.png", -20)),
+        "{tmp}/in/depth/000001.png",
+        "truncated",
+    ),
     row("rgb-depth-size-mismatch", frames(depth=DEPTH_MM[:40]), DEPTH_FILE, "(40, 64)"),
     row("depth-8-bit-png", frames(depth=np.full((H, W), 70, np.uint8)), DEPTH_FILE, "16-bit"),
     row("depth-3-channel-png", frames(depth=np.dstack([DEPTH_MM] * 3)), DEPTH_FILE, "single-channel"),
@@ -157,10 +161,16 @@ FRAME_ROWS = [
     row("depth-scale-nan", frames(scale="nan"), "--depth-scale", "> 0"),
     row("depth-scale-1000x-too-large", frames(scale="1"), DEPTH_FILE, "millimetres", "--depth-scale"),
     row("depth-scale-1000x-too-small", frames(scale="1e-6"), DEPTH_FILE, "implausibly small", "--depth-scale"),
-    row("metres-stored-as-uint16", frames(depth=np.tile(np.uint16([0, 1, 2, 1]), (H, W // 4))), DEPTH_FILE,
-        "implausibly small", "--depth-scale"),  # fmt: skip
-    row("camera-singular-K", frames(camera={"K": [[60, 60, 31.5], [60, 60, 23.5], [0, 0, 1]]}), CAMERA_FILE,
-        "singular"),
+    row(
+        "metres-stored-as-uint16",
+        frames(depth=np.tile(np.uint16([0, 1, 2, 1]), (H, W // 4))),
+        DEPTH_FILE,
+        "implausibly small",
+        "--depth-scale",
+    ),
+    row(
+        "camera-singular-K", frames(camera={"K": [[60, 60, 31.5], [60, 60, 23.5], [0, 0, 1]]}), CAMERA_FILE, "singular"
+    ),
     row("camera-string-in-K", frames(camera={"K": [[60, 0, "a"], [0, 60, 23.5], [0, 0, 1]]}), CAMERA_FILE, "numbers"),
     row("camera-missing-key", frames(camera={"fx": 60, "fy": 60, "cx": 31.5}), CAMERA_FILE, "fx, fy, cx, cy"),
     row("camera-nan", frames(camera='{"fx": NaN, "fy": 60, "cx": 31.5, "cy": 23.5}'), CAMERA_FILE, "finite"),
@@ -169,7 +179,7 @@ FRAME_ROWS = [
     row("camera-last-row", frames(camera={"K": [*KCAM[:2], [0, 1, 1]]}), CAMERA_FILE, "last row"),
     row("camera-not-json", frames(camera="fx=60 fy=60"), CAMERA_FILE, "JSON"),
     row("camera-json-list", frames(camera="[60, 60, 31.5, 23.5]"), CAMERA_FILE, "'K'"),
-]  # fmt: skip
+]
 
 
 # ---------------------------------------------------------------- checkpoints
@@ -202,22 +212,42 @@ def _zip_not_torch(path: Path, tmp: Path) -> None:
 
 CHECKPOINT_ROWS = [
     row("missing", checkpoint(lambda p, t: None), CKPT_FILE),
-    row("text-file", checkpoint(lambda p, t: p.write_text("not weights\n")), CKPT_FILE, "not a uni6d checkpoint",
-        "text"),  # fmt: skip
+    row(
+        "text-file", checkpoint(lambda p, t: p.write_text("not weights\n")), CKPT_FILE, "not a uni6d checkpoint", "text"
+    ),
     row("empty-file", checkpoint(lambda p, t: p.write_bytes(b"")), CKPT_FILE, "not a uni6d checkpoint", "empty"),
-    row("random-bytes", checkpoint(lambda p, t: p.write_bytes(np.random.default_rng(2).bytes(5000))), CKPT_FILE,
-        "not a uni6d checkpoint"),  # fmt: skip
+    row(
+        "random-bytes",
+        checkpoint(lambda p, t: p.write_bytes(np.random.default_rng(2).bytes(5000))),
+        CKPT_FILE,
+        "not a uni6d checkpoint",
+    ),
     row("png-renamed", checkpoint(lambda p, t: p.write_bytes(_png_bytes(RGB))), CKPT_FILE, "PNG"),
-    row("truncated-1000-bytes", checkpoint(lambda p, t: p.write_bytes(SEG.read_bytes()[:1000])), CKPT_FILE,
-        "truncated"),  # fmt: skip
-    row("truncated-half", checkpoint(lambda p, t: p.write_bytes(SEG.read_bytes()[: SEG.stat().st_size // 2])),
-        CKPT_FILE, "truncated"),  # fmt: skip
+    row(
+        "truncated-1000-bytes", checkpoint(lambda p, t: p.write_bytes(SEG.read_bytes()[:1000])), CKPT_FILE, "truncated"
+    ),
+    row(
+        "truncated-half",
+        checkpoint(lambda p, t: p.write_bytes(SEG.read_bytes()[: SEG.stat().st_size // 2])),
+        CKPT_FILE,
+        "truncated",
+    ),
     row("zip-not-torch", checkpoint(_zip_not_torch), CKPT_FILE, "truncated or corrupt"),
     row("not-a-dict", checkpoint(lambda p, t: torch.save([1, 2], p)), CKPT_FILE, "list"),
-    row("pickle-runs-code", checkpoint(lambda p, t: torch.save({"model": _RunsCode(t / "pwned")}, p)), CKPT_FILE,
-        "refused", "run Python code"),  # fmt: skip
-    row("raw-pickle-runs-code", checkpoint(lambda p, t: p.write_bytes(pickle.dumps(_RunsCode(t / "pwned"), 2))),
-        CKPT_FILE, "refused", "run Python code"),  # fmt: skip
+    row(
+        "pickle-runs-code",
+        checkpoint(lambda p, t: torch.save({"model": _RunsCode(t / "pwned")}, p)),
+        CKPT_FILE,
+        "refused",
+        "run Python code",
+    ),
+    row(
+        "raw-pickle-runs-code",
+        checkpoint(lambda p, t: p.write_bytes(pickle.dumps(_RunsCode(t / "pwned"), 2))),
+        CKPT_FILE,
+        "refused",
+        "run Python code",
+    ),
 ]
 
 # well-formed files that are the wrong checkpoint for a step-2 flag (predict, live)
@@ -263,9 +293,13 @@ TRAIN_ROWS = [
     row("unknown-key", train("--set", "no.such=1"), "--set no.such=1", "unknown key"),
     row("misspelt-key", train("--set", "optim.lrr=0.1"), "--set optim.lrr=0.1", "optim.lr'"),
     row("no-equals", train("--set", "optim"), "--set optim", "key.sub=value"),
-    row("seg-checkpoint-text", lambda tmp: train("--seg-checkpoint", str(checkpoint(
-        lambda p, t: p.write_text("not weights\n"))(tmp)))(tmp), "--seg-checkpoint", CKPT_FILE,
-        "not a uni6d checkpoint"),  # fmt: skip
+    row(
+        "seg-checkpoint-text",
+        lambda tmp: train("--seg-checkpoint", str(checkpoint(lambda p, t: p.write_text("not weights\n"))(tmp)))(tmp),
+        "--seg-checkpoint",
+        CKPT_FILE,
+        "not a uni6d checkpoint",
+    ),
 ]
 
 
@@ -313,25 +347,42 @@ DATA_ROWS = [
     row("a-file", lambda tmp: _write(tmp / "x.json", "{}") or tmp / "x.json", "{tmp}/x.json"),
     row("rgb-truncated", bop(cut("rgb/000002.png", 2000)), SCENE + "/rgb/000002.png", "truncated"),
     row("depth-missing", bop(drop("depth/000003.png")), SCENE, "depth/000003", "not found"),
-    row("depth-scale-1000x-too-large", bop(lambda s: _depth_scale(s, "1", 1000.0)), SCENE + "/depth/000001.png",
-        "millimetres", "depth_scale"),  # fmt: skip
-    row("depth-scale-1000x-too-small", bop(lambda s: _depth_scale(s, "1", 1e-6)), SCENE + "/depth/000001.png",
-        "implausibly small", "depth_scale"),  # fmt: skip
-    row("depth-all-zero", bop(add("depth/000004.png", np.zeros((480, 640), np.uint16))), SCENE + "/depth/000004.png",
-        "no valid pixel"),  # fmt: skip
+    row(
+        "depth-scale-1000x-too-large",
+        bop(lambda s: _depth_scale(s, "1", 1000.0)),
+        SCENE + "/depth/000001.png",
+        "millimetres",
+        "depth_scale",
+    ),
+    row(
+        "depth-scale-1000x-too-small",
+        bop(lambda s: _depth_scale(s, "1", 1e-6)),
+        SCENE + "/depth/000001.png",
+        "implausibly small",
+        "depth_scale",
+    ),
+    row(
+        "depth-all-zero",
+        bop(add("depth/000004.png", np.zeros((480, 640), np.uint16))),
+        SCENE + "/depth/000004.png",
+        "no valid pixel",
+    ),
     row("scene-camera-not-json", bop(add("scene_camera.json", "{oops")), SCENE + "/scene_camera.json"),
-]  # fmt: skip
+]
 
 CLI_CASES = [
     *params("predict", FRAME_ROWS, _predict),
     *params("live", FRAME_ROWS, _live),
-    *[p for cmd in ("predict", "live") for p in params(cmd, CHECKPOINT_ROWS + WRONG_KIND_ROWS,
-                                                       _with_checkpoint(cmd, "--checkpoint"))],
+    *[
+        p
+        for cmd in ("predict", "live")
+        for p in params(cmd, CHECKPOINT_ROWS + WRONG_KIND_ROWS, _with_checkpoint(cmd, "--checkpoint"))
+    ],
     *params("evaluate", CHECKPOINT_ROWS, _with_checkpoint("evaluate", "--checkpoint")),
     *params("predict --seg-checkpoint", CHECKPOINT_ROWS, _with_checkpoint("predict", "--seg-checkpoint")),
     *params("train", TRAIN_ROWS),
     *params("data check", DATA_ROWS, data_check),
-]  # fmt: skip
+]
 
 
 class _TrainingStarted(Exception):
@@ -398,7 +449,9 @@ def test_cli_refuses_bad_input_in_one_line(entry, make, expect, tmp_path, capfd,
         if entry == "predict":
             record = json.loads((tmp_path / "out" / "predictions.json").read_text())
             assert record["n_frames"] == 1 and sorted(p.name for p in (tmp_path / "out").iterdir()) == [
-                "overlays", "predictions.json"]  # fmt: skip
+                "overlays",
+                "predictions.json",
+            ]
         if entry == "live":
             assert [p.name for p in (tmp_path / "out" / "overlays").iterdir()] == ["000000.png"]
         if entry == "data check":
@@ -421,13 +474,28 @@ def test_cli_refuses_bad_input_in_one_line(entry, make, expect, tmp_path, capfd,
 def test_no_opencv_or_libpng_line_reaches_stderr_of_the_process(tmp_path):
     # cut inside the last chunk: libpng itself writes "libpng error: ..." to fd 2 unless silenced
     args = edits(cut("depth/000000.png", -20))(tmp_path)
-    run = subprocess.run([sys.executable, "-m", "uni6d.cli", "predict", "--checkpoint", str(POSE), *args,
-                          "--out", str(tmp_path / "out")], capture_output=True, text=True, timeout=120,
-                         env={**os.environ, "OMP_NUM_THREADS": "1"})  # fmt: skip
+    run = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "uni6d.cli",
+            "predict",
+            "--checkpoint",
+            str(POSE),
+            *args,
+            "--out",
+            str(tmp_path / "out"),
+        ],
+        capture_output=True,
+        text=True,
+        timeout=120,
+        env={**os.environ, "OMP_NUM_THREADS": "1"},
+    )
     assert run.returncode == 2 and run.stdout == ""
     depth = tmp_path / "in" / "depth" / "000000.png"
-    assert run.stderr.splitlines() == [f"uni6d predict: error: cannot decode depth image {depth}: the file is "
-                                       "truncated or not an image"]  # fmt: skip
+    assert run.stderr.splitlines() == [
+        f"uni6d predict: error: cannot decode depth image {depth}: the file is truncated or not an image"
+    ]
     assert not (tmp_path / "out").exists()
 
 
@@ -446,8 +514,10 @@ def test_load_checkpoint_refuses_in_one_line_naming_the_file(entry, make, expect
 
 def test_the_code_running_checkpoints_do_run_code_when_unpickled(tmp_path):
     # the control of the two "runs-code" rows: loaded without weights_only, they do create the marker
-    for name, unpickle in (("pickle-runs-code", lambda p: torch.load(p, weights_only=False)),
-                           ("raw-pickle-runs-code", lambda p: pickle.loads(p.read_bytes()))):
+    for name, unpickle in (
+        ("pickle-runs-code", lambda p: torch.load(p, weights_only=False)),
+        ("raw-pickle-runs-code", lambda p: pickle.loads(p.read_bytes())),
+    ):
         make = next(r.make for r in CHECKPOINT_ROWS if r.id == name)
         unpickle(make(tmp_path))
         assert (tmp_path / "pwned").exists(), name
@@ -493,7 +563,7 @@ API_ROWS = [
     row("K-nan", arrays(K=np.where(np.eye(3) > 0, np.nan, K)), "K", "nan"),
     row("K-2x3", arrays(K=K[:2]), "K", "(2, 3)"),
     row("K-zeros", arrays(K=np.zeros((3, 3))), "K"),
-]  # fmt: skip
+]
 
 
 @pytest.fixture(scope="module")

@@ -5,7 +5,9 @@ from uni6d.cli import main
 
 def test_geometry_demo_writes_its_outputs(tmp_path, capsys):
     out = tmp_path / "demo"
-    assert main(["demo", "--geometry", "--out", str(out), "--size", "240", "320", "--estimates", "30", "--seed", "3"]) == 0
+    assert (
+        main(["demo", "--geometry", "--out", str(out), "--size", "240", "320", "--estimates", "30", "--seed", "3"]) == 0
+    )
     printed = capsys.readouterr().out
     assert "ADD-S AUC" in printed and "simulated" in printed
     for name in ("inputs.png", "accuracy.png", "results.md", "summary.json"):
@@ -64,15 +66,18 @@ def test_predict_checks_every_input_before_loading_anything(tmp_path, capsys):
     out = tmp_path / "pred"
     assert main(["predict", "--checkpoint", str(not_a_checkpoint), *files, "--out", str(out)]) == 2
     err = capsys.readouterr().err
-    assert err == (f"uni6d predict: error: {tmp_path / 'in' / 'depth' / '000002.png'}: depth is (40, 64), the rgb "
-                   "000002.png is (48, 64)\n")  # fmt: skip
+    assert err == (
+        f"uni6d predict: error: {tmp_path / 'in' / 'depth' / '000002.png'}: depth is (40, 64), the rgb "
+        "000002.png is (48, 64)\n"
+    )
     assert not out.exists()
     (tmp_path / "in" / "depth" / "000002.png").unlink()
     cv2.imwrite(str(tmp_path / "in" / "depth" / "000002.png"), np.full((48, 64), 700, np.uint16))
     assert main(["predict", "--checkpoint", str(not_a_checkpoint), *files, "--out", str(out)]) == 2
     assert capsys.readouterr().err == (
         f"uni6d predict: error: {not_a_checkpoint}: not a uni6d checkpoint (expected a torch .pth file written by "
-        "uni6d train, got text ('not weights'...))\n")  # fmt: skip
+        "uni6d train, got text ('not weights'...))\n"
+    )
     assert not out.exists()
 
 
@@ -80,11 +85,15 @@ def test_missing_files_are_named_by_their_flags(tmp_path, capsys):
     files = _frames(tmp_path / "in", [((48, 64), (48, 64))])
     for flags, message in (
         (["--checkpoint", str(tmp_path / "nope.pth")], f"--checkpoint {tmp_path / 'nope.pth'}: no such file"),
-        (["--checkpoint", str(WEIGHTS / "uni6dv2_lite.pth"), "--seg-checkpoint", str(tmp_path / "seg.pth")],
-         f"--seg-checkpoint {tmp_path / 'seg.pth'}: no such file"),
-        (["--checkpoint", str(WEIGHTS / "uni6dv2_lite.pth"), "--models", str(tmp_path / "models")],
-         f"--models {tmp_path / 'models'}: no such folder"),
-    ):  # fmt: skip
+        (
+            ["--checkpoint", str(WEIGHTS / "uni6dv2_lite.pth"), "--seg-checkpoint", str(tmp_path / "seg.pth")],
+            f"--seg-checkpoint {tmp_path / 'seg.pth'}: no such file",
+        ),
+        (
+            ["--checkpoint", str(WEIGHTS / "uni6dv2_lite.pth"), "--models", str(tmp_path / "models")],
+            f"--models {tmp_path / 'models'}: no such folder",
+        ),
+    ):
         assert main(["predict", *flags, *files, "--out", str(tmp_path / "o")]) == 2
         assert capsys.readouterr().err == f"uni6d predict: error: {message}\n"
     assert main(["evaluate", "--step", "seg", "--checkpoint", str(tmp_path / "nope.pth"), "--out", str(tmp_path)]) == 2
@@ -97,12 +106,27 @@ def test_a_truncated_png_gives_one_line_and_no_opencv_or_libpng_noise(tmp_path):
     files = _frames(tmp_path / "in", [((48, 64), (48, 64))], truncate="rgb/000000.png:-20")
     not_a_checkpoint = tmp_path / "x.pth"
     not_a_checkpoint.write_text("x")
-    run = subprocess.run([sys.executable, "-m", "uni6d.cli", "predict", "--checkpoint", str(not_a_checkpoint), *files,
-                          "--out", str(tmp_path / "o")], capture_output=True, text=True, timeout=120)  # fmt: skip
+    run = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "uni6d.cli",
+            "predict",
+            "--checkpoint",
+            str(not_a_checkpoint),
+            *files,
+            "--out",
+            str(tmp_path / "o"),
+        ],
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
     assert run.returncode == 2 and run.stdout == ""
     assert run.stderr.splitlines() == [
         f"uni6d predict: error: cannot decode colour image {tmp_path / 'in' / 'rgb' / '000000.png'}: the file is "
-        "truncated or not an image"]  # fmt: skip
+        "truncated or not an image"
+    ]
     assert not (tmp_path / "o").exists()
 
 
@@ -114,19 +138,22 @@ def test_a_png_cut_in_its_header_prints_no_opencv_warning(tmp_path, capfd):
     err = capfd.readouterr().err
     assert err.splitlines() == [
         f"uni6d predict: error: cannot decode depth image {tmp_path / 'in' / 'depth' / '000000.png'}: the file is "
-        "truncated or not an image"]  # fmt: skip
+        "truncated or not an image"
+    ]
 
 
 def test_train_refuses_bad_values_before_it_generates_anything(tmp_path, capsys):
     out = tmp_path / "run"
     assert main(["train", "--step", "seg", "--config", "tiny", "--out", str(out), "--set", "train.log_every=0"]) == 2
-    assert capsys.readouterr().err == ("uni6d train: error: --set train.log_every=0: train.log_every must be an "
-                                       "integer >= 1, got 0\n")  # fmt: skip
+    assert capsys.readouterr().err == (
+        "uni6d train: error: --set train.log_every=0: train.log_every must be an integer >= 1, got 0\n"
+    )
     assert main(["train", "--step", "pose", "--config", "tiny", "--out", str(out), "--set", "optim.max_iters=-5"]) == 2
     assert "--set optim.max_iters=-5: optim.max_iters must be an integer >= 0" in capsys.readouterr().err
     assert main(["train", "--step", "seg", "--config", "tiny", "--out", str(out), "--resume"]) == 2
-    assert capsys.readouterr().err == (f"uni6d train: error: --resume: {out} holds no last.pth to continue from; "
-                                       "run without --resume to start it\n")  # fmt: skip
+    assert capsys.readouterr().err == (
+        f"uni6d train: error: --resume: {out} holds no last.pth to continue from; run without --resume to start it\n"
+    )
     assert main(["train", "--step", "seg", "--config", "tiny", "--out", str(out), "--data", str(tmp_path / "d")]) == 2
     assert f"--data {tmp_path / 'd'}: no such file or folder" in capsys.readouterr().err
     assert not out.exists()
@@ -144,15 +171,19 @@ def test_overlays_without_models_say_so_once(tmp_path, capsys):
     args = SimpleNamespace(models=None, command="predict")
 
     def loaded(path):  # what load_pose_checkpoint gives the overlays: the objects the file carries
-        return SimpleNamespace(cfg=SimpleNamespace(data=SimpleNamespace(path="", train_split="train_pbr")),
-                               objects=read_checkpoint_objects(path))  # fmt: skip
+        return SimpleNamespace(
+            cfg=SimpleNamespace(data=SimpleNamespace(path="", train_split="train_pbr")),
+            objects=read_checkpoint_objects(path),
+        )
 
     bare = save_checkpoint(tmp_path / "bare.pth", {"extra_state": {"task": "pose"}})
     assert _overlay_models(args, str(bare), loaded(bare), {}, {}) == ({}, {})
     err = capsys.readouterr().err.splitlines()
-    assert err == [f"uni6d predict: warning: the overlays show labels only, without model points, boxes or axes: "
-                   f"{bare} carries no object models and records no training data; pass --models DIR (a BOP models "
-                   "folder)"]  # fmt: skip
+    assert err == [
+        f"uni6d predict: warning: the overlays show labels only, without model points, boxes or axes: "
+        f"{bare} carries no object models and records no training data; pass --models DIR (a BOP models "
+        "folder)"
+    ]
     published = WEIGHTS / "uni6dv2_lite.pth"
     models, names = _overlay_models(args, str(published), loaded(published), {}, {})
     assert sorted(models) == [1, 2, 3, 4, 5, 6, 7] and names[1] == "can" and names[6] == "ring"
@@ -165,10 +196,13 @@ def test_evaluate_without_data_says_the_checkpoint_records_none(tmp_path, capsys
     for step, name in (("pose", "uni6dv2_lite.pth"), ("seg", "seg_lite.pth")):
         args = ["evaluate", "--step", step, "--checkpoint", str(WEIGHTS / name), "--out", str(tmp_path / "e")]
         assert main(args) == 2
-        assert capsys.readouterr().err == (f"uni6d evaluate: error: {WEIGHTS / name} records no dataset (published "
-                                           "weights carry none): give --data PATH\n")  # fmt: skip
+        assert capsys.readouterr().err == (
+            f"uni6d evaluate: error: {WEIGHTS / name} records no dataset (published "
+            "weights carry none): give --data PATH\n"
+        )
     moved = save_checkpoint(tmp_path / "run" / "final.pth", {"config": {"data": {"path": "/gone/data"}}})
     assert main(["evaluate", "--step", "seg", "--checkpoint", str(moved), "--out", str(tmp_path / "e")]) == 2
-    assert capsys.readouterr().err == (f"uni6d evaluate: error: {moved}: its config's data.path '/gone/data' does not "
-                                       "exist; pass --data\n")  # fmt: skip
+    assert capsys.readouterr().err == (
+        f"uni6d evaluate: error: {moved}: its config's data.path '/gone/data' does not exist; pass --data\n"
+    )
     assert not (tmp_path / "e").exists()

@@ -36,8 +36,9 @@ def test_building_and_using_an_estimator_flushes_denormals(denormals_kept):
 
     torch.set_flush_denormal(False)  # e.g. set back by other code, or predict called from another thread
     h, w = 24, 32
-    none = Detections(obj_ids=np.zeros(0, np.int64), scores=np.zeros(0), boxes=np.zeros((0, 4)),
-                      masks=np.zeros((0, h, w), bool))  # fmt: skip
+    none = Detections(
+        obj_ids=np.zeros(0, np.int64), scores=np.zeros(0), boxes=np.zeros((0, 4)), masks=np.zeros((0, h, w), bool)
+    )
     K = np.array([[30.0, 0, 15.5], [0, 30.0, 11.5], [0, 0, 1]])
     out = estimator.predict(np.zeros((h, w, 3), np.uint8), np.full((h, w), 0.8, np.float32), K, detections=none)
     assert out == [] and flushing()

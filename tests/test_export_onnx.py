@@ -54,8 +54,11 @@ def test_any_crop_size_runs(exported):
 
 def test_the_export_graph_is_the_network(exported):
     net, _ = exported
-    images, boxes, labels = torch.rand(2, net.in_channels, 64, 64), torch.tensor([[2.0, 2, 60, 60], [10, 5, 40, 50]]), \
-        torch.tensor([2, 4])  # fmt: skip
+    images, boxes, labels = (
+        torch.rand(2, net.in_channels, 64, 64),
+        torch.tensor([[2.0, 2, 60, 60], [10, 5, 40, 50]]),
+        torch.tensor([2, 4]),
+    )
     with torch.no_grad():
         R, t = PoseCropGraph(net)(images, boxes, labels)
         ref = net(images, [b[None] for b in boxes], labels, with_aux=False)
@@ -76,8 +79,21 @@ def test_cli_exports_a_step2_checkpoint_and_refuses_what_it_cannot(tiny_runs, tm
     out = tmp_path / "pose.onnx"
     assert main(["export", "--checkpoint", str(tiny / "final.pth"), "--format", "onnx", "--out", str(out)]) == 0
     assert "checked against PyTorch" in capsys.readouterr().out and out.stat().st_size > 1e5
-    assert main(["export", "--checkpoint", str(tiny / "final.pth"), "--format", "onnx", "--half",
-                 "--out", str(tmp_path / "x.onnx")]) == 2  # fmt: skip
+    assert (
+        main(
+            [
+                "export",
+                "--checkpoint",
+                str(tiny / "final.pth"),
+                "--format",
+                "onnx",
+                "--half",
+                "--out",
+                str(tmp_path / "x.onnx"),
+            ]
+        )
+        == 2
+    )
     assert "--half goes with --format pth" in capsys.readouterr().err
 
 

@@ -43,7 +43,7 @@ def _distance_to_mesh(points: np.ndarray, vertices: np.ndarray, faces: np.ndarra
     edges = ((a, b), (b, c), (c, a))
     out = np.empty(len(points))
     for s in range(0, len(points), chunk):
-        p = points[s:s + chunk, None, :]
+        p = points[s : s + chunk, None, :]
         d = np.sum((p - a) * n, axis=-1)  # signed distance to each face plane
         q = p - d[..., None] * n
         inside = np.ones(d.shape, bool)
@@ -54,7 +54,7 @@ def _distance_to_mesh(points: np.ndarray, vertices: np.ndarray, faces: np.ndarra
             e = v - u
             w = np.clip(np.sum((p - u) * e, axis=-1) / np.sum(e * e, axis=-1), 0.0, 1.0)
             best = np.minimum(best, np.linalg.norm(p - (u + w[..., None] * e), axis=-1))
-        out[s:s + chunk] = best.min(axis=1)
+        out[s : s + chunk] = best.min(axis=1)
     return out
 
 
@@ -63,17 +63,28 @@ def _read_ascii_ply_xyz_mm(path: Path) -> np.ndarray:
     lines = path.read_text().splitlines()
     n_vert = next(int(l.split()[2]) for l in lines if l.startswith("element vertex"))
     start = lines.index("end_header") + 1
-    return np.array([[float(x) for x in l.split()[:3]] for l in lines[start:start + n_vert]])
+    return np.array([[float(x) for x in l.split()[:3]] for l in lines[start : start + n_vert]])
 
 
 def _box_mesh(ex: float, ey: float, ez: float) -> tuple[np.ndarray, np.ndarray]:
     """Axis-aligned box centred at 0 with the given extents (m): 8 vertices, 12 triangles."""
     v = np.array([[x, y, z] for x in (-ex / 2, ex / 2) for y in (-ey / 2, ey / 2) for z in (-ez / 2, ez / 2)])
-    f = np.array([
-        [0, 1, 3], [0, 3, 2], [4, 6, 7], [4, 7, 5],  # x = -/+
-        [0, 4, 5], [0, 5, 1], [2, 3, 7], [2, 7, 6],  # y = -/+
-        [0, 2, 6], [0, 6, 4], [1, 5, 7], [1, 7, 3],  # z = -/+
-    ])
+    f = np.array(
+        [
+            [0, 1, 3],
+            [0, 3, 2],
+            [4, 6, 7],
+            [4, 7, 5],  # x = -/+
+            [0, 4, 5],
+            [0, 5, 1],
+            [2, 3, 7],
+            [2, 7, 6],  # y = -/+
+            [0, 2, 6],
+            [0, 6, 4],
+            [1, 5, 7],
+            [1, 7, 3],  # z = -/+
+        ]
+    )
     return v, f
 
 
@@ -195,7 +206,10 @@ def test_continuous_symmetry_by_hand():
     flip = np.diag([1.0, -1.0, -1.0, 1.0])
     flip[:3, 3] = [0.0, 0.0, 0.01]
     R2, t2 = symmetry_transformations(
-        {"symmetries_discrete": [flip.reshape(-1).tolist()], "symmetries_continuous": [{"axis": [0, 0, 1], "offset": [0, 0, 0]}]},
+        {
+            "symmetries_discrete": [flip.reshape(-1).tolist()],
+            "symmetries_continuous": [{"axis": [0, 0, 1], "offset": [0, 0, 0]}],
+        },
         0.5,
     )
     assert R2.shape == (14, 3, 3)
@@ -245,7 +259,14 @@ def test_load_mesh_concatenates_multi_part_obj(tmp_path):
     )
     v, f = load_mesh(tmp_path / "two.obj", unit="mm")
     assert f.shape == (2, 3)
-    expected = {(0.0, 0.0, 0.0), (0.01, 0.0, 0.0), (0.0, 0.01, 0.0), (0.0, 0.0, 0.05), (0.01, 0.0, 0.05), (0.0, 0.01, 0.05)}
+    expected = {
+        (0.0, 0.0, 0.0),
+        (0.01, 0.0, 0.0),
+        (0.0, 0.01, 0.0),
+        (0.0, 0.0, 0.05),
+        (0.01, 0.0, 0.05),
+        (0.0, 0.01, 0.05),
+    }
     assert {tuple(np.round(r, 12)) for r in v} == expected
     # Faces still index triangles of one part each (z is constant within a face).
     assert np.all(np.ptp(v[f][:, :, 2], axis=1) == 0)
@@ -287,13 +308,19 @@ def test_load_models_info_converts_mm_to_m(tmp_path):
     assert info[3]["size_y"] == pytest.approx(121.633e-3, abs=1e-15)
     assert len(info[4]["symmetries_discrete"]) == 3
     # Translations and offsets are converted, rotations and axes are not.
-    raw = {"7": {"diameter": 100.0,
-                 "symmetries_discrete": [[-1, 0, 0, 20, 0, -1, 0, -10, 0, 0, 1, 0, 0, 0, 0, 1]],
-                 "symmetries_continuous": [{"axis": [0, 0, 1], "offset": [12, -7, 20]}]}}
+    raw = {
+        "7": {
+            "diameter": 100.0,
+            "symmetries_discrete": [[-1, 0, 0, 20, 0, -1, 0, -10, 0, 0, 1, 0, 0, 0, 0, 1]],
+            "symmetries_continuous": [{"axis": [0, 0, 1], "offset": [12, -7, 20]}],
+        }
+    }
     p = tmp_path / "models_info.json"
     p.write_text(json.dumps(raw))
     conv = load_models_info(p)[7]
-    np.testing.assert_allclose(conv["symmetries_discrete"][0], [-1, 0, 0, 0.02, 0, -1, 0, -0.01, 0, 0, 1, 0, 0, 0, 0, 1], atol=1e-15)
+    np.testing.assert_allclose(
+        conv["symmetries_discrete"][0], [-1, 0, 0, 0.02, 0, -1, 0, -0.01, 0, 0, 1, 0, 0, 0, 0, 1], atol=1e-15
+    )
     np.testing.assert_allclose(conv["symmetries_continuous"][0]["offset"], [0.012, -0.007, 0.02], atol=1e-15)
     assert conv["symmetries_continuous"][0]["axis"] == [0, 0, 1]
     R, t = symmetry_transformations(conv)  # the converted entry feeds straight in
@@ -302,9 +329,13 @@ def test_load_models_info_converts_mm_to_m(tmp_path):
 
 @pytest.mark.parametrize(
     "content, message",
-    [("{not json", "not valid JSON"), ("[1, 2]", "JSON object"), ('{"one": {}}', "integer ids"),
-     ('{"1": {"diameter": "big"}}', "diameter must be a finite number"),
-     ('{"1": {"symmetries_discrete": [[1, 0]]}}', "16 numbers")],
+    [
+        ("{not json", "not valid JSON"),
+        ("[1, 2]", "JSON object"),
+        ('{"one": {}}', "integer ids"),
+        ('{"1": {"diameter": "big"}}', "diameter must be a finite number"),
+        ('{"1": {"symmetries_discrete": [[1, 0]]}}', "16 numbers"),
+    ],
 )
 def test_load_models_info_malformed_names_file(tmp_path, content, message):
     p = tmp_path / "bad_models_info.json"
@@ -374,8 +405,9 @@ def test_load_bop_models_errors(tmp_path):
 # ------------------------------------------------------------------------------ container
 def test_object_model_is_frozen_and_validates():
     v, f = _box_mesh(0.1, 0.2, 0.3)
-    m = ObjectModel.from_mesh(3, "box", v, f, n_points=50, seed=0,
-                              symmetries_continuous=[{"axis": [0, 0, 1], "offset": [0, 0, 0]}])
+    m = ObjectModel.from_mesh(
+        3, "box", v, f, n_points=50, seed=0, symmetries_continuous=[{"axis": [0, 0, 1], "offset": [0, 0, 0]}]
+    )
     assert m.diameter == pytest.approx(math.sqrt(0.1**2 + 0.2**2 + 0.3**2), abs=1e-15)
     np.testing.assert_allclose(m.bbox_size, [0.1, 0.2, 0.3], atol=1e-15)
     assert m.is_symmetric and m.points.shape == (50, 3)

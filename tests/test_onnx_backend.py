@@ -55,8 +55,10 @@ def test_onnxruntime_backend_reproduces_the_pytorch_poses(tiny, tmp_path, method
         _assert_same_poses(ref, got)
         if method == "uni6dv2":  # step 2 alone, on the GT boxes and masks
             dets = gt_detections(frame)
-            _assert_same_poses(torch_est.predict(frame.rgb, frame.depth_m, frame.K, detections=dets),
-                               ort_est.predict(frame.rgb, frame.depth_m, frame.K, detections=dets))
+            _assert_same_poses(
+                torch_est.predict(frame.rgb, frame.depth_m, frame.K, detections=dets),
+                ort_est.predict(frame.rgb, frame.depth_m, frame.K, detections=dets),
+            )
     # one graph per network (and per image size for the detectors), reused for every frame
     h, w = frame.rgb.shape[:2]
     names = {"uni6dv2": {"pose.onnx", f"seg_{h}x{w}.onnx"}, "uni6d": {f"uni6d_{h}x{w}.onnx"}}[method]
@@ -77,8 +79,11 @@ def test_onnxruntime_backend_errors(tiny):
 
 def test_export_onnx_writes_each_network(tiny, tmp_path, capsys):
     data, root = tiny
-    for name, ckpt in (("seg", root / "seg" / "final.pth"), ("uni6d", root / "uni6d" / "final.pth"),
-                       ("pose", root / "uni6dv2" / "final.pth")):  # fmt: skip
+    for name, ckpt in (
+        ("seg", root / "seg" / "final.pth"),
+        ("uni6d", root / "uni6d" / "final.pth"),
+        ("pose", root / "uni6dv2" / "final.pth"),
+    ):
         out = tmp_path / f"{name}.onnx"
         args = ["export", "--format", "onnx", "--checkpoint", str(ckpt), "--out", str(out)]
         assert main([*args, *(["--size", "240", "320"] if name != "pose" else [])]) == 0
@@ -89,11 +94,25 @@ def test_export_onnx_writes_each_network(tiny, tmp_path, capsys):
         assert inputs == (["image"] if name != "pose" else ["images", "boxes", "labels"])
         if name != "pose":
             dims = [d.dim_value for d in model.graph.input[0].type.tensor_type.shape.dim]
-            channels = 4 if name == "seg" else load_pose_checkpoint(ckpt).model.detector.in_channels  # RGB-D; Uni6D's stack
+            channels = (
+                4 if name == "seg" else load_pose_checkpoint(ckpt).model.detector.in_channels
+            )  # RGB-D; Uni6D's stack
             assert dims == [1, channels, 240, 320]
     assert "checked against PyTorch" in capsys.readouterr().out
-    assert main(["export", "--format", "onnx", "--checkpoint", str(root / "seg" / "final.pth"),
-                 "--out", str(tmp_path / "x.onnx")]) == 2  # a detector needs --size  # fmt: skip
+    assert (
+        main(
+            [
+                "export",
+                "--format",
+                "onnx",
+                "--checkpoint",
+                str(root / "seg" / "final.pth"),
+                "--out",
+                str(tmp_path / "x.onnx"),
+            ]
+        )
+        == 2
+    )  # a detector needs --size
     assert "--size H W" in capsys.readouterr().err and not (tmp_path / "x.onnx").exists()
 
 
@@ -106,20 +125,71 @@ def test_cli_evaluate_and_benchmark_take_the_backend(tiny, tmp_path, capsys):
     records = {}
     for backend in ("torch", "onnxruntime"):
         out = tmp_path / backend
-        assert main(["evaluate", "--step", "pose", "--checkpoint", ckpt, *common, "--max-frames", "2",
-                     "--backend", backend, "--out", str(out)]) == 0  # fmt: skip
+        assert (
+            main(
+                [
+                    "evaluate",
+                    "--step",
+                    "pose",
+                    "--checkpoint",
+                    ckpt,
+                    *common,
+                    "--max-frames",
+                    "2",
+                    "--backend",
+                    backend,
+                    "--out",
+                    str(out),
+                ]
+            )
+            == 0
+        )
         records[backend] = json.loads((out / "results.json").read_text())
     assert records["onnxruntime"]["backend"] == "onnxruntime" and records["torch"]["backend"] == "torch"
     for key in ("add_s_auc", "add_or_add_s_auc", "n_instances"):  # the same poses: the same scores
         assert records["onnxruntime"]["pooled"][key] == pytest.approx(records["torch"]["pooled"][key], abs=0.05)
     capsys.readouterr()
-    assert main(["benchmark", "--checkpoint", ckpt, *common, "--frames", "2", "--warmup", "1",
-                 "--backend", "torch", "onnxruntime"]) == 0  # fmt: skip
+    assert (
+        main(
+            [
+                "benchmark",
+                "--checkpoint",
+                ckpt,
+                *common,
+                "--frames",
+                "2",
+                "--warmup",
+                "1",
+                "--backend",
+                "torch",
+                "onnxruntime",
+            ]
+        )
+        == 0
+    )
     report = capsys.readouterr().out
     assert "uni6dv2 (torch)" in report and "uni6dv2 (onnxruntime)" in report
     assert "uni6dv2 (onnxruntime): fp32, onnxruntime" in report
-    assert main(["evaluate", "--step", "pose", "--checkpoint", str(root / "uni6d" / "final.pth"), "--data", str(data),
-                 "--oracle", "masks", "--backend", "onnxruntime", "--out", str(tmp_path / "x")]) == 2  # fmt: skip
+    assert (
+        main(
+            [
+                "evaluate",
+                "--step",
+                "pose",
+                "--checkpoint",
+                str(root / "uni6d" / "final.pth"),
+                "--data",
+                str(data),
+                "--oracle",
+                "masks",
+                "--backend",
+                "onnxruntime",
+                "--out",
+                str(tmp_path / "x"),
+            ]
+        )
+        == 2
+    )
     assert "an --oracle needs --backend torch" in capsys.readouterr().err
 
 

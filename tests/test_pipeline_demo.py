@@ -15,9 +15,18 @@ def test_quick_demo_trains_evaluates_and_draws(tmp_path, capsys):
     assert main(["demo", "--quick", "--out", str(out)]) == 0
     printed = capsys.readouterr().out
     assert "uni6d demo (quick" in printed and "ADD-S AUC" in printed and "mask AP" in printed
-    for name in ("seg/final.pth", "pose/final.pth", "report/tables.md", "report/results.json", "report/curves.png",
-                 "report/predictions.json", "report/overlays_grid.png", "report/seg/seg_results.md",
-                 "report/summary.md", "report/summary.json"):  # fmt: skip
+    for name in (
+        "seg/final.pth",
+        "pose/final.pth",
+        "report/tables.md",
+        "report/results.json",
+        "report/curves.png",
+        "report/predictions.json",
+        "report/overlays_grid.png",
+        "report/seg/seg_results.md",
+        "report/summary.md",
+        "report/summary.json",
+    ):
         assert (out / name).stat().st_size > 0, name
     # only what the report needs: one checkpoint per step, without optimiser state (was 700 MB)
     for step in ("seg", "pose"):
@@ -28,7 +37,11 @@ def test_quick_demo_trains_evaluates_and_draws(tmp_path, capsys):
     assert record["method"] == "uni6dv2" and record["oracle"] == "none" and record["pooled"]["n_instances"] > 0
     summary = json.loads((out / "report" / "summary.json").read_text())
     # the summary repeats the evaluation's numbers, and times every stage it ran
-    assert summary["pooled"] == record["pooled"] and summary["presets"] == {"synth": "tiny", "seg": "tiny", "pose": "tiny"}
+    assert summary["pooled"] == record["pooled"] and summary["presets"] == {
+        "synth": "tiny",
+        "seg": "tiny",
+        "pose": "tiny",
+    }
     assert summary["weights"] == "trained"
     assert "step 1 trained with preset `seg_tiny`" in (out / "report" / "summary.md").read_text()
     seg = json.loads((out / "report" / "seg" / "seg_results.json").read_text())["summary"]
@@ -44,8 +57,20 @@ def test_quick_demo_trains_evaluates_and_draws(tmp_path, capsys):
     assert again["pooled"] == record["pooled"] and again["seconds"]["train_seg"] is None
     # and --checkpoints evaluates named weights into another folder (the data is generated there)
     other = tmp_path / "other"
-    assert main(["demo", "--quick", "--out", str(other), "--checkpoints", str(out / "seg" / "final.pth"),
-                 str(out / "pose" / "final.pth")]) == 0  # fmt: skip
+    assert (
+        main(
+            [
+                "demo",
+                "--quick",
+                "--out",
+                str(other),
+                "--checkpoints",
+                str(out / "seg" / "final.pth"),
+                str(out / "pose" / "final.pth"),
+            ]
+        )
+        == 0
+    )
     assert json.loads((other / "report" / "results.json").read_text())["pooled"] == record["pooled"]
     assert not (other / "seg").exists()
     text = (other / "report" / "summary.md").read_text()
@@ -103,26 +128,49 @@ def test_skip_train_on_a_fresh_folder_takes_the_published_weights(tmp_path, monk
         (out / step).mkdir(parents=True)
         (out / step / "final.pth").write_bytes(b"x")
     assert pipeline_demo._checkpoints(out, None, skip_train=True, published=True) == (
-        out / "seg" / "final.pth", out / "pose" / "final.pth", False, "trained")
+        out / "seg" / "final.pth",
+        out / "pose" / "final.pth",
+        False,
+        "trained",
+    )
 
 
 def _summary(weights: str) -> dict:
-    seconds = {"generate": 1.0, "train_seg": None, "train_pose": None, "evaluate_seg": 1.0, "evaluate_pose": 1.0,
-               "overlays": 1.0, "total": 5.0}
+    seconds = {
+        "generate": 1.0,
+        "train_seg": None,
+        "train_pose": None,
+        "evaluate_seg": 1.0,
+        "evaluate_pose": 1.0,
+        "overlays": 1.0,
+        "total": 5.0,
+    }
     pooled = {"add_s_auc": 83.0, "add_or_add_s_auc": 65.3, "n_instances": 10, "n_missed": 1}
-    return {"mode": "full", "out": "o", "presets": {"synth": "demo", "seg": "demo", "pose": "demo"}, "weights": weights,
-            "data": "o/data", "seg_checkpoint": "weights/seg_lite.pth", "pose_checkpoint": "weights/uni6dv2_lite.pth",
-            "report": "o/report", "min_score": 0.3, "pooled": pooled, "mean_of_objects": {"add_or_add_s_acc": 1.0},
-            "step1": {"mask_ap": 1.0, "box_ap": 2.0, "mask_ap50": 3.0, "n_images": 100},
-            "timings_ms": {}, "seconds": seconds}  # fmt: skip
+    return {
+        "mode": "full",
+        "out": "o",
+        "presets": {"synth": "demo", "seg": "demo", "pose": "demo"},
+        "weights": weights,
+        "data": "o/data",
+        "seg_checkpoint": "weights/seg_lite.pth",
+        "pose_checkpoint": "weights/uni6dv2_lite.pth",
+        "report": "o/report",
+        "min_score": 0.3,
+        "pooled": pooled,
+        "mean_of_objects": {"add_or_add_s_acc": 1.0},
+        "step1": {"mask_ap": 1.0, "box_ap": 2.0, "mask_ap50": 3.0, "n_images": 100},
+        "timings_ms": {},
+        "seconds": seconds,
+    }
 
 
 def test_the_summary_says_which_weights_it_evaluated():
     from uni6d.pipeline_demo import _summary_markdown, format_summary
 
     published = _summary_markdown(_summary("published"))
-    assert ("evaluated the published study weights `weights/seg_lite.pth` (step 1) and "
-            "`weights/uni6dv2_lite.pth`") in published
+    assert (
+        "evaluated the published study weights `weights/seg_lite.pth` (step 1) and `weights/uni6dv2_lite.pth`"
+    ) in published
     assert "trained with preset" not in published and "seg_demo" not in published
     assert "the published lite weights of weights/ (no training)" in format_summary(_summary("published"))
     assert "training presets" not in format_summary(_summary("published"))

@@ -17,8 +17,16 @@ K = np.array([[100.0, 0, 31.5], [0, 100.0, 23.5], [0, 0, 1]])
 def _cube_model(obj_id=3, half=0.02):
     g = np.linspace(-half, half, 5)
     pts = np.array([[x, y, z] for x in g for y in g for z in g])
-    return ObjectModel(obj_id=obj_id, name="cube", vertices=pts, faces=None, points=pts, diameter=float(2 * half * 3**0.5),
-                       bbox_min=np.full(3, -half), bbox_size=np.full(3, 2 * half))  # fmt: skip
+    return ObjectModel(
+        obj_id=obj_id,
+        name="cube",
+        vertices=pts,
+        faces=None,
+        points=pts,
+        diameter=float(2 * half * 3**0.5),
+        bbox_min=np.full(3, -half),
+        bbox_size=np.full(3, 2 * half),
+    )
 
 
 def test_draw_poses_paints_the_projected_model_in_the_objects_colour():
@@ -33,9 +41,12 @@ def test_draw_poses_paints_the_projected_model_in_the_objects_colour():
     big = draw_poses(rgb, K, [est], {3: _cube_model()}, min_side=480)
     assert big.shape == (192, 256, 3)  # upscaled by an integer factor, at most 4
 
+
 def test_draw_poses_without_a_model_labels_the_box_only():
     rgb = np.zeros((48, 64, 3), np.uint8)
-    est = PoseEstimate(obj_id=9, R_m2c=np.eye(3), t_m2c=np.array([0.0, 0.0, 0.5]), score=0.5, box=np.array([10, 20, 30, 40.0]))
+    est = PoseEstimate(
+        obj_id=9, R_m2c=np.eye(3), t_m2c=np.array([0.0, 0.0, 0.5]), score=0.5, box=np.array([10, 20, 30, 40.0])
+    )
     out = draw_poses(rgb, K, [est], {}, names={9: "x"}, min_side=0)
     assert out[:17].sum() > 0 and out[24:].sum() == 0  # only the label, its baseline 4 px above the box top
 
@@ -79,7 +90,7 @@ def test_camera_errors_name_the_camera_file(tmp_path):
         ({"K": [[100, 0, 31.5], [0, 100], [0, 0, 1]]}, r"cam.json: 'K' must hold numbers"),  # ragged
         ({"fx": 0, "fy": 100, "cx": 31.5, "cy": 23.5}, r"cam.json: K must have positive focal lengths"),
         ({"K": [100, 0, 31.5, 0, 100, 23.5, 0, 0, 2]}, r"cam.json: K last row must be \[0, 0, 1\]"),
-    ]  # fmt: skip
+    ]
     cam = tmp_path / "cam.json"
     for data, message in cases:
         cam.write_text(json.dumps(data))
@@ -130,8 +141,16 @@ class _Estimator:
         if self.calls == self.fail_at:
             raise ValueError(f"frame {self.calls} is bad")
         self.calls += 1
-        return [PoseEstimate(obj_id=3, R_m2c=np.eye(3), t_m2c=np.array([0.0, 0.0, 0.5]), score=0.9,
-                             box=np.array([1.0, 2, 30, 40]), timings_ms={"total": 5.0})]  # fmt: skip
+        return [
+            PoseEstimate(
+                obj_id=3,
+                R_m2c=np.eye(3),
+                t_m2c=np.array([0.0, 0.0, 0.5]),
+                score=0.9,
+                box=np.array([1.0, 2, 30, 40]),
+                timings_ms={"total": 5.0},
+            )
+        ]
 
 
 def test_predict_writes_all_or_nothing(tmp_path):
@@ -140,8 +159,9 @@ def test_predict_writes_all_or_nothing(tmp_path):
     rgb, depth, cam = _write_frames(tmp_path / "in", [((48, 64), (48, 64))] * 3, depth_mm=500)
     out = tmp_path / "new" / "pred"
     with pytest.raises(ValueError, match="frame 2 is bad"):
-        predict_frames(_Estimator(fail_at=2), frames_from_files(rgb, depth, cam), out, models={3: _cube_model()},
-                       progress=False)  # fmt: skip
+        predict_frames(
+            _Estimator(fail_at=2), frames_from_files(rgb, depth, cam), out, models={3: _cube_model()}, progress=False
+        )
     assert not (tmp_path / "new").exists()  # nothing of frames 0 and 1, not even the folders it made
     # into an existing folder: its other files stay, and a failure adds nothing
     out.mkdir(parents=True)
@@ -149,8 +169,14 @@ def test_predict_writes_all_or_nothing(tmp_path):
     with pytest.raises(ValueError):
         predict_frames(_Estimator(fail_at=1), frames_from_files(rgb, depth, cam), out, progress=False)
     assert sorted(p.name for p in out.iterdir()) == ["notes.txt"]
-    record = predict_frames(_Estimator(), frames_from_files(rgb, depth, cam), out, models={3: _cube_model()},
-                            names={3: "cube"}, progress=False)  # fmt: skip
+    record = predict_frames(
+        _Estimator(),
+        frames_from_files(rgb, depth, cam),
+        out,
+        models={3: _cube_model()},
+        names={3: "cube"},
+        progress=False,
+    )
     assert sorted(p.name for p in out.iterdir()) == ["notes.txt", "overlays", "predictions.json"]
     assert sorted(p.name for p in (out / "overlays").iterdir()) == ["000000.png", "000001.png", "000002.png"]
     assert json.loads((out / "predictions.json").read_text()) == record

@@ -13,8 +13,16 @@ from uni6d.cli import main
 from uni6d.geometry.rotations import axis_angle_to_matrix
 
 BENCHMARKS = Path(__file__).resolve().parents[1] / "benchmarks"
-SMALL = ["model.fpn_channels=16", "model.rt_conv_channels=16", "model.rt_fc_channels=32", "model.abc_head_channels=16",
-         "instance.short_sides=[64]", "instance.test_short_side=64", "instance.max_long=96", "loss.n_points=100"]
+SMALL = [
+    "model.fpn_channels=16",
+    "model.rt_conv_channels=16",
+    "model.rt_fc_channels=32",
+    "model.abc_head_channels=16",
+    "instance.short_sides=[64]",
+    "instance.test_short_side=64",
+    "instance.max_long=96",
+    "loss.n_points=100",
+]
 
 
 @pytest.fixture(scope="module")
@@ -34,8 +42,20 @@ def probes():
 def tiny_run(tiny_data, tmp_path_factory):
     data = tiny_data
     out = tmp_path_factory.mktemp("probe_run")
-    args = ["train", "--step", "pose", "--config", "tiny", "--data", str(data), "--out", str(out),
-            "--set", "optim.max_iters=1", *(a for o in SMALL for a in ("--set", o))]  # fmt: skip
+    args = [
+        "train",
+        "--step",
+        "pose",
+        "--config",
+        "tiny",
+        "--data",
+        str(data),
+        "--out",
+        str(out),
+        "--set",
+        "optim.max_iters=1",
+        *(a for o in SMALL for a in ("--set", o)),
+    ]
     assert main(args) == 0
     return data, out / "final.pth"
 
@@ -89,21 +109,27 @@ def test_a_head_on_frozen_features_learns_a_rotation_that_is_in_them(probes, los
     rng = np.random.default_rng(0)
 
     def crops(n: int, informative: bool):
-        R = torch.as_tensor(np.stack([axis_angle_to_matrix(rng.normal(size=3) * 1.5) for _ in range(n)]),
-                            dtype=torch.float32)  # fmt: skip
+        R = torch.as_tensor(
+            np.stack([axis_angle_to_matrix(rng.normal(size=3) * 1.5) for _ in range(n)]), dtype=torch.float32
+        )
         x = torch.randn(n, 12, 14, 14) * 0.1
         if informative:  # the 9 entries of R, constant over the RoI, in the first 9 channels
             x[:, :9] += R.reshape(n, 9, 1, 1)
         return head_probe.Crops(x, torch.ones(n, dtype=torch.long), R, np.full(n, 2))
 
     points = torch.as_tensor(rng.normal(size=(1, 100, 3)) * 0.05, dtype=torch.float32)
-    objects = PoseObjects(points=points, sym_R=torch.eye(3)[None, None], sym_t=torch.zeros(1, 1, 3),
-                          use_nearest=torch.zeros(1, dtype=torch.bool))  # fmt: skip
+    objects = PoseObjects(
+        points=points,
+        sym_R=torch.eye(3)[None, None],
+        sym_t=torch.zeros(1, 1, 3),
+        use_nearest=torch.zeros(1, dtype=torch.bool),
+    )
     dims = {"classes": 1, "conv": 16, "fc": 32}
     errors = {}
     for informative in (True, False):
-        head, history = head_probe.train_head(crops(200, informative), objects, loss, False, dims, steps=300,
-                                              batch=20, lr=1e-3)  # fmt: skip
+        head, history = head_probe.train_head(
+            crops(200, informative), objects, loss, False, dims, steps=300, batch=20, lr=1e-3
+        )
         errors[informative] = head_probe.evaluate(head, crops(50, informative), symmetric=set())[2]["median_deg"]
         assert history[-1] < history[0]
     # held-out crops: well below the ~125 degrees of a rotation that ignores its input where the

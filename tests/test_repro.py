@@ -29,16 +29,29 @@ def test_dependencies_and_stage_order(repro, tmp_path):
     assert names == ["seg_rgbd", "v2", "seg_rgbd_uv"]  # v2's det_uv evaluation needs the UV detector
     stages = [(r.name, None if e is None else e.name) for r, e in repro._stages(repro.select(["v2"]), study)]
     # the det_uv evaluation waits for seg_rgbd_uv's training, and comes right after it
-    assert stages == [("seg_rgbd", None), ("seg_rgbd", "test"), ("v2", None), ("v2", "det"), ("v2", "gt"),
-                      ("v2", "far_det"), ("seg_rgbd_uv", None), ("v2", "det_uv"), ("seg_rgbd_uv", "test")]
+    assert stages == [
+        ("seg_rgbd", None),
+        ("seg_rgbd", "test"),
+        ("v2", None),
+        ("v2", "det"),
+        ("v2", "gt"),
+        ("v2", "far_det"),
+        ("seg_rgbd_uv", None),
+        ("v2", "det_uv"),
+        ("seg_rgbd_uv", "test"),
+    ]
     assert study.model("v2") == tmp_path / "weights" / "uni6dv2_lite.pth"
     assert study.model("v2_box") == tmp_path / "out" / "runs" / "v2_box" / "model.pth"
     # Table 9: a share of the sensor-domain frames for both steps, so its own step-1 run gives the
     # detections
     assert [r.name for r in repro.select(["v2_real10"])] == ["seg_rgbd_real10", "v2_real10"]
     stages = [(r.name, None if e is None else e.name) for r, e in repro._stages(repro.select(["uni6d_real1"]), study)]
-    assert stages == [("seg_rgbd_real1", None), ("seg_rgbd_real1", "test"), ("uni6d_real1", None),
-                      ("uni6d_real1", "det")]  # fmt: skip
+    assert stages == [
+        ("seg_rgbd_real1", None),
+        ("seg_rgbd_real1", "test"),
+        ("uni6d_real1", None),
+        ("uni6d_real1", "det"),
+    ]
     with pytest.raises(SystemExit, match="unknown runs"):
         repro.select(["v3"])
 
@@ -47,8 +60,20 @@ def test_study_runs_resumes_from_its_store_and_reports(repro, tiny_data, tmp_pat
     out, store, weights = tmp_path / "out", tmp_path / "store", tmp_path / "weights"
     # the tiny presets on the session's tiny frames, 4 iterations a run (what is checked here is
     # the study's bookkeeping, not what the networks learn)
-    args = ["--out", str(out), "--store", str(store), "--weights", str(weights), "--preset", "tiny",
-            "--data", str(tiny_data), "--set", "optim.max_iters=4"]  # fmt: skip
+    args = [
+        "--out",
+        str(out),
+        "--store",
+        str(store),
+        "--weights",
+        str(weights),
+        "--preset",
+        "tiny",
+        "--data",
+        str(tiny_data),
+        "--set",
+        "optim.max_iters=4",
+    ]
     assert repro.main([*args, "--only", "uni6d"]) == 0
     # published fp16 copies for the kept runs; the records of every evaluation in the store
     for name in ("seg_lite.pth", "uni6d_lite.pth"):
@@ -93,8 +118,10 @@ def test_study_runs_resumes_from_its_store_and_reports(repro, tiny_data, tmp_pat
         assert all(0.0 <= v <= 180.0 for v in spread.values())
     assert spread  # GT boxes: every object of the test frames has estimates
     assert "## Do the step-2 networks use their input?" in text and "| test set, GT rotations |" in text
-    assert f"| uni6d | the Uni6D baseline (Tables 4, 5, 9) | - | {info['precision']} | {info['cpu']} | " \
-           f"{info['threads']} |" in text
+    assert (
+        f"| uni6d | the Uni6D baseline (Tables 4, 5, 9) | - | {info['precision']} | {info['cpu']} | "
+        f"{info['threads']} |" in text
+    )
 
 
 def test_claims_are_judged_against_the_seed_spread(repro, tmp_path):
@@ -111,7 +138,11 @@ def test_claims_are_judged_against_the_seed_spread(repro, tmp_path):
     assert repro_report.seed_sd(study, "add_or_add_s_auc") == pytest.approx((8.5 / 3) ** 0.5 / 2)
     sd = 0.2  # margin 2 * sqrt(2) * 0.2 = 0.57
     assert [repro_report.verdict(d, sd) for d in (1.0, 0.5, -0.5, -1.0)] == [
-        "holds", "within noise", "within noise", "reversed"]
+        "holds",
+        "within noise",
+        "within noise",
+        "reversed",
+    ]
     assert repro_report.verdict(5.0, None) == "no seed spread yet"
     lines = "\n".join(repro_report._claims(study))
     # v2 (80) - uni6d (70) = +10 ADD-S AUC, beyond 2 sqrt(2) 1.68 = 4.8: it holds; the rest are pending
@@ -127,7 +158,9 @@ def test_the_reading_quotes_the_store(repro, tmp_path):
     def record(run, ev, add_s, spread=None):
         folder = study.record_dir(run) / f"eval_{ev}"
         folder.mkdir(parents=True, exist_ok=True)
-        (folder / "results.json").write_text(json.dumps({"pooled": {"add_s_auc": add_s, "add_or_add_s_auc": add_s / 2}}))
+        (folder / "results.json").write_text(
+            json.dumps({"pooled": {"add_s_auc": add_s, "add_or_add_s_auc": add_s / 2}})
+        )
         if spread is not None:
             (folder / "rotation_spread.json").write_text(json.dumps(spread))
 
@@ -175,12 +208,15 @@ def test_the_reading_quotes_the_store(repro, tmp_path):
     assert "From 100 % to 0 %" not in "\n".join(repro_report._findings(study))  # step 1 at 0 % missing
     (study.record_dir("seg_rgbd_real0") / "eval_test").mkdir(parents=True)
     (study.record_dir("seg_rgbd_real0") / "eval_test" / "seg_results.json").write_text(
-        json.dumps({"summary": {"mask_ap": 65.4}}))
+        json.dumps({"summary": {"mask_ap": 65.4}})
+    )
     text = "\n".join(repro_report._findings(study))
     # v2 80 -> 75 (-5.0, beyond 3.16), uni6d 70 -> 69 (-1.0); paper: 95.18 - 73.52 = 21.7, 96.77 - 93.63 = 3.1
-    assert ("From 100 % to 0 % Uni6Dv2 changes by -5.0 ADD-S AUC and Uni6D by -1.0 (all four shares: 75.0-80.0 and "
-            "69.0-71.5; step 1 64.9-65.8 mask AP), Uni6Dv2 beyond the margin (3.16); the paper's Uni6D loses 21.7 "
-            "points from 100 % to 0 % and its Uni6Dv2 3.1.") in text
+    assert (
+        "From 100 % to 0 % Uni6Dv2 changes by -5.0 ADD-S AUC and Uni6D by -1.0 (all four shares: 75.0-80.0 and "
+        "69.0-71.5; step 1 64.9-65.8 mask AP), Uni6Dv2 beyond the margin (3.16); the paper's Uni6D loses 21.7 "
+        "points from 100 % to 0 % and its Uni6Dv2 3.1."
+    ) in text
     assert "Why, we think" not in text
     record("v2_real0", "det", 78.0)  # -2.0: neither moves, and the reading says why we think so
     text = "\n".join(repro_report._findings(study))
@@ -190,8 +226,8 @@ def test_the_reading_quotes_the_store(repro, tmp_path):
 
 def test_rotation_spread_is_the_median_angle_from_the_mean_rotation(repro, tmp_path):
     import numpy as np
-    import repro_report
 
+    import repro_report
     from uni6d.data.bop import BopResult, write_bop_results
     from uni6d.geometry.rotations import axis_angle_to_matrix
 
@@ -199,8 +235,10 @@ def test_rotation_spread_is_the_median_angle_from_the_mean_rotation(repro, tmp_p
         return axis_angle_to_matrix(np.array([0.0, 0.0, np.radians(deg)]))
 
     # object 1: 0-40 degrees about z, mean 20: distances 20, 10, 0, 10, 20; object 2: one rotation
-    rows = [BopResult(0, k, 1, 1.0, about_z(deg), np.array([0.0, 0.0, 0.5]), 0.1) for k, deg in
-            enumerate((0, 10, 20, 30, 40))]  # fmt: skip
+    rows = [
+        BopResult(0, k, 1, 1.0, about_z(deg), np.array([0.0, 0.0, 0.5]), 0.1)
+        for k, deg in enumerate((0, 10, 20, 30, 40))
+    ]
     rows += [BopResult(0, k, 2, 1.0, about_z(75), np.array([0.0, 0.0, 0.5]), 0.1) for k in range(5)]
     csv = write_bop_results(tmp_path / "uni6dv2_data-test.csv", rows)
     spread = repro_report.rotation_spread(repro_report.estimate_rotations(csv))
@@ -219,9 +257,12 @@ def test_a_resumed_run_is_timed_over_all_its_parts(repro, tmp_path):
     run.mkdir()
     (run / "config.yaml").write_text("optim:\n  batch_size: 4\n")
     # steps 0-19 at 2 images/s (40 s), 20-39 at 1 image/s (80 s), 40-59 at 4 images/s (20 s); a bad step in between
-    lines = [{"event": "train", "iteration": 19, "images_per_s": 2.0}, {"event": "bad_step", "iteration": 25},
-             {"event": "train", "iteration": 39, "images_per_s": 1.0},
-             {"event": "train", "iteration": 59, "images_per_s": 4.0}]  # fmt: skip
+    lines = [
+        {"event": "train", "iteration": 19, "images_per_s": 2.0},
+        {"event": "bad_step", "iteration": 25},
+        {"event": "train", "iteration": 39, "images_per_s": 1.0},
+        {"event": "train", "iteration": 59, "images_per_s": 4.0},
+    ]
     (run / "log.jsonl").write_text("".join(json.dumps(line) + "\n" for line in lines))
     assert repro_report.logged_seconds(run) == pytest.approx(140.0)
 
@@ -260,8 +301,20 @@ def test_workers_share_a_study_through_locks(repro, tmp_path, capsys):
     (study.out / "locks" / "uni6d").write_text(f"{parent} {repro._started(parent)}")
     data = tmp_path / "data"
     (data / "train_pbr").mkdir(parents=True)
-    args = ["--out", str(study.out), "--store", str(study.store), "--weights", str(study.weights),
-            "--preset", "tiny", "--data", str(data), "--only", "uni6d"]
+    args = [
+        "--out",
+        str(study.out),
+        "--store",
+        str(study.store),
+        "--weights",
+        str(study.weights),
+        "--preset",
+        "tiny",
+        "--data",
+        str(data),
+        "--only",
+        "uni6d",
+    ]
     assert repro.main(args) == 0
     printed = capsys.readouterr().out
     assert "3 stages left to other workers: uni6d train, uni6d eval det, uni6d eval gt" in printed
@@ -301,5 +354,8 @@ def test_recorded_runs_are_not_retrained_once_their_models_are_gone(repro, tmp_p
     assert stages(["v2_real10"]) == [("seg_rgbd_real10", None), ("v2_real10", None), ("v2_real10", "det")]
     record("v2_real10", "det")
     assert stages(["v2_real10"]) == []  # both recorded: neither is needed
-    assert stages(["v2_real10", "uni6d_real10"]) == [("seg_rgbd_real10", None), ("uni6d_real10", None),
-                                                     ("uni6d_real10", "det")]  # fmt: skip
+    assert stages(["v2_real10", "uni6d_real10"]) == [
+        ("seg_rgbd_real10", None),
+        ("uni6d_real10", None),
+        ("uni6d_real10", "det"),
+    ]

@@ -32,8 +32,9 @@ def _record(path, frames, depth_scale=0.001):
     intr.model, intr.coeffs = rs.distortion.none, [0.0] * 5
     dev = rs.software_device()
     sensors, profiles = [], []
-    for k, (name, kind, fmt, bpp) in enumerate((("Depth", rs.stream.depth, rs.format.z16, 2),
-                                                ("Color", rs.stream.color, rs.format.rgb8, 3))):  # fmt: skip
+    for k, (name, kind, fmt, bpp) in enumerate(
+        (("Depth", rs.stream.depth, rs.format.z16, 2), ("Color", rs.stream.color, rs.format.rgb8, 3))
+    ):
         sensor = dev.add_sensor(name)
         vs = rs.video_stream()
         vs.type, vs.index, vs.uid, vs.width, vs.height, vs.fps, vs.bpp, vs.fmt = kind, 0, k, w, h, 30, bpp, fmt
@@ -76,7 +77,9 @@ def test_a_realsense_recording_plays_through_the_estimator(tiny, tmp_path, capsy
     except ImportError as exc:
         pytest.skip(f"pyrealsense2 is not usable here: {exc}")
     data, ckpt = tiny
-    frames = [d.load_frame(i) for d in (open_dataset(data, split=s) for s in ("train_pbr", "test")) for i in d.frame_ids()]
+    frames = [
+        d.load_frame(i) for d in (open_dataset(data, split=s) for s in ("train_pbr", "test")) for i in d.frame_ids()
+    ]
     # the SDK's syncer may lose the first frames of a recording (up to three seen, 1 run in ~10),
     # so it starts with four warm-up frames that match none of the others (inverted colours)
     warmup = [dataclasses.replace(frames[0], rgb=255 - frames[0].rgb) for _ in range(4)]
@@ -103,8 +106,24 @@ def test_a_realsense_recording_plays_through_the_estimator(tiny, tmp_path, capsy
     # a neighbour's depth (measured: median 0.3 mm, 99th percentile 2.3 mm)
     assert np.median(error) < 0.001 and np.percentile(error, 99) < 0.005
     out = tmp_path / "live"
-    assert main(["live", "--checkpoint", str(ckpt), "--bag", str(rec), "--out", str(out), "--min-score", "0",
-                 "--max-frames", "4"]) == 0  # fmt: skip
+    assert (
+        main(
+            [
+                "live",
+                "--checkpoint",
+                str(ckpt),
+                "--bag",
+                str(rec),
+                "--out",
+                str(out),
+                "--min-score",
+                "0",
+                "--max-frames",
+                "4",
+            ]
+        )
+        == 0
+    )
     printed = capsys.readouterr().out
     assert "4 frames, 0 skipped" in printed and "FPS" in printed
     assert len(list((out / "overlays").glob("*.png"))) == 4
@@ -113,8 +132,24 @@ def test_a_realsense_recording_plays_through_the_estimator(tiny, tmp_path, capsy
 def test_a_dataset_split_is_a_recorded_stream(tiny, tmp_path, capsys):
     data, ckpt = tiny
     out = tmp_path / "live"
-    assert main(["live", "--checkpoint", str(ckpt), "--data", str(data), "--split", "test", "--max-frames", "2",
-                 "--out", str(out)]) == 0  # fmt: skip
+    assert (
+        main(
+            [
+                "live",
+                "--checkpoint",
+                str(ckpt),
+                "--data",
+                str(data),
+                "--split",
+                "test",
+                "--max-frames",
+                "2",
+                "--out",
+                str(out),
+            ]
+        )
+        == 0
+    )
     assert "2 frames, 0 skipped" in capsys.readouterr().out
     assert len(list((out / "overlays").glob("*.png"))) == 2
 
@@ -165,7 +200,9 @@ class _FakeVideo:
     def __init__(self, data):
         self.data = data
         intrinsics = types.SimpleNamespace(fx=50.0, fy=50.0, ppx=7.5, ppy=5.5)
-        self.profile = types.SimpleNamespace(as_video_stream_profile=lambda: types.SimpleNamespace(intrinsics=intrinsics))
+        self.profile = types.SimpleNamespace(
+            as_video_stream_profile=lambda: types.SimpleNamespace(intrinsics=intrinsics)
+        )
 
     def get_data(self):
         return self.data

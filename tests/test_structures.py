@@ -1,7 +1,15 @@
 import numpy as np
 import pytest
 
-from uni6d.structures import Detections, Instance, PoseEstimate, RGBDFrame, box_from_bop_xywh, box_from_mask, box_from_xywh
+from uni6d.structures import (
+    Detections,
+    Instance,
+    PoseEstimate,
+    RGBDFrame,
+    box_from_bop_xywh,
+    box_from_mask,
+    box_from_xywh,
+)
 
 
 def test_box_from_xywh_and_mask_agree():
@@ -133,7 +141,9 @@ def test_frame_checks_K():
 def test_rgb_hint_is_a_correct_conversion(image):
     from uni6d.structures import uint8_conversion_hint
 
-    expected = (np.round(image * 255) if image.max() <= 1 else np.round(image / 257 if image.dtype == np.uint16 else image))
+    expected = (
+        np.round(image * 255) if image.max() <= 1 else np.round(image / 257 if image.dtype == np.uint16 else image)
+    )
     with pytest.raises(ValueError, match="convert with") as err:
         RGBDFrame(image, _depth(), np.eye(3))
     hint = uint8_conversion_hint(image)

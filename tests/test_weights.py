@@ -30,8 +30,12 @@ def _strings(obj, where=""):
 
 def _machine_path(value: str) -> bool:
     parts = PurePosixPath(value.replace("\\", "/")).parts
-    return (value.startswith(("/", "~")) or PureWindowsPath(value).drive != "" or ".." in parts
-            or any(p in value for p in ("/root", "/work", "/home", "outputs/")))  # fmt: skip
+    return (
+        value.startswith(("/", "~"))
+        or PureWindowsPath(value).drive != ""
+        or ".." in parts
+        or any(p in value for p in ("/root", "/work", "/home", "outputs/"))
+    )
 
 
 @pytest.fixture(scope="module")
@@ -86,11 +90,29 @@ def test_a_copy_of_the_step2_weights_finds_its_step1_beside_it_or_says_where_it_
     assert load_pose_checkpoint(paired / "uni6dv2_lite.pth").cfg.seg_checkpoint == str(paired / "seg_lite.pth")
     rgb, depth, cam = _frame_files(tmp_path / "frames")
     out = tmp_path / "pred"
-    assert main(["predict", "--checkpoint", str(alone / "uni6dv2_lite.pth"), "--rgb", str(rgb), "--depth", str(depth),
-                 "--camera", str(cam), "--out", str(out)]) == 2  # fmt: skip
+    assert (
+        main(
+            [
+                "predict",
+                "--checkpoint",
+                str(alone / "uni6dv2_lite.pth"),
+                "--rgb",
+                str(rgb),
+                "--depth",
+                str(depth),
+                "--camera",
+                str(cam),
+                "--out",
+                str(out),
+            ]
+        )
+        == 2
+    )
     err = capsys.readouterr().err.strip()
-    assert err == (f"uni6d predict: error: {alone / 'uni6dv2_lite.pth'}: its config's seg_checkpoint 'seg_lite.pth' "
-                   "does not exist; pass --seg-checkpoint")  # fmt: skip
+    assert err == (
+        f"uni6d predict: error: {alone / 'uni6dv2_lite.pth'}: its config's seg_checkpoint 'seg_lite.pth' "
+        "does not exist; pass --seg-checkpoint"
+    )
     assert not out.exists()
 
 

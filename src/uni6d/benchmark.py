@@ -24,8 +24,15 @@ from tqdm import tqdm
 from uni6d.estimator import PoseEstimator
 from uni6d.structures import RGBDFrame
 
-__all__ = ["cpu_name", "timing_spread", "resize_frame", "time_estimator", "format_report", "append_section",
-           "run_benchmark"]
+__all__ = [
+    "cpu_name",
+    "timing_spread",
+    "resize_frame",
+    "time_estimator",
+    "format_report",
+    "append_section",
+    "run_benchmark",
+]
 
 STAGES = ("preprocess", "step1", "crop_mask", "step2", "network", "total")
 
@@ -60,8 +67,9 @@ def resize_frame(frame: RGBDFrame, size: tuple[int, int]) -> RGBDFrame:
     return RGBDFrame(rgb=rgb, depth_m=depth, K=S @ np.asarray(frame.K, float), frame_id=frame.frame_id)
 
 
-def time_estimator(estimator: PoseEstimator, frames: Sequence[RGBDFrame], warmup: int = 5,
-                   progress: bool = True, desc: str = "") -> dict[str, dict[str, float]]:  # fmt: skip
+def time_estimator(
+    estimator: PoseEstimator, frames: Sequence[RGBDFrame], warmup: int = 5, progress: bool = True, desc: str = ""
+) -> dict[str, dict[str, float]]:
     """Per stage :func:`timing_spread` (ms) over ``frames`` after ``warmup`` untimed calls,
     plus ``"n_poses"`` (mean estimates per frame)."""
     for i in range(warmup):
@@ -104,8 +112,15 @@ def append_section(path: str | Path, text: str, title: str = "# Benchmarks") -> 
     write_text_atomic(path, old.rstrip("\n") + "\n\n" + text)
 
 
-def run_benchmark(estimators: dict[str, PoseEstimator], frames: Sequence[RGBDFrame], *, warmup: int = 5,
-                  write: str | Path | None = None, command: str = "", progress: bool = True) -> str:  # fmt: skip
+def run_benchmark(
+    estimators: dict[str, PoseEstimator],
+    frames: Sequence[RGBDFrame],
+    *,
+    warmup: int = 5,
+    write: str | Path | None = None,
+    command: str = "",
+    progress: bool = True,
+) -> str:
     """Time every estimator on the same frames; return (and optionally append) the report."""
     if not frames:
         raise ValueError("the benchmark needs at least one frame")

@@ -42,14 +42,25 @@ def build_parser() -> argparse.ArgumentParser:
 
     demo = sub.add_parser("demo", help="the README's main job: generate frames, train both steps, evaluate, report")
     demo.add_argument("--out", default="outputs/demo", help="output folder (default outputs/demo)")
-    demo.add_argument("--quick", action="store_true",
-                      help="the same path on the tiny presets (about a minute; numbers mean nothing)")
-    demo.add_argument("--skip-train", action="store_true",
-                      help="evaluate OUT/seg/final.pth and OUT/pose/final.pth as they are (no training)")
-    demo.add_argument("--checkpoints", nargs=2, metavar=("SEG", "POSE"),
-                      help="evaluate these step-1 and step-2 checkpoints (no training)")
-    demo.add_argument("--geometry", action="store_true",
-                      help="instead: the preprocessing + metrics demo on an exact ray-cast scene (seconds)")
+    demo.add_argument(
+        "--quick", action="store_true", help="the same path on the tiny presets (about a minute; numbers mean nothing)"
+    )
+    demo.add_argument(
+        "--skip-train",
+        action="store_true",
+        help="evaluate OUT/seg/final.pth and OUT/pose/final.pth as they are (no training)",
+    )
+    demo.add_argument(
+        "--checkpoints",
+        nargs=2,
+        metavar=("SEG", "POSE"),
+        help="evaluate these step-1 and step-2 checkpoints (no training)",
+    )
+    demo.add_argument(
+        "--geometry",
+        action="store_true",
+        help="instead: the preprocessing + metrics demo on an exact ray-cast scene (seconds)",
+    )
     demo.add_argument("--size", nargs=2, type=int, metavar=("H", "W"), help="--geometry: image size (default 480 640)")
     demo.add_argument("--seed", type=int, help="--geometry: random seed (default 0)")
     demo.add_argument("--estimates", type=int, help="--geometry: simulated estimates per object (default 200)")
@@ -74,38 +85,65 @@ def build_parser() -> argparse.ArgumentParser:
 
     train = sub.add_parser("train", help="train step 1 (seg) or step 2 (pose); runs under torchrun for DDP")
     train.add_argument("--step", choices=("seg", "pose"), required=True, help="which step to train")
-    train.add_argument("--method", choices=("uni6dv2", "uni6d"),
-                       help="pose: Uni6Dv2 step 2 or the one-network Uni6D baseline (default: the config's)")
+    train.add_argument(
+        "--method",
+        choices=("uni6dv2", "uni6d"),
+        help="pose: Uni6Dv2 step 2 or the one-network Uni6D baseline (default: the config's)",
+    )
     train.add_argument("--seg-checkpoint", help="pose: the step-1 checkpoint the pose model is paired with")
     train.add_argument("--config", required=True, help="preset name (tiny, lite, ycbv, lm) or a YAML file")
     train.add_argument("--out", required=True, help="run folder: checkpoints, logs, resolved config")
     train.add_argument("--data", help="dataset folder (default: the config's data.path; tiny generates its own)")
-    train.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
-                       help="override a config value, e.g. --set optim.lr=0.01 (repeatable)")
+    train.add_argument(
+        "--set",
+        dest="overrides",
+        action="append",
+        default=[],
+        metavar="KEY=VALUE",
+        help="override a config value, e.g. --set optim.lr=0.01 (repeatable)",
+    )
     train.add_argument("--resume", action="store_true", help="continue the run in --out exactly")
 
-    evaluate = sub.add_parser("evaluate", help="evaluate a trained step (seg: COCO box/mask AP and mIoU; "
-                              "pose: ADD-S / ADD(S) AUC and accuracy)")
+    evaluate = sub.add_parser(
+        "evaluate",
+        help="evaluate a trained step (seg: COCO box/mask AP and mIoU; pose: ADD-S / ADD(S) AUC and accuracy)",
+    )
     evaluate.add_argument("--step", choices=("seg", "pose"), required=True, help="which step to evaluate")
     evaluate.add_argument("--seg-checkpoint", help="pose: the step-1 checkpoint (Uni6Dv2 without an oracle)")
-    evaluate.add_argument("--oracle", choices=("none", "masks", "depth"), default="none",
-                          help="pose: 'masks' = GT boxes and masks, 'depth' = also the noiseless depth (default none)")
+    evaluate.add_argument(
+        "--oracle",
+        choices=("none", "masks", "depth"),
+        default="none",
+        help="pose: 'masks' = GT boxes and masks, 'depth' = also the noiseless depth (default none)",
+    )
     evaluate.add_argument("--device", default="cpu", help="pose: cpu, cuda or auto (default cpu)")
     evaluate.add_argument("--min-score", type=float, default=0.3, help="pose: detections scored below are dropped")
-    evaluate.add_argument("--refine", choices=("none", "icp"), default="none",
-                          help="pose: post-refine with point-to-plane ICP on the masked depth (default none: the method)")
+    evaluate.add_argument(
+        "--refine",
+        choices=("none", "icp"),
+        default="none",
+        help="pose: post-refine with point-to-plane ICP on the masked depth (default none: the method)",
+    )
     evaluate.add_argument("--precision", choices=("fp32", "bf16", "fp16"), default="fp32", help="pose: default fp32")
-    evaluate.add_argument("--backend", choices=("torch", "onnxruntime"), default="torch",
-                        help="pose: run the networks with PyTorch (default) or exported to ONNX with onnxruntime (CPU, fp32)")
+    evaluate.add_argument(
+        "--backend",
+        choices=("torch", "onnxruntime"),
+        default="torch",
+        help="pose: run the networks with PyTorch (default) or exported to ONNX with onnxruntime (CPU, fp32)",
+    )
     evaluate.add_argument("--checkpoint", required=True, help="a checkpoint written by uni6d train")
     evaluate.add_argument("--out", required=True, help="output folder for the tables")
     evaluate.add_argument("--data", help="dataset folder (default: the one the checkpoint was trained on)")
-    evaluate.add_argument("--split", help="split (default: the config's data.val_split on its data, else the reader's default)")
+    evaluate.add_argument(
+        "--split", help="split (default: the config's data.val_split on its data, else the reader's default)"
+    )
     evaluate.add_argument("--max-frames", type=int, default=0, help="evaluate N evenly spaced frames (0 = all)")
 
     predict = sub.add_parser("predict", help="poses of a frame, a folder of frames or a dataset split: JSON + overlays")
     predict.add_argument("--checkpoint", required=True, help="the step-2 (or Uni6D) checkpoint")
-    predict.add_argument("--seg-checkpoint", help="the step-1 checkpoint (Uni6Dv2; default: the one it was trained with)")
+    predict.add_argument(
+        "--seg-checkpoint", help="the step-1 checkpoint (Uni6Dv2; default: the one it was trained with)"
+    )
     predict.add_argument("--out", required=True, help="output folder: predictions.json and overlays/")
     predict.add_argument("--data", help="a dataset folder (any supported format)")
     predict.add_argument("--split", help="its split (default: the reader's default)")
@@ -117,9 +155,15 @@ def build_parser() -> argparse.ArgumentParser:
     predict.add_argument("--models", help="BOP models folder for the overlays (default: the training dataset's)")
     predict.add_argument("--device", default="cpu", help="cpu, cuda or auto (default cpu)")
     predict.add_argument("--precision", choices=("fp32", "bf16", "fp16"), default="fp32", help="default fp32")
-    predict.add_argument("--backend", choices=("torch", "onnxruntime"), default="torch",
-                        help="run the networks with PyTorch (default) or exported to ONNX with onnxruntime (CPU, fp32)")
-    predict.add_argument("--min-score", type=float, default=0.3, help="detections scored below are dropped (default 0.3)")
+    predict.add_argument(
+        "--backend",
+        choices=("torch", "onnxruntime"),
+        default="torch",
+        help="run the networks with PyTorch (default) or exported to ONNX with onnxruntime (CPU, fp32)",
+    )
+    predict.add_argument(
+        "--min-score", type=float, default=0.3, help="detections scored below are dropped (default 0.3)"
+    )
     predict.add_argument("--no-overlays", action="store_true", help="write only predictions.json")
 
     bench = sub.add_parser("benchmark", help="speed per stage (SPEC §5) of Uni6Dv2 and the Uni6D baseline in one run")
@@ -133,25 +177,41 @@ def build_parser() -> argparse.ArgumentParser:
     bench.add_argument("--size", nargs=2, type=int, metavar=("H", "W"), help="resize the frames (SPEC §5: 480 640)")
     bench.add_argument("--device", default="cpu", help="cpu, cuda or auto (default cpu)")
     bench.add_argument("--precision", choices=("fp32", "bf16", "fp16"), default="fp32", help="default fp32")
-    bench.add_argument("--backend", nargs="+", choices=("torch", "onnxruntime"), default=["torch"],
-                       help="time the networks with these backends (default torch; both: onnxruntime vs PyTorch)")
+    bench.add_argument(
+        "--backend",
+        nargs="+",
+        choices=("torch", "onnxruntime"),
+        default=["torch"],
+        help="time the networks with these backends (default torch; both: onnxruntime vs PyTorch)",
+    )
     bench.add_argument("--min-score", type=float, default=0.3, help="detections scored below are dropped")
     bench.add_argument("--write", help="append the report to this Markdown file (e.g. docs/benchmarks.md)")
 
     export = sub.add_parser("export", help="write a trained checkpoint for inference only (weights, config, classes)")
     export.add_argument("--checkpoint", required=True, help="a step-1, step-2 or Uni6D training checkpoint")
     export.add_argument("--out", required=True, help="the exported file (.pth or .onnx)")
-    export.add_argument("--format", choices=("pth", "onnx"), default="pth",
-                        help="pth: a uni6d checkpoint without training state; onnx: the network as an ONNX graph "
-                             "for onnxruntime (step 1, step 2 or Uni6D)")
-    export.add_argument("--size", nargs=2, type=int, metavar=("H", "W"),
-                        help="--format onnx of step 1 or Uni6D: the image size the graph takes (the camera's)")
+    export.add_argument(
+        "--format",
+        choices=("pth", "onnx"),
+        default="pth",
+        help="pth: a uni6d checkpoint without training state; onnx: the network as an ONNX graph "
+        "for onnxruntime (step 1, step 2 or Uni6D)",
+    )
+    export.add_argument(
+        "--size",
+        nargs=2,
+        type=int,
+        metavar=("H", "W"),
+        help="--format onnx of step 1 or Uni6D: the image size the graph takes (the camera's)",
+    )
     export.add_argument("--half", action="store_true", help="store the weights as fp16 (half the size; fp32 on load)")
 
     live = sub.add_parser("live", help="run the estimator frame by frame on a RealSense camera, a recording or frames")
     live.add_argument("--checkpoint", required=True, help="the step-2 (or Uni6D) checkpoint")
     live.add_argument("--seg-checkpoint", help="the step-1 checkpoint (Uni6Dv2; default: the one it was trained with)")
-    live.add_argument("--realsense", nargs="?", const="", metavar="SERIAL", help="a RealSense camera (default: the first)")
+    live.add_argument(
+        "--realsense", nargs="?", const="", metavar="SERIAL", help="a RealSense camera (default: the first)"
+    )
     live.add_argument("--bag", help="a RealSense recording (.bag or .db3), played as a stream")
     live.add_argument("--data", help="a dataset folder played as a recorded stream")
     live.add_argument("--split", help="its split (default: the reader's default)")
@@ -165,16 +225,24 @@ def build_parser() -> argparse.ArgumentParser:
     live.add_argument("--models", help="BOP models folder for the overlays (default: the training dataset's)")
     live.add_argument("--device", default="cpu", help="cpu, cuda or auto (default cpu)")
     live.add_argument("--precision", choices=("fp32", "bf16", "fp16"), default="fp32", help="default fp32")
-    live.add_argument("--backend", choices=("torch", "onnxruntime"), default="torch",
-                        help="run the networks with PyTorch (default) or exported to ONNX with onnxruntime (CPU, fp32)")
+    live.add_argument(
+        "--backend",
+        choices=("torch", "onnxruntime"),
+        default="torch",
+        help="run the networks with PyTorch (default) or exported to ONNX with onnxruntime (CPU, fp32)",
+    )
     live.add_argument("--min-score", type=float, default=0.3, help="detections scored below are dropped (default 0.3)")
 
-    synth = sub.add_parser("synth", help="generate the synthetic RGB-D benchmark (BOP format; resumes an interrupted run)")
+    synth = sub.add_parser(
+        "synth", help="generate the synthetic RGB-D benchmark (BOP format; resumes an interrupted run)"
+    )
     # the names of uni6d.synth.generate.SYNTH_PRESETS, spelled out so `uni6d --help` imports nothing heavy
     synth.add_argument("--preset", choices=("tiny", "demo", "lite"), default="lite", help="dataset size (default lite)")
     synth.add_argument("--out", required=True, help="output folder (new, empty, or an interrupted run to resume)")
     synth.add_argument("--models", help="folder of PLY/OBJ meshes to use instead of the default objects")
-    synth.add_argument("--unit", choices=("m", "cm", "mm"), help="length unit of the --models meshes (required with it)")
+    synth.add_argument(
+        "--unit", choices=("m", "cm", "mm"), help="length unit of the --models meshes (required with it)"
+    )
     synth.add_argument("--workers", type=int, default=1, help="worker processes (default 1)")
     synth.add_argument("--seed", type=int, help="dataset seed (default: the preset's)")
     return parser
@@ -194,10 +262,18 @@ def _run_data(args: argparse.Namespace) -> int:
     if args.data_command == "export-coco":
         from uni6d.data.coco import export_coco
 
-        summary = export_coco(dataset, args.out, image_root=args.image_root, use_visible_masks=not args.full_masks,
-                              min_visib_fract=args.min_visib_fract, progress=sys.stderr.isatty())
-        print(f"wrote {args.out}: {summary['n_images']} images, {summary['n_annotations']} annotations, "
-              f"{summary['n_categories']} categories ({summary['n_skipped_empty']} empty masks skipped)")
+        summary = export_coco(
+            dataset,
+            args.out,
+            image_root=args.image_root,
+            use_visible_masks=not args.full_masks,
+            min_visib_fract=args.min_visib_fract,
+            progress=sys.stderr.isatty(),
+        )
+        print(
+            f"wrote {args.out}: {summary['n_images']} images, {summary['n_annotations']} annotations, "
+            f"{summary['n_categories']} categories ({summary['n_skipped_empty']} empty masks skipped)"
+        )
         return 0
     record = export_ground_truth(dataset, args.out, progress=sys.stderr.isatty(), fmt=fmt)
     n_inst = sum(len(f["instances"]) for f in record["frames"])
@@ -208,8 +284,10 @@ def _run_data(args: argparse.Namespace) -> int:
 def _pose_summary(record: dict) -> str:
     """One line of an evaluation record: pooled AUCs, mean accuracy, instances and misses."""
     p, m = record["pooled"], record["mean_of_objects"]
-    return (f"ADD-S AUC {p['add_s_auc']:.1f}, ADD(S) AUC {p['add_or_add_s_auc']:.1f} (pooled); ADD(S) < 0.1d "
-            f"{m['add_or_add_s_acc']:.1f} (mean of objects); {p['n_instances']} instances, {p['n_missed']} missed")
+    return (
+        f"ADD-S AUC {p['add_s_auc']:.1f}, ADD(S) AUC {p['add_or_add_s_auc']:.1f} (pooled); ADD(S) < 0.1d "
+        f"{m['add_or_add_s_acc']:.1f} (mean of objects); {p['n_instances']} instances, {p['n_missed']} missed"
+    )
 
 
 def _run_demo(args: argparse.Namespace) -> int:
@@ -223,8 +301,13 @@ def _run_demo(args: argparse.Namespace) -> int:
         if args.estimates is not None and args.estimates < 1:
             raise ValueError(f"--estimates must be >= 1, got {args.estimates}")
         size = args.size or (480, 640)
-        result = run_demo(args.out, height=size[0], width=size[1], seed=0 if args.seed is None else args.seed,
-                          n_estimates=200 if args.estimates is None else args.estimates)  # fmt: skip
+        result = run_demo(
+            args.out,
+            height=size[0],
+            width=size[1],
+            seed=0 if args.seed is None else args.seed,
+            n_estimates=200 if args.estimates is None else args.estimates,
+        )
         print(format_report(result))
         return 0
     from uni6d.pipeline_demo import format_summary, run_pipeline_demo
@@ -232,8 +315,13 @@ def _run_demo(args: argparse.Namespace) -> int:
     for flag, value in (("--size", args.size), ("--seed", args.seed), ("--estimates", args.estimates)):
         if value is not None:
             raise ValueError(f"{flag} goes with --geometry")
-    summary = run_pipeline_demo(args.out, mode="quick" if args.quick else "full", checkpoints=args.checkpoints,
-                                skip_train=args.skip_train, progress=sys.stderr.isatty())  # fmt: skip
+    summary = run_pipeline_demo(
+        args.out,
+        mode="quick" if args.quick else "full",
+        checkpoints=args.checkpoints,
+        skip_train=args.skip_train,
+        progress=sys.stderr.isatty(),
+    )
     print(format_summary(summary))
     return 0
 
@@ -265,8 +353,10 @@ def _check_step1_checkpoint(path: str) -> None:
     except ValueError as exc:
         raise ValueError(f"--seg-checkpoint {exc}") from None
     if task != "seg":
-        raise ValueError(f"--seg-checkpoint {path}: a {task or 'non-uni6d'} checkpoint, expected a step-1 (seg) one "
-                         "written by uni6d train --step seg")  # fmt: skip
+        raise ValueError(
+            f"--seg-checkpoint {path}: a {task or 'non-uni6d'} checkpoint, expected a step-1 (seg) one "
+            "written by uni6d train --step seg"
+        )
 
 
 def _check_run_folder(out: Path, resume: bool) -> None:
@@ -276,8 +366,9 @@ def _check_run_folder(out: Path, resume: bool) -> None:
     if resume and not (out / "last.pth").is_file():
         raise ValueError(f"--resume: {out} holds no last.pth to continue from; run without --resume to start it")
     if not resume and (out / "last.pth").exists():
-        raise ValueError(f"--out {out} already holds a run (last.pth): add --resume to continue it, or choose "
-                         "another --out")  # fmt: skip
+        raise ValueError(
+            f"--out {out} already holds a run (last.pth): add --resume to continue it, or choose another --out"
+        )
 
 
 def _run_train(args: argparse.Namespace) -> int:
@@ -339,20 +430,39 @@ def _run_evaluate(args: argparse.Namespace) -> int:
     if args.step == "pose":
         from uni6d.evaluation import evaluate_checkpoint
 
-        record = evaluate_checkpoint(args.checkpoint, args.out, data_path=args.data, split=args.split,
-                                     seg_checkpoint=args.seg_checkpoint, oracle=args.oracle, max_frames=args.max_frames,
-                                     device=args.device, precision=args.precision, min_score=args.min_score,
-                                     refine=args.refine, backend=args.backend, progress=sys.stderr.isatty())
+        record = evaluate_checkpoint(
+            args.checkpoint,
+            args.out,
+            data_path=args.data,
+            split=args.split,
+            seg_checkpoint=args.seg_checkpoint,
+            oracle=args.oracle,
+            max_frames=args.max_frames,
+            device=args.device,
+            precision=args.precision,
+            min_score=args.min_score,
+            refine=args.refine,
+            backend=args.backend,
+            progress=sys.stderr.isatty(),
+        )
         print(f"oracle {args.oracle}: " + _pose_summary(record))
         print(f"wrote {args.out}/tables.md, tables.csv, results.json, {record['bop_results']} and curves.png")
         return 0
     if args.seg_checkpoint or args.oracle != "none":
         raise ValueError("--seg-checkpoint and --oracle belong to --step pose")
-    record = evaluate_seg_checkpoint(args.checkpoint, args.out, data_path=args.data, split=args.split,
-                                     max_frames=args.max_frames, progress=sys.stderr.isatty())
+    record = evaluate_seg_checkpoint(
+        args.checkpoint,
+        args.out,
+        data_path=args.data,
+        split=args.split,
+        max_frames=args.max_frames,
+        progress=sys.stderr.isatty(),
+    )
     s = record["summary"]
-    print(f"{s['n_images']} images: box AP {s['box_ap']:.1f}, mask AP {s['mask_ap']:.1f}, mask AP50 "
-          f"{s['mask_ap50']:.1f}, mIoU {s['miou_mean_of_objects']:.1f} (mean of objects)")
+    print(
+        f"{s['n_images']} images: box AP {s['box_ap']:.1f}, mask AP {s['mask_ap']:.1f}, mask AP50 "
+        f"{s['mask_ap50']:.1f}, mIoU {s['miou_mean_of_objects']:.1f} (mean of objects)"
+    )
     print(f"wrote {args.out}/seg_results.md and seg_results.json")
     return 0
 
@@ -370,8 +480,9 @@ def _recorded_data(checkpoint: str) -> str:
     return path
 
 
-def _load_estimator(args: argparse.Namespace, path: str | None = None, seg_only_for_uni6dv2: bool = False,
-                    backend: str | None = None):  # fmt: skip
+def _load_estimator(
+    args: argparse.Namespace, path: str | None = None, seg_only_for_uni6dv2: bool = False, backend: str | None = None
+):
     """The estimator of ``path`` (default --checkpoint) with --seg-checkpoint, else the step-1
     checkpoint recorded at training (predict, live, benchmark); returns it and the step-2 checkpoint.
     A Uni6D checkpoint given --seg-checkpoint is an error, unless ``seg_only_for_uni6dv2`` (the
@@ -387,8 +498,14 @@ def _load_estimator(args: argparse.Namespace, path: str | None = None, seg_only_
         seg_path = recorded_seg_checkpoint(pose, path)
     if seg_only_for_uni6dv2 and pose.method != "uni6dv2":
         seg_path = None
-    estimator = PoseEstimator.from_checkpoints(seg_path, path, device=args.device, precision=args.precision,
-                                               min_score=args.min_score, backend=backend or args.backend)  # fmt: skip
+    estimator = PoseEstimator.from_checkpoints(
+        seg_path,
+        path,
+        device=args.device,
+        precision=args.precision,
+        min_score=args.min_score,
+        backend=backend or args.backend,
+    )
     return estimator, pose
 
 
@@ -423,8 +540,11 @@ def _overlay_models(args: argparse.Namespace, checkpoint: str, pose, models: dic
         except (ValueError, OSError):
             pass
     where = f"and its training data {data} is not here" if data else "and records no training data"
-    print(f"uni6d {args.command}: warning: the overlays show labels only, without model points, boxes or axes: "
-          f"{checkpoint} carries no object models {where}; pass --models DIR (a BOP models folder)", file=sys.stderr)
+    print(
+        f"uni6d {args.command}: warning: the overlays show labels only, without model points, boxes or axes: "
+        f"{checkpoint} carries no object models {where}; pass --models DIR (a BOP models folder)",
+        file=sys.stderr,
+    )
     return {}, names
 
 
@@ -463,11 +583,21 @@ def _run_predict(args: argparse.Namespace) -> int:
     estimator, pose = _load_estimator(args)
     if not args.no_overlays:
         models, names = _overlay_models(args, args.checkpoint, pose, models, names)
-    record = predict_frames(estimator, frames, args.out, models=models, names=names, overlays=not args.no_overlays,
-                            total=total, progress=sys.stderr.isatty())
+    record = predict_frames(
+        estimator,
+        frames,
+        args.out,
+        models=models,
+        names=names,
+        overlays=not args.no_overlays,
+        total=total,
+        progress=sys.stderr.isatty(),
+    )
     n = sum(len(f["poses"]) for f in record["frames"])
-    print(f"{record['n_frames']} frames, {n} poses ({estimator.method}, {args.precision}); wrote "
-          f"{args.out}/predictions.json" + ("" if args.no_overlays else f" and {args.out}/overlays/"))
+    print(
+        f"{record['n_frames']} frames, {n} poses ({estimator.method}, {args.precision}); wrote "
+        f"{args.out}/predictions.json" + ("" if args.no_overlays else f" and {args.out}/overlays/")
+    )
     return 0
 
 
@@ -487,12 +617,21 @@ def _run_live(args: argparse.Namespace) -> int:
         frames, _, models, names = _frames_of(args, check=True)  # a bad image file fails before any overlay
     models, names = _overlay_models(args, args.checkpoint, pose, models, names)
     try:
-        stats = run_stream(estimator, frames, out_dir=args.out, models=models, names=names, show=args.show,
-                           progress=sys.stderr.isatty())  # fmt: skip
+        stats = run_stream(
+            estimator,
+            frames,
+            out_dir=args.out,
+            models=models,
+            names=names,
+            show=args.show,
+            progress=sys.stderr.isatty(),
+        )
     except ImportError as exc:  # pyrealsense2 (an optional dependency) is missing
         raise ValueError(str(exc)) from exc
-    print(f"live ({estimator.method}, {args.precision}, {estimator.device}, {args.backend}): {stats.summary()}"
-          + (f"; overlays in {args.out}/overlays/" if args.out else ""))
+    print(
+        f"live ({estimator.method}, {args.precision}, {estimator.device}, {args.backend}): {stats.summary()}"
+        + (f"; overlays in {args.out}/overlays/" if args.out else "")
+    )
     return 0 if stats.frames else 1
 
 
@@ -519,8 +658,11 @@ def _run_benchmark(args: argparse.Namespace) -> int:
     if args.size:
         frames = [resize_frame(f, tuple(args.size)) for f in frames]
     command = "uni6d " + " ".join(sys.argv[1:]) if sys.argv and sys.argv[0].endswith("uni6d") else ""
-    print(run_benchmark(estimators, frames, warmup=args.warmup, write=args.write, command=command,
-                        progress=sys.stderr.isatty()))
+    print(
+        run_benchmark(
+            estimators, frames, warmup=args.warmup, write=args.write, command=command, progress=sys.stderr.isatty()
+        )
+    )
     if args.write:
         print(f"appended to {args.write}")
     return 0
@@ -560,7 +702,9 @@ def _run_synth(args: argparse.Namespace) -> int:
 
         objects = load_object_folder(args.models, unit=args.unit)
     try:
-        summary = generate_dataset(args.out, config, objects=objects, workers=args.workers, progress=sys.stderr.isatty())
+        summary = generate_dataset(
+            args.out, config, objects=objects, workers=args.workers, progress=sys.stderr.isatty()
+        )
     except KeyboardInterrupt:
         print("uni6d synth: interrupted; complete scenes are kept, rerun the same command to resume", file=sys.stderr)
         return 130
@@ -584,9 +728,17 @@ def main(argv: Sequence[str] | None = None) -> int:
     """Entry point of the ``uni6d`` command; returns the exit status."""
     args = build_parser().parse_args(argv)
     _silence_opencv_logging()
-    handlers = {"demo": _run_demo, "data": _run_data, "train": _run_train, "evaluate": _run_evaluate,
-                "predict": _run_predict, "benchmark": _run_benchmark, "export": _run_export, "live": _run_live,
-                "synth": _run_synth}
+    handlers = {
+        "demo": _run_demo,
+        "data": _run_data,
+        "train": _run_train,
+        "evaluate": _run_evaluate,
+        "predict": _run_predict,
+        "benchmark": _run_benchmark,
+        "export": _run_export,
+        "live": _run_live,
+        "synth": _run_synth,
+    }
     try:
         return handlers[args.command](args)
     except (ValueError, TypeError, OSError) as exc:  # user mistakes; DatasetError is a ValueError

@@ -111,8 +111,9 @@ def _save_curves_figure(path: Path, evaluator: PoseEvaluator, names: dict[int, s
     plt.close(fig)
 
 
-def run_demo(out_dir: str | Path = "outputs/demo", height: int = 480, width: int = 640, seed: int = 0,
-             n_estimates: int = 200) -> DemoResult:
+def run_demo(
+    out_dir: str | Path = "outputs/demo", height: int = 480, width: int = 640, seed: int = 0, n_estimates: int = 200
+) -> DemoResult:
     """Run the demo job; writes inputs.png, accuracy.png, results.md and summary.json to ``out_dir``."""
     if height < 64 or width < 64:
         raise ValueError(f"the demo image must be at least 64x64 pixels, got {height}x{width}")

@@ -38,9 +38,9 @@ import torch
 from uni6d.engine.pose_task import PoseCheckpoint, estimate_frame, load_pose_checkpoint
 from uni6d.engine.seg_task import SegCheckpoint, detect_frame, load_seg_checkpoint
 from uni6d.geometry import fill_depth_holes
+from uni6d.geometry._checks import check_intrinsics
 from uni6d.models3d import ObjectModel
 from uni6d.refine import IcpConfig, ModelSurface, observed_points, refine_pose_icp
-from uni6d.geometry._checks import check_intrinsics
 from uni6d.structures import Detections, PoseEstimate, RGBDFrame, uint8_conversion_hint
 
 __all__ = ["BACKENDS", "PRECISIONS", "REFINEMENTS", "PoseEstimator"]
@@ -48,6 +48,8 @@ __all__ = ["BACKENDS", "PRECISIONS", "REFINEMENTS", "PoseEstimator"]
 PRECISIONS = ("fp32", "bf16", "fp16")
 REFINEMENTS = ("none", "icp")
 BACKENDS = ("torch", "onnxruntime")
+
+
 def _resolve_device(device: str | torch.device) -> torch.device:
     if str(device) == "auto":
         return torch.device("cuda" if torch.cuda.is_available() else "cpu")
@@ -88,10 +90,19 @@ class PoseEstimator:
         flush_denormal: whether this CPU flushes denormals (``torch.set_flush_denormal``).
     """
 
-    def __init__(self, pose: PoseCheckpoint, seg: SegCheckpoint | None = None, device: str | torch.device = "cpu",
-                 precision: str = "fp32", min_score: float = 0.3, refine: str = "none",
-                 models: Mapping[int, ObjectModel] | None = None, icp: IcpConfig | None = None,
-                 backend: str = "torch", onnx_dir: str | Path | None = None) -> None:  # fmt: skip
+    def __init__(
+        self,
+        pose: PoseCheckpoint,
+        seg: SegCheckpoint | None = None,
+        device: str | torch.device = "cpu",
+        precision: str = "fp32",
+        min_score: float = 0.3,
+        refine: str = "none",
+        models: Mapping[int, ObjectModel] | None = None,
+        icp: IcpConfig | None = None,
+        backend: str = "torch",
+        onnx_dir: str | Path | None = None,
+    ) -> None:
         if not isinstance(pose, PoseCheckpoint):
             raise TypeError(f"pose must be a PoseCheckpoint (load_pose_checkpoint), got {type(pose).__name__}")
         self.flush_denormal = torch.set_flush_denormal(True)  # process-wide (module docstring)
@@ -140,11 +151,18 @@ class PoseEstimator:
                     model.to(memory_format=torch.channels_last)
 
     @classmethod
-    def from_checkpoints(cls, seg_checkpoint: str | Path | None, pose_checkpoint: str | Path,
-                         device: str | torch.device = "cpu", precision: str = "fp32",
-                         min_score: float = 0.3, refine: str = "none",
-                         models: Mapping[int, ObjectModel] | None = None, backend: str = "torch",
-                         onnx_dir: str | Path | None = None) -> "PoseEstimator":  # fmt: skip
+    def from_checkpoints(
+        cls,
+        seg_checkpoint: str | Path | None,
+        pose_checkpoint: str | Path,
+        device: str | torch.device = "cpu",
+        precision: str = "fp32",
+        min_score: float = 0.3,
+        refine: str = "none",
+        models: Mapping[int, ObjectModel] | None = None,
+        backend: str = "torch",
+        onnx_dir: str | Path | None = None,
+    ) -> "PoseEstimator":
         """Load the checkpoints written by ``uni6d train`` (``seg_checkpoint`` None for Uni6D)."""
         torch.set_flush_denormal(True)  # before torch starts its worker threads (module docstring)
         for name, path in (("pose_checkpoint", pose_checkpoint), ("seg_checkpoint", seg_checkpoint)):
@@ -152,8 +170,17 @@ class PoseEstimator:
                 raise FileNotFoundError(f"{name} {path}: no such file")
         pose = load_pose_checkpoint(pose_checkpoint)
         seg = None if seg_checkpoint is None else load_seg_checkpoint(seg_checkpoint)
-        return cls(pose, seg, device=device, precision=precision, min_score=min_score, refine=refine, models=models,
-                   backend=backend, onnx_dir=onnx_dir)  # fmt: skip
+        return cls(
+            pose,
+            seg,
+            device=device,
+            precision=precision,
+            min_score=min_score,
+            refine=refine,
+            models=models,
+            backend=backend,
+            onnx_dir=onnx_dir,
+        )
 
     @property
     def method(self) -> str:
@@ -171,8 +198,9 @@ class PoseEstimator:
         dtype = torch.bfloat16 if self.precision == "bf16" else torch.float16
         return torch.autocast(self.device.type, dtype=dtype)
 
-    def predict(self, rgb: np.ndarray, depth_m: np.ndarray, K: np.ndarray,
-                detections: Detections | None = None) -> list[PoseEstimate]:  # fmt: skip
+    def predict(
+        self, rgb: np.ndarray, depth_m: np.ndarray, K: np.ndarray, detections: Detections | None = None
+    ) -> list[PoseEstimate]:
         """The poses of the known objects in one RGB-D frame, highest score first.
 
         Args:
@@ -192,8 +220,10 @@ class PoseEstimator:
         """
         torch.set_flush_denormal(True)  # in the calling thread, which may not be the one that built this
         if detections is None and self.seg is None and self.method == "uni6dv2":
-            raise ValueError("this Uni6Dv2 estimator has no step-1 checkpoint: pass detections=..., or build it with "
-                             "PoseEstimator.from_checkpoints(seg_checkpoint, pose_checkpoint)")  # fmt: skip
+            raise ValueError(
+                "this Uni6Dv2 estimator has no step-1 checkpoint: pass detections=..., or build it with "
+                "PoseEstimator.from_checkpoints(seg_checkpoint, pose_checkpoint)"
+            )
         if detections is not None and not isinstance(detections, Detections):
             raise TypeError(f"detections must be a uni6d.Detections, got {type(detections).__name__}")
         frame = self._frame(rgb, depth_m, K)
@@ -224,9 +254,17 @@ class PoseEstimator:
             R, t = poses.R[row], poses.t[row]
             if self.refine == "icp" and mask is not None:
                 R, t = self._refine(int(poses.obj_ids[row]), R, t, frame, mask)
-            out.append(PoseEstimate(obj_id=int(poses.obj_ids[row]), R_m2c=R, t_m2c=t,
-                                    score=float(poses.scores[row]), box=poses.boxes[row], mask=mask,
-                                    timings_ms=timings))  # fmt: skip
+            out.append(
+                PoseEstimate(
+                    obj_id=int(poses.obj_ids[row]),
+                    R_m2c=R,
+                    t_m2c=t,
+                    score=float(poses.scores[row]),
+                    box=poses.boxes[row],
+                    mask=mask,
+                    timings_ms=timings,
+                )
+            )
         if self.refine != "none":
             timings["refine"] = (time.perf_counter() - t0) * 1e3
         timings["total"] = (time.perf_counter() - start) * 1e3
@@ -251,8 +289,10 @@ class PoseEstimator:
             got = depth_m.shape if isinstance(depth_m, np.ndarray) else type(depth_m).__name__
             raise ValueError(f"depth_m must be an (H, W) = {rgb.shape[:2]} array (the rgb's size), got {got}")
         if not np.issubdtype(depth_m.dtype, np.floating):
-            raise TypeError(f"depth_m must be float metres, got {depth_m.dtype} (a uint16 PNG is usually millimetres: "
-                            "divide by 1000)")  # fmt: skip
+            raise TypeError(
+                f"depth_m must be float metres, got {depth_m.dtype} (a uint16 PNG is usually millimetres: "
+                "divide by 1000)"
+            )
         # the one depth rule (uni6d.geometry.depth_units): the unit judged from the median of the
         # valid pixels, beyond-range / NaN pixels made missing and counted in frame.depth_stats,
         # no valid pixel at all refused

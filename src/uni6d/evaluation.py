@@ -28,10 +28,10 @@ import numpy as np
 import torch
 from tqdm import tqdm
 
+from uni6d.benchmark import timing_spread
 from uni6d.config import to_dict
 from uni6d.data.base import PoseDataset
 from uni6d.data.bop import BopResult, bop_results_name, write_bop_results
-from uni6d.benchmark import timing_spread
 from uni6d.data.pose_dataset import open_target_cache
 from uni6d.engine.pose_task import ORACLE_MODES, gt_detections, match_estimates, oracle_depth
 from uni6d.estimator import PoseEstimator
@@ -39,8 +39,15 @@ from uni6d.files import atomic_write, write_json_atomic, write_text_atomic
 from uni6d.metrics.accuracy import accuracy_curve
 from uni6d.metrics.evaluator import PoseEvaluator
 
-__all__ = ["AUC_DATASETS", "ACC_DATASETS", "auc_table", "acc_table", "evaluate_split", "evaluate_checkpoint",
-           "plot_curves"]
+__all__ = [
+    "AUC_DATASETS",
+    "ACC_DATASETS",
+    "auc_table",
+    "acc_table",
+    "evaluate_split",
+    "evaluate_checkpoint",
+    "plot_curves",
+]
 
 AUC_DATASETS = ("ycbv", "ycbv_orig")
 ACC_DATASETS = ("lm", "lmo", "linemod")
@@ -56,8 +63,10 @@ def auc_table(evaluator: PoseEvaluator, decimals: int = 2) -> str:
     """YCB-V layout (Uni6Dv2 Table 1): per object AUC of ADD-S and ADD(S), symmetric in bold."""
     lines = ["| Object | ADD-S | ADD(S) | N | missed |", "|---|---:|---:|---:|---:|"]
     for r in evaluator.to_rows():
-        lines.append(f"| {_name(r)} | {r['add_s_auc']:.{decimals}f} | {r['add_or_add_s_auc']:.{decimals}f} | "
-                     f"{r['n_instances']} | {r['n_missed']} |")  # fmt: skip
+        lines.append(
+            f"| {_name(r)} | {r['add_s_auc']:.{decimals}f} | {r['add_or_add_s_auc']:.{decimals}f} | "
+            f"{r['n_instances']} | {r['n_missed']} |"
+        )
     return "\n".join(lines) + "\n"
 
 
@@ -103,10 +112,19 @@ def plot_curves(evaluator: PoseEvaluator, path: str | Path, title: str = "") -> 
     return path
 
 
-def evaluate_split(estimator: PoseEstimator, dataset: PoseDataset, out_dir: str | Path, *, oracle: str = "none",
-                   max_frames: int = 0, protocol: str | None = None, method_name: str | None = None,
-                   cache_root: str | Path | None = None, progress: bool = True,
-                   extra_record: dict | None = None) -> dict:  # fmt: skip
+def evaluate_split(
+    estimator: PoseEstimator,
+    dataset: PoseDataset,
+    out_dir: str | Path,
+    *,
+    oracle: str = "none",
+    max_frames: int = 0,
+    protocol: str | None = None,
+    method_name: str | None = None,
+    cache_root: str | Path | None = None,
+    progress: bool = True,
+    extra_record: dict | None = None,
+) -> dict:
     """Run ``estimator`` on ``dataset`` and write the outputs of the module docstring.
 
     Args:
@@ -130,8 +148,9 @@ def evaluate_split(estimator: PoseEstimator, dataset: PoseDataset, out_dir: str 
         raise ValueError(f"the model knows obj_ids {estimator.obj_ids}, the dataset {dataset!r} has {sorted(models)}")
     symmetric = [o for o in (dataset.info.symmetric(protocol) if dataset.info.symmetric_ids else ()) if o in ids]
     names = {o: dataset.info.name_of(o) for o in ids}
-    evaluator = PoseEvaluator({o: models[o].points for o in ids}, {o: models[o].diameter for o in ids},
-                              symmetric_ids=symmetric, names=names)  # fmt: skip
+    evaluator = PoseEvaluator(
+        {o: models[o].points for o in ids}, {o: models[o].diameter for o in ids}, symmetric_ids=symmetric, names=names
+    )
     cache = renderer = None
     if oracle == "depth":
         from uni6d.render import PybulletRenderer
@@ -155,13 +174,23 @@ def evaluate_split(estimator: PoseEstimator, dataset: PoseDataset, out_dir: str 
             frame_timings = estimates[0].timings_ms if estimates else {}
             for stage, ms in frame_timings.items():
                 timings.setdefault(stage, []).append(ms)
-            matches = match_estimates(frame, [e.obj_id for e in estimates], [e.score for e in estimates],
-                                      [e.box for e in estimates])  # fmt: skip
+            matches = match_estimates(
+                frame, [e.obj_id for e in estimates], [e.score for e in estimates], [e.box for e in estimates]
+            )
             time_s = frame_timings.get("total", -1e3) / 1e3
             for e in estimates:
                 if e.obj_id in ids:
-                    bop_rows.append(BopResult(scene_id=frame.scene_id, im_id=frame.im_id, obj_id=e.obj_id,
-                                              score=e.score, R_m2c=e.R_m2c, t_m2c=e.t_m2c, time_s=time_s))  # fmt: skip
+                    bop_rows.append(
+                        BopResult(
+                            scene_id=frame.scene_id,
+                            im_id=frame.im_id,
+                            obj_id=e.obj_id,
+                            score=e.score,
+                            R_m2c=e.R_m2c,
+                            t_m2c=e.t_m2c,
+                            time_s=time_s,
+                        )
+                    )
             for k, (inst, row) in enumerate(zip(frame.instances, matches)):
                 key = (frame_id, inst.gt_id if inst.gt_id is not None else k)
                 if row is None:
@@ -169,10 +198,20 @@ def evaluate_split(estimator: PoseEstimator, dataset: PoseDataset, out_dir: str 
                 else:
                     est = estimates[row]
                     rec = evaluator.add_estimate(inst.obj_id, est.R_m2c, est.t_m2c, inst.R_m2c, inst.t_m2c, key=key)
-                instances.append({"frame_id": frame_id, "scene_id": frame.scene_id, "im_id": frame.im_id,
-                                  "gt_id": key[1], "obj_id": inst.obj_id, "missed": rec["missed"],
-                                  "add_m": rec["add"], "add_s_m": rec["add_s"], "add_or_add_s_m": rec["add_or_add_s"],
-                                  "score": None if row is None else estimates[row].score})  # fmt: skip
+                instances.append(
+                    {
+                        "frame_id": frame_id,
+                        "scene_id": frame.scene_id,
+                        "im_id": frame.im_id,
+                        "gt_id": key[1],
+                        "obj_id": inst.obj_id,
+                        "missed": rec["missed"],
+                        "add_m": rec["add"],
+                        "add_s_m": rec["add_s"],
+                        "add_or_add_s_m": rec["add_or_add_s"],
+                        "score": None if row is None else estimates[row].score,
+                    }
+                )
     finally:
         if renderer is not None:
             renderer.close()
@@ -181,11 +220,16 @@ def evaluate_split(estimator: PoseEstimator, dataset: PoseDataset, out_dir: str 
 
     name = dataset.info.name
     layout = "auc" if name in AUC_DATASETS else "acc" if name in ACC_DATASETS else "both"
-    inputs = {"none": "detections of the pipeline", "masks": "GT boxes and masks",
-              "depth": "GT boxes, masks and the noiseless depth D*"}[oracle]  # fmt: skip
-    head = (f"# {estimator.method} on {name} [{dataset.split}]\n\nInputs: {inputs}. {len(frame_ids)} frames, "
-            f"{len(instances)} GT instances, {evaluator.pooled()['n_missed']} missed (infinite error). Symmetric "
-            f"objects ({protocol or dataset.info.default_protocol} list) in bold; percent.\n\n")  # fmt: skip
+    inputs = {
+        "none": "detections of the pipeline",
+        "masks": "GT boxes and masks",
+        "depth": "GT boxes, masks and the noiseless depth D*",
+    }[oracle]
+    head = (
+        f"# {estimator.method} on {name} [{dataset.split}]\n\nInputs: {inputs}. {len(frame_ids)} frames, "
+        f"{len(instances)} GT instances, {evaluator.pooled()['n_missed']} missed (infinite error). Symmetric "
+        f"objects ({protocol or dataset.info.default_protocol} list) in bold; percent.\n\n"
+    )
     parts = [head]
     if layout in ("auc", "both"):
         parts += [f"## AUC (VOCap, 0-{evaluator.max_distance * 100:g} cm)\n\n", auc_table(evaluator), "\n"]
@@ -197,36 +241,76 @@ def evaluate_split(estimator: PoseEstimator, dataset: PoseDataset, out_dir: str 
     write_text_atomic(out_dir / "tables.md", "".join(parts))
     table = io.StringIO()
     writer = csv.writer(table, lineterminator="\n")
-    writer.writerow(["object", "obj_id", "symmetric", "n_instances", "n_missed", "add_s_auc", "add_or_add_s_auc",
-                     "add_or_add_s_acc"])  # fmt: skip
+    writer.writerow(
+        [
+            "object",
+            "obj_id",
+            "symmetric",
+            "n_instances",
+            "n_missed",
+            "add_s_auc",
+            "add_or_add_s_auc",
+            "add_or_add_s_acc",
+        ]
+    )
     for r in evaluator.to_rows():
-        writer.writerow([r["name"], "" if r["obj_id"] is None else r["obj_id"],
-                         "" if r["symmetric"] is None else int(r["symmetric"]), r["n_instances"], r["n_missed"],
-                         *(f"{r[k]:.4f}" for k in ("add_s_auc", "add_or_add_s_auc", "add_or_add_s_acc"))])  # fmt: skip
+        writer.writerow(
+            [
+                r["name"],
+                "" if r["obj_id"] is None else r["obj_id"],
+                "" if r["symmetric"] is None else int(r["symmetric"]),
+                r["n_instances"],
+                r["n_missed"],
+                *(f"{r[k]:.4f}" for k in ("add_s_auc", "add_or_add_s_auc", "add_or_add_s_acc")),
+            ]
+        )
     write_text_atomic(out_dir / "tables.csv", table.getvalue())
     method = (method_name or estimator.method).replace("_", "")
     # BOP names: no "_" anywhere, no "-" in DATASET (e.g. test_far -> testfar)
-    bop_file = out_dir / bop_results_name(method, name.replace("-", "").replace("_", ""),
-                                          dataset.split.replace("_", "").replace("-", ""))  # fmt: skip
+    bop_file = out_dir / bop_results_name(
+        method, name.replace("-", "").replace("_", ""), dataset.split.replace("_", "").replace("-", "")
+    )
     write_bop_results(bop_file, bop_rows)
     plot_curves(evaluator, out_dir / "curves.png", title=f"{estimator.method} on {name} [{dataset.split}], {inputs}")
     record = {
-        "method": estimator.method, "dataset": name, "split": dataset.split, "oracle": oracle,
-        "n_frames": len(frame_ids), "protocol": protocol or dataset.info.default_protocol,
-        "symmetric_ids": symmetric, "pooled": evaluator.pooled(), "mean_of_objects": evaluator.mean_of_objects(),
-        "per_object": evaluator.per_object(), "timings_ms": stage_rows, "device": str(estimator.device),
-        "precision": estimator.precision, "threads": torch.get_num_threads(), "bop_results": bop_file.name,
-        "pose_config": to_dict(estimator.pose.cfg), **(extra_record or {}), "instances": instances,
-    }  # fmt: skip
+        "method": estimator.method,
+        "dataset": name,
+        "split": dataset.split,
+        "oracle": oracle,
+        "n_frames": len(frame_ids),
+        "protocol": protocol or dataset.info.default_protocol,
+        "symmetric_ids": symmetric,
+        "pooled": evaluator.pooled(),
+        "mean_of_objects": evaluator.mean_of_objects(),
+        "per_object": evaluator.per_object(),
+        "timings_ms": stage_rows,
+        "device": str(estimator.device),
+        "precision": estimator.precision,
+        "threads": torch.get_num_threads(),
+        "bop_results": bop_file.name,
+        "pose_config": to_dict(estimator.pose.cfg),
+        **(extra_record or {}),
+        "instances": instances,
+    }
     write_json_atomic(out_dir / "results.json", record)
     return record
 
 
-def evaluate_checkpoint(checkpoint: str | Path, out_dir: str | Path, data_path: str | None = None,
-                        split: str | None = None, seg_checkpoint: str | None = None, oracle: str = "none",
-                        max_frames: int = 0, device: str = "cpu", precision: str = "fp32",
-                        min_score: float = 0.3, refine: str = "none", progress: bool = True,
-                        backend: str = "torch") -> dict:  # fmt: skip
+def evaluate_checkpoint(
+    checkpoint: str | Path,
+    out_dir: str | Path,
+    data_path: str | None = None,
+    split: str | None = None,
+    seg_checkpoint: str | None = None,
+    oracle: str = "none",
+    max_frames: int = 0,
+    device: str = "cpu",
+    precision: str = "fp32",
+    min_score: float = 0.3,
+    refine: str = "none",
+    progress: bool = True,
+    backend: str = "torch",
+) -> dict:
     """``uni6d evaluate --step pose``: load the checkpoints, open the split, :func:`evaluate_split`.
 
     Uni6Dv2 without an oracle needs its step-1 checkpoint (``seg_checkpoint``, default the one
@@ -251,11 +335,28 @@ def evaluate_checkpoint(checkpoint: str | Path, out_dir: str | Path, data_path: 
     kwargs = {"min_visib_fract": pose.cfg.data.min_visib_fract} if detect_format(path)[0] == "bop" else {}
     dataset = open_dataset(path, split=split, **kwargs)
     if backend == "onnxruntime" and pose.method == "uni6d" and oracle != "none":
-        raise ValueError("--backend onnxruntime runs the Uni6D network on its own detections: an --oracle needs "
-                         "--backend torch")  # fmt: skip
-    estimator = PoseEstimator(pose, seg, device=device, precision=precision, min_score=min_score, refine=refine,
-                              models=dataset.models() if refine != "none" else None, backend=backend)  # fmt: skip
-    extra = {"checkpoint": str(checkpoint), "seg_checkpoint": seg_path or None, "data": str(path),
-             "max_frames": max_frames, "min_score": min_score, "refine": refine, "backend": backend}  # fmt: skip
-    return evaluate_split(estimator, dataset, out_dir, oracle=oracle, max_frames=max_frames, progress=progress,
-                          extra_record=extra)
+        raise ValueError(
+            "--backend onnxruntime runs the Uni6D network on its own detections: an --oracle needs --backend torch"
+        )
+    estimator = PoseEstimator(
+        pose,
+        seg,
+        device=device,
+        precision=precision,
+        min_score=min_score,
+        refine=refine,
+        models=dataset.models() if refine != "none" else None,
+        backend=backend,
+    )
+    extra = {
+        "checkpoint": str(checkpoint),
+        "seg_checkpoint": seg_path or None,
+        "data": str(path),
+        "max_frames": max_frames,
+        "min_score": min_score,
+        "refine": refine,
+        "backend": backend,
+    }
+    return evaluate_split(
+        estimator, dataset, out_dir, oracle=oracle, max_frames=max_frames, progress=progress, extra_record=extra
+    )

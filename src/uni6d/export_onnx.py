@@ -40,8 +40,18 @@ import torch.nn.functional as F
 from torch import Tensor, nn
 from torchvision.ops import roi_align
 
-__all__ = ["PoseCropGraph", "export_pose_onnx", "OnnxPoseNet", "DetectorGraph", "export_detector_onnx", "OnnxDetector",
-           "OnnxDetectorModel", "OnnxPoseModel", "export_checkpoint_onnx", "onnx_checkpoints"]
+__all__ = [
+    "PoseCropGraph",
+    "export_pose_onnx",
+    "OnnxPoseNet",
+    "DetectorGraph",
+    "export_detector_onnx",
+    "OnnxDetector",
+    "OnnxDetectorModel",
+    "OnnxPoseModel",
+    "export_checkpoint_onnx",
+    "onnx_checkpoints",
+]
 
 OPSET = 18
 
@@ -128,10 +138,14 @@ def export_pose_onnx(net: nn.Module, path: str | Path, crop_side: int, check: bo
     height, width = torch.export.Dim("h", min=32, max=2048), torch.export.Dim("w", min=32, max=2048)
     with torch.no_grad():
         program = torch.onnx.export(
-            graph, (images, boxes, labels), dynamo=True, opset_version=OPSET,
-            input_names=["images", "boxes", "labels"], output_names=["R", "t_out"],
+            graph,
+            (images, boxes, labels),
+            dynamo=True,
+            opset_version=OPSET,
+            input_names=["images", "boxes", "labels"],
+            output_names=["R", "t_out"],
             dynamic_shapes={"images": {0: batch, 2: height, 3: width}, "boxes": {0: batch}, "labels": {0: batch}},
-        )  # fmt: skip
+        )
     with atomic_write(path, "wb") as f:
         f.write(program.model_proto.SerializeToString())
     if check:
@@ -153,8 +167,11 @@ class OnnxPoseNet:
 
     def run(self, images: np.ndarray, boxes: np.ndarray, labels: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """(N, C, S, S) float32 crops, (N, 4) boxes, (N,) int64 labels 1..K -> R (N, 3, 3), t_out (N, 3)."""
-        feeds = {"images": np.ascontiguousarray(images, np.float32), "boxes": np.ascontiguousarray(boxes, np.float32),
-                 "labels": np.ascontiguousarray(labels, np.int64)}  # fmt: skip
+        feeds = {
+            "images": np.ascontiguousarray(images, np.float32),
+            "boxes": np.ascontiguousarray(boxes, np.float32),
+            "labels": np.ascontiguousarray(labels, np.int64),
+        }
         R, t = self.session.run(["R", "t_out"], feeds)
         return R, t
 
@@ -246,8 +263,9 @@ def export_detector_onnx(net: nn.Module, path: str | Path, height: int, width: i
     path = Path(path)
     with atomic_write(path, "wb") as f, torch.no_grad(), _plain_state_dict(net), warnings.catch_warnings():
         warnings.simplefilter("ignore")  # the tracer's notes on torchvision's shape arithmetic
-        torch.onnx.export(graph, (image,), f, dynamo=False, opset_version=OPSET, input_names=["image"],
-                          output_names=list(names))  # fmt: skip
+        torch.onnx.export(
+            graph, (image,), f, dynamo=False, opset_version=OPSET, input_names=["image"], output_names=list(names)
+        )
     if check:
         with torch.no_grad():
             ref = [r.numpy() for r in graph(image)]
@@ -256,8 +274,9 @@ def export_detector_onnx(net: nn.Module, path: str | Path, height: int, width: i
             if a.shape != b.shape:
                 raise RuntimeError(f"the ONNX graph {path} differs from PyTorch: {name} {b.shape} vs {a.shape}")
             if a.size and name != "labels" and float(np.abs(a - b).max()) > 1e-3:
-                raise RuntimeError(f"the ONNX graph {path} differs from PyTorch: max |d {name}| "
-                                   f"{float(np.abs(a - b).max()):.2e}")  # fmt: skip
+                raise RuntimeError(
+                    f"the ONNX graph {path} differs from PyTorch: max |d {name}| {float(np.abs(a - b).max()):.2e}"
+                )
     return path
 
 
@@ -274,8 +293,10 @@ class OnnxDetector:
     def run(self, image: np.ndarray) -> list[np.ndarray]:
         """(1, C, H, W) float32 -> the graph's outputs (:class:`DetectorGraph`), in order."""
         if tuple(image.shape[-2:]) != self.image_size:
-            raise ValueError(f"{self.path} takes {self.image_size[0]}x{self.image_size[1]} images, "
-                             f"got {image.shape[-2]}x{image.shape[-1]} (export one for that size)")  # fmt: skip
+            raise ValueError(
+                f"{self.path} takes {self.image_size[0]}x{self.image_size[1]} images, "
+                f"got {image.shape[-2]}x{image.shape[-1]} (export one for that size)"
+            )
         return self.session.run(self.outputs, {"image": np.ascontiguousarray(image, np.float32)})
 
 
@@ -333,8 +354,10 @@ class OnnxDetectorModel(_StandIn):
         return out
 
     def pose_of_boxes(self, *args, **kwargs):
-        raise ValueError("the onnxruntime backend runs the Uni6D network on its own detections; "
-                                  "given detections (e.g. the GT oracle) need backend='torch'")  # fmt: skip
+        raise ValueError(
+            "the onnxruntime backend runs the Uni6D network on its own detections; "
+            "given detections (e.g. the GT oracle) need backend='torch'"
+        )
 
 
 class _OnnxPoseOutput:
@@ -367,8 +390,9 @@ class OnnxPoseModel(_StandIn):
         return _OnnxPoseOutput(torch.from_numpy(R), torch.from_numpy(t), self.translation_mode)
 
 
-def export_checkpoint_onnx(checkpoint: str | Path, out: str | Path,
-                           size: tuple[int, int] | None = None) -> tuple[Path, str]:  # fmt: skip
+def export_checkpoint_onnx(
+    checkpoint: str | Path, out: str | Path, size: tuple[int, int] | None = None
+) -> tuple[Path, str]:
     """``uni6d export --format onnx``: the network of a step-1, step-2 or Uni6D checkpoint as
     ONNX, with the checkpoint's task, resolved config and class obj_ids in the model's metadata
     (``uni6d.task``, ``uni6d.config``, ``uni6d.class_ids``). Returns (path, task).
@@ -393,16 +417,25 @@ def export_checkpoint_onnx(checkpoint: str | Path, out: str | Path,
         raise ValueError(f"{checkpoint} is not a uni6d step-1 or step-2 checkpoint (task {task!r})")
     if task in ("seg", "uni6d"):
         if not size:
-            raise ValueError(f"{checkpoint} is a {'step-1' if task == 'seg' else 'Uni6D'} checkpoint: its graph takes "
-                             "images of one size, give it with --size H W (e.g. --size 480 640)")  # fmt: skip
+            raise ValueError(
+                f"{checkpoint} is a {'step-1' if task == 'seg' else 'Uni6D'} checkpoint: its graph takes "
+                "images of one size, give it with --size H W (e.g. --size 480 640)"
+            )
         path = export_detector_onnx(loaded.model, out, *size)
     else:
         if not loaded.crop_cfg.crop:
-            raise ValueError(f"{checkpoint}: only the crop-based Uni6Dv2 step 2 exports to ONNX (this one reads "
-                             "full images)")  # fmt: skip
+            raise ValueError(
+                f"{checkpoint}: only the crop-based Uni6Dv2 step 2 exports to ONNX (this one reads full images)"
+            )
         path = export_pose_onnx(loaded.model, out, crop_side=loaded.cfg.instance.test_short_side)
-    _set_metadata(path, {"uni6d.task": task, "uni6d.config": json.dumps(to_dict(loaded.cfg)),
-                         "uni6d.class_ids": json.dumps([int(c) for c in loaded.class_ids])})  # fmt: skip
+    _set_metadata(
+        path,
+        {
+            "uni6d.task": task,
+            "uni6d.config": json.dumps(to_dict(loaded.cfg)),
+            "uni6d.class_ids": json.dumps([int(c) for c in loaded.class_ids]),
+        },
+    )
     return path, task
 
 

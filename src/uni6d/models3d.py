@@ -105,8 +105,7 @@ class ObjectModel:
         bbox_min = _check_vector3(self.bbox_min, "bbox_min")
         bbox_size = _check_vector3(self.bbox_size, "bbox_size")
         sym_disc, sym_cont = _parse_symmetries(
-            {"symmetries_discrete": self.symmetries_discrete,
-             "symmetries_continuous": self.symmetries_continuous},
+            {"symmetries_discrete": self.symmetries_discrete, "symmetries_continuous": self.symmetries_continuous},
             source=f"ObjectModel {self.obj_id}",
         )
         frozen = {
@@ -174,8 +173,7 @@ class ObjectModel:
             R: (S, 3, 3) float64. t: (S, 3) float64 m, model frame (``x' = R x + t``).
         """
         return symmetry_transformations(
-            {"symmetries_discrete": self.symmetries_discrete,
-             "symmetries_continuous": self.symmetries_continuous},
+            {"symmetries_discrete": self.symmetries_discrete, "symmetries_continuous": self.symmetries_continuous},
             max_sym_disc_step,
         )
 
@@ -344,7 +342,7 @@ def _max_pairwise_distance(points: np.ndarray) -> float:
     best = 0.0
     for start in range(0, n, rows):
         # Pairs (i, j) with j >= start cover every unordered pair once over the blocks.
-        block = cdist(points[start:start + rows], points[start:], "euclidean")
+        block = cdist(points[start : start + rows], points[start:], "euclidean")
         best = max(best, float(block.max()))
     return best
 
@@ -393,9 +391,7 @@ def symmetry_transformations(
     Returns:
         R: (S, 3, 3) float64. t: (S, 3) float64 m, model frame (``x' = R x + t``).
     """
-    if not isinstance(max_sym_disc_step, (int, float, np.floating, np.integer)) or isinstance(
-        max_sym_disc_step, bool
-    ):
+    if not isinstance(max_sym_disc_step, (int, float, np.floating, np.integer)) or isinstance(max_sym_disc_step, bool):
         raise TypeError(f"max_sym_disc_step must be a number, got {type(max_sym_disc_step).__name__}")
     if not (math.isfinite(max_sym_disc_step) and max_sym_disc_step > 0):
         raise ValueError(f"max_sym_disc_step must be a finite number > 0, got {max_sym_disc_step!r}")
@@ -620,9 +616,7 @@ def _check_faces(faces: Any, n_vertices: int, name: str) -> np.ndarray:
     if not np.issubdtype(faces.dtype, np.integer):
         raise TypeError(f"{name} must be integer vertex indices, got {faces.dtype}")
     if len(faces) and (faces.min() < 0 or faces.max() >= n_vertices):
-        raise ValueError(
-            f"{name} indices must be in [0, {n_vertices}), got range [{faces.min()}, {faces.max()}]"
-        )
+        raise ValueError(f"{name} indices must be in [0, {n_vertices}), got range [{faces.min()}, {faces.max()}]")
     return faces.astype(np.int64, copy=False)
 
 

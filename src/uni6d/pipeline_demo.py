@@ -91,8 +91,9 @@ WEIGHT_SOURCES = ("trained", "published", "given")
 run), the published study weights (``--skip-train`` on a fresh folder), or ``--checkpoints``."""
 
 
-def _checkpoints(out: Path, checkpoints: tuple[str, str] | None, skip_train: bool,
-                 published: bool = False) -> tuple[Path, Path, bool, str]:  # fmt: skip
+def _checkpoints(
+    out: Path, checkpoints: tuple[str, str] | None, skip_train: bool, published: bool = False
+) -> tuple[Path, Path, bool, str]:
     """The step-1 and step-2 checkpoints to use, whether training may run, and where the weights
     come from (:data:`WEIGHT_SOURCES`). With ``skip_train`` and nothing trained in ``out``,
     ``published`` allows the published weights."""
@@ -109,8 +110,10 @@ def _checkpoints(out: Path, checkpoints: tuple[str, str] | None, skip_train: boo
             return *stored, False, "published"
         for p in (seg_ckpt, pose_ckpt):
             if not p.is_file():
-                raise ValueError(f"--skip-train: {p} does not exist; train first (uni6d demo --out {out}) "
-                                 "or name the weights with --checkpoints SEG POSE")  # fmt: skip
+                raise ValueError(
+                    f"--skip-train: {p} does not exist; train first (uni6d demo --out {out}) "
+                    "or name the weights with --checkpoints SEG POSE"
+                )
     return seg_ckpt, pose_ckpt, not skip_train, "trained"
 
 
@@ -132,8 +135,14 @@ def _prune_run(run_dir: Path, export: bool = False) -> None:
         os.replace(lean, final)
 
 
-def run_pipeline_demo(out_dir: str | Path, mode: str = "full", checkpoints: tuple[str, str] | None = None,
-                      skip_train: bool = False, n_overlays: int = 6, progress: bool = True) -> dict:  # fmt: skip
+def run_pipeline_demo(
+    out_dir: str | Path,
+    mode: str = "full",
+    checkpoints: tuple[str, str] | None = None,
+    skip_train: bool = False,
+    n_overlays: int = 6,
+    progress: bool = True,
+) -> dict:
     """Run the demo (module docstring) into ``out_dir``; returns the summary (also in summary.json).
 
     Args:
@@ -168,8 +177,14 @@ def run_pipeline_demo(out_dir: str | Path, mode: str = "full", checkpoints: tupl
         return result
 
     data = out / "data"
-    timed("generate", generate_dataset, data, synth_preset(demo.synth_preset, seed=None),
-          workers=min(2, os.cpu_count() or 1), progress=progress)  # fmt: skip
+    timed(
+        "generate",
+        generate_dataset,
+        data,
+        synth_preset(demo.synth_preset, seed=None),
+        workers=min(2, os.cpu_count() or 1),
+        progress=progress,
+    )
     lean = ["train.keep_checkpoints=false"]  # only last.pth while training, removed once final.pth is written
     for name, ckpt in (("train_seg", seg_ckpt), ("train_pose", pose_ckpt)):
         seconds[name] = None  # reused weights
@@ -188,15 +203,38 @@ def run_pipeline_demo(out_dir: str | Path, mode: str = "full", checkpoints: tupl
             _prune_run(ckpt.parent)
 
     report = out / "report"
-    seg_record = timed("evaluate_seg", evaluate_seg_checkpoint, seg_ckpt, report / "seg", data_path=str(data),
-                       split="test", progress=progress)  # fmt: skip
+    seg_record = timed(
+        "evaluate_seg",
+        evaluate_seg_checkpoint,
+        seg_ckpt,
+        report / "seg",
+        data_path=str(data),
+        split="test",
+        progress=progress,
+    )
     estimator = PoseEstimator.from_checkpoints(seg_ckpt, pose_ckpt, min_score=demo.min_score)
     test = open_dataset(data, split="test", min_visib_fract=estimator.pose.cfg.data.min_visib_fract)
-    record = timed("evaluate_pose", evaluate_split, estimator, test, report, progress=progress,
-                   extra_record={"seg_checkpoint": str(seg_ckpt), "checkpoint": str(pose_ckpt)})  # fmt: skip
+    record = timed(
+        "evaluate_pose",
+        evaluate_split,
+        estimator,
+        test,
+        report,
+        progress=progress,
+        extra_record={"seg_checkpoint": str(seg_ckpt), "checkpoint": str(pose_ckpt)},
+    )
     ids = test.frame_ids()[:n_overlays]
-    timed("overlays", predict_frames, estimator, (test.load_frame(i) for i in ids), report, models=test.models(),
-          names=dict(test.info.obj_names), total=len(ids), progress=progress)  # fmt: skip
+    timed(
+        "overlays",
+        predict_frames,
+        estimator,
+        (test.load_frame(i) for i in ids),
+        report,
+        models=test.models(),
+        names=dict(test.info.obj_names),
+        total=len(ids),
+        progress=progress,
+    )
     grid = overlay_grid(sorted((report / "overlays").glob("*.png")), report / "overlays_grid.png")
     seconds["total"] = round(time.perf_counter() - start, 1)
 
@@ -265,12 +303,16 @@ def _weights_sentence(summary: dict) -> str:
     source = summary.get("weights", "trained")
     seg, pose = summary["seg_checkpoint"], summary["pose_checkpoint"]
     if source == "published":
-        return (f"evaluated the published study weights `{seg}` (step 1) and `{pose}` (step 2, Uni6Dv2): the "
-                "`lite` models of docs/results.md, trained on a superset of these frames (nothing trained here)")
+        return (
+            f"evaluated the published study weights `{seg}` (step 1) and `{pose}` (step 2, Uni6Dv2): the "
+            "`lite` models of docs/results.md, trained on a superset of these frames (nothing trained here)"
+        )
     if source == "given":
         return f"evaluated the given checkpoints `{seg}` (step 1) and `{pose}` (step 2, Uni6Dv2; nothing trained here)"
-    return (f"step 1 trained with preset `seg_{summary['presets']['seg']}`, step 2 (Uni6Dv2) with "
-            f"`pose_{summary['presets']['pose']}`")
+    return (
+        f"step 1 trained with preset `seg_{summary['presets']['seg']}`, step 2 (Uni6Dv2) with "
+        f"`pose_{summary['presets']['pose']}`"
+    )
 
 
 def _summary_markdown(summary: dict) -> str:
@@ -283,29 +325,31 @@ def _summary_markdown(summary: dict) -> str:
         rerun = f"`uni6d demo{quick} --checkpoints {pair} --out {out}`"
     else:
         rerun = f"`uni6d demo{quick} --skip-train --out {out}`"
-    return "\n".join([
-        f"# uni6d demo ({summary['mode']})",
-        "",
-        f"Synth preset `{summary['presets']['synth']}` in `{summary['data']}`; {_weights_sentence(summary)}; "
-        f"evaluated on the `test` split with step-1 detections (score >= {summary['min_score']}).",
-        "",
-        "| result | value |",
-        "|---|---:|",
-        f"| step 1 mask AP / box AP / mask AP50 (%) | {s1['mask_ap']:.1f} / {s1['box_ap']:.1f} / {s1['mask_ap50']:.1f} |",
-        f"| ADD-S AUC, pooled (%) | {p['add_s_auc']:.1f} |",
-        f"| ADD(S) AUC, pooled (%) | {p['add_or_add_s_auc']:.1f} |",
-        f"| ADD(S) < 0.1 d, mean of objects (%) | {m['add_or_add_s_acc']:.1f} |",
-        f"| instances / missed | {p['n_instances']} / {p['n_missed']} |",
-        "",
-        "| stage | seconds |",
-        "|---|---:|",
-        *[f"| {k} | {v} |" for k, v in rows],
-        "",
-        "Per-object tables: [tables.md](tables.md); step 1: [seg/seg_results.md](seg/seg_results.md); "
-        "curves: ![curves](curves.png)",
-        "",
-        "![overlays](overlays_grid.png)",
-        "",
-        f"Rerun the evaluation on these weights: {rerun}",
-        "",
-    ])
+    return "\n".join(
+        [
+            f"# uni6d demo ({summary['mode']})",
+            "",
+            f"Synth preset `{summary['presets']['synth']}` in `{summary['data']}`; {_weights_sentence(summary)}; "
+            f"evaluated on the `test` split with step-1 detections (score >= {summary['min_score']}).",
+            "",
+            "| result | value |",
+            "|---|---:|",
+            f"| step 1 mask AP / box AP / mask AP50 (%) | {s1['mask_ap']:.1f} / {s1['box_ap']:.1f} / {s1['mask_ap50']:.1f} |",
+            f"| ADD-S AUC, pooled (%) | {p['add_s_auc']:.1f} |",
+            f"| ADD(S) AUC, pooled (%) | {p['add_or_add_s_auc']:.1f} |",
+            f"| ADD(S) < 0.1 d, mean of objects (%) | {m['add_or_add_s_acc']:.1f} |",
+            f"| instances / missed | {p['n_instances']} / {p['n_missed']} |",
+            "",
+            "| stage | seconds |",
+            "|---|---:|",
+            *[f"| {k} | {v} |" for k, v in rows],
+            "",
+            "Per-object tables: [tables.md](tables.md); step 1: [seg/seg_results.md](seg/seg_results.md); "
+            "curves: ![curves](curves.png)",
+            "",
+            "![overlays](overlays_grid.png)",
+            "",
+            f"Rerun the evaluation on these weights: {rerun}",
+            "",
+        ]
+    )

@@ -148,9 +148,16 @@ def frame_file_name(frame_id: str) -> str:
     return frame_id.replace("/", "_").replace(":", "_") or "frame"
 
 
-def predict_frames(estimator, frames: Iterable[RGBDFrame], out_dir: str | Path,
-                   models: Mapping[int, ObjectModel] | None = None, names: Mapping[int, str] | None = None,
-                   overlays: bool = True, total: int | None = None, progress: bool = True) -> dict:  # fmt: skip
+def predict_frames(
+    estimator,
+    frames: Iterable[RGBDFrame],
+    out_dir: str | Path,
+    models: Mapping[int, ObjectModel] | None = None,
+    names: Mapping[int, str] | None = None,
+    overlays: bool = True,
+    total: int | None = None,
+    progress: bool = True,
+) -> dict:
     """Run ``estimator`` (:class:`uni6d.PoseEstimator`) on ``frames``; write the JSON and overlays,
     all or nothing (module docstring).
 
@@ -167,22 +174,44 @@ def predict_frames(estimator, frames: Iterable[RGBDFrame], out_dir: str | Path,
             frame_id = frame.frame_id or f"{k:06d}"
             estimates = estimator.predict(frame.rgb, frame.depth_m, frame.K)
             stats = getattr(frame, "depth_stats", None)
-            records.append({
-                "frame_id": frame_id,
-                "timings_ms": estimates[0].timings_ms if estimates else {},
-                # the depth unit rule's diagnostics: pixels beyond the sensor range or NaN were
-                # made missing (uni6d.geometry.depth_units)
-                "depth": None if stats is None else {"valid_px": stats.n_valid, "out_of_range_px": stats.n_out_of_range,
-                                                     "nonfinite_px": stats.n_nonfinite, "median_m": stats.median_m},
-                "poses": [{"obj_id": e.obj_id, "name": (names or {}).get(e.obj_id, str(e.obj_id)), "score": e.score,
-                           "R": e.R_m2c.reshape(-1).tolist(), "t_m": e.t_m2c.tolist(),
-                           "box": None if e.box is None else e.box.tolist()} for e in estimates],
-            })  # fmt: skip
+            records.append(
+                {
+                    "frame_id": frame_id,
+                    "timings_ms": estimates[0].timings_ms if estimates else {},
+                    # the depth unit rule's diagnostics: pixels beyond the sensor range or NaN were
+                    # made missing (uni6d.geometry.depth_units)
+                    "depth": None
+                    if stats is None
+                    else {
+                        "valid_px": stats.n_valid,
+                        "out_of_range_px": stats.n_out_of_range,
+                        "nonfinite_px": stats.n_nonfinite,
+                        "median_m": stats.median_m,
+                    },
+                    "poses": [
+                        {
+                            "obj_id": e.obj_id,
+                            "name": (names or {}).get(e.obj_id, str(e.obj_id)),
+                            "score": e.score,
+                            "R": e.R_m2c.reshape(-1).tolist(),
+                            "t_m": e.t_m2c.tolist(),
+                            "box": None if e.box is None else e.box.tolist(),
+                        }
+                        for e in estimates
+                    ],
+                }
+            )
             if overlays:
                 picture = draw_poses(frame.rgb, frame.K, estimates, models or {}, names)
                 write_png(staging / f"{frame_file_name(frame_id)}.png", picture)
-        record = {"method": estimator.method, "precision": estimator.precision, "device": str(estimator.device),
-                  "min_score": estimator.min_score, "n_frames": len(records), "frames": records}  # fmt: skip
+        record = {
+            "method": estimator.method,
+            "precision": estimator.precision,
+            "device": str(estimator.device),
+            "min_score": estimator.min_score,
+            "n_frames": len(records),
+            "frames": records,
+        }
         if overlays:
             (out_dir / "overlays").mkdir(exist_ok=True)
             for picture in sorted(staging.iterdir()):

@@ -117,8 +117,14 @@ def _rodrigues(w: np.ndarray) -> np.ndarray:
     return np.eye(3) + np.sin(theta) * Kx + (1 - np.cos(theta)) * Kx @ Kx
 
 
-def refine_pose_icp(R: np.ndarray, t: np.ndarray, observed: np.ndarray, surface: ModelSurface,
-                    cfg: IcpConfig = IcpConfig(), seed: int = 0) -> IcpResult:  # fmt: skip
+def refine_pose_icp(
+    R: np.ndarray,
+    t: np.ndarray,
+    observed: np.ndarray,
+    surface: ModelSurface,
+    cfg: IcpConfig = IcpConfig(),
+    seed: int = 0,
+) -> IcpResult:
     """Refine ``x_cam = R @ x_model + t`` so the model surface fits the observed points.
 
     Args:

@@ -38,7 +38,9 @@ def import_pyrealsense2():
         return rs
     except ImportError as first:
         if "libusb" not in str(first):
-            raise ImportError("uni6d live --realsense/--bag needs pyrealsense2: pip install 'uni6d[realsense]'") from first
+            raise ImportError(
+                "uni6d live --realsense/--bag needs pyrealsense2: pip install 'uni6d[realsense]'"
+            ) from first
     import ctypes
     import glob
     import os
@@ -46,11 +48,15 @@ def import_pyrealsense2():
     try:
         import libusb_package
     except ImportError as exc:
-        raise ImportError("pyrealsense2 needs libusb-1.0, which is not installed: pip install libusb-package "
-                          "(or the system's libusb-1.0-0)") from exc  # fmt: skip
+        raise ImportError(
+            "pyrealsense2 needs libusb-1.0, which is not installed: pip install libusb-package "
+            "(or the system's libusb-1.0-0)"
+        ) from exc
     libs = glob.glob(os.path.join(os.path.dirname(libusb_package.__file__), "libusb-1.0*.so*"))
     if not libs:
-        raise ImportError(f"libusb-package has no libusb-1.0 shared library in {os.path.dirname(libusb_package.__file__)}")
+        raise ImportError(
+            f"libusb-package has no libusb-1.0 shared library in {os.path.dirname(libusb_package.__file__)}"
+        )
     ctypes.CDLL(libs[0], mode=ctypes.RTLD_GLOBAL)
     import pyrealsense2 as rs
 
@@ -68,8 +74,16 @@ class RealSenseStream:
         max_frames: stop after this many framesets (0 = no limit).
     """
 
-    def __init__(self, path: str | Path | None = None, serial: str | None = None, width: int = 640,
-                 height: int = 480, fps: int = 30, timeout_ms: int = 5000, max_frames: int = 0) -> None:  # fmt: skip
+    def __init__(
+        self,
+        path: str | Path | None = None,
+        serial: str | None = None,
+        width: int = 640,
+        height: int = 480,
+        fps: int = 30,
+        timeout_ms: int = 5000,
+        max_frames: int = 0,
+    ) -> None:
         if path is not None and not Path(path).is_file():
             raise ValueError(f"--bag {path}: no such file (a RealSense recording, .bag or .db3)")
         self.path = None if path is None else Path(path)
@@ -98,8 +112,9 @@ class RealSenseStream:
             device = profile.get_device()
             if self.path is not None:
                 device.as_playback().set_real_time(False)
-            self.depth_scale = check_metres_per_unit(device.first_depth_sensor().get_depth_scale(),
-                                                     "the RealSense depth scale (metres per unit)")  # fmt: skip
+            self.depth_scale = check_metres_per_unit(
+                device.first_depth_sensor().get_depth_scale(), "the RealSense depth scale (metres per unit)"
+            )
             align = rs.align(rs.stream.color)
             n = 0
             while not self.max_frames or n < self.max_frames:
@@ -129,10 +144,11 @@ class RealSenseStream:
             return None
         i = color.profile.as_video_stream_profile().intrinsics
         K = np.array([[i.fx, 0.0, i.ppx], [0.0, i.fy, i.ppy], [0.0, 0.0, 1.0]])
-        depth_m = (z.astype(np.float32) * np.float32(self.depth_scale))
+        depth_m = z.astype(np.float32) * np.float32(self.depth_scale)
         try:  # the depth unit rule; a camera's first framesets often have no depth yet
-            return RGBDFrame(rgb=np.ascontiguousarray(rgb), depth_m=depth_m, K=K, frame_id=f"{n:06d}",
-                             require_depth=True)  # fmt: skip
+            return RGBDFrame(
+                rgb=np.ascontiguousarray(rgb), depth_m=depth_m, K=K, frame_id=f"{n:06d}", require_depth=True
+            )
         except (ValueError, TypeError) as exc:
             self.last_skip_reason = str(exc)
             return None
@@ -156,13 +172,21 @@ class StreamStats:
 
     def summary(self) -> str:
         median = f", median {np.median(self.frame_ms):.0f} ms per frame" if self.frame_ms else ""
-        far = f", {self.depth_out_of_range_px} depth pixels out of range (missing)" if self.depth_out_of_range_px else ""
-        return (f"{self.frames} frames, {self.skipped} skipped, {self.poses} poses, {self.fps:.2f} FPS"
-                f"{median}{far}")  # fmt: skip
+        far = (
+            f", {self.depth_out_of_range_px} depth pixels out of range (missing)" if self.depth_out_of_range_px else ""
+        )
+        return f"{self.frames} frames, {self.skipped} skipped, {self.poses} poses, {self.fps:.2f} FPS{median}{far}"
 
 
-def run_stream(estimator, frames: Iterable[RGBDFrame], out_dir: str | Path | None = None, models=None,
-               names=None, show: bool = False, progress: bool = True) -> StreamStats:  # fmt: skip
+def run_stream(
+    estimator,
+    frames: Iterable[RGBDFrame],
+    out_dir: str | Path | None = None,
+    models=None,
+    names=None,
+    show: bool = False,
+    progress: bool = True,
+) -> StreamStats:
     """Run ``estimator`` frame by frame; write (``out_dir/overlays``) and/or show the overlays.
 
     A frame the estimator rejects (a ``ValueError`` or ``TypeError`` from its input checks) is
@@ -180,8 +204,10 @@ def run_stream(estimator, frames: Iterable[RGBDFrame], out_dir: str | Path | Non
         try:
             cv2.namedWindow("uni6d live")
         except cv2.error as exc:
-            raise ValueError("--show needs OpenCV with a GUI (opencv-python) and a display; this one cannot open "
-                             "a window: use --out DIR") from exc  # fmt: skip
+            raise ValueError(
+                "--show needs OpenCV with a GUI (opencv-python) and a display; this one cannot open "
+                "a window: use --out DIR"
+            ) from exc
     out = None if out_dir is None else Path(out_dir)
     start = time.perf_counter()
     for frame in tqdm(frames, desc="live", unit="frame", disable=not progress):

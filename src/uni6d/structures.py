@@ -17,7 +17,18 @@ import numpy as np
 from uni6d.geometry._checks import check_intrinsics
 from uni6d.geometry.depth_units import DepthStats, DepthUnitError, sanitize_depth_m
 
-__all__ = ["Instance", "RGBDFrame", "Detections", "PoseEstimate", "box_from_xywh", "box_from_bop_xywh", "box_from_mask", "encode_mask_rle", "FrameAnnotation", "uint8_conversion_hint"]
+__all__ = [
+    "Instance",
+    "RGBDFrame",
+    "Detections",
+    "PoseEstimate",
+    "box_from_xywh",
+    "box_from_bop_xywh",
+    "box_from_mask",
+    "encode_mask_rle",
+    "FrameAnnotation",
+    "uint8_conversion_hint",
+]
 
 
 def _as_array(value, name: str, shape: tuple, dtype=np.float64) -> np.ndarray:
@@ -263,8 +274,9 @@ class Detections:
 
     def select(self, keep: np.ndarray) -> "Detections":
         """The detections where ``keep`` ((N,) bool, or indices) selects them, in order."""
-        return Detections(obj_ids=self.obj_ids[keep], scores=self.scores[keep], boxes=self.boxes[keep],
-                          masks=self.masks[keep])  # fmt: skip
+        return Detections(
+            obj_ids=self.obj_ids[keep], scores=self.scores[keep], boxes=self.boxes[keep], masks=self.masks[keep]
+        )
 
 
 @dataclass

@@ -20,8 +20,18 @@ from uni6d.structures import PoseEstimate
 __all__ = ["object_colour", "draw_poses"]
 
 # tab10, in RGB 0-255
-_PALETTE = ((31, 119, 180), (255, 127, 14), (44, 160, 44), (214, 39, 40), (148, 103, 189), (140, 86, 75),
-            (227, 119, 194), (127, 127, 127), (188, 189, 34), (23, 190, 207))  # fmt: skip
+_PALETTE = (
+    (31, 119, 180),
+    (255, 127, 14),
+    (44, 160, 44),
+    (214, 39, 40),
+    (148, 103, 189),
+    (140, 86, 75),
+    (227, 119, 194),
+    (127, 127, 127),
+    (188, 189, 34),
+    (23, 190, 207),
+)
 _BOX_EDGES = ((0, 1), (1, 3), (3, 2), (2, 0), (4, 5), (5, 7), (7, 6), (6, 4), (0, 4), (1, 5), (2, 6), (3, 7))
 
 
@@ -41,8 +51,14 @@ def _project(points: np.ndarray, R: np.ndarray, t: np.ndarray, K: np.ndarray) ->
 
 def _box_corners(model: ObjectModel) -> np.ndarray:
     lo, size = np.asarray(model.bbox_min), np.asarray(model.bbox_size)
-    return np.array([[lo[0] + size[0] * i, lo[1] + size[1] * j, lo[2] + size[2] * k]
-                     for i in (0, 1) for j in (0, 1) for k in (0, 1)])  # fmt: skip
+    return np.array(
+        [
+            [lo[0] + size[0] * i, lo[1] + size[1] * j, lo[2] + size[2] * k]
+            for i in (0, 1)
+            for j in (0, 1)
+            for k in (0, 1)
+        ]
+    )
 
 
 def _pt(p: np.ndarray) -> tuple[int, int]:
@@ -102,8 +118,9 @@ def draw_poses(
                     cv2.line(out, _pt(corners[a]), _pt(corners[b]), colour, thick, cv2.LINE_AA)
                 label_at = corners[np.argmin(corners[:, 1])]
             axis = 0.5 * float(np.max(model.bbox_size))
-            ends, afront = _project(np.array([[0, 0, 0], [axis, 0, 0], [0, axis, 0], [0, 0, axis]]), est.R_m2c,
-                                    est.t_m2c, K)  # fmt: skip
+            ends, afront = _project(
+                np.array([[0, 0, 0], [axis, 0, 0], [0, axis, 0], [0, 0, axis]]), est.R_m2c, est.t_m2c, K
+            )
             if afront.all():
                 for k, axis_colour in zip((1, 2, 3), ((255, 0, 0), (0, 200, 0), (0, 0, 255))):
                     cv2.line(out, _pt(ends[0]), _pt(ends[k]), axis_colour, thick + 1, cv2.LINE_AA)

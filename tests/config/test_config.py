@@ -60,28 +60,31 @@ def test_dataclass_validation_is_reported_with_the_section():
         apply_overrides(SegConfig, {}, ["optim.milestones=[20, 10]"])
 
 
-@pytest.mark.parametrize(("override", "message"), [
-    ("optim.max_iters=-5", r"optim.max_iters must be an integer >= 0 \(0 = count epochs\), got -5"),
-    ("optim.lr=0", r"optim.lr must be a number > 0, got 0.0"),
-    ("optim.lr=.nan", r"optim.lr must be a number > 0, got nan"),
-    ("optim.lr=.inf", r"optim.lr must be a number > 0, got inf"),
-    ("optim.batch_size=0", r"optim.batch_size must be an integer >= 1, got 0"),
-    ("optim.epochs=0", r"optim.epochs must be an integer >= 1, got 0"),
-    ("optim.momentum=1.5", r"optim.momentum must be a number in \[0, 1\), got 1.5"),
-    ("optim.milestones=[10, -1]", r"optim.milestones\[1\] must be an integer >= 0, got -1"),
-    ("train.checkpoint_every=-10", r"train.checkpoint_every must be an integer >= 0 \(0 = at every epoch end\)"),
-    ("train.log_every=0", r"train.log_every must be an integer >= 1, got 0"),
-    ("train.max_bad_steps=0", r"train.max_bad_steps must be an integer >= 1"),
-    ("train.seed=-1", r"train.seed must be an integer in \[0, 2147483648\), got -1"),
-    ("data.num_workers=-1", r"data.num_workers must be an integer >= 0"),
-    ("model.trainable_layers=6", r"model.trainable_layers must be an integer in \[0, 5\] \(5 = all stages\)"),
-    ("model.roi_size=1", r"model.roi_size must be an integer >= 2, got 1"),
-    ("detector.box_score_thresh=2", r"detector.box_score_thresh must be a number in \[0, 1\], got 2.0"),
-    ("instance.short_sides=[64, 0]", r"instance.short_sides\[1\] must be an integer >= 1, got 0"),
-    ("aug.photometric_p=-0.1", r"aug.photometric_p must be a number in \[0, 1\]"),
-    ("loss.n_points=2", r"loss.n_points must be an integer >= 3, got 2"),
-    ("loss.lambda_abc=-1", r"loss.lambda_abc must be a number >= 0"),
-])  # fmt: skip
+@pytest.mark.parametrize(
+    ("override", "message"),
+    [
+        ("optim.max_iters=-5", r"optim.max_iters must be an integer >= 0 \(0 = count epochs\), got -5"),
+        ("optim.lr=0", r"optim.lr must be a number > 0, got 0.0"),
+        ("optim.lr=.nan", r"optim.lr must be a number > 0, got nan"),
+        ("optim.lr=.inf", r"optim.lr must be a number > 0, got inf"),
+        ("optim.batch_size=0", r"optim.batch_size must be an integer >= 1, got 0"),
+        ("optim.epochs=0", r"optim.epochs must be an integer >= 1, got 0"),
+        ("optim.momentum=1.5", r"optim.momentum must be a number in \[0, 1\), got 1.5"),
+        ("optim.milestones=[10, -1]", r"optim.milestones\[1\] must be an integer >= 0, got -1"),
+        ("train.checkpoint_every=-10", r"train.checkpoint_every must be an integer >= 0 \(0 = at every epoch end\)"),
+        ("train.log_every=0", r"train.log_every must be an integer >= 1, got 0"),
+        ("train.max_bad_steps=0", r"train.max_bad_steps must be an integer >= 1"),
+        ("train.seed=-1", r"train.seed must be an integer in \[0, 2147483648\), got -1"),
+        ("data.num_workers=-1", r"data.num_workers must be an integer >= 0"),
+        ("model.trainable_layers=6", r"model.trainable_layers must be an integer in \[0, 5\] \(5 = all stages\)"),
+        ("model.roi_size=1", r"model.roi_size must be an integer >= 2, got 1"),
+        ("detector.box_score_thresh=2", r"detector.box_score_thresh must be a number in \[0, 1\], got 2.0"),
+        ("instance.short_sides=[64, 0]", r"instance.short_sides\[1\] must be an integer >= 1, got 0"),
+        ("aug.photometric_p=-0.1", r"aug.photometric_p must be a number in \[0, 1\]"),
+        ("loss.n_points=2", r"loss.n_points must be an integer >= 3, got 2"),
+        ("loss.lambda_abc=-1", r"loss.lambda_abc must be a number >= 0"),
+    ],
+)
 def test_numeric_ranges_are_declared_once_and_name_the_full_key(override, message):
     from uni6d.config import PoseConfig
 

@@ -256,7 +256,11 @@ def test_wrong_depth_scale_names_file_frame_and_flag(tmp_path, depth_scale, why)
     with pytest.raises(DatasetError) as err:
         d.load_frame("000001/000002")
     msg = str(err.value)
-    assert "depth/000002.png" in msg and "000001/000002" in msg and "check --depth-scale / the dataset's depth_scale" in msg
+    assert (
+        "depth/000002.png" in msg
+        and "000001/000002" in msg
+        and "check --depth-scale / the dataset's depth_scale" in msg
+    )
     assert ("implausibly small" if why == "too small" else "looks like millimetres") in msg
     assert err.value.path.endswith("depth/000002.png")
 
@@ -333,9 +337,7 @@ def test_written_scene_reads_back_equal(tmp_path):
     h, w, depth_scale = 40, 56, 0.1
     K = np.array([[60.5, 0.0, 27.25], [0.0, 61.0, 19.5], [0.0, 0.0, 1.0]])
 
-    brick, brick_mesh = _box_model(
-        1, (0.05, 0.075, 0.04), symmetries_discrete=[np.diag([1.0, -1.0, -1.0, 1.0])]
-    )
+    brick, brick_mesh = _box_model(1, (0.05, 0.075, 0.04), symmetries_discrete=[np.diag([1.0, -1.0, -1.0, 1.0])])
     can, can_mesh = _box_model(
         7, (0.07, 0.07, 0.1), symmetries_continuous=[{"axis": [0, 0, 1], "offset": [0.0, 0.0, 0.01]}]
     )
@@ -406,8 +408,12 @@ def test_written_scene_reads_back_equal(tmp_path):
     np.testing.assert_allclose(models[7].vertices, can.vertices, atol=1e-9)
 
     write_bop_targets(root / "targets.json", d.enumerate_targets(min_visib_fract=0.1))
-    assert read_bop_targets(root / "targets.json") == [BopTarget(3, 0, 1, 1), BopTarget(3, 0, 7, 1),
-                                                      BopTarget(3, 4, 1, 1), BopTarget(3, 4, 7, 1)]
+    assert read_bop_targets(root / "targets.json") == [
+        BopTarget(3, 0, 1, 1),
+        BopTarget(3, 0, 7, 1),
+        BopTarget(3, 4, 1, 1),
+        BopTarget(3, 4, 7, 1),
+    ]
     chosen = BopDataset(root, split="train_pbr", targets=root / "targets.json")
     assert [i.gt_id for i in chosen[0].instances] == [0, 1]
 
@@ -449,8 +455,15 @@ def test_models_info_round_trip(tmp_path, ds):
 def _results(n: int) -> list[BopResult]:
     rng = np.random.default_rng(0)
     return [
-        BopResult(1, 1 + k // 2, 1 + k, float(rng.random()), Rotation.random(random_state=k).as_matrix(),
-                  rng.uniform(-0.3, 0.9, 3), 0.05 * (1 + k // 2))
+        BopResult(
+            1,
+            1 + k // 2,
+            1 + k,
+            float(rng.random()),
+            Rotation.random(random_state=k).as_matrix(),
+            rng.uniform(-0.3, 0.9, 3),
+            0.05 * (1 + k // 2),
+        )
         for k in range(n)
     ]
 

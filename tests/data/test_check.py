@@ -79,7 +79,9 @@ def test_check_reports_every_planted_defect(tmp_path):
     by_frame = {p.frame: p for p in report.errors}
     assert set(by_frame) == {f"000001/00000{i}" for i in range(1, 6)}, report.to_text()
     assert by_frame["000001/000001"].kind == "depth-unit" and "millimetres" in by_frame["000001/000001"].message
-    assert by_frame["000001/000002"].file.endswith("rgb/000002.png") and "truncated" in by_frame["000001/000002"].message
+    assert (
+        by_frame["000001/000002"].file.endswith("rgb/000002.png") and "truncated" in by_frame["000001/000002"].message
+    )
     assert "000003_000001.png" in by_frame["000001/000003"].message and "size" in by_frame["000001/000003"].message
     assert "not a rotation" in by_frame["000001/000004"].message and "gt_id 0" in by_frame["000001/000004"].message
     assert by_frame["000001/000005"].kind == "model" and "obj_id 9" in by_frame["000001/000005"].message

@@ -50,19 +50,34 @@ class TinyDataset(PoseDataset):
 
 def frame(frame_id, instances, im_id):
     rgb = np.random.default_rng(im_id).integers(0, 256, (H, W, 3), dtype=np.uint8)
-    return RGBDFrame(rgb=rgb, depth_m=np.ones((H, W), np.float32), K=np.eye(3), instances=instances,
-                     frame_id=frame_id, scene_id=1, im_id=im_id)
+    return RGBDFrame(
+        rgb=rgb,
+        depth_m=np.ones((H, W), np.float32),
+        K=np.eye(3),
+        instances=instances,
+        frame_id=frame_id,
+        scene_id=1,
+        im_id=im_id,
+    )
 
 
 def tiny_dataset():
-    f0 = frame("000001/000000", [
-        inst(1, rect(4, 10, 5, 20), visib_fract=1.0, mask_full=rect(4, 10, 5, 20), gt_id=0),
-        inst(2, ELLIPSE, visib_fract=0.5, mask_full=ELLIPSE_FULL, gt_id=1),
-        inst(1, np.zeros((H, W), bool), visib_fract=0.0, mask_full=rect(0, 3, 0, 3), gt_id=2),
-    ], im_id=0)
-    f1 = frame("000001/000001", [
-        inst(2, rect(20, 30, 0, 8), visib_fract=0.2, mask_full=rect(12, 30, 0, 8), gt_id=0),
-    ], im_id=1)
+    f0 = frame(
+        "000001/000000",
+        [
+            inst(1, rect(4, 10, 5, 20), visib_fract=1.0, mask_full=rect(4, 10, 5, 20), gt_id=0),
+            inst(2, ELLIPSE, visib_fract=0.5, mask_full=ELLIPSE_FULL, gt_id=1),
+            inst(1, np.zeros((H, W), bool), visib_fract=0.0, mask_full=rect(0, 3, 0, 3), gt_id=2),
+        ],
+        im_id=0,
+    )
+    f1 = frame(
+        "000001/000001",
+        [
+            inst(2, rect(20, 30, 0, 8), visib_fract=0.2, mask_full=rect(12, 30, 0, 8), gt_id=0),
+        ],
+        im_id=1,
+    )
     f2 = frame("000001/000002", [], im_id=2)
     return TinyDataset([f0, f1, f2])
 
@@ -71,8 +86,14 @@ def test_export_loads_with_pycocotools_and_masks_round_trip(tmp_path):
     ds = tiny_dataset()
     out = tmp_path / "coco" / "train.json"
     summary = export_coco(ds, out, progress=False)
-    assert summary == {"path": str(out), "n_images": 3, "n_annotations": 3, "n_categories": 3,
-                       "n_skipped_empty": 1, "n_skipped_low_visib": 0}
+    assert summary == {
+        "path": str(out),
+        "n_images": 3,
+        "n_annotations": 3,
+        "n_categories": 3,
+        "n_skipped_empty": 1,
+        "n_skipped_low_visib": 0,
+    }
     assert [p.name for p in out.parent.iterdir()] == ["train.json"]  # no temp file left
 
     coco = COCO(str(out))
@@ -82,12 +103,23 @@ def test_export_loads_with_pycocotools_and_masks_round_trip(tmp_path):
         {"id": 5, "name": "obj_000005", "supercategory": "tiny"},
     ]
     assert coco.loadImgs([1, 2, 3]) == [
-        {"id": i + 1, "file_name": f"000001/00000{i}", "width": 48, "height": 32,
-         "scene_id": 1, "im_id": i, "frame_id": f"000001/00000{i}"} for i in range(3)
+        {
+            "id": i + 1,
+            "file_name": f"000001/00000{i}",
+            "width": 48,
+            "height": 32,
+            "scene_id": 1,
+            "im_id": i,
+            "frame_id": f"000001/00000{i}",
+        }
+        for i in range(3)
     ]
     anns = coco.loadAnns(coco.getAnnIds())
     assert [(a["id"], a["image_id"], a["category_id"], a["gt_id"]) for a in anns] == [
-        (1, 1, 1, 0), (2, 1, 2, 1), (3, 2, 2, 0)]
+        (1, 1, 1, 0),
+        (2, 1, 2, 1),
+        (3, 2, 2, 0),
+    ]
     masks = [rect(4, 10, 5, 20), ELLIPSE, rect(20, 30, 0, 8)]
     for ann, mask in zip(anns, masks):
         np.testing.assert_array_equal(coco.annToMask(ann), mask.astype(np.uint8))
@@ -102,6 +134,7 @@ def test_export_loads_with_pycocotools_and_masks_round_trip(tmp_path):
     assert coco.getAnnIds(imgIds=[3]) == []
     # COCO's own box of the RLE agrees with ours
     from pycocotools import mask as mask_utils
+
     for ann in anns:
         assert list(mask_utils.toBbox(coco.annToRLE(ann))) == ann["bbox"]
     raw = json.loads(out.read_text())
@@ -127,10 +160,14 @@ def test_full_masks_and_visibility_filter(tmp_path):
 
 
 def test_box_comes_from_the_instance_and_visib_from_masks(tmp_path):
-    f = frame("000003/000007", [
-        inst(1, rect(2, 6, 2, 6), box=[1.0, 2.0, 7.5, 6.0], visib_fract=1.0),  # reader box, e.g. from scene_gt_info
-        inst(2, rect(10, 14, 10, 20), mask_full=rect(10, 14, 10, 30)),  # no visib_fract: 40 / 80
-    ], im_id=7)
+    f = frame(
+        "000003/000007",
+        [
+            inst(1, rect(2, 6, 2, 6), box=[1.0, 2.0, 7.5, 6.0], visib_fract=1.0),  # reader box, e.g. from scene_gt_info
+            inst(2, rect(10, 14, 10, 20), mask_full=rect(10, 14, 10, 30)),  # no visib_fract: 40 / 80
+        ],
+        im_id=7,
+    )
     out = tmp_path / "a.json"
     export_coco(TinyDataset([f]), out, min_visib_fract=0.4, progress=False)
     anns = json.loads(out.read_text())["annotations"]
@@ -144,8 +181,9 @@ def test_image_root_writes_pngs(tmp_path):
     images = json.loads((tmp_path / "a.json").read_text())["images"]
     assert [im["file_name"] for im in images] == ["000001/000000.png", "000001/000001.png", "000001/000002.png"]
     for im in images:
-        np.testing.assert_array_equal(read_rgb(tmp_path / "images" / im["file_name"]),
-                                      ds.load_frame(im["frame_id"]).rgb)
+        np.testing.assert_array_equal(
+            read_rgb(tmp_path / "images" / im["file_name"]), ds.load_frame(im["frame_id"]).rgb
+        )
     assert image_file_name("real:000048/000001") == "real_000048/000001.png"
     assert image_file_name("../a b/./x") == "_/a_b/_/x.png"
 

@@ -32,8 +32,15 @@ class TinyDataset(PoseDataset):
         mask = np.zeros((H, W), bool)
         mask[4:10, 5:20] = True
         inst = Instance(obj_id=self.info.obj_ids[0], R_m2c=np.eye(3), t_m2c=[0, 0, 0.5], mask_visib=mask)
-        return RGBDFrame(rgb=rgb, depth_m=np.ones((H, W), np.float32), K=np.eye(3), instances=[inst],
-                         frame_id=frame_id, scene_id=int(frame_id[:6]), im_id=index)
+        return RGBDFrame(
+            rgb=rgb,
+            depth_m=np.ones((H, W), np.float32),
+            K=np.eye(3),
+            instances=[inst],
+            frame_id=frame_id,
+            scene_id=int(frame_id[:6]),
+            im_id=index,
+        )
 
     def _load_models(self):
         return {i: ObjectModel.from_mesh(i, f"o{i}", CUBE + self._shift, None, n_points=8) for i in self.info.obj_ids}
@@ -41,11 +48,11 @@ class TinyDataset(PoseDataset):
 
 def test_count_real_used_rounds_half_up_and_keeps_one():
     assert count_real_used(0.0, 200) == 0
-    assert count_real_used(0.01, 200) == 2       # 0.01 * 200 = 2
-    assert count_real_used(0.01, 250) == 3       # 2.5 rounds up (round() would give 2)
-    assert count_real_used(0.01, 49) == 1        # 0.49 -> 0, but a share > 0 keeps one frame
-    assert count_real_used(0.1, 25) == 3         # 2.5 -> 3
-    assert count_real_used(0.29, 100) == 29      # 28.999999999999996 is still 29
+    assert count_real_used(0.01, 200) == 2  # 0.01 * 200 = 2
+    assert count_real_used(0.01, 250) == 3  # 2.5 rounds up (round() would give 2)
+    assert count_real_used(0.01, 49) == 1  # 0.49 -> 0, but a share > 0 keeps one frame
+    assert count_real_used(0.1, 25) == 3  # 2.5 -> 3
+    assert count_real_used(0.29, 100) == 29  # 28.999999999999996 is still 29
     assert count_real_used(1.0, 7) == 7
     assert count_real_used(0.5, 0) == 0
 
@@ -69,8 +76,13 @@ def test_ids_namespaced_and_load_dispatches():
     mixed = MixedDataset([syn_a, syn_b], real, 0.3, seed=0)
     ids = mixed.frame_ids()
     assert len(ids) == len(set(ids)) == 3 + 2 + 3 == len(mixed)
-    assert ids[:5] == ["syn0:000001/000000", "syn0:000001/000001", "syn0:000001/000002",
-                       "syn1:000001/000000", "syn1:000001/000001"]
+    assert ids[:5] == [
+        "syn0:000001/000000",
+        "syn0:000001/000001",
+        "syn0:000001/000002",
+        "syn1:000001/000000",
+        "syn1:000001/000001",
+    ]
     assert ids[5:] == ["real:" + i for i in mixed.selected_real_ids()]
 
     frame = mixed.load_frame("syn1:000001/000001")
@@ -95,8 +107,14 @@ def test_ids_namespaced_and_load_dispatches():
 def test_summary_info_and_models():
     syn, real = TinyDataset("syn", 4, obj_ids=(1,)), TinyDataset("real", 50, obj_ids=(1, 2))
     mixed = MixedDataset(syn, real, 0.1, seed=1)
-    assert mixed.summary() == {"n_synthetic": 4, "n_real_total": 50, "n_real_used": 5, "share": 0.1,
-                               "mode": "subset", "seed": 1}
+    assert mixed.summary() == {
+        "n_synthetic": 4,
+        "n_real_total": 50,
+        "n_real_used": 5,
+        "share": 0.1,
+        "mode": "subset",
+        "seed": 1,
+    }
     assert mixed.info is real.info
     assert sorted(mixed.models()) == [1, 2] and mixed.models()[1] is real.models()[1]
     only_syn = MixedDataset(syn, None, 0.0)

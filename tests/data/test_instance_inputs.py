@@ -47,16 +47,29 @@ def scene():
         mask = r.labels == label
         instances.append(Instance(obj_id=obj_id, R_m2c=R, t_m2c=t, mask_visib=mask, gt_id=label - 1))
         abc = np.einsum("ji,jhw->ihw", R, xyz - t[:, None, None]) * mask
-        targets.append(InstanceTargets(
-            obj_id=obj_id, gt_id=label - 1, mask_visib=mask, mask_full=mask,
-            depth_m=np.where(mask, r.depth_m, 0).astype(np.float32), xyz=(xyz * mask).astype(np.float32),
-            normals=(r.normals.transpose(2, 0, 1) * mask).astype(np.float32), abc=abc.astype(np.float32),
-        ))  # fmt: skip
+        targets.append(
+            InstanceTargets(
+                obj_id=obj_id,
+                gt_id=label - 1,
+                mask_visib=mask,
+                mask_full=mask,
+                depth_m=np.where(mask, r.depth_m, 0).astype(np.float32),
+                xyz=(xyz * mask).astype(np.float32),
+                normals=(r.normals.transpose(2, 0, 1) * mask).astype(np.float32),
+                abc=abc.astype(np.float32),
+            )
+        )
         corners = np.array([-half, half])
         models[obj_id] = ObjectModel(
-            obj_id=obj_id, name=f"obj_{obj_id}", vertices=corners, faces=None, points=corners,
-            diameter=float(2 * np.linalg.norm(half)), bbox_min=-half, bbox_size=2 * half,
-        )  # fmt: skip
+            obj_id=obj_id,
+            name=f"obj_{obj_id}",
+            vertices=corners,
+            faces=None,
+            points=corners,
+            diameter=float(2 * np.linalg.norm(half)),
+            bbox_min=-half,
+            bbox_size=2 * half,
+        )
     frame = RGBDFrame(rgb=r.rgb, depth_m=r.depth_m, K=r.K, instances=instances, frame_id="000000/000000")
     return frame, stack, targets, models
 
@@ -235,8 +248,12 @@ def test_centroids_are_the_mean_masked_xyz(scene):
 def test_detections_give_the_gt_test_batch(scene):
     frame, stack, _, _ = scene
     masks = np.stack([inst.mask_visib for inst in frame.instances])
-    dets = Detections(obj_ids=[i.obj_id for i in frame.instances], scores=[0.9, 0.8, 0.7, 0.6],
-                      boxes=np.stack([i.box for i in frame.instances]), masks=masks)  # fmt: skip
+    dets = Detections(
+        obj_ids=[i.obj_id for i in frame.instances],
+        scores=[0.9, 0.8, 0.7, 0.6],
+        boxes=np.stack([i.box for i in frame.instances]),
+        masks=masks,
+    )
     from_dets = build_instance_batch(stack, dataclasses.replace(frame, instances=[]), detections=dets)
     from_gt = build_instance_batch(stack, frame)
     assert torch.equal(from_dets.inputs, from_gt.inputs)
@@ -268,8 +285,12 @@ def test_targets_at_28x28(scene):
                 if not targets[b].mask_visib[max(r - 1, 0) : r + 3, max(c - 1, 0) : c + 3].all():
                     continue  # near the silhouette the bin mean is over a part of the bin only
                 fr, fc = v[i] - r, u[j] - c
-                bilinear = (depth[r, c] * (1 - fr) * (1 - fc) + depth[r, c + 1] * (1 - fr) * fc
-                            + depth[r + 1, c] * fr * (1 - fc) + depth[r + 1, c + 1] * fr * fc)  # fmt: skip
+                bilinear = (
+                    depth[r, c] * (1 - fr) * (1 - fc)
+                    + depth[r, c + 1] * (1 - fr) * fc
+                    + depth[r + 1, c] * fr * (1 - fc)
+                    + depth[r + 1, c + 1] * fr * fc
+                )
                 assert inside[i, j]
                 assert abs(float(out["depth"][b, 0, i, j]) - bilinear) < 2e-3
                 checked += 1
@@ -357,8 +378,10 @@ def reference_batch(stack: InputStack, frame: RGBDFrame, dets: Detections, cfg: 
     from uni6d.data.instance_inputs import _encode_channel, _source_coords  # the closed-form values
 
     names = stack.channels
-    groups = {"linear": [i for i, c in enumerate(names) if c in ("r", "g", "b")],
-              "nearest": [i for i, c in enumerate(names) if c in ("d", "x", "y", "nx", "ny", "nz")]}  # fmt: skip
+    groups = {
+        "linear": [i for i, c in enumerate(names) if c in ("r", "g", "b")],
+        "nearest": [i for i, c in enumerate(names) if c in ("d", "x", "y", "nx", "ny", "nz")],
+    }
     closed = [i for i, c in enumerate(names) if c in ("u", "v") or c.startswith("pe_")]
     inputs, masks, centroids = [], [], []
     for b, t in enumerate(batch.transforms):
@@ -392,7 +415,8 @@ def reference_batch(stack: InputStack, frame: RGBDFrame, dets: Detections, cfg: 
 
 
 @pytest.mark.parametrize(
-    "cfg", [LINEMOD_CROP_CONFIG, InstanceCropConfig(apply_mask=False), InstanceCropConfig(crop=False)],
+    "cfg",
+    [LINEMOD_CROP_CONFIG, InstanceCropConfig(apply_mask=False), InstanceCropConfig(crop=False)],
     ids=["mask_linemod", "box_only", "no_crop"],
 )
 def test_fast_crops_equal_the_straightforward_computation(scene, cfg):

@@ -20,9 +20,7 @@ REF = REPO.parent / "shared" / "reference"
 ROOT = REF / "linemod_mini"
 TRUTH = REF / "linemod_mini_truth.json"
 
-pytestmark = pytest.mark.skipif(
-    not (ROOT.is_dir() and TRUTH.is_file()), reason=f"reference data not found under {REF}"
-)
+pytestmark = pytest.mark.skipif(not (ROOT.is_dir() and TRUTH.is_file()), reason=f"reference data not found under {REF}")
 
 
 @pytest.fixture(scope="module")
@@ -50,7 +48,7 @@ def _read_ply_vertices_mm(path: Path) -> np.ndarray:
     lines = path.read_text().splitlines()
     n = int(next(line.split()[2] for line in lines if line.startswith("element vertex")))
     start = lines.index("end_header") + 1
-    return np.array([[float(v) for v in line.split()[:3]] for line in lines[start:start + n]])
+    return np.array([[float(v) for v in line.split()[:3]] for line in lines[start : start + n]])
 
 
 def test_splits(truth):
@@ -128,8 +126,7 @@ def test_other_objects_in_gt_are_ignored(tmp_path):
     gt_path = root / "data" / "01" / "gt.yml"
     gt = yaml.safe_load(gt_path.read_text())
     # As in folder 02 of the real data, the list also holds other objects of the scene.
-    other = {"cam_R_m2c": [1, 0, 0, 0, 1, 0, 0, 0, 1], "cam_t_m2c": [0, 0, 900], "obj_bb": [0, 0, 5, 5],
-             "obj_id": 5}
+    other = {"cam_R_m2c": [1, 0, 0, 0, 1, 0, 0, 0, 1], "cam_t_m2c": [0, 0, 900], "obj_bb": [0, 0, 5, 5], "obj_id": 5}
     gt[1] = [other, *gt[1], {**other, "obj_id": 9}]
     gt_path.write_text(yaml.safe_dump(gt))
     frame = LinemodDataset(root).load_frame("01/0001")

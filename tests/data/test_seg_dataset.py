@@ -55,8 +55,7 @@ class FramesDataset(PoseDataset):
 
 
 def cfg(aug: SegAugConfig = AUG, **input_kw) -> SegConfig:
-    return SegConfig(input=InputConfig(**{"fill": "fast", **input_kw}), aug=aug,
-                     data=DataConfig(min_visib_fract=0.1))  # fmt: skip
+    return SegConfig(input=InputConfig(**{"fill": "fast", **input_kw}), aug=aug, data=DataConfig(min_visib_fract=0.1))
 
 
 def same(a, b) -> bool:
@@ -124,8 +123,9 @@ def test_uv_is_the_original_pixel_coordinate_carried_through_crop_and_resize():
         np.testing.assert_allclose(sample.image[5].numpy() * H, np.clip(v_src, 0, H - 1), atol=1e-4)
         # what warping the full-resolution UV map gives, away from the zero border of the warp
         warped = sample.transform.apply_image(uv_map(H, W).transpose(1, 2, 0), "linear")
-        np.testing.assert_allclose(sample.image[4:, 1:-1, 1:-1].numpy(), warped.transpose(2, 0, 1)[:, 1:-1, 1:-1],
-                                   atol=0.05 / W)  # fmt: skip
+        np.testing.assert_allclose(
+            sample.image[4:, 1:-1, 1:-1].numpy(), warped.transpose(2, 0, 1)[:, 1:-1, 1:-1], atol=0.05 / W
+        )
         # UV of the output image itself would be a different map
         assert np.abs(sample.image[4].numpy() - uv_map(h, w)[0]).max() > 0.05
         # and K moved with the same transform

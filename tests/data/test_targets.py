@@ -88,8 +88,15 @@ def _frame(im: int, with_full: bool = False) -> RGBDFrame:
         for g, a in enumerate(gts)
     ]
     depth = (raw.astype(np.float64) * cam["depth_scale"] / 1000.0).astype(np.float32)
-    return RGBDFrame(rgb=rgb, depth_m=depth, K=np.array(cam["cam_K"]).reshape(3, 3),
-                     instances=instances, frame_id=f"000001/{im:06d}", scene_id=1, im_id=im)
+    return RGBDFrame(
+        rgb=rgb,
+        depth_m=depth,
+        K=np.array(cam["cam_K"]).reshape(3, 3),
+        instances=instances,
+        frame_id=f"000001/{im:06d}",
+        scene_id=1,
+        im_id=im,
+    )
 
 
 @pytest.fixture(scope="module")
@@ -125,7 +132,9 @@ def _distance_to_surface(points: np.ndarray, model, k: int = 8) -> np.ndarray:
     tri, face_of, tree = _SURFACE_INDEX[model.obj_id]
     _, idx = tree.query(points, k=k)
     cand = tri[face_of[idx]]  # (P, k, 3 corners, 3)
-    return np.min(_point_triangle_distance(points[:, None, :], cand[..., 0, :], cand[..., 1, :], cand[..., 2, :]), axis=1)
+    return np.min(
+        _point_triangle_distance(points[:, None, :], cand[..., 0, :], cand[..., 1, :], cand[..., 2, :]), axis=1
+    )
 
 
 def _point_triangle_distance(p, a, b, c):
@@ -254,7 +263,7 @@ def test_dataset_visib_mode_removes_unannotated_occluders(models, renderer, comp
     inst = hand.instances[0]
     ys, xs = np.nonzero(inst.mask_visib)
     block = np.zeros_like(inst.mask_visib)
-    block[ys.min(): (ys.min() + ys.max()) // 2, :] = True  # an occluder over its upper half
+    block[ys.min() : (ys.min() + ys.max()) // 2, :] = True  # an occluder over its upper half
     inst.mask_visib = inst.mask_visib & ~block
     occluded = compute_targets(hand, models, renderer, visib_mode="dataset")
     tg, ref = occluded[0], targets[0]
@@ -336,7 +345,9 @@ def test_corrupt_or_stale_cache_files_are_recomputed(tmp_path, models, renderer,
     before = counting.renders
     out = cache.get_or_compute(moved, models, counting)
     assert counting.renders == before + 1
-    np.testing.assert_allclose(out[0].depth_m[out[0].mask_visib].mean(), targets[0].depth_m[targets[0].mask_visib].mean() + 0.01, atol=1e-3)
+    np.testing.assert_allclose(
+        out[0].depth_m[out[0].mask_visib].mean(), targets[0].depth_m[targets[0].mask_visib].mean() + 0.01, atol=1e-3
+    )
     # other options live in their own folder
     other = TargetCache(tmp_path, "bop_mini-test", normals="mesh")
     assert other.path(frame.frame_id, 0).parent != cache.path(frame.frame_id, 0).parent

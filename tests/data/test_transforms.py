@@ -433,10 +433,20 @@ def test_random_depth_holes_only_removes_depth(scene):
     # 0 or 1 ellipse of semi-axes 0.2 W = 64, 0.2 H = 48 px, centred in the image (may be cut by the border)
     area = np.pi * 64 * 48
     counts = [
-        int((random_depth_holes(np.ones((H, W), np.float32), np.random.default_rng(s), max_blobs=1,
-                                blob_radius=(0.2, 0.2), speckle=0.0) == 0).sum())
+        int(
+            (
+                random_depth_holes(
+                    np.ones((H, W), np.float32),
+                    np.random.default_rng(s),
+                    max_blobs=1,
+                    blob_radius=(0.2, 0.2),
+                    speckle=0.0,
+                )
+                == 0
+            ).sum()
+        )
         for s in range(12)
-    ]  # fmt: skip
+    ]
     assert 0 in counts and max(counts) > 0.7 * area and max(counts) < 1.1 * area
 
 

@@ -21,9 +21,7 @@ REF = REPO.parent / "shared" / "reference"
 ROOT = REF / "ycbv_orig_mini"
 TRUTH = REF / "ycbv_orig_mini_truth.json"
 
-pytestmark = pytest.mark.skipif(
-    not (ROOT.is_dir() and TRUTH.is_file()), reason=f"reference data not found under {REF}"
-)
+pytestmark = pytest.mark.skipif(not (ROOT.is_dir() and TRUTH.is_file()), reason=f"reference data not found under {REF}")
 
 
 @pytest.fixture(scope="module")
@@ -79,8 +77,12 @@ def test_poses_k_and_class_ids_match_truth(frames, truth):
 
 
 def test_class_mapping_and_info(ds, frames, truth):
-    expected = {"can": (1, "002_master_chef_can"), "duck": (5, "006_mustard_bottle"),
-                "mug": (14, "025_mug"), "brick": (21, "061_foam_brick")}
+    expected = {
+        "can": (1, "002_master_chef_can"),
+        "duck": (5, "006_mustard_bottle"),
+        "mug": (14, "025_mug"),
+        "brick": (21, "061_foam_brick"),
+    }
     for ti in truth["frames"][0]["instances"]:
         obj_id, name = expected[ti["mesh"]]
         assert ti["cls_index"] == obj_id and ti["class_name"] == name
@@ -159,8 +161,14 @@ def test_single_instance_meta_without_intrinsics_and_data_syn(tmp_path, truth):
     meta_path = root / "data" / "0048" / "000001-meta.mat"
     meta = scipy.io.loadmat(meta_path)
     # One instance saved as (3, 4), no intrinsic_matrix: K falls back to the video's camera.
-    scipy.io.savemat(meta_path, {"poses": meta["poses"][:, :, 2], "cls_indexes": np.array([[14]], np.uint8),
-                                 "factor_depth": meta["factor_depth"]})
+    scipy.io.savemat(
+        meta_path,
+        {
+            "poses": meta["poses"][:, :, 2],
+            "cls_indexes": np.array([[14]], np.uint8),
+            "factor_depth": meta["factor_depth"],
+        },
+    )
     syn = root / "data_syn"
     syn.mkdir()
     for kind in ("color.png", "depth.png", "label.png", "meta.mat"):
@@ -214,7 +222,9 @@ def test_wrong_factor_depth_names_the_depth_file(tmp_path):
     root = _copy(tmp_path)
     _edit_meta(root, "000002", factor_depth=np.array([[10.0]]))  # 1000x too small a divisor: "millimetres"
     ds = YcbvDataset(root)
-    with pytest.raises(DatasetError, match=r"000002-depth\.png \(frame 0048/000002\) looks like millimetres.*--depth-scale"):
+    with pytest.raises(
+        DatasetError, match=r"000002-depth\.png \(frame 0048/000002\) looks like millimetres.*--depth-scale"
+    ):
         ds.load_frame("0048/000002")
     assert ds.load_frame("0048/000001").depth_stats.n_valid > 0
 

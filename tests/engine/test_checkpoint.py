@@ -20,9 +20,17 @@ class _Opaque:
 
 
 def test_round_trip_of_plain_data(tmp_path):
-    state = {"model": OrderedDict(w=torch.arange(6.0).reshape(2, 3)), "epoch": 3, "lr": 0.5, "name": "run",
-             "none": None, "flags": [True, False], "pair": (1, 2.0), "nested": {"ids": [1, 5], 7: "seven"},
-             "dtype": torch.float16}
+    state = {
+        "model": OrderedDict(w=torch.arange(6.0).reshape(2, 3)),
+        "epoch": 3,
+        "lr": 0.5,
+        "name": "run",
+        "none": None,
+        "flags": [True, False],
+        "pair": (1, 2.0),
+        "nested": {"ids": [1, 5], 7: "seven"},
+        "dtype": torch.float16,
+    }
     path = save_checkpoint(tmp_path / "sub" / "a.pth", state)
     assert path == tmp_path / "sub" / "a.pth"
     loaded = load_checkpoint(path)
@@ -60,16 +68,22 @@ def test_load_errors_name_the_file(tmp_path):
         load_checkpoint(tmp_path / "missing.pth")
     text = tmp_path / "notes.pth"
     text.write_text("these are not weights\n")
-    with pytest.raises(ValueError, match=r"^\S*notes.pth: not a uni6d checkpoint \(expected a torch .pth file written "
-                                         r"by uni6d train, got text \('these are not weights'...\)\)$"):
+    with pytest.raises(
+        ValueError,
+        match=r"^\S*notes.pth: not a uni6d checkpoint \(expected a torch .pth file written "
+        r"by uni6d train, got text \('these are not weights'...\)\)$",
+    ):
         load_checkpoint(text)
     (tmp_path / "empty.pth").write_bytes(b"")
     with pytest.raises(ValueError, match=r"empty.pth: not a uni6d checkpoint .* got an empty file\)$"):
         load_checkpoint(tmp_path / "empty.pth")
     code = tmp_path / "code.pth"
     torch.save({"obj": _Opaque()}, code)  # needs the class, i.e. code, to load
-    with pytest.raises(ValueError, match=r"code.pth: refused: it asks to run Python code when loaded .*_Opaque\).*"
-                                         r"weights_only=True\) and never runs code") as info:
+    with pytest.raises(
+        ValueError,
+        match=r"code.pth: refused: it asks to run Python code when loaded .*_Opaque\).*"
+        r"weights_only=True\) and never runs code",
+    ) as info:
         load_checkpoint(code)
     assert "\n" not in str(info.value)
     torn = tmp_path / "torn.pth"
@@ -94,8 +108,10 @@ def test_a_pickle_that_runs_code_is_refused_without_running_it(tmp_path):
         def __reduce__(self):
             return (os.mkdir, (str(marker),))
 
-    for name, write in (("zip.pth", lambda p: torch.save({"x": Evil()}, p)),
-                        ("legacy.pth", lambda p: p.write_bytes(pickle.dumps(Evil(), protocol=4)))):  # fmt: skip
+    for name, write in (
+        ("zip.pth", lambda p: torch.save({"x": Evil()}, p)),
+        ("legacy.pth", lambda p: p.write_bytes(pickle.dumps(Evil(), protocol=4))),
+    ):
         write(tmp_path / name)
         with pytest.raises(ValueError, match=rf"{name}: refused: it asks to run Python code when loaded"):
             load_checkpoint(tmp_path / name)
@@ -144,14 +160,32 @@ def test_publish_weights_records_no_machine_path_and_carries_the_objects(tmp_pat
 
     elsewhere, weights = tmp_path / "runs" / "v2", tmp_path / "weights"
     seg = save_checkpoint(weights / "seg.pth", {"format": "uni6d-checkpoint", "model": {}})
-    src = save_checkpoint(elsewhere / "final.pth", {
-        "format": "uni6d-checkpoint", "model": {"w": torch.ones(2)}, "optimizer": {"state": {}}, "rng": [],
-        "config": {"seg_checkpoint": str(seg), "data": {"path": str(tmp_path / "data"), "train_split": "train"},
-                   "model": {"pretrained": "/home/me/resnet18.pth", "fpn_channels": 32}},
-        "extra_state": {"task": "pose", "class_ids": [3], "seg_checkpoint": str(seg)}})  # fmt: skip
+    src = save_checkpoint(
+        elsewhere / "final.pth",
+        {
+            "format": "uni6d-checkpoint",
+            "model": {"w": torch.ones(2)},
+            "optimizer": {"state": {}},
+            "rng": [],
+            "config": {
+                "seg_checkpoint": str(seg),
+                "data": {"path": str(tmp_path / "data"), "train_split": "train"},
+                "model": {"pretrained": "/home/me/resnet18.pth", "fpn_channels": 32},
+            },
+            "extra_state": {"task": "pose", "class_ids": [3], "seg_checkpoint": str(seg)},
+        },
+    )
     pts = np.array([[0.0, 0, 0], [0.02, 0, 0], [0, 0.03, 0], [0, 0, 0.04]])
-    cube = ObjectModel(obj_id=3, name="cube", vertices=pts, faces=None, points=pts, diameter=0.05,
-                       bbox_min=np.zeros(3), bbox_size=np.array([0.02, 0.03, 0.04]))  # fmt: skip
+    cube = ObjectModel(
+        obj_id=3,
+        name="cube",
+        vertices=pts,
+        faces=None,
+        points=pts,
+        diameter=0.05,
+        bbox_min=np.zeros(3),
+        bbox_size=np.array([0.02, 0.03, 0.04]),
+    )
     out = publish_weights(src, weights / "pose.pth", models={3: cube})
     ckpt = load_checkpoint(out)
     assert "optimizer" not in ckpt and "rng" not in ckpt
@@ -192,8 +226,12 @@ def test_load_model_weights_from_path_checkpoint_and_state_dict(tmp_path):
     torch.manual_seed(0)
     source = _net()
     path = save_checkpoint(tmp_path / "c.pth", {"format": "uni6d-checkpoint", "model": source.state_dict()})
-    for given in (path, load_checkpoint(path), source.state_dict(),
-                  {f"module.{k}": v for k, v in source.state_dict().items()}):  # saved from DDP
+    for given in (
+        path,
+        load_checkpoint(path),
+        source.state_dict(),
+        {f"module.{k}": v for k, v in source.state_dict().items()},
+    ):  # saved from DDP
         target = _net()
         assert load_model_weights(target, given) == ([], [])
         for a, b in zip(source.parameters(), target.parameters()):

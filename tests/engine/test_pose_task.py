@@ -176,8 +176,13 @@ def test_every_switch_builds_and_trains_a_step(tiny_data, name):
 
 
 def test_lambda0_counts_iterations_in_an_iteration_based_run(tiny_data):
-    cfg = _cfg(tiny_data, "loss.lambda0_milestones=[3]", "loss.lambda0_values=[1.0, 7.0]", "model.aux_targets=[]",
-               "model.abc=false")  # fmt: skip
+    cfg = _cfg(
+        tiny_data,
+        "loss.lambda0_milestones=[3]",
+        "loss.lambda0_values=[1.0, 7.0]",
+        "model.aux_targets=[]",
+        "model.abc=false",
+    )
     ds = _dataset(tiny_data, cfg, train=False)
     batch = pose_collate([ds[0]])
     torch.manual_seed(0)
@@ -243,14 +248,22 @@ def test_match_estimates_per_object_by_score_and_box_overlap():
     def inst(obj_id, box):
         return Instance(obj_id=obj_id, R_m2c=np.eye(3), t_m2c=np.array([0, 0, 1.0]), box=np.array(box, float))
 
-    frame = RGBDFrame(rgb=np.zeros((20, 20, 3), np.uint8), depth_m=np.zeros((20, 20), np.float32),
-                      K=np.array([[10, 0, 10], [0, 10, 10], [0, 0, 1.0]]),
-                      instances=[inst(1, [0, 0, 5, 5]), inst(1, [10, 10, 15, 15]), inst(2, [0, 0, 4, 4])])  # fmt: skip
+    frame = RGBDFrame(
+        rgb=np.zeros((20, 20, 3), np.uint8),
+        depth_m=np.zeros((20, 20), np.float32),
+        K=np.array([[10, 0, 10], [0, 10, 10], [0, 0, 1.0]]),
+        instances=[inst(1, [0, 0, 5, 5]), inst(1, [10, 10, 15, 15]), inst(2, [0, 0, 4, 4])],
+    )
     from uni6d.engine.pose_task import FramePoses
 
-    poses = FramePoses(obj_ids=np.array([1, 1, 3]), scores=np.array([0.5, 0.9, 0.99]), R=np.zeros((3, 3, 3)),
-                       t=np.zeros((3, 3)), boxes=np.array([[0, 0, 5, 5], [9, 9, 15, 15], [0, 0, 4, 4.0]]),
-                       det_index=np.arange(3))  # fmt: skip
+    poses = FramePoses(
+        obj_ids=np.array([1, 1, 3]),
+        scores=np.array([0.5, 0.9, 0.99]),
+        R=np.zeros((3, 3, 3)),
+        t=np.zeros((3, 3)),
+        boxes=np.array([[0, 0, 5, 5], [9, 9, 15, 15], [0, 0, 4, 4.0]]),
+        det_index=np.arange(3),
+    )
     assert match_estimates(frame, poses.obj_ids, poses.scores, poses.boxes) == [0, 1, None]  # obj 2: missed
 
 
@@ -283,8 +296,22 @@ def test_cli_evaluate_with_an_oracle_writes_tables(cli_runs, tmp_path, oracle, c
 
     for method, run in cli_runs.items():
         out = tmp_path / method
-        assert main(["evaluate", "--step", "pose", "--checkpoint", str(run / "final.pth"), "--out", str(out),
-                     "--oracle", oracle]) == 0  # fmt: skip
+        assert (
+            main(
+                [
+                    "evaluate",
+                    "--step",
+                    "pose",
+                    "--checkpoint",
+                    str(run / "final.pth"),
+                    "--out",
+                    str(out),
+                    "--oracle",
+                    oracle,
+                ]
+            )
+            == 0
+        )
         record = json.loads((out / "results.json").read_text())
         assert record["oracle"] == oracle and record["pooled"]["n_instances"] > 0
         assert record["pooled"]["n_missed"] == 0  # GT boxes: every instance gets an estimate
@@ -304,8 +331,22 @@ def test_cli_evaluate_with_an_oracle_writes_tables(cli_runs, tmp_path, oracle, c
 
 
 def test_cli_uni6d_evaluates_with_its_own_detector(cli_runs, tmp_path):
-    assert main(["evaluate", "--step", "pose", "--checkpoint", str(cli_runs["uni6d"] / "final.pth"),
-                 "--out", str(tmp_path), "--max-frames", "2"]) == 0  # fmt: skip
+    assert (
+        main(
+            [
+                "evaluate",
+                "--step",
+                "pose",
+                "--checkpoint",
+                str(cli_runs["uni6d"] / "final.pth"),
+                "--out",
+                str(tmp_path),
+                "--max-frames",
+                "2",
+            ]
+        )
+        == 0
+    )
     record = json.loads((tmp_path / "results.json").read_text())
     # an untrained detector misses instances; each miss counts with infinite error (null in JSON)
     missed = [i for i in record["instances"] if i["missed"]]
@@ -315,8 +356,26 @@ def test_cli_uni6d_evaluates_with_its_own_detector(cli_runs, tmp_path):
 
 def test_cli_predict_writes_json_and_overlays(cli_runs, tiny_data, tmp_path):
     out = tmp_path / "pred"
-    assert main(["predict", "--checkpoint", str(cli_runs["uni6d"] / "final.pth"), "--data", str(tiny_data),
-                 "--split", "test", "--max-frames", "2", "--min-score", "0", "--out", str(out)]) == 0  # fmt: skip
+    assert (
+        main(
+            [
+                "predict",
+                "--checkpoint",
+                str(cli_runs["uni6d"] / "final.pth"),
+                "--data",
+                str(tiny_data),
+                "--split",
+                "test",
+                "--max-frames",
+                "2",
+                "--min-score",
+                "0",
+                "--out",
+                str(out),
+            ]
+        )
+        == 0
+    )
     assert json.loads((out / "predictions.json").read_text())["min_score"] == 0.0
     record = json.loads((out / "predictions.json").read_text())
     assert record["n_frames"] == 2 and record["method"] == "uni6d"
@@ -340,20 +399,54 @@ def test_cli_pose_errors_are_one_line(cli_runs, tmp_path, capsys):
     for name, recorded in (("no_seg.pth", ""), ("gone_seg.pth", str(tmp_path / "gone.pth"))):
         state["config"]["seg_checkpoint"] = state["extra_state"]["seg_checkpoint"] = recorded
         torch.save(state, tmp_path / name)
-    assert main(["evaluate", "--step", "pose", "--checkpoint", str(tmp_path / "no_seg.pth"), "--out",
-                 str(tmp_path / "e")]) == 2  # fmt: skip
+    assert (
+        main(["evaluate", "--step", "pose", "--checkpoint", str(tmp_path / "no_seg.pth"), "--out", str(tmp_path / "e")])
+        == 2
+    )
     assert "--seg-checkpoint" in capsys.readouterr().err
-    assert main(["evaluate", "--step", "pose", "--checkpoint", str(tmp_path / "gone_seg.pth"), "--out",
-                 str(tmp_path / "e")]) == 2  # fmt: skip
+    assert (
+        main(
+            ["evaluate", "--step", "pose", "--checkpoint", str(tmp_path / "gone_seg.pth"), "--out", str(tmp_path / "e")]
+        )
+        == 2
+    )
     err = capsys.readouterr().err
     assert "gone_seg.pth: its config's seg_checkpoint" in err and "gone.pth" in err and "--seg-checkpoint" in err
     assert main(["evaluate", "--step", "seg", "--checkpoint", ckpt, "--out", str(tmp_path)]) == 2
     assert "not a step-1" in capsys.readouterr().err or "seg" in capsys.readouterr().err
-    assert main(["train", "--step", "pose", "--config", "tiny", "--out", str(tmp_path / "x"),
-                 "--seg-checkpoint", str(tmp_path / "missing.pth")]) == 2  # fmt: skip
+    assert (
+        main(
+            [
+                "train",
+                "--step",
+                "pose",
+                "--config",
+                "tiny",
+                "--out",
+                str(tmp_path / "x"),
+                "--seg-checkpoint",
+                str(tmp_path / "missing.pth"),
+            ]
+        )
+        == 2
+    )
     assert "missing.pth" in capsys.readouterr().err
-    assert main(["train", "--step", "pose", "--config", "tiny", "--out", str(tmp_path / "y"),
-                 "--set", "model.denoising_level=sideways"]) == 2  # fmt: skip
+    assert (
+        main(
+            [
+                "train",
+                "--step",
+                "pose",
+                "--config",
+                "tiny",
+                "--out",
+                str(tmp_path / "y"),
+                "--set",
+                "model.denoising_level=sideways",
+            ]
+        )
+        == 2
+    )
     assert "denoising_level" in capsys.readouterr().err
 
 
@@ -371,11 +464,30 @@ def test_torchrun_two_processes_train_step_2(tiny_data, tmp_path):
     env = {**os.environ, "OMP_NUM_THREADS": "1"}
     args = [a for o in SMALL + ["optim.max_iters=2", "train.checkpoint_every=0"] for a in ("--set", o)]
     proc = subprocess.run(
-        [sys.executable, "-m", "torch.distributed.run", "--standalone", "--nproc_per_node=2", "--no-python",
-         str(uni6d), "train", "--step", "pose", "--config", "tiny", "--data", str(tiny_data), "--out", str(out),
-         *args],
-        capture_output=True, text=True, env=env, timeout=300,
-    )  # fmt: skip
+        [
+            sys.executable,
+            "-m",
+            "torch.distributed.run",
+            "--standalone",
+            "--nproc_per_node=2",
+            "--no-python",
+            str(uni6d),
+            "train",
+            "--step",
+            "pose",
+            "--config",
+            "tiny",
+            "--data",
+            str(tiny_data),
+            "--out",
+            str(out),
+            *args,
+        ],
+        capture_output=True,
+        text=True,
+        env=env,
+        timeout=300,
+    )
     assert proc.returncode == 0, proc.stderr[-2000:]
     assert proc.stdout.count("trained 2 iterations") == 1
     ckpt = load_checkpoint(out / "final.pth")
@@ -418,14 +530,46 @@ def seg_run(tiny_runs):
 
 def test_cli_benchmark_times_both_methods_in_one_run(cli_runs, seg_run, tiny_data, tmp_path, capsys):
     report = tmp_path / "bench.md"
-    assert main(["benchmark", "--checkpoint", str(cli_runs["uni6dv2"] / "final.pth"), "--seg-checkpoint", str(seg_run),
-                 "--uni6d-checkpoint", str(cli_runs["uni6d"] / "final.pth"), "--data", str(tiny_data), "--split",
-                 "test", "--frames", "2", "--warmup", "1", "--min-score", "0", "--size", "120", "160",
-                 "--write", str(report)]) == 0  # fmt: skip
+    assert (
+        main(
+            [
+                "benchmark",
+                "--checkpoint",
+                str(cli_runs["uni6dv2"] / "final.pth"),
+                "--seg-checkpoint",
+                str(seg_run),
+                "--uni6d-checkpoint",
+                str(cli_runs["uni6d"] / "final.pth"),
+                "--data",
+                str(tiny_data),
+                "--split",
+                "test",
+                "--frames",
+                "2",
+                "--warmup",
+                "1",
+                "--min-score",
+                "0",
+                "--size",
+                "120",
+                "160",
+                "--write",
+                str(report),
+            ]
+        )
+        == 0
+    )
     text = report.read_text()
     assert text.startswith("# Benchmarks") and "2 timed frames of 120x160" in text
-    for row in ("| uni6dv2 | preprocess |", "| uni6dv2 | step1 |", "| uni6dv2 | crop_mask |", "| uni6dv2 | step2 |",
-                "| uni6dv2 | total |", "| uni6d | network |", "| uni6d | total |"):  # fmt: skip
+    for row in (
+        "| uni6dv2 | preprocess |",
+        "| uni6dv2 | step1 |",
+        "| uni6dv2 | crop_mask |",
+        "| uni6dv2 | step2 |",
+        "| uni6dv2 | total |",
+        "| uni6d | network |",
+        "| uni6d | total |",
+    ):
         assert row in text, row
     assert "threads" in text and "fp32" in text and "**FPS**" in capsys.readouterr().out
 
@@ -434,8 +578,26 @@ def test_cli_benchmark_times_both_methods_in_one_run(cli_runs, seg_run, tiny_dat
 def test_two_runs_of_one_config_start_and_end_with_the_same_weights(tiny_data, tmp_path):
     def final_weights(step: str, name: str, seed: int) -> dict:
         out = tmp_path / name
-        assert main(["train", "--step", step, "--config", "tiny", "--data", str(tiny_data), "--out", str(out),
-                     "--set", "optim.max_iters=1", "--set", f"train.seed={seed}"]) == 0  # fmt: skip
+        assert (
+            main(
+                [
+                    "train",
+                    "--step",
+                    step,
+                    "--config",
+                    "tiny",
+                    "--data",
+                    str(tiny_data),
+                    "--out",
+                    str(out),
+                    "--set",
+                    "optim.max_iters=1",
+                    "--set",
+                    f"train.seed={seed}",
+                ]
+            )
+            == 0
+        )
         return load_checkpoint(out / "final.pth")["model"]
 
     for step in ("seg", "pose"):
@@ -476,8 +638,24 @@ def test_evaluate_predict_and_benchmark_read_the_reference_datasets(name, cli_ru
     seg = _relabelled(seg_run, ids, tmp_path / "seg.pth")
     # based on GT boxes: every annotated instance of the split is estimated once and scored
     out = tmp_path / "eval"
-    assert main(["evaluate", "--step", "pose", "--checkpoint", pose, "--data", str(root), "--oracle", "masks",
-                 "--out", str(out)]) == 0  # fmt: skip
+    assert (
+        main(
+            [
+                "evaluate",
+                "--step",
+                "pose",
+                "--checkpoint",
+                pose,
+                "--data",
+                str(root),
+                "--oracle",
+                "masks",
+                "--out",
+                str(out),
+            ]
+        )
+        == 0
+    )
     record = json.loads((out / "results.json").read_text())
     n_gt = sum(len(dataset.load_frame(f).instances) for f in dataset.frame_ids())
     assert record["pooled"]["n_instances"] == n_gt > 0 and record["pooled"]["n_missed"] == 0
@@ -491,16 +669,52 @@ def test_evaluate_predict_and_benchmark_read_the_reference_datasets(name, cli_ru
     assert len(rows) == n_gt and {r.obj_id for r in rows} <= set(ids)
     # step-1 detections: predictions for every frame, one overlay each
     pred = tmp_path / "pred"
-    assert main(["predict", "--checkpoint", pose, "--seg-checkpoint", seg, "--data", str(root), "--min-score", "0",
-                 "--out", str(pred)]) == 0  # fmt: skip
+    assert (
+        main(
+            [
+                "predict",
+                "--checkpoint",
+                pose,
+                "--seg-checkpoint",
+                seg,
+                "--data",
+                str(root),
+                "--min-score",
+                "0",
+                "--out",
+                str(pred),
+            ]
+        )
+        == 0
+    )
     preds = json.loads((pred / "predictions.json").read_text())
     assert preds["n_frames"] == len(dataset.frame_ids()) == len(list((pred / "overlays").glob("*.png")))
     classes = set(load_checkpoint(seg)["extra_state"]["class_ids"])  # the objects and the padding ids
     assert all(p["obj_id"] in classes for f in preds["frames"] for p in f["poses"])
     # the speed protocol on the same frames
     report = tmp_path / "bench.md"
-    assert main(["benchmark", "--checkpoint", pose, "--seg-checkpoint", seg, "--data", str(root), "--frames", "2",
-                 "--warmup", "1", "--min-score", "0", "--write", str(report)]) == 0  # fmt: skip
+    assert (
+        main(
+            [
+                "benchmark",
+                "--checkpoint",
+                pose,
+                "--seg-checkpoint",
+                seg,
+                "--data",
+                str(root),
+                "--frames",
+                "2",
+                "--warmup",
+                "1",
+                "--min-score",
+                "0",
+                "--write",
+                str(report),
+            ]
+        )
+        == 0
+    )
     assert "| uni6dv2 | total |" in report.read_text()
     assert "Traceback" not in capsys.readouterr().err
 
@@ -518,20 +732,40 @@ def test_export_keeps_what_inference_reads_and_drops_the_training_state(cli_runs
     assert exported["config"] == original["config"]
     extra, objects = dict(exported["extra_state"]), exported["extra_state"]["objects"]
     assert {k: v for k, v in extra.items() if k != "objects"} == {
-        k: v for k, v in original["extra_state"].items() if k != "objects"}
-    assert len(objects) == 7 and all(torch.equal(a["points"], b["points"]) and a["diameter"] == b["diameter"]
-                                     for a, b in zip(objects, original["extra_state"]["objects"]))  # fmt: skip
+        k: v for k, v in original["extra_state"].items() if k != "objects"
+    }
+    assert len(objects) == 7 and all(
+        torch.equal(a["points"], b["points"]) and a["diameter"] == b["diameter"]
+        for a, b in zip(objects, original["extra_state"]["objects"])
+    )
     assert src.stat().st_size > 1.9 * full.stat().st_size and full.stat().st_size > 1.9 * half.stat().st_size
     # the exported networks estimate the same poses: exactly (fp32), to fp16 rounding (half)
     records = {}
     for name, ckpt in (("src", src), ("full", full), ("half", half)):
         out = tmp_path / f"eval_{name}"
-        assert main(["evaluate", "--step", "pose", "--checkpoint", str(ckpt), "--oracle", "masks", "--max-frames", "2",
-                     "--out", str(out)]) == 0  # fmt: skip
+        assert (
+            main(
+                [
+                    "evaluate",
+                    "--step",
+                    "pose",
+                    "--checkpoint",
+                    str(ckpt),
+                    "--oracle",
+                    "masks",
+                    "--max-frames",
+                    "2",
+                    "--out",
+                    str(out),
+                ]
+            )
+            == 0
+        )
         records[name] = json.loads((out / "results.json").read_text())["instances"]
     assert [i["add_m"] for i in records["full"]] == [i["add_m"] for i in records["src"]]
-    np.testing.assert_allclose([i["add_m"] for i in records["half"]], [i["add_m"] for i in records["src"]],
-                               rtol=0.02, atol=2e-4)  # fmt: skip
+    np.testing.assert_allclose(
+        [i["add_m"] for i in records["half"]], [i["add_m"] for i in records["src"]], rtol=0.02, atol=2e-4
+    )
     # a step-1 checkpoint exports too and still loads as a detector
     from uni6d.engine.seg_task import load_seg_checkpoint
 
@@ -550,8 +784,24 @@ def test_cli_evaluate_with_icp_refinement_records_and_times_it(cli_runs, tmp_pat
     records = {}
     for refine in ("none", "icp"):
         out = tmp_path / refine
-        assert main(["evaluate", "--step", "pose", "--checkpoint", ckpt, "--oracle", "masks", "--refine", refine,
-                     "--out", str(out)]) == 0  # fmt: skip
+        assert (
+            main(
+                [
+                    "evaluate",
+                    "--step",
+                    "pose",
+                    "--checkpoint",
+                    ckpt,
+                    "--oracle",
+                    "masks",
+                    "--refine",
+                    refine,
+                    "--out",
+                    str(out),
+                ]
+            )
+            == 0
+        )
         records[refine] = json.loads((out / "results.json").read_text())
     plain, icp = records["none"], records["icp"]
     assert icp["refine"] == "icp" and plain["refine"] == "none"

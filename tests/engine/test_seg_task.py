@@ -29,8 +29,25 @@ def test_to_detections_maps_labels_to_obj_ids_and_thresholds_masks():
 @pytest.fixture(scope="module")
 def tiny_run(tmp_path_factory):
     out = tmp_path_factory.mktemp("seg_tiny")
-    assert main(["train", "--step", "seg", "--config", "tiny", "--out", str(out), "--set", "optim.max_iters=6",
-                 "--set", "train.checkpoint_every=3", *sets(SMALL_SEG)]) == 0
+    assert (
+        main(
+            [
+                "train",
+                "--step",
+                "seg",
+                "--config",
+                "tiny",
+                "--out",
+                str(out),
+                "--set",
+                "optim.max_iters=6",
+                "--set",
+                "train.checkpoint_every=3",
+                *sets(SMALL_SEG),
+            ]
+        )
+        == 0
+    )
     return out
 
 
@@ -42,8 +59,11 @@ def test_train_writes_checkpoints_config_and_logs(tiny_run):
     assert ckpt["extra_state"]["class_ids"] == [1, 2, 3, 4, 5, 6, 7]  # the default synthetic objects
     assert ckpt["extra_state"]["channels"] == ["r", "g", "b", "d"]  # RGB-D, SPEC §2.2
     assert ckpt["config"]["data"]["path"].endswith("data")  # tiny generated its own frames
-    steps = [json.loads(line)["iteration"] for line in (tiny_run / "log.jsonl").read_text().splitlines()
-             if json.loads(line).get("event") == "train"]
+    steps = [
+        json.loads(line)["iteration"]
+        for line in (tiny_run / "log.jsonl").read_text().splitlines()
+        if json.loads(line).get("event") == "train"
+    ]
     assert steps and max(steps) == 5
 
 
@@ -59,8 +79,22 @@ def test_checkpoint_alone_rebuilds_the_detector(tiny_run):
 
 
 def test_evaluate_writes_tables(tiny_run, tmp_path, capsys):
-    assert main(["evaluate", "--step", "seg", "--checkpoint", str(tiny_run / "final.pth"), "--out", str(tmp_path),
-                 "--max-frames", "2"]) == 0
+    assert (
+        main(
+            [
+                "evaluate",
+                "--step",
+                "seg",
+                "--checkpoint",
+                str(tiny_run / "final.pth"),
+                "--out",
+                str(tmp_path),
+                "--max-frames",
+                "2",
+            ]
+        )
+        == 0
+    )
     assert "mask AP" in capsys.readouterr().out
     record = json.loads((tmp_path / "seg_results.json").read_text())
     assert record["summary"]["n_images"] == 2 and record["summary"]["n_gt"] > 0
@@ -74,8 +108,23 @@ def test_resume_continues_to_more_iterations(tiny_run, tmp_path):
     run = tmp_path / "run"
     shutil.copytree(tiny_run, run)
     (run / "final.pth").unlink()
-    assert main(["train", "--step", "seg", "--config", str(run / "config.yaml"), "--out", str(run), "--resume",
-                 "--set", "optim.max_iters=8"]) == 0
+    assert (
+        main(
+            [
+                "train",
+                "--step",
+                "seg",
+                "--config",
+                str(run / "config.yaml"),
+                "--out",
+                str(run),
+                "--resume",
+                "--set",
+                "optim.max_iters=8",
+            ]
+        )
+        == 0
+    )
     assert load_checkpoint(run / "final.pth")["iteration"] == 8
 
 
@@ -100,10 +149,33 @@ def test_torchrun_two_processes_through_the_cli(tiny_data, tmp_path):
     out = tmp_path / "ddp"
     env = {**os.environ, "OMP_NUM_THREADS": "1"}
     proc = subprocess.run(
-        [sys.executable, "-m", "torch.distributed.run", "--standalone", "--nproc_per_node=2", "--no-python",
-         str(uni6d), "train", "--step", "seg", "--config", "tiny", "--data", str(tiny_data), "--out", str(out),
-         "--set", "optim.max_iters=2", "--set", "train.checkpoint_every=0", *sets(SMALL_SEG)],
-        capture_output=True, text=True, env=env, timeout=300,
+        [
+            sys.executable,
+            "-m",
+            "torch.distributed.run",
+            "--standalone",
+            "--nproc_per_node=2",
+            "--no-python",
+            str(uni6d),
+            "train",
+            "--step",
+            "seg",
+            "--config",
+            "tiny",
+            "--data",
+            str(tiny_data),
+            "--out",
+            str(out),
+            "--set",
+            "optim.max_iters=2",
+            "--set",
+            "train.checkpoint_every=0",
+            *sets(SMALL_SEG),
+        ],
+        capture_output=True,
+        text=True,
+        env=env,
+        timeout=300,
     )
     assert proc.returncode == 0, proc.stderr[-2000:]
     assert proc.stdout.count("trained 2 iterations") == 1

@@ -40,8 +40,10 @@ def _records(out_dir: Path, event: str) -> list[dict]:
 
 def test_read_log_keeps_the_records_in_order_and_skips_a_torn_last_line(tmp_path):
     log = tmp_path / "log.jsonl"
-    log.write_text('{"event": "train", "iteration": 0}\n{"event": "eval", "iteration": 1}\n'
-                   '{"event": "train", "iteration": 1}\n[1, 2]\n{"event": "train", "itera')
+    log.write_text(
+        '{"event": "train", "iteration": 0}\n{"event": "eval", "iteration": 1}\n'
+        '{"event": "train", "iteration": 1}\n[1, 2]\n{"event": "train", "itera'
+    )
     assert [(r["event"], r["iteration"]) for r in read_log(tmp_path)] == [("train", 0), ("eval", 1), ("train", 1)]
     assert [r["iteration"] for r in read_log(log, "train")] == [0, 1]
     assert read_log(log, "bad_step") == []
@@ -150,9 +152,11 @@ def test_backbone_lr_factor_slows_the_backbone_and_follows_the_schedule():
     optimizer = build_optimizer(net, dataclasses.replace(cfg, backbone_lr_factor=0.1))
     groups = [(g["lr"], g["weight_decay"], {id(p) for p in g["params"]}) for g in optimizer.param_groups]
     assert groups == [
-        (0.01, 1e-3, {id(net.head.weight)}), (0.01, 0.0, {id(net.head.bias)}),
-        (pytest.approx(0.001), 1e-3, {id(net.backbone.weight)}), (pytest.approx(0.001), 0.0, {id(net.backbone.bias)}),
-    ]  # fmt: skip
+        (0.01, 1e-3, {id(net.head.weight)}),
+        (0.01, 0.0, {id(net.head.bias)}),
+        (pytest.approx(0.001), 1e-3, {id(net.backbone.weight)}),
+        (pytest.approx(0.001), 0.0, {id(net.backbone.bias)}),
+    ]
     scheduler = build_scheduler(optimizer, cfg, iters_per_epoch=10)
     for _ in range(6):
         optimizer.step()
@@ -180,8 +184,9 @@ def test_regression_converges_logs_every_term_and_writes_tensorboard(tmp_path):
         seen[ctx.iteration] = (mse.item(), reg.item())
         return {"mse": mse, "reg": reg}  # no "loss" key: the engine optimises the sum
 
-    optim = OptimConfig(lr=0.1, momentum=0.5, batch_size=8, epochs=10, warmup=1, warmup_factor=0.1, milestones=(8,),
-                        weight_decay=0.0)
+    optim = OptimConfig(
+        lr=0.1, momentum=0.5, batch_size=8, epochs=10, warmup=1, warmup_factor=0.1, milestones=(8,), weight_decay=0.0
+    )
     result = train(model, _regression(), None, loss_fn, optim, CPU, tmp_path, {"run": "regression"}, progress=True)
 
     assert result.iterations == 40 and result.epochs == 10
@@ -268,8 +273,17 @@ def test_log_every_averages_the_window(tmp_path):
         return out
 
     cfg = TrainConfig(device="cpu", log_every=3)
-    train(model, _regression(16), None, loss_fn, OptimConfig(lr=0.05, batch_size=4, epochs=2), cfg, tmp_path, {},
-          progress=False)
+    train(
+        model,
+        _regression(16),
+        None,
+        loss_fn,
+        OptimConfig(lr=0.05, batch_size=4, epochs=2),
+        cfg,
+        tmp_path,
+        {},
+        progress=False,
+    )
     records = _records(tmp_path, "train")
     assert [r["iteration"] for r in records] == [2, 5, 7]  # every 3 steps, and the last one
     assert records[1]["losses"]["mse"] == pytest.approx(np.mean([seen[3], seen[4], seen[5]]))
@@ -282,18 +296,33 @@ def test_checkpoint_contents_and_config_round_trip(tmp_path):
     config = {"optim": to_dict(optim), "train": to_dict(CPU), "name": "regression"}
     extra = {"mean": [0.1, 0.2, 0.3], "std": torch.ones(3), "class_ids": [1, 5]}
     cfg = TrainConfig(device="cpu", log_every=1, checkpoint_every=5)
-    result = train(model, _regression(16), None, _mse, optim, cfg, tmp_path, config, extra_state=extra,
-                   progress=False)
+    result = train(model, _regression(16), None, _mse, optim, cfg, tmp_path, config, extra_state=extra, progress=False)
 
-    assert sorted(p.name for p in tmp_path.glob("*.pth")) == ["final.pth", "iter_0000005.pth",
-                                                              "iter_0000010.pth", "last.pth"]
+    assert sorted(p.name for p in tmp_path.glob("*.pth")) == [
+        "final.pth",
+        "iter_0000005.pth",
+        "iter_0000010.pth",
+        "last.pth",
+    ]
     lean = TrainConfig(device="cpu", log_every=1, checkpoint_every=5, keep_checkpoints=False)
     train(nn.Linear(3, 1), _regression(16), None, _mse, optim, lean, tmp_path / "lean", config, progress=False)
     assert sorted(p.name for p in (tmp_path / "lean").glob("*.pth")) == ["final.pth", "last.pth"]
     assert result.final_checkpoint == tmp_path / "final.pth"
     raw = torch.load(tmp_path / "final.pth", weights_only=True)  # plain data, no code
-    assert {"format", "version", "model", "optimizer", "scheduler", "scaler", "epoch", "iteration", "rng",
-            "config", "extra_state", "metrics"} <= set(raw)
+    assert {
+        "format",
+        "version",
+        "model",
+        "optimizer",
+        "scheduler",
+        "scaler",
+        "epoch",
+        "iteration",
+        "rng",
+        "config",
+        "extra_state",
+        "metrics",
+    } <= set(raw)
     assert raw["format"] == "uni6d-checkpoint" and raw["iteration"] == 12 and raw["epoch"] == 3
     assert raw["scaler"] == {}  # no AMP on CPU
     assert raw["scheduler"]["last_epoch"] == 12
@@ -323,8 +352,19 @@ def test_iteration_mode_and_evaluation_schedule(tmp_path):
         return {"score": float(len(calls))}
 
     optim = OptimConfig(lr=0.05, batch_size=4, max_iters=22, warmup=3, milestones=(10,))
-    result = train(model, _regression(16), None, _mse, optim, CPU, tmp_path, {}, evaluate_fn=evaluate_fn,
-                   eval_every_epochs=2, progress=False)
+    result = train(
+        model,
+        _regression(16),
+        None,
+        _mse,
+        optim,
+        CPU,
+        tmp_path,
+        {},
+        evaluate_fn=evaluate_fn,
+        eval_every_epochs=2,
+        progress=False,
+    )
     # 4 steps per epoch: evaluations after epochs 2 and 4 (iterations 8, 16) and at the end (22).
     assert calls == [(1, 8, False, False), (3, 16, False, False), (5, 22, False, False)]
     assert model.training
@@ -375,8 +415,7 @@ def _resume_run(out_dir: Path, kill_at: int | None = None, resume: bool = False)
     optim = OptimConfig(lr=0.05, batch_size=4, epochs=3, warmup=1, warmup_factor=0.2, milestones=(2,), gamma=0.3)
     cfg = TrainConfig(seed=7, device="cpu", log_every=1, checkpoint_every=3)
     model = _resume_model()
-    train(model, _NoisyDataset(), None, loss_fn, optim, cfg, out_dir, {"run": "resume"}, resume=resume,
-          progress=False)
+    train(model, _NoisyDataset(), None, loss_fn, optim, cfg, out_dir, {"run": "resume"}, resume=resume, progress=False)
     return model, seen
 
 
@@ -407,15 +446,43 @@ def test_resume_after_a_kill_equals_an_uninterrupted_run(tmp_path):
 
 def test_resume_requires_a_checkpoint_and_fresh_runs_refuse_an_old_one(tmp_path):
     with pytest.raises(FileNotFoundError, match=r"--resume.*last\.pth"):  # the API's and the CLI's names
-        train(nn.Linear(3, 1), _regression(8), None, _mse, OptimConfig(batch_size=4, epochs=1), CPU, tmp_path, {},
-              resume=True, progress=False)
+        train(
+            nn.Linear(3, 1),
+            _regression(8),
+            None,
+            _mse,
+            OptimConfig(batch_size=4, epochs=1),
+            CPU,
+            tmp_path,
+            {},
+            resume=True,
+            progress=False,
+        )
     (tmp_path / "log.jsonl").write_text('{"event": "train", "iteration": 99, "losses": {}}\n')  # a stale log
-    train(nn.Linear(3, 1), _regression(8), None, _mse, OptimConfig(batch_size=4, epochs=1), CPU, tmp_path, {},
-          progress=False)
+    train(
+        nn.Linear(3, 1),
+        _regression(8),
+        None,
+        _mse,
+        OptimConfig(batch_size=4, epochs=1),
+        CPU,
+        tmp_path,
+        {},
+        progress=False,
+    )
     assert [r["iteration"] for r in _records(tmp_path, "train")] == [0, 1]  # a fresh run starts a fresh log
     with pytest.raises(ValueError, match=r"\(--out\) .* already holds a run.*\(--resume\)"):
-        train(nn.Linear(3, 1), _regression(8), None, _mse, OptimConfig(batch_size=4, epochs=1), CPU, tmp_path, {},
-              progress=False)
+        train(
+            nn.Linear(3, 1),
+            _regression(8),
+            None,
+            _mse,
+            OptimConfig(batch_size=4, epochs=1),
+            CPU,
+            tmp_path,
+            {},
+            progress=False,
+        )
 
 
 # --- non-finite losses ----------------------------------------------------------------------
@@ -472,8 +539,17 @@ def test_consecutive_nan_losses_stop_the_run(tmp_path):
 
     cfg = TrainConfig(device="cpu", max_bad_steps=3)
     with pytest.raises(RuntimeError, match=r"3 consecutive steps.*iteration 2.*rt=-?(nan|inf)") as err:
-        train(nn.Linear(3, 1), _regression(16), None, loss_fn, OptimConfig(batch_size=4, epochs=2), cfg, tmp_path,
-              {}, progress=False)
+        train(
+            nn.Linear(3, 1),
+            _regression(16),
+            None,
+            loss_fn,
+            OptimConfig(batch_size=4, epochs=2),
+            cfg,
+            tmp_path,
+            {},
+            progress=False,
+        )
     assert "abc=0.5" in str(err.value) and "(train.max_bad_steps=3)" in str(err.value)  # the config key
     assert calls == [0, 1, 2]
     assert not (tmp_path / "last.pth").exists()
@@ -494,22 +570,52 @@ def test_argument_errors(tmp_path):
     with pytest.raises(ValueError, match="fewer than one global batch of 16"):
         train(nn.Linear(3, 1), ds, None, _mse, OptimConfig(batch_size=16), CPU, tmp_path / "r2", {}, progress=False)
     with pytest.raises(TypeError, match=r"extra_state\['mean'\] is a numpy.ndarray"):
-        train(nn.Linear(3, 1), ds, None, _mse, optim, CPU, tmp_path / "r3", {}, extra_state={"mean": np.zeros(3)},
-              progress=False)
+        train(
+            nn.Linear(3, 1),
+            ds,
+            None,
+            _mse,
+            optim,
+            CPU,
+            tmp_path / "r3",
+            {},
+            extra_state={"mean": np.zeros(3)},
+            progress=False,
+        )
     with pytest.raises(TypeError, match="loss_fn must return a non-empty dict"):
-        train(nn.Linear(3, 1), ds, None, lambda m, b, c: m(b[0]).mean(), optim, CPU, tmp_path / "r4", {},
-              progress=False)
+        train(
+            nn.Linear(3, 1), ds, None, lambda m, b, c: m(b[0]).mean(), optim, CPU, tmp_path / "r4", {}, progress=False
+        )
     with pytest.raises(TypeError, match="'mse' must be a scalar tensor, got a tensor of shape"):
-        train(nn.Linear(3, 1), ds, None, lambda m, b, c: {"mse": m(b[0])}, optim, CPU, tmp_path / "r5", {},
-              progress=False)
+        train(
+            nn.Linear(3, 1), ds, None, lambda m, b, c: {"mse": m(b[0])}, optim, CPU, tmp_path / "r5", {}, progress=False
+        )
     with pytest.raises(ValueError, match="does not depend on any trainable parameter"):
-        train(nn.Linear(3, 1), ds, None, lambda m, b, c: {"mse": torch.tensor(1.0)}, optim, CPU, tmp_path / "r6",
-              {}, progress=False)
+        train(
+            nn.Linear(3, 1),
+            ds,
+            None,
+            lambda m, b, c: {"mse": torch.tensor(1.0)},
+            optim,
+            CPU,
+            tmp_path / "r6",
+            {},
+            progress=False,
+        )
     with pytest.raises(TypeError, match="optim_cfg"):
         train(nn.Linear(3, 1), ds, None, _mse, {"lr": 0.1}, CPU, tmp_path / "r7", {}, progress=False)
     with pytest.raises(ValueError, match="max_bad_steps"):
-        train(nn.Linear(3, 1), ds, None, _mse, optim, TrainConfig(device="cpu", max_bad_steps=0), tmp_path / "r8",
-              {}, progress=False)
+        train(
+            nn.Linear(3, 1),
+            ds,
+            None,
+            _mse,
+            optim,
+            TrainConfig(device="cpu", max_bad_steps=0),
+            tmp_path / "r8",
+            {},
+            progress=False,
+        )
 
 
 Pair = namedtuple("Pair", "a b")
@@ -523,8 +629,12 @@ class _Batch:
 
 
 def test_move_to_device_keeps_the_structure():
-    batch = {"x": torch.zeros(2), "pair": Pair(torch.ones(1), 3),
-             "box": _Batch(torch.zeros(1, 2), [{"m": torch.ones(2, 2)}], "f0"), "ids": [torch.arange(2), "a"]}
+    batch = {
+        "x": torch.zeros(2),
+        "pair": Pair(torch.ones(1), 3),
+        "box": _Batch(torch.zeros(1, 2), [{"m": torch.ones(2, 2)}], "f0"),
+        "ids": [torch.arange(2), "a"],
+    }
     moved = move_to_device(batch, torch.device("meta"))
     assert moved["x"].device.type == "meta" and isinstance(moved["pair"], Pair) and moved["pair"].b == 3
     assert isinstance(moved["box"], _Batch) and moved["box"].image.is_meta and moved["box"].name == "f0"

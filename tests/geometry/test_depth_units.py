@@ -67,7 +67,9 @@ def test_too_small_depth_names_the_scale(depth, why):
 @pytest.mark.parametrize("fill", [0.0, np.nan])
 def test_no_valid_pixel(fill):
     empty = np.full((6, 8), fill, np.float32)
-    with pytest.raises(DepthUnitError, match=r"depth_m has no valid pixel \(all zero, NaN or inf\); check --depth-scale") as err:
+    with pytest.raises(
+        DepthUnitError, match=r"depth_m has no valid pixel \(all zero, NaN or inf\); check --depth-scale"
+    ) as err:
         sanitize_depth_m(empty, hint="check --depth-scale")
     assert err.value.kind == "no-valid"
     out, stats = sanitize_depth_m(empty, require_valid=False)  # what RGBDFrame accepts (crops, renders)

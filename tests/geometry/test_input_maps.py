@@ -50,8 +50,14 @@ def test_positional_encoding_values_and_order():
     assert pe.shape == (8, 4, 8)
     u, v = 2 / 8, 1 / 4  # pixel (u=2, v=1)
     expected = [
-        math.sin(math.pi * u), math.sin(2 * math.pi * u), math.cos(math.pi * u), math.cos(2 * math.pi * u),
-        math.sin(math.pi * v), math.sin(2 * math.pi * v), math.cos(math.pi * v), math.cos(2 * math.pi * v),
+        math.sin(math.pi * u),
+        math.sin(2 * math.pi * u),
+        math.cos(math.pi * u),
+        math.cos(2 * math.pi * u),
+        math.sin(math.pi * v),
+        math.sin(2 * math.pi * v),
+        math.cos(math.pi * v),
+        math.cos(2 * math.pi * v),
     ]
     np.testing.assert_allclose(pe[:, 1, 2], expected, atol=1e-6)
     with pytest.raises(ValueError, match="levels"):

@@ -55,9 +55,7 @@ CYL_STEP = 0.5  # n = ceil(pi / 0.5) = 7 rotations about z
 
 def cylinder() -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
     """21 points on 3 rings at the 7 angles of the discretised z symmetry (an invariant set)."""
-    R_s, t_s = symmetry_transformations(
-        {"symmetries_continuous": [{"axis": [0, 0, 1], "offset": [0, 0, 0]}]}, CYL_STEP
-    )
+    R_s, t_s = symmetry_transformations({"symmetries_continuous": [{"axis": [0, 0, 1], "offset": [0, 0, 0]}]}, CYL_STEP)
     n = R_s.shape[0]
     ang = 0.3 + np.arange(n) * 2 * np.pi / n
     pts = [np.stack([0.04 * np.cos(ang), 0.04 * np.sin(ang), np.full(n, z)], 1) for z in (-0.05, 0.0, 0.06)]
@@ -180,8 +178,16 @@ class TestRtLoss:
         assert torch.allclose(from_list, torch.stack(alone), atol=1e-15)
         assert torch.allclose(padded, from_list, atol=1e-15)
         # numpy sets (as models3d returns them) are accepted too
-        np_list = rt_loss(pts, R_p, t_p, R_g, t_g, [R_box.numpy(), None, R_cyl.numpy()],
-                          [t_box.numpy(), None, t_cyl.numpy()], reduction="none")
+        np_list = rt_loss(
+            pts,
+            R_p,
+            t_p,
+            R_g,
+            t_g,
+            [R_box.numpy(), None, R_cyl.numpy()],
+            [t_box.numpy(), None, t_cyl.numpy()],
+            reduction="none",
+        )
         assert torch.allclose(np_list, from_list, atol=1e-15)
 
     def test_padded_search_stops_at_each_items_set(self):
@@ -355,14 +361,17 @@ class TestDepthLoss:
         n_mean = (0.5 + 0.0) / 2
         assert depth_loss(pred, target, mask).item() == pytest.approx(d_mean + n_mean, abs=1e-15)
         assert depth_loss(pred, target, mask, channel_weights=[2.0, 0.5]).item() == pytest.approx(
-            2 * d_mean + 0.5 * n_mean, abs=1e-15)
+            2 * d_mean + 0.5 * n_mean, abs=1e-15
+        )
         assert depth_loss(pred, target, mask, channel_weights=torch.tensor([0.0, 1.0])).item() == pytest.approx(
-            n_mean, abs=1e-15)
+            n_mean, abs=1e-15
+        )
         # all six channels with the same per-pixel errors reduce like abc_loss (3 + 3 channels)
         six_p, six_t = pred[:, [0, 0, 0, 1, 1, 1]], target[:, [0, 0, 0, 1, 1, 1]]
         assert depth_loss(six_p, six_t, mask).item() == pytest.approx(
             abc_loss(six_p[:, :3], six_t[:, :3], mask).item() + abc_loss(six_p[:, 3:], six_t[:, 3:], mask).item(),
-            abs=1e-15)
+            abs=1e-15,
+        )
 
     def test_invalid_normals_are_masked_per_channel(self):
         # channels D, nx, ny, nz; the normal target at pixel 1 is 0 = invalid
@@ -428,8 +437,8 @@ class TestDepthLoss:
 # ========================================================================================
 class TestSchedule:
     @pytest.mark.parametrize(
-        "epoch, value", [(0, 1.0), (14, 1.0), (15, 5.0), (24, 5.0), (25, 10.0), (34, 10.0), (35, 20.0), (39, 20.0),
-                         (100, 20.0)]
+        "epoch, value",
+        [(0, 1.0), (14, 1.0), (15, 5.0), (24, 5.0), (25, 10.0), (34, 10.0), (35, 20.0), (39, 20.0), (100, 20.0)],
     )
     def test_supplement(self, epoch, value):
         out = lambda0_schedule(epoch)

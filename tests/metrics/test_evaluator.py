@@ -116,7 +116,14 @@ def test_markdown_and_rows(two_objects):
     rows = two_objects.to_rows()
     assert [r["name"] for r in rows] == ["can", "brick", "ALL", "MEAN"]
     assert set(rows[0]) == {
-        "obj_id", "name", "symmetric", "n_instances", "n_missed", "add_s_auc", "add_or_add_s_auc", "add_or_add_s_acc"
+        "obj_id",
+        "name",
+        "symmetric",
+        "n_instances",
+        "n_missed",
+        "add_s_auc",
+        "add_or_add_s_auc",
+        "add_or_add_s_acc",
     }
 
 

@@ -100,8 +100,15 @@ def preset_detector() -> tuple[RGBDMaskRCNN, torch.Tensor]:
     mean, std = channel_normalisation(RGBD)
     rpn = build_rpn(16, pre_nms_top_n=(300, 300), post_nms_top_n=(200, 200))
     rpn.head = PresetRPNHead([bf16_values(t) for t in logits], [bf16_values(t) for t in deltas])
-    heads = build_roi_heads(16, 2, representation_size=32, mask_head_layers=1, mask_head_channels=16,
-                            score_thresh=0.0, detections_per_img=50)  # fmt: skip
+    heads = build_roi_heads(
+        16,
+        2,
+        representation_size=32,
+        mask_head_layers=1,
+        mask_head_channels=16,
+        score_thresh=0.0,
+        detections_per_img=50,
+    )
     heads.box_predictor, heads.mask_predictor = PresetBoxPredictor(2), PresetMaskPredictor()
     model = RGBDMaskRCNN(RGBDTransform(mean, std), PresetPyramid(maps), rpn, heads, RGBD).eval()
     return model, image
@@ -133,8 +140,12 @@ def test_detect_under_bf16_autocast_returns_fp32_boxes_off_the_bf16_grid():
     image = torch.rand(4, 32, 704)
     with bf16_autocast():
         (out,) = model.detect([image])
-    assert {k: v.dtype for k, v in out.items()} == {"boxes": torch.float32, "labels": torch.int64,
-                                                    "scores": torch.float32, "masks": torch.float32}  # fmt: skip
+    assert {k: v.dtype for k, v in out.items()} == {
+        "boxes": torch.float32,
+        "labels": torch.int64,
+        "scores": torch.float32,
+        "masks": torch.float32,
+    }
     x = out["boxes"][:, [0, 2]].flatten()
     far = x[(x >= 512) & (x < 703)]  # right of 512 px, not clipped to the border
     assert len(far) >= 10
@@ -174,8 +185,15 @@ def test_rt_head_last_layer_runs_in_fp32_under_autocast():
 
 
 def test_pose_net_under_autocast_gives_fp32_rotation_and_translation():
-    cfg = PoseModelConfig(backbone="resnet18", fpn_channels=32, rt_conv_channels=32, rt_fc_channels=64, abc=False,
-                          aux_targets=(), translation="centroid_residual")  # fmt: skip
+    cfg = PoseModelConfig(
+        backbone="resnet18",
+        fpn_channels=32,
+        rt_conv_channels=32,
+        rt_fc_channels=64,
+        abc=False,
+        aux_targets=(),
+        translation="centroid_residual",
+    )
     net = build_pose_model(cfg, RGBD, 3).eval()
     images = torch.rand(2, 4, 64, 80)
     boxes = [torch.tensor([[6.3, 5.1, 70.2, 58.7]]), torch.tensor([[9.0, 7.5, 67.4, 55.2]])]

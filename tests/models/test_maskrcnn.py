@@ -29,8 +29,15 @@ from uni6d.models import (
 from uni6d.structures import Instance, RGBDFrame
 
 RGBD = ("r", "g", "b", "d")
-SLIM = dict(backbone="resnet18", rpn_batch_size=32, box_batch_size=32, representation_size=32, mask_head_layers=1,
-            mask_head_channels=16, box_detections_per_img=20)  # fmt: skip
+SLIM = dict(
+    backbone="resnet18",
+    rpn_batch_size=32,
+    box_batch_size=32,
+    representation_size=32,
+    mask_head_layers=1,
+    mask_head_channels=16,
+    box_detections_per_img=20,
+)
 
 
 def seg_cfg(input_cfg: InputConfig | None = None, **model) -> SegConfig:
@@ -74,8 +81,10 @@ def shapes_frame(index: int, h: int = 96, w: int = 128) -> RGBDFrame:
         depth[m] = 0.6 + 0.05 * k
         masks = [prev & ~m for prev in masks] + [m]
         ids.append(obj_id)
-    instances = [Instance(obj_id=i, R_m2c=np.eye(3), t_m2c=[0, 0, 0.6], mask_visib=m, visib_fract=1.0)
-                 for i, m in zip(ids, masks)]  # fmt: skip
+    instances = [
+        Instance(obj_id=i, R_m2c=np.eye(3), t_m2c=[0, 0, 0.6], mask_visib=m, visib_fract=1.0)
+        for i, m in zip(ids, masks)
+    ]
     K = np.array([[100.0, 0, w / 2 - 0.5], [0, 100.0, h / 2 - 0.5], [0, 0, 1]])
     return RGBDFrame(rgb=rgb, depth_m=depth, K=K, instances=instances, frame_id=f"000000/{index:06d}", im_id=index)
 
@@ -170,11 +179,15 @@ def test_load_pretrained_detector_skips_class_specific_heads_and_renames_legacy_
     assert torch.equal(target.roi_heads.box_head.fc6.weight, source.roi_heads.box_head.fc6.weight)
     assert torch.equal(target.backbone.body.conv1.weight[:, :3], source.backbone.body.conv1.weight)
     skipped = dict(report.skipped)
-    for key in ("roi_heads.box_predictor.cls_score.weight", "roi_heads.box_predictor.bbox_pred.bias",
-                "roi_heads.mask_predictor.mask_fcn_logits.weight"):  # fmt: skip
+    for key in (
+        "roi_heads.box_predictor.cls_score.weight",
+        "roi_heads.box_predictor.bbox_pred.bias",
+        "roi_heads.mask_predictor.mask_fcn_logits.weight",
+    ):
         assert "class-specific" in skipped[key]
-    assert not torch.equal(target.roi_heads.box_predictor.cls_score.weight[:3],
-                           source.roi_heads.box_predictor.cls_score.weight[:3])  # fmt: skip
+    assert not torch.equal(
+        target.roi_heads.box_predictor.cls_score.weight[:3], source.roi_heads.box_predictor.cls_score.weight[:3]
+    )
 
     backbone_only = resnet_fpn(torchvision.models.resnet18(weights=None), 4)  # a backbone as the target
     report = load_pretrained_state(backbone_only, state)
@@ -231,7 +244,12 @@ def test_other_backbones_give_the_fpn_levels_at_strides_4_to_64(backbone, norm):
     model = build_seg_model(seg_cfg(backbone=backbone, norm=norm), 2)
     features = model.backbone(torch.zeros(1, 4, 64, 64))
     assert {k: tuple(v.shape[-2:]) for k, v in features.items()} == {
-        "0": (16, 16), "1": (8, 8), "2": (4, 4), "3": (2, 2), "pool": (1, 1)}  # fmt: skip
+        "0": (16, 16),
+        "1": (8, 8),
+        "2": (4, 4),
+        "3": (2, 2),
+        "pool": (1, 1),
+    }
     kinds = {type(m).__name__ for m in model.backbone.body.modules()}
     assert ("FrozenBatchNorm2d" if norm == "frozen" else "GroupNorm") in kinds and "BatchNorm2d" not in kinds
 
@@ -280,8 +298,14 @@ def test_every_parameter_receives_a_gradient():
 def test_frames_without_instances_give_finite_losses():
     model = build_seg_model(seg_cfg(), 2).train()
     images = [torch.rand(4, 64, 80), torch.rand(4, 48, 64)]
-    targets = [{"boxes": torch.zeros(0, 4), "labels": torch.zeros(0, dtype=torch.int64),
-                "masks": torch.zeros(0, *img.shape[-2:], dtype=torch.uint8)} for img in images]  # fmt: skip
+    targets = [
+        {
+            "boxes": torch.zeros(0, 4),
+            "labels": torch.zeros(0, dtype=torch.int64),
+            "masks": torch.zeros(0, *img.shape[-2:], dtype=torch.uint8),
+        }
+        for img in images
+    ]
     losses = model(images, targets)  # forward == losses
     assert set(losses) == set(LOSS_KEYS) and all(torch.isfinite(v) for v in losses.values())
     assert losses["loss_box_reg"] == 0 and losses["loss_mask"] == 0 and losses["loss_objectness"] > 0
@@ -360,10 +384,17 @@ def test_a_tiny_model_overfits_two_frames():
         RGBDTransform(mean, std),
         resnet_fpn(torchvision.models.resnet18(weights=None, norm_layer=norm_layer("group")), 4, out_channels=fpn),
         build_rpn(fpn, batch_size_per_image=64, pre_nms_top_n=(300, 150), post_nms_top_n=(150, 50)),
-        build_roi_heads(fpn, 2, representation_size=128, mask_head_layers=1, mask_head_channels=fpn,
-                        batch_size_per_image=64, detections_per_img=20),
+        build_roi_heads(
+            fpn,
+            2,
+            representation_size=128,
+            mask_head_layers=1,
+            mask_head_channels=fpn,
+            batch_size_per_image=64,
+            detections_per_img=20,
+        ),
         RGBD,
-    ).train()  # fmt: skip
+    ).train()
     optimiser = torch.optim.Adam(model.parameters(), lr=1e-3)
     schedule = torch.optim.lr_scheduler.MultiStepLR(optimiser, milestones=[70], gamma=0.1)
     history = []

@@ -27,8 +27,14 @@ from uni6d.models.pose import (
 RGBD = ("r", "g", "b", "d")
 H, W = 64, 80
 # tiny widths: resnet18, FPN 32, denoiser 32, RT 32 / 64, abc 1 x 16
-TINY = dict(backbone="resnet18", fpn_channels=32, rt_conv_channels=32, rt_fc_channels=64, abc_head_layers=1,
-            abc_head_channels=16)  # fmt: skip
+TINY = dict(
+    backbone="resnet18",
+    fpn_channels=32,
+    rt_conv_channels=32,
+    rt_fc_channels=64,
+    abc_head_layers=1,
+    abc_head_channels=16,
+)
 # boxes of side 8, 16, 32, 64 px: with canonical scale 32 they go to P2, P3, P4, P5
 ALL_LEVEL_BOXES = torch.tensor([[0.0, 0, 8, 8], [10, 10, 26, 26], [20, 20, 52, 52], [8, 0, 72, 64]])
 
@@ -327,8 +333,10 @@ def test_channel_normalisation_constants():
     with pytest.raises(ValueError, match="unknown \\['pe_tan0_u'\\]"):
         pose_channel_normalisation(("r", "pe_tan0_u"))
     net = tiny_net(("d", "x"))
-    torch.testing.assert_close(net.normalise(torch.tensor([1.0, 0.25])[None, :, None, None]).flatten(),
-                               torch.tensor([0.5 / math.sqrt(1 / 12), 0.5]))  # fmt: skip
+    torch.testing.assert_close(
+        net.normalise(torch.tensor([1.0, 0.25])[None, :, None, None]).flatten(),
+        torch.tensor([0.5 / math.sqrt(1 / 12), 0.5]),
+    )
 
 
 def test_build_from_input_spec_with_all_groups_runs():
@@ -385,5 +393,7 @@ def test_a_step1_checkpoint_seeds_the_backbone_channel_by_name(tmp_path):
     torch.testing.assert_close(conv1[:, :3], src[:, :3])
     torch.testing.assert_close(conv1[:, 5], src[:, 3])
     assert not torch.allclose(conv1[:, 3], src[:, 3])  # u: kaiming-uniform, not d's slice
-    torch.testing.assert_close(net.backbone.fpn.layer_blocks[0][0].weight, source["backbone.fpn.layer_blocks.0.0.weight"])
+    torch.testing.assert_close(
+        net.backbone.fpn.layer_blocks[0][0].weight, source["backbone.fpn.layer_blocks.0.0.weight"]
+    )
     torch.testing.assert_close(net.backbone.body.layer4[1].conv2.weight, source["backbone.body.layer4.1.conv2.weight"])

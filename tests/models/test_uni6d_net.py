@@ -17,8 +17,16 @@ from uni6d.models.segmentation.maskrcnn import LOSS_KEYS
 CHANNELS = ("r", "g", "b", "d", "x", "y")
 H, W = 64, 80
 # tiny widths: resnet18, FPN 16, small detector and pose heads
-DET = dict(backbone="resnet18", fpn_channels=16, rpn_batch_size=32, box_batch_size=32, representation_size=32,
-           mask_head_layers=1, mask_head_channels=16, box_detections_per_img=10)  # fmt: skip
+DET = dict(
+    backbone="resnet18",
+    fpn_channels=16,
+    rpn_batch_size=32,
+    box_batch_size=32,
+    representation_size=32,
+    mask_head_layers=1,
+    mask_head_channels=16,
+    box_detections_per_img=10,
+)
 # canonical scale 32: the boxes of side 8, 16, 32, 64 px go to P2, P3, P4, P5
 POSE = dict(rt_conv_channels=16, rt_fc_channels=32, abc_head_layers=1, abc_head_channels=16, roi_canonical_scale=32)
 BOXES = [torch.tensor([[0.0, 0, 8, 8], [10, 10, 26, 26]]), torch.tensor([[20.0, 20, 52, 52], [8, 0, 72, 64]])]
@@ -26,8 +34,9 @@ LABELS = [torch.tensor([1, 2]), torch.tensor([2, 1])]
 
 
 def tiny_net(channels=CHANNELS, num_classes: int = 2, det: dict | None = None, pose: dict | None = None) -> Uni6DNet:
-    return build_uni6d_model(SegModelConfig(**{**DET, **(det or {})}), PoseModelConfig(**{**POSE, **(pose or {})}),
-                             channels, num_classes)  # fmt: skip
+    return build_uni6d_model(
+        SegModelConfig(**{**DET, **(det or {})}), PoseModelConfig(**{**POSE, **(pose or {})}), channels, num_classes
+    )
 
 
 def targets_of(boxes: list[torch.Tensor], labels: list[torch.Tensor], h: int = H, w: int = W) -> list[dict]:
@@ -122,8 +131,9 @@ def test_every_parameter_receives_a_gradient():
     params = dict(net.named_parameters())
     assert len(params) > 100 and all(p.requires_grad for p in params.values())
     assert any(k.startswith("rt_head.") for k in params) and any(k.startswith("abc_head.") for k in params)
-    missing = [k for k, p in params.items() if p.grad is None or not torch.isfinite(p.grad).all()
-               or not p.grad.abs().sum() > 0]  # fmt: skip
+    missing = [
+        k for k, p in params.items() if p.grad is None or not torch.isfinite(p.grad).all() or not p.grad.abs().sum() > 0
+    ]
     assert not missing, missing
 
 
@@ -135,8 +145,13 @@ def test_pose_of_boxes_equals_the_training_poses():
     for mode in (True, False):  # GroupNorm: the same in either mode
         net.train(mode)
         same = net.pose_of_boxes(images, BOXES, labels)
-        for a, b in ((same.rot6d, pose.rot6d), (same.t_out, pose.t_out), (same.abc, pose.abc),
-                     (same.features, pose.features), (same.R, pose.R)):  # fmt: skip
+        for a, b in (
+            (same.rot6d, pose.rot6d),
+            (same.t_out, pose.t_out),
+            (same.abc, pose.abc),
+            (same.features, pose.features),
+            (same.R, pose.R),
+        ):
             torch.testing.assert_close(a, b)
     # image order: the last two rows are image 1's boxes
     alone = net.pose_of_boxes(images[1:], BOXES[1:], LABELS[1])
@@ -147,8 +162,11 @@ def test_pose_of_boxes_equals_the_training_poses():
 def test_frames_without_instances_train():
     net = tiny_net().train()
     images = images_of()
-    empty = {"boxes": torch.zeros(0, 4), "labels": torch.zeros(0, dtype=torch.int64),
-             "masks": torch.zeros(0, H, W, dtype=torch.uint8)}  # fmt: skip
+    empty = {
+        "boxes": torch.zeros(0, 4),
+        "labels": torch.zeros(0, dtype=torch.int64),
+        "masks": torch.zeros(0, H, W, dtype=torch.uint8),
+    }
     losses, pose = net.losses(images, [empty, targets_of(BOXES[1:], LABELS[1:])[0]])
     assert len(pose) == 2 and all(torch.isfinite(v) for v in losses.values())
     losses, pose = net.losses(images, [empty, empty])
@@ -241,8 +259,17 @@ def test_build_over_all_input_groups_with_their_normalisation():
     assert names == {"detector", "roi_pool", "rt_head", "abc_head"}
     assert net.roi_pool.canonical_scale == 32 and net.roi_pool.output_size == 14 and net.num_classes == 3
     groups = InputConfig(xy=True, nrm=True, fill="none")
-    assert build_uni6d_model(SegModelConfig(**DET), PoseModelConfig(**POSE), groups, 3).channels == \
-        ("r", "g", "b", "d", "x", "y", "nx", "ny", "nz")  # fmt: skip
+    assert build_uni6d_model(SegModelConfig(**DET), PoseModelConfig(**POSE), groups, 3).channels == (
+        "r",
+        "g",
+        "b",
+        "d",
+        "x",
+        "y",
+        "nx",
+        "ny",
+        "nz",
+    )
     no_abc = tiny_net(pose=dict(abc=False, translation="centroid_residual")).train()
     _, pose = no_abc.losses(images_of(), targets_of(BOXES, LABELS))
     assert no_abc.abc_head is None and pose.abc is None and pose.translation_mode == "centroid_residual"
@@ -293,8 +320,10 @@ def test_state_dict_round_trip_and_mismatch_errors():
     torch.manual_seed(1)
     other = tiny_net(det=dict(box_score_thresh=0.0)).eval()
     images = images_of()
-    assert not torch.allclose(other.pose_of_boxes(images, BOXES, torch.cat(LABELS)).rot6d,
-                              net.pose_of_boxes(images, BOXES, torch.cat(LABELS)).rot6d)  # fmt: skip
+    assert not torch.allclose(
+        other.pose_of_boxes(images, BOXES, torch.cat(LABELS)).rot6d,
+        net.pose_of_boxes(images, BOXES, torch.cat(LABELS)).rot6d,
+    )
     other.load_state_dict(state)
     for a, b in zip(other.detect(images), net.detect(images)):
         assert set(a) == set(b)
@@ -329,6 +358,9 @@ def test_a_step1_checkpoint_seeds_the_whole_detector(tmp_path):
     conv1 = net.detector.backbone.body.conv1.weight
     torch.testing.assert_close(conv1[:, :4], source["backbone.body.conv1.weight"])
     assert not torch.allclose(conv1[:, 4:], torch.zeros(())) and conv1.shape[1] == len(CHANNELS)  # x, y: kaiming
-    for key in ("rpn.head.cls_logits.weight", "roi_heads.box_predictor.cls_score.weight",
-                "roi_heads.mask_predictor.mask_fcn_logits.weight"):  # fmt: skip
+    for key in (
+        "rpn.head.cls_logits.weight",
+        "roi_heads.box_predictor.cls_score.weight",
+        "roi_heads.mask_predictor.mask_fcn_logits.weight",
+    ):
         torch.testing.assert_close(net.detector.state_dict()[key], source[key])

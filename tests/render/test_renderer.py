@@ -48,12 +48,16 @@ def bop():
     images = {}
     for im in sorted(gts, key=int):
         K = np.array(cams[im]["cam_K"], float).reshape(3, 3)
-        objs = [(a["obj_id"], np.array(a["cam_R_m2c"]).reshape(3, 3), np.array(a["cam_t_m2c"]) / 1000.0) for a in gts[im]]
+        objs = [
+            (a["obj_id"], np.array(a["cam_R_m2c"]).reshape(3, 3), np.array(a["cam_t_m2c"]) / 1000.0) for a in gts[im]
+        ]
         raw = cv2.imread(str(SCENE / "depth" / f"{int(im):06d}.png"), cv2.IMREAD_UNCHANGED)
         depth = raw.astype(np.float64) * cams[im]["depth_scale"] / 1000.0
         read = lambda kind, g: cv2.imread(str(SCENE / kind / f"{int(im):06d}_{g:06d}.png"), cv2.IMREAD_GRAYSCALE) > 0
         images[int(im)] = dict(
-            K=K, objects=objs, depth=depth,
+            K=K,
+            objects=objs,
+            depth=depth,
             visib=[read("mask_visib", g) for g in range(len(objs))],
             full=[read("mask", g) for g in range(len(objs))],
             visib_fract=[x["visib_fract"] for x in infos[im]],
@@ -229,12 +233,18 @@ def test_headlight_brightens_faces_that_face_the_camera():
     K = np.array([[100.0, 0.0, 19.5], [0.0, 100.0, 19.5], [0.0, 0.0, 1.0]])
     objs = [(1, EYE, np.array([0.0, 0.0, 0.5]))]
     with _quad_renderer(0.05) as r:
-        front = r.render(K, 40, 40, objs, rgb=True, light=Light(direction=(0.0, 0.0, -1.0), ambient=0.2, diffuse=0.8, specular=0.0))
-        back = r.render(K, 40, 40, objs, rgb=True, light=Light(direction=(0.0, 0.0, 1.0), ambient=0.2, diffuse=0.8, specular=0.0))
+        front = r.render(
+            K, 40, 40, objs, rgb=True, light=Light(direction=(0.0, 0.0, -1.0), ambient=0.2, diffuse=0.8, specular=0.0)
+        )
+        back = r.render(
+            K, 40, 40, objs, rgb=True, light=Light(direction=(0.0, 0.0, 1.0), ambient=0.2, diffuse=0.8, specular=0.0)
+        )
         # Lambert: a face tilted 30 deg about x gets cos 30 of the headlight's diffuse term
         a = np.deg2rad(30.0)
         R = np.array([[1.0, 0.0, 0.0], [0.0, np.cos(a), -np.sin(a)], [0.0, np.sin(a), np.cos(a)]])
-        tilted = r.render(K, 40, 40, [(1, R, objs[0][2])], rgb=True, light=Light(ambient=0.0, diffuse=1.0, specular=0.0))
+        tilted = r.render(
+            K, 40, 40, [(1, R, objs[0][2])], rgb=True, light=Light(ambient=0.0, diffuse=1.0, specular=0.0)
+        )
     # default grey 178: lit 178 * (0.2 + 0.8) = 178, unlit 178 * 0.2 = 35.6; the headlight
     # lies on the z axis, where TinyRenderer's own light frame degenerates (see _light_direction)
     assert abs(int(front.rgb[20, 20, 0]) - 178) <= 1 and abs(int(back.rgb[20, 20, 0]) - 36) <= 1

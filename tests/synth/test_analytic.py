@@ -8,8 +8,14 @@ K = np.array([[100.0, 0.0, 31.5], [0.0, 100.0, 23.5], [0.0, 0.0, 1.0]])
 def test_sphere_on_axis_depth_and_normal_are_exact():
     # principal ray (u, v) = (31.5, 23.5) is not a pixel centre; use a sphere centred on pixel (31, 23)
     centre = np.array([(31 - 31.5) / 100 * 1.0, (23 - 23.5) / 100 * 1.0, 1.0])
-    scene = AnalyticScene(K=K, height=48, width=64, plane_point=(0, 0, 3.0), plane_normal=(0, 0, -1),
-                          objects=(Sphere(tuple(centre), 0.1),))
+    scene = AnalyticScene(
+        K=K,
+        height=48,
+        width=64,
+        plane_point=(0, 0, 3.0),
+        plane_normal=(0, 0, -1),
+        objects=(Sphere(tuple(centre), 0.1),),
+    )
     r = render_scene(scene)
     # the ray through pixel (31, 23) passes through the centre: hits at distance |c| - 0.1 along it
     d = np.array([(31 - 31.5) / 100, (23 - 23.5) / 100, 1.0])

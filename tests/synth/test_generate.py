@@ -49,8 +49,9 @@ def small_config(**split_overrides) -> SynthConfig:
         SplitConfig("test", "sensor", n_scenes=1, views_per_scene=2, first_scene_id=10, view=NEAR, targets=True),
     )
     splits = tuple(dataclasses.replace(s, **split_overrides.get(s.name, {})) for s in splits)
-    return SynthConfig(seed=7, camera=CameraConfig(width=160, height=120, fx=140.0, fy=140.0), scene=SCENE,
-                       splits=splits)
+    return SynthConfig(
+        seed=7, camera=CameraConfig(width=160, height=120, fx=140.0, fy=140.0), scene=SCENE, splits=splits
+    )
 
 
 @pytest.fixture(scope="module")
@@ -214,7 +215,9 @@ def test_sensor_domain_noises_depth_but_keeps_the_clean_annotations(dataset, obj
     info_c = json.loads((clean / "scene_gt_info.json").read_text())
     for im in info_n:
         for a, b in zip(info_n[im], info_c[im]):
-            assert {k: v for k, v in a.items() if k != "px_count_valid"} == {k: v for k, v in b.items() if k != "px_count_valid"}
+            assert {k: v for k, v in a.items() if k != "px_count_valid"} == {
+                k: v for k, v in b.items() if k != "px_count_valid"
+            }
             assert a["px_count_valid"] < b["px_count_valid"]  # dropouts inside the silhouettes
     assert tree_differences(noisy / "mask_visib", clean / "mask_visib") == []
     assert tree_differences(noisy / "mask", clean / "mask") == []
@@ -346,8 +349,12 @@ def test_presets_and_config_errors():
     with pytest.raises(ValueError, match="preset"):
         synth_preset("huge")
     with pytest.raises(ValueError, match="overlap"):
-        SynthConfig(splits=(SplitConfig("a", "clean", 3, 1, first_scene_id=0),
-                            SplitConfig("b", "clean", 3, 1, first_scene_id=2)))
+        SynthConfig(
+            splits=(
+                SplitConfig("a", "clean", 3, 1, first_scene_id=0),
+                SplitConfig("b", "clean", 3, 1, first_scene_id=2),
+            )
+        )
     with pytest.raises(ValueError, match="domain"):
         SplitConfig("a", "real", 1, 1)
     with pytest.raises(ValueError, match="name"):

@@ -82,8 +82,12 @@ def test_axial_angle_term_and_its_switch():
     residuals = {True: [], False: []}
     for seed in range(3):
         for flag in (True, False):
-            noisy = apply_depth_noise(r.depth_m, r.K, np.random.default_rng(seed), cfg if flag else
-                                      SensorNoiseConfig.off(axial_a_m=0.0012, axial_b_per_m=0.0019))
+            noisy = apply_depth_noise(
+                r.depth_m,
+                r.K,
+                np.random.default_rng(seed),
+                cfg if flag else SensorNoiseConfig.off(axial_a_m=0.0012, axial_b_per_m=0.0019),
+            )
             residuals[flag].append((noisy - z) / (with_angle if flag else without))
     assert abs(np.std(residuals[True]) - 1) < 0.05
     assert abs(np.std(residuals[False]) - 1) < 0.05
@@ -219,7 +223,9 @@ def test_edge_dropouts_concentrate_at_depth_discontinuities():
 def test_holes_count_and_size():
     flat = np.ones((200, 200), np.float32)
     K = _K(200, 200)
-    one = apply_depth_noise(flat, K, np.random.default_rng(3), SensorNoiseConfig.off(hole_count=(1, 1), hole_radius_px=(6, 6)))
+    one = apply_depth_noise(
+        flat, K, np.random.default_rng(3), SensorNoiseConfig.off(hole_count=(1, 1), hole_radius_px=(6, 6))
+    )
     n, _, stats, _ = cv2.connectedComponentsWithStats((one == 0).astype(np.uint8), connectivity=8)
     assert n - 1 == 1
     area = stats[1, cv2.CC_STAT_AREA]
@@ -268,7 +274,9 @@ def test_lateral_noise_displaces_edge_pixels_with_sigma_08_px():
 def test_lateral_noise_on_the_tabletop_only_copies_nearby_depths():
     r = render_scene(default_scene(120, 160))
     # sigma_L grows with the incidence (Nguyen's 0.035 theta / (pi/2 - theta) px); no axial noise
-    cfg = SensorNoiseConfig.off(lateral_sigma_px=0.8, lateral_band_px=2, use_incidence_angle=True, axial_angle_coeff=0.0)
+    cfg = SensorNoiseConfig.off(
+        lateral_sigma_px=0.8, lateral_band_px=2, use_incidence_angle=True, axial_angle_coeff=0.0
+    )
     out = apply_depth_noise(r.depth_m, r.K, np.random.default_rng(0), cfg)
     changed = out != r.depth_m
     assert changed.sum() > 50
@@ -277,7 +285,7 @@ def test_lateral_noise_on_the_tabletop_only_copies_nearby_depths():
     # each changed value is a clean depth of a pixel within 5 px (the clip of 6 sigma)
     v, u = np.nonzero(changed)
     for vi, ui in zip(v[:200], u[:200]):
-        window = r.depth_m[max(vi - 5, 0):vi + 6, max(ui - 5, 0):ui + 6]
+        window = r.depth_m[max(vi - 5, 0) : vi + 6, max(ui - 5, 0) : ui + 6]
         assert np.any(window == out[vi, ui])
 
 

@@ -26,6 +26,7 @@ from uni6d.synth.objects import (
 REPO = Path(__file__).resolve().parents[2]
 BOP_MINI_MODELS = REPO.parent / "shared" / "reference" / "bop_mini" / "models"
 
+
 @pytest.fixture(scope="module")
 def objects() -> dict[str, SynthObject]:
     return {o.name: o for o in default_object_set()}
@@ -108,8 +109,14 @@ def test_every_default_object_renders_without_holes_from_six_views(objects):
     render = pytest.importorskip("uni6d.render")
     size = 96
     K = np.array([[110.0, 0.0, 47.5], [0.0, 110.0, 47.5], [0.0, 0.0, 1.0]])
-    views = [np.eye(3), _rot([1, 0, 0], np.pi), _rot([1, 0, 0], np.pi / 2),
-             _rot([1, 0, 0], -np.pi / 2), _rot([0, 1, 0], np.pi / 2), _rot([0, 1, 0], -np.pi / 2)]
+    views = [
+        np.eye(3),
+        _rot([1, 0, 0], np.pi),
+        _rot([1, 0, 0], np.pi / 2),
+        _rot([1, 0, 0], -np.pi / 2),
+        _rot([0, 1, 0], np.pi / 2),
+        _rot([0, 1, 0], -np.pi / 2),
+    ]
     culled, both = render.PybulletRenderer(), render.PybulletRenderer()
     try:
         for o in objects.values():
@@ -295,8 +302,9 @@ def test_folder_unit_conversion_keeps_the_model_frame(tmp_path):
         assert m.diameter == pytest.approx(np.linalg.norm(extents) * 1e-3, abs=1e-9)
         assert o.mass_kg == pytest.approx(1000.0 * np.prod(extents) * 1e-9, rel=1e-6)
         assert o.name == "block" and o.obj_id == 1
-    np.testing.assert_allclose(np.sort(loaded["mm"].model.vertices, axis=0),
-                               np.sort(loaded["m"].model.vertices, axis=0), atol=1e-9)
+    np.testing.assert_allclose(
+        np.sort(loaded["mm"].model.vertices, axis=0), np.sort(loaded["m"].model.vertices, axis=0), atol=1e-9
+    )
 
 
 def test_folder_ids_follow_sorted_names_and_colours_come_from_the_file(tmp_path):
@@ -317,10 +325,16 @@ def test_folder_symmetries_json_is_read_in_the_folder_unit(tmp_path):
     # A 40 x 60 x 20 mm box centred at x = 10 mm: its symmetry about z passes through that centre.
     _box([40.0, 60.0, 20.0], [10.0, 0.0, 0.0]).export(tmp_path / "box.ply")
     flip_z = [-1, 0, 0, 20, 0, -1, 0, 0, 0, 0, 1, 0, 0, 0, 0, 1]  # x' = -x + 20 mm
-    (tmp_path / "symmetries.json").write_text(json.dumps({"box": {
-        "symmetries_discrete": [flip_z],
-        "symmetries_continuous": [],
-    }}))
+    (tmp_path / "symmetries.json").write_text(
+        json.dumps(
+            {
+                "box": {
+                    "symmetries_discrete": [flip_z],
+                    "symmetries_continuous": [],
+                }
+            }
+        )
+    )
     (o,) = load_object_folder(tmp_path, "mm")
     (T,) = o.model.symmetries_discrete
     np.testing.assert_allclose(T[:3, 3], [0.020, 0.0, 0.0], atol=1e-12)
@@ -447,8 +461,7 @@ def test_write_bop_models_errors(tmp_path, objects):
 
 def test_synth_object_checks_its_fields(objects):
     can = objects["can"]
-    fields = dict(obj_id=1, name="can", model=can.model, vertex_colors=can.vertex_colors,
-                  mass_kg=0.3, source="test")
+    fields = dict(obj_id=1, name="can", model=can.model, vertex_colors=can.vertex_colors, mass_kg=0.3, source="test")
     assert SynthObject(**fields).mass_kg == 0.3
     with pytest.raises(ValueError, match="differs from model.obj_id"):
         SynthObject(**{**fields, "obj_id": 2})

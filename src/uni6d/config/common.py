@@ -62,8 +62,16 @@ class InputConfig:
         """The :class:`uni6d.geometry.InputSpec` these switches describe."""
         from uni6d.geometry import InputSpec
 
-        return InputSpec(rgb=self.rgb, depth=self.depth, uv=self.uv, xy=self.xy, nrm=self.nrm, pe=self.pe,
-                         pe_levels=self.pe_levels, depth_divisor=self.depth_divisor)
+        return InputSpec(
+            rgb=self.rgb,
+            depth=self.depth,
+            uv=self.uv,
+            xy=self.xy,
+            nrm=self.nrm,
+            pe=self.pe,
+            pe_levels=self.pe_levels,
+            depth_divisor=self.depth_divisor,
+        )
 
 
 @dataclass(frozen=True)

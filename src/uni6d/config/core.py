@@ -65,8 +65,12 @@ class _Range:
     note: str = ""
 
     def contains(self, v: float) -> bool:  # written so that NaN is outside every range
-        return ((self.ge is None or v >= self.ge) and (self.gt is None or v > self.gt)
-                and (self.le is None or v <= self.le) and (self.lt is None or v < self.lt))  # fmt: skip
+        return (
+            (self.ge is None or v >= self.ge)
+            and (self.gt is None or v > self.gt)
+            and (self.le is None or v <= self.le)
+            and (self.lt is None or v < self.lt)
+        )
 
     def describe(self, integer: bool) -> str:
         kind = "an integer" if integer else "a number"
@@ -87,8 +91,15 @@ def _num(x: float) -> str:
     return str(x) if isinstance(x, int) else f"{x:g}"
 
 
-def ranged(default: Any, *, ge: float | None = None, gt: float | None = None, le: float | None = None,
-           lt: float | None = None, note: str = "") -> Any:  # fmt: skip
+def ranged(
+    default: Any,
+    *,
+    ge: float | None = None,
+    gt: float | None = None,
+    le: float | None = None,
+    lt: float | None = None,
+    note: str = "",
+) -> Any:
     """A dataclass field whose value (every item, for a tuple) must lie in a range.
 
     ``ge``/``gt``/``le``/``lt``: the bounds (>=, >, <=, <); ``note``: what a special value means,
@@ -189,7 +200,11 @@ def _build(cls: type[T], data: dict, prefix: str = "") -> T:
     if unknown:
         key = unknown[0]
         close = difflib.get_close_matches(str(key), names, n=1)
-        hint = f"; did you mean {prefix + close[0]!r}?" if close else f" (valid keys: {', '.join(prefix + n for n in names)})"
+        hint = (
+            f"; did you mean {prefix + close[0]!r}?"
+            if close
+            else f" (valid keys: {', '.join(prefix + n for n in names)})"
+        )
         raise ConfigError(f"unknown key {prefix + str(key)!r}{hint}")
     kwargs = {k: _coerce(v, hints[k], prefix + k) for k, v in data.items()}
     try:
@@ -231,7 +246,11 @@ def _set_path(data: dict, cls: type, dotted: str, value: Any) -> None:
         names = [f.name for f in dataclasses.fields(node_cls)]
         if part not in names:
             close = difflib.get_close_matches(part, names, n=1)
-            hint = f"; did you mean {prefix + close[0]!r}?" if close else f" (valid keys: {', '.join(prefix + n for n in names)})"
+            hint = (
+                f"; did you mean {prefix + close[0]!r}?"
+                if close
+                else f" (valid keys: {', '.join(prefix + n for n in names)})"
+            )
             raise ConfigError(f"unknown key {prefix + part!r}{hint}")
         if i == len(parts) - 1:
             node[part] = value

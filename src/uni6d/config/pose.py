@@ -195,8 +195,10 @@ class PoseLossConfig:
         if any(b <= a for a, b in zip(ms, ms[1:])):
             raise ValueError(f"lambda0_milestones must be strictly increasing ints >= 0, got {ms}")
         if len(self.lambda0_values) != len(ms) + 1:
-            raise ValueError(f"lambda0_values must hold len(lambda0_milestones) + 1 = {len(ms) + 1} weights, "
-                             f"got {list(self.lambda0_values)}")  # fmt: skip
+            raise ValueError(
+                f"lambda0_values must hold len(lambda0_milestones) + 1 = {len(ms) + 1} weights, "
+                f"got {list(self.lambda0_values)}"
+            )
 
 
 def _all_groups() -> InputConfig:
@@ -234,5 +236,7 @@ class PoseConfig:
 
     def __post_init__(self) -> None:
         if self.method == "uni6d" and self.model.denoising_level != "image":
-            raise ValueError("model.denoising_level applies to uni6dv2 only (uni6d is feature level by design); "
-                             "leave it at 'image' for method uni6d")  # fmt: skip
+            raise ValueError(
+                "model.denoising_level applies to uni6dv2 only (uni6d is feature level by design); "
+                "leave it at 'image' for method uni6d"
+            )

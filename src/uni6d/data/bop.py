@@ -205,8 +205,10 @@ class BopDataset(PoseDataset):
         self.split = str(split)
         if not self.root.is_dir():
             raise DatasetError(f"BOP dataset folder not found: {self.root}")
-        if isinstance(min_visib_fract, bool) or not isinstance(min_visib_fract, (int, float)) or not (
-            0.0 <= float(min_visib_fract) <= 1.0
+        if (
+            isinstance(min_visib_fract, bool)
+            or not isinstance(min_visib_fract, (int, float))
+            or not (0.0 <= float(min_visib_fract) <= 1.0)
         ):
             raise ValueError(f"min_visib_fract must be a number in [0, 1], got {min_visib_fract!r}")
         self.min_visib_fract = float(min_visib_fract)
@@ -290,8 +292,13 @@ class BopDataset(PoseDataset):
                 raise DatasetError(f"instance gt_id {rec.gt_id} of {scene_dir} (frame {frame_id}): {exc}") from exc
         try:
             return RGBDFrame(
-                rgb=rgb, depth_m=depth, K=cam.K, instances=instances,
-                frame_id=frame_id, scene_id=scene_id, im_id=im_id,
+                rgb=rgb,
+                depth_m=depth,
+                K=cam.K,
+                instances=instances,
+                frame_id=frame_id,
+                scene_id=scene_id,
+                im_id=im_id,
             )
         except (ValueError, TypeError) as exc:
             raise DatasetError(f"{rgb_path} (frame {frame_id}): {exc}") from exc
@@ -303,11 +310,26 @@ class BopDataset(PoseDataset):
         instances = []
         for rec in self._selected_records(frame_id):
             box = None if rec.bbox_visib is None else box_from_bop_xywh(rec.bbox_visib)
-            instances.append(Instance(obj_id=rec.obj_id, R_m2c=rec.R_m2c, t_m2c=rec.t_m2c, box=box,
-                                      visib_fract=rec.visib_fract, gt_id=rec.gt_id))
+            instances.append(
+                Instance(
+                    obj_id=rec.obj_id,
+                    R_m2c=rec.R_m2c,
+                    t_m2c=rec.t_m2c,
+                    box=box,
+                    visib_fract=rec.visib_fract,
+                    gt_id=rec.gt_id,
+                )
+            )
         height, width = self._image_size
-        return FrameAnnotation(frame_id=frame_id, scene_id=scene_id, im_id=im_id, K=self.camera(frame_id).K,
-                               instances=tuple(instances), height=height, width=width)
+        return FrameAnnotation(
+            frame_id=frame_id,
+            scene_id=scene_id,
+            im_id=im_id,
+            K=self.camera(frame_id).K,
+            instances=tuple(instances),
+            height=height,
+            width=width,
+        )
 
     def annotation_path(self, frame_id: str) -> Path:
         """The ``scene_gt.json`` holding the poses of ``frame_id``."""
@@ -549,9 +571,7 @@ class BopDataset(PoseDataset):
 # --------------------------------------------------------------------------------------------
 # Reader helpers
 # --------------------------------------------------------------------------------------------
-def bop_image_path(
-    scene_dir: str | Path, folder: str, im_id: int, gt_id: int | None = None, ext: str = ".png"
-) -> Path:
+def bop_image_path(scene_dir: str | Path, folder: str, im_id: int, gt_id: int | None = None, ext: str = ".png") -> Path:
     """The BOP path of an image: ``folder/IIIIII.ext``, or ``folder/IIIIII_GGGGGG.ext`` for a mask."""
     name = f"{int(im_id):06d}" if gt_id is None else f"{int(im_id):06d}_{int(gt_id):06d}"
     return Path(scene_dir) / folder / f"{name}{ext}"
@@ -613,9 +633,7 @@ def _read_keyed_json(path: Path, value_type: type) -> dict[int, Any]:
         except ValueError:
             raise DatasetError(f"{path}: keys must be integer ids, got {key!r}") from None
         if not isinstance(value, value_type):
-            raise DatasetError(
-                f"{path} entry {key}: expected a JSON {value_type.__name__}, got {type(value).__name__}"
-            )
+            raise DatasetError(f"{path} entry {key}: expected a JSON {value_type.__name__}, got {type(value).__name__}")
         out[ident] = value
     return out
 
@@ -673,8 +691,14 @@ def read_bop_targets(path: str | Path) -> list[BopTarget]:
 def write_bop_targets(path: str | Path, targets: Iterable[BopTarget]) -> Path:
     """Write targets as a BOP targets JSON (one entry per line), atomically."""
     lines = [
-        json.dumps({"im_id": int(t.im_id), "inst_count": int(t.inst_count), "obj_id": int(t.obj_id),
-                    "scene_id": int(t.scene_id)})
+        json.dumps(
+            {
+                "im_id": int(t.im_id),
+                "inst_count": int(t.inst_count),
+                "obj_id": int(t.obj_id),
+                "scene_id": int(t.scene_id),
+            }
+        )
         for t in targets
     ]
     text = "[\n" + ",\n".join(f"  {line}" for line in lines) + "\n]\n" if lines else "[]\n"
@@ -718,8 +742,9 @@ def bop_scene_camera_entry(
         ``{"cam_K": 9 row-major, "depth_scale": float[, "cam_R_w2c": 9, "cam_t_w2c": 3 mm]}``.
     """
     K = _finite_array(K, (3, 3), "K")
-    if isinstance(depth_scale, bool) or not (isinstance(depth_scale, (int, float)) and math.isfinite(depth_scale)
-                                             and depth_scale > 0):
+    if isinstance(depth_scale, bool) or not (
+        isinstance(depth_scale, (int, float)) and math.isfinite(depth_scale) and depth_scale > 0
+    ):
         raise ValueError(f"depth_scale must be a finite number > 0 (mm per unit), got {depth_scale!r}")
     entry: dict[str, Any] = {"cam_K": [float(v) for v in K.reshape(-1)], "depth_scale": float(depth_scale)}
     if (R_w2c is None) != (t_w2c_m is None):

@@ -52,7 +52,9 @@ class Problem:
     frame: str = ""
 
     def __str__(self) -> str:
-        where = ", ".join(x for x in (f"file {self.file}" if self.file else "", f"frame {self.frame}" if self.frame else "") if x)
+        where = ", ".join(
+            x for x in (f"file {self.file}" if self.file else "", f"frame {self.frame}" if self.frame else "") if x
+        )
         return f"{self.severity.upper()} [{self.kind}] {self.message}" + (f" ({where})" if where else "")
 
 
@@ -84,7 +86,9 @@ class CheckReport:
                 f"{len(s['instances_per_object'])} objects, {len(self.errors)} errors, "
                 f"{len(self.problems) - len(self.errors)} warnings"
             )
-            lines.append("  instances per object: " + ", ".join(f"{k}: {v}" for k, v in s["instances_per_object"].items()))
+            lines.append(
+                "  instances per object: " + ", ".join(f"{k}: {v}" for k, v in s["instances_per_object"].items())
+            )
             hist = s["visib_fract_histogram"]
             lines.append("  visible fraction: " + "  ".join(f"{b}: {n}" for b, n in hist.items()))
             if s.get("depth_out_of_range_px"):
@@ -143,7 +147,9 @@ def check_dataset(
         report.problems.append(Problem("error", "split", str(exc), file=_file_of(exc)))
         return report
     if not frame_ids:
-        report.problems.append(Problem("error", "empty-split", f"split {dataset.split!r} has no frames", file=report.path))
+        report.problems.append(
+            Problem("error", "empty-split", f"split {dataset.split!r} has no frames", file=report.path)
+        )
     if max_frames is not None and len(frame_ids) > max_frames:
         frame_ids = [frame_ids[i] for i in np.linspace(0, len(frame_ids) - 1, max_frames).round().astype(int)]
 
@@ -184,22 +190,46 @@ def check_dataset(
             if not bool(is_rotation_matrix(inst.R_m2c, atol=1e-4)):
                 det = float(np.linalg.det(inst.R_m2c))
                 err = float(np.abs(inst.R_m2c.T @ inst.R_m2c - np.eye(3)).max())
-                report.problems.append(Problem(
-                    "error", "rotation", f"{who}: R_m2c is not a rotation (det {det:.4f}, max |R^T R - I| {err:.2e})",
-                    file=ann_file, frame=frame_id))
+                report.problems.append(
+                    Problem(
+                        "error",
+                        "rotation",
+                        f"{who}: R_m2c is not a rotation (det {det:.4f}, max |R^T R - I| {err:.2e})",
+                        file=ann_file,
+                        frame=frame_id,
+                    )
+                )
             if float(np.abs(inst.t_m2c).max()) > _MAX_TRANSLATION_M:
-                report.problems.append(Problem(
-                    "error", "translation-unit", f"{who}: t_m2c {inst.t_m2c.tolist()} looks like millimetres",
-                    file=ann_file, frame=frame_id))
+                report.problems.append(
+                    Problem(
+                        "error",
+                        "translation-unit",
+                        f"{who}: t_m2c {inst.t_m2c.tolist()} looks like millimetres",
+                        file=ann_file,
+                        frame=frame_id,
+                    )
+                )
             if model_ids is not None and inst.obj_id not in model_ids and inst.obj_id not in missing_models:
                 missing_models.add(inst.obj_id)
-                report.problems.append(Problem(
-                    "error", "model", f"obj_id {inst.obj_id} is annotated but has no object model "
-                    f"(models: {sorted(model_ids)})", file=ann_file, frame=frame_id))
+                report.problems.append(
+                    Problem(
+                        "error",
+                        "model",
+                        f"obj_id {inst.obj_id} is annotated but has no object model (models: {sorted(model_ids)})",
+                        file=ann_file,
+                        frame=frame_id,
+                    )
+                )
             if inst.mask_visib is not None and not inst.mask_visib.any() and (inst.visib_fract or 0) > 0:
-                report.problems.append(Problem(
-                    "warning", "mask", f"{who}: visible mask is empty but visib_fract is {inst.visib_fract:.3f}",
-                    file=ann_file, frame=frame_id))
+                report.problems.append(
+                    Problem(
+                        "warning",
+                        "mask",
+                        f"{who}: visible mask is empty but visib_fract is {inst.visib_fract:.3f}",
+                        file=ann_file,
+                        frame=frame_id,
+                    )
+                )
 
     counts, _ = np.histogram(np.asarray(visib, float), bins=_VISIB_BINS)
     hist = {f"{lo:.1f}-{hi:.1f}": int(n) for lo, hi, n in zip(_VISIB_BINS[:-1], _VISIB_BINS[1:], counts)}

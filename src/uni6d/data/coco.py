@@ -115,15 +115,17 @@ def export_coco(
                 )
             file_names[file_name] = frame_id
             write_png(Path(image_root) / file_name, frame.rgb)
-        images.append({
-            "id": image_id,
-            "file_name": file_name,
-            "width": frame.width,
-            "height": frame.height,
-            "scene_id": int(frame.scene_id),
-            "im_id": int(frame.im_id),
-            "frame_id": frame_id,
-        })
+        images.append(
+            {
+                "id": image_id,
+                "file_name": file_name,
+                "width": frame.width,
+                "height": frame.height,
+                "scene_id": int(frame.scene_id),
+                "im_id": int(frame.im_id),
+                "frame_id": frame_id,
+            }
+        )
         for index, inst in enumerate(frame.instances):
             gt_id = inst.gt_id if inst.gt_id is not None else index
             where = f"frame {frame_id}, instance {gt_id} (obj_id {inst.obj_id})"
@@ -144,17 +146,19 @@ def export_coco(
                 if visib < min_visib:
                     n_low_visib += 1
                     continue
-            annotations.append({
-                "id": len(annotations) + 1,
-                "image_id": image_id,
-                "category_id": inst.obj_id,
-                "bbox": _coco_bbox(inst, mask, use_visible_masks, where),
-                "area": area,
-                "segmentation": encode_mask_rle(mask),
-                "iscrowd": 0,
-                "visib_fract": visib,
-                "gt_id": inst.gt_id,
-            })
+            annotations.append(
+                {
+                    "id": len(annotations) + 1,
+                    "image_id": image_id,
+                    "category_id": inst.obj_id,
+                    "bbox": _coco_bbox(inst, mask, use_visible_masks, where),
+                    "area": area,
+                    "segmentation": encode_mask_rle(mask),
+                    "iscrowd": 0,
+                    "visib_fract": visib,
+                    "gt_id": inst.gt_id,
+                }
+            )
 
     coco = {
         "info": {

@@ -89,9 +89,7 @@ class MixedDataset(PoseDataset):
         if isinstance(synthetic, PoseDataset):
             synthetic = [synthetic]
         if isinstance(synthetic, (str, bytes)) or not isinstance(synthetic, Sequence):
-            raise TypeError(
-                f"synthetic must be a PoseDataset or a sequence of them, got {type(synthetic).__name__}"
-            )
+            raise TypeError(f"synthetic must be a PoseDataset or a sequence of them, got {type(synthetic).__name__}")
         for k, ds in enumerate(synthetic):
             if not isinstance(ds, PoseDataset):
                 raise TypeError(f"synthetic[{k}] must be a PoseDataset, got {type(ds).__name__}")

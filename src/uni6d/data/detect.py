@@ -19,8 +19,11 @@ FORMATS = ("bop", "ycbv", "linemod")
 
 
 def _is_bop_split(folder: Path) -> bool:
-    return any((scene / "scene_gt.json").is_file() or (scene / "scene_camera.json").is_file()
-               for scene in folder.iterdir() if scene.is_dir() and scene.name.isdigit())
+    return any(
+        (scene / "scene_gt.json").is_file() or (scene / "scene_camera.json").is_file()
+        for scene in folder.iterdir()
+        if scene.is_dir() and scene.name.isdigit()
+    )
 
 
 def detect_format(path: str | Path) -> tuple[str, Path, str | None]:

@@ -25,23 +25,25 @@ def ground_truth_record(dataset: PoseDataset, progress: bool = False, fmt: str =
     frames = []
     for frame_id in tqdm(dataset.frame_ids(), desc="export-gt", disable=not progress):
         ann = dataset.load_annotations(frame_id)
-        frames.append({
-            "frame_id": ann.frame_id,
-            "scene_id": ann.scene_id,
-            "im_id": ann.im_id,
-            "K": ann.K.tolist(),
-            "instances": [
-                {
-                    "gt_id": inst.gt_id,
-                    "obj_id": inst.obj_id,
-                    "R_m2c": inst.R_m2c.tolist(),
-                    "t_m2c": inst.t_m2c.tolist(),
-                    "box": None if inst.box is None else inst.box.tolist(),
-                    "visib_fract": inst.visib_fract,
-                }
-                for inst in ann.instances
-            ],
-        })
+        frames.append(
+            {
+                "frame_id": ann.frame_id,
+                "scene_id": ann.scene_id,
+                "im_id": ann.im_id,
+                "K": ann.K.tolist(),
+                "instances": [
+                    {
+                        "gt_id": inst.gt_id,
+                        "obj_id": inst.obj_id,
+                        "R_m2c": inst.R_m2c.tolist(),
+                        "t_m2c": inst.t_m2c.tolist(),
+                        "box": None if inst.box is None else inst.box.tolist(),
+                        "visib_fract": inst.visib_fract,
+                    }
+                    for inst in ann.instances
+                ],
+            }
+        )
     return {
         "format": fmt or type(dataset).__name__,
         "dataset": dataset.info.name,

@@ -58,7 +58,9 @@ def _imread(path: str | Path, flags: int, what: str, frame: str = "") -> np.ndar
         image = cv2.imdecode(data, flags) if data.size else None
     if image is None:
         raise DatasetError(
-            f"cannot decode {what} image {path}{where}: the file is truncated or not an image", path=path, frame=frame or None
+            f"cannot decode {what} image {path}{where}: the file is truncated or not an image",
+            path=path,
+            frame=frame or None,
         )
     return image
 
@@ -84,18 +86,26 @@ def read_depth_m(path: str | Path, metres_per_unit: float, frame: str = "") -> n
             in metres fails the unit rule (no valid pixel, median in millimetres or below 5 cm);
             the message names the file and says to check the depth scale.
     """
-    scale = check_metres_per_unit(metres_per_unit, f"metres_per_unit for {path} (check --depth-scale / the dataset's depth_scale)")
+    scale = check_metres_per_unit(
+        metres_per_unit, f"metres_per_unit for {path} (check --depth-scale / the dataset's depth_scale)"
+    )
     where = f" (frame {frame})" if frame else ""
     image = _imread(path, cv2.IMREAD_UNCHANGED, "depth", frame)
     if image.ndim != 2:
-        raise DatasetError(f"depth image {path} must be single-channel, got shape {image.shape}{where}",
-                           path=path, frame=frame or None)  # fmt: skip
+        raise DatasetError(
+            f"depth image {path} must be single-channel, got shape {image.shape}{where}", path=path, frame=frame or None
+        )
     if image.dtype != np.uint16:
-        raise DatasetError(f"depth image {path} must be 16-bit, got {image.dtype}{where}", path=path, frame=frame or None)
+        raise DatasetError(
+            f"depth image {path} must be 16-bit, got {image.dtype}{where}", path=path, frame=frame or None
+        )
     depth_m = image.astype(np.float32) * np.float32(scale)
     try:
-        check_depth_units(depth_m, f"depth image {path}{where}",
-                          hint=f"{scale:g} m per unit was applied: check --depth-scale / the dataset's depth_scale")  # fmt: skip
+        check_depth_units(
+            depth_m,
+            f"depth image {path}{where}",
+            hint=f"{scale:g} m per unit was applied: check --depth-scale / the dataset's depth_scale",
+        )
     except DepthUnitError as exc:
         raise DatasetError(str(exc), path=path, frame=frame or None) from exc
     return depth_m

@@ -368,8 +368,14 @@ class _Warp:
         limit: rgb has 3 channels, the nearest maps 6)."""
         if self.matrix is None:
             return self.transform.apply_image(image, interpolation)
-        out = cv2.warpAffine(np.ascontiguousarray(image), self.matrix, self.out_size, flags=_CV2_FLAGS[interpolation],
-                             borderMode=cv2.BORDER_CONSTANT, borderValue=0)  # fmt: skip
+        out = cv2.warpAffine(
+            np.ascontiguousarray(image),
+            self.matrix,
+            self.out_size,
+            flags=_CV2_FLAGS[interpolation],
+            borderMode=cv2.BORDER_CONSTANT,
+            borderValue=0,
+        )
         return out.reshape(out.shape[:2] + image.shape[2:])
 
 
@@ -396,8 +402,13 @@ class _StackWarper:
         self._nearest_hwc = _hwc(stack.data, self.nearest)
         self._ones = np.ones((self.height, self.width), np.uint8)
 
-    def warp(self, transform: GeometricTransform | _Warp, out: np.ndarray | None = None,
-             keep: np.ndarray | None = None, masked: Sequence[bool] | None = None) -> np.ndarray:  # fmt: skip
+    def warp(
+        self,
+        transform: GeometricTransform | _Warp,
+        out: np.ndarray | None = None,
+        keep: np.ndarray | None = None,
+        masked: Sequence[bool] | None = None,
+    ) -> np.ndarray:
         """(C, h', w') float32, channels as in the stack (see the module docstring).
 
         Args:
@@ -498,10 +509,15 @@ def _sources_from_detections(detections: Detections, hw: tuple[int, int]) -> lis
     if len(detections) and detections.masks.shape[1:] != hw:
         raise ValueError(f"detections.masks must have the image size {hw}, got {detections.masks.shape[1:]}")
     return [
-        _Source(i, int(detections.obj_ids[i]), detections.boxes[i].astype(float), detections.masks[i],
-                float(detections.scores[i]))
+        _Source(
+            i,
+            int(detections.obj_ids[i]),
+            detections.boxes[i].astype(float),
+            detections.masks[i],
+            float(detections.scores[i]),
+        )
         for i in range(len(detections))
-    ]  # fmt: skip
+    ]
 
 
 def _box_is_empty(box: np.ndarray | None, width: int, height: int) -> bool:
@@ -660,8 +676,9 @@ def build_instance_batch(
     for b, (s, crop) in enumerate(zip(kept, crops)):
         warp = _Warp(crop)
         mask_full = s.mask if s.mask is not None else _box_mask(s.box, width, height)
-        masks[b] = warp(mask_full.view(np.uint8) if mask_full.dtype == bool else mask_full.astype(np.uint8),
-                        "nearest") > 0  # fmt: skip
+        masks[b] = (
+            warp(mask_full.view(np.uint8) if mask_full.dtype == bool else mask_full.astype(np.uint8), "nearest") > 0
+        )
         if masked:
             unmasked = cfg.unmasked_groups(s.obj_id)
             warper.warp(warp, out=inputs[b], keep=masks[b], masked=[g not in unmasked for g in warper.groups])

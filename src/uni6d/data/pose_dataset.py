@@ -75,8 +75,9 @@ LINEMOD_DATASETS = ("lm", "lmo", "linemod")
 _UNSAFE = re.compile(r"[^A-Za-z0-9._-]")
 
 
-def open_target_cache(dataset: PoseDataset, root: str | Path = "", visib_mode: str = "render",
-                      normals: str = "depth") -> TargetCache:  # fmt: skip
+def open_target_cache(
+    dataset: PoseDataset, root: str | Path = "", visib_mode: str = "render", normals: str = "depth"
+) -> TargetCache:
     """The :class:`TargetCache` of one dataset split: keyed ``<name>-<split>`` (made a plain name),
     in ``root`` or, when it is empty, ``<dataset root>/targets_cache``."""
     key = _UNSAFE.sub("_", f"{dataset.info.name}-{dataset.split}")
@@ -275,8 +276,9 @@ class PoseTrainingSet(SeededTrainingSet):
         # transforms, so it is built from the first channel alone (no per-instance image copies)
         source = InputStack(data=stack.data[:1], channels=stack.channels[:1]) if self.full_image else stack
         batch = build_instance_batch(source, frame, self.crop_cfg, rng if self.train else None, self.train)
-        targets = build_target_batch([all_targets[k] for k in keep], batch, out_size=self.out_size,
-                                     groups=self.groups, models=self.models)  # fmt: skip
+        targets = build_target_batch(
+            [all_targets[k] for k in keep], batch, out_size=self.out_size, groups=self.groups, models=self.models
+        )
         instances = [frame.instances[int(i)] for i in batch.indices]
         n = len(instances)
         return PoseSample(
@@ -297,12 +299,14 @@ class PoseTrainingSet(SeededTrainingSet):
 
     def _targets(self, frame_id: str, frame: RGBDFrame):
         """Targets of every annotated instance of ``frame`` (the cache is keyed by source dataset)."""
-        source, source_id = (self.dataset.source_of(frame_id) if isinstance(self.dataset, MixedDataset)
-                             else (self.dataset, frame_id))  # fmt: skip
+        source, source_id = (
+            self.dataset.source_of(frame_id) if isinstance(self.dataset, MixedDataset) else (self.dataset, frame_id)
+        )
         cache = self._caches.get(id(source))
         if cache is None:
-            cache = self._caches[id(source)] = open_target_cache(source, self.cache_root, self.cfg.loss.visib_mode,
-                                                                 self.cfg.loss.normals)  # fmt: skip
+            cache = self._caches[id(source)] = open_target_cache(
+                source, self.cache_root, self.cfg.loss.visib_mode, self.cfg.loss.normals
+            )
         if self._renderer is None:
             from uni6d.render import PybulletRenderer
 

@@ -385,9 +385,10 @@ def list_backgrounds(folder: str) -> list[tuple[Path, Path | None]]:
     if not root.is_dir():
         raise ValueError(f"cfg.aug.background_dir {folder!r} is not a folder")
     images = sorted(
-        p for p in root.iterdir()
+        p
+        for p in root.iterdir()
         if p.suffix.lower() in _IMAGE_SUFFIXES and not p.name.endswith(BACKGROUND_DEPTH_SUFFIX)
-    )  # fmt: skip
+    )
     if not images:
         raise ValueError(f"cfg.aug.background_dir {folder!r} holds no .png / .jpg background images")
     out = []

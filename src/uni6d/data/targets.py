@@ -155,10 +155,14 @@ def _compute_crops(frame, models, renderer, visib_mode, normals, normal_max_dept
         if model.faces is None:
             raise ValueError(f"the model of obj_id {inst.obj_id} has no faces; re-projected targets need a mesh{where}")
         if inst.mask_full is not None and inst.mask_full.shape != (height, width):
-            raise ValueError(f"instance {i} (obj_id {inst.obj_id}): mask_full has shape {inst.mask_full.shape}, "
-                             f"the image is {(height, width)}{where}")
+            raise ValueError(
+                f"instance {i} (obj_id {inst.obj_id}): mask_full has shape {inst.mask_full.shape}, "
+                f"the image is {(height, width)}{where}"
+            )
         if visib_mode == "dataset" and inst.mask_visib is None:
-            raise ValueError(f"visib_mode='dataset' needs mask_visib, but instance {i} (obj_id {inst.obj_id}) has none{where}")
+            raise ValueError(
+                f"visib_mode='dataset' needs mask_visib, but instance {i} (obj_id {inst.obj_id}) has none{where}"
+            )
         if not renderer.has_mesh(inst.obj_id):
             renderer.add_mesh(inst.obj_id, model.vertices, model.faces)
         objects.append((inst.obj_id, inst.R_m2c, inst.t_m2c))
@@ -231,8 +235,15 @@ def _lift(depth: np.ndarray, box, K: np.ndarray, R: np.ndarray, t: np.ndarray) -
     return (np.where(valid, xyz, 0.0).astype(np.float32), np.where(valid, abc, 0.0).astype(np.float32))
 
 
-def _mesh_normals(model: ObjectModel, inst: Instance, face: np.ndarray | None, visible: np.ndarray,
-                  box, depth: np.ndarray, K: np.ndarray) -> np.ndarray:
+def _mesh_normals(
+    model: ObjectModel,
+    inst: Instance,
+    face: np.ndarray | None,
+    visible: np.ndarray,
+    box,
+    depth: np.ndarray,
+    K: np.ndarray,
+) -> np.ndarray:
     """(3, h, w) unit normals of the faces seen at the visible pixels, camera frame, facing the camera."""
     if face is None:
         raise ValueError("normals='mesh' needs a renderer that returns face ids (render(..., face_ids=True))")

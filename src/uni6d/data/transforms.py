@@ -295,9 +295,13 @@ class GeometricTransform:
         else:
             box = None
         return dataclasses.replace(
-            instance, R_m2c=instance.R_m2c.copy(), t_m2c=instance.t_m2c.copy(),
-            mask_visib=mask_visib, mask_full=mask_full, box=box,
-        )  # fmt: skip
+            instance,
+            R_m2c=instance.R_m2c.copy(),
+            t_m2c=instance.t_m2c.copy(),
+            mask_visib=mask_visib,
+            mask_full=mask_full,
+            box=box,
+        )
 
     def apply_frame(self, frame: RGBDFrame) -> RGBDFrame:
         """Apply the transform to rgb (linear), depth (nearest), every instance and ``K``.

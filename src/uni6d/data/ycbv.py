@@ -109,9 +109,7 @@ class YcbvDataset(PoseDataset):
         names = self._read_classes()
         base = PRESETS["ycbv"]
         # name "ycbv_orig": the preset's facts, but a model frame that differs from BOP ycbv.
-        self.info: DatasetInfo = dataclasses.replace(
-            base, name="ycbv_orig", obj_names={**base.obj_names, **names}
-        )
+        self.info: DatasetInfo = dataclasses.replace(base, name="ycbv_orig", obj_names={**base.obj_names, **names})
         self.obj_ids: tuple[int, ...] = self._check_obj_ids(obj_ids)
         self._explicit_obj_ids = obj_ids is not None
         self._frame_ids = self._list_frames(split)
@@ -130,8 +128,7 @@ class YcbvDataset(PoseDataset):
             expected = YCBV_OBJECTS.get(class_id)
             if expected is None:
                 raise DatasetError(
-                    f"{path} lists {len(lines)} classes; YCB-Video has {len(YCBV_OBJECTS)} "
-                    f"(line {class_id}: {name!r})"
+                    f"{path} lists {len(lines)} classes; YCB-Video has {len(YCBV_OBJECTS)} (line {class_id}: {name!r})"
                 )
             if name != expected:
                 raise DatasetError(
@@ -147,9 +144,7 @@ class YcbvDataset(PoseDataset):
         ids = tuple(sorted({int(i) for i in obj_ids}))
         unknown = [i for i in ids if i not in YCBV_OBJECTS]
         if unknown or not ids:
-            raise ValueError(
-                f"obj_ids must be YCB-Video class ids in 1..{len(YCBV_OBJECTS)}, got {list(obj_ids)}"
-            )
+            raise ValueError(f"obj_ids must be YCB-Video class ids in 1..{len(YCBV_OBJECTS)}, got {list(obj_ids)}")
         return ids
 
     def available_splits(self) -> list[str]:
@@ -287,9 +282,7 @@ class YcbvDataset(PoseDataset):
         """The ``-meta.mat`` holding the poses of ``frame_id``."""
         return Path(f"{self._frame_paths(frame_id)[0]}-meta.mat")
 
-    def _read_meta(
-        self, path: Path, frame_id: str, scene_id: int
-    ) -> tuple[np.ndarray, list[int], np.ndarray, float]:
+    def _read_meta(self, path: Path, frame_id: str, scene_id: int) -> tuple[np.ndarray, list[int], np.ndarray, float]:
         """Parse a meta.mat -> (poses (3, 4, N) float64 m, class ids (N,), K (3, 3), factor_depth)."""
         where = f"{path} (frame {frame_id})"
         if not path.is_file():
@@ -318,9 +311,7 @@ class YcbvDataset(PoseDataset):
         cls_indexes = [int(c) for c in cls_raw]
         unknown = [c for c in cls_indexes if c not in YCBV_OBJECTS]
         if unknown:
-            raise DatasetError(
-                f"{where}: cls_indexes {unknown} are not YCB-Video class ids 1..{len(YCBV_OBJECTS)}"
-            )
+            raise DatasetError(f"{where}: cls_indexes {unknown} are not YCB-Video class ids 1..{len(YCBV_OBJECTS)}")
         if len(set(cls_indexes)) != len(cls_indexes):
             # The label image cannot tell two instances of one class apart.
             raise DatasetError(
@@ -396,7 +387,5 @@ def _read_xyz(path: Path) -> np.ndarray:
     if not np.all(np.isfinite(points)):
         raise DatasetError(f"{path} has non-finite coordinates")
     if np.abs(points).max() > _MAX_POINT_ABS_M:
-        raise DatasetError(
-            f"{path} has coordinates up to {np.abs(points).max():g}; points.xyz must be in metres"
-        )
+        raise DatasetError(f"{path} has coordinates up to {np.abs(points).max():g}; points.xyz must be in metres")
     return points

@@ -154,8 +154,9 @@ def load_checkpoint(path: str | os.PathLike, map_location: str | torch.device = 
     with open(path, "rb") as f:
         kind = _file_kind(f.read(4096))
     if kind is not None:
-        raise ValueError(f"{path}: not a uni6d checkpoint (expected a torch .pth file written by uni6d train, "
-                         f"got {kind})")  # fmt: skip
+        raise ValueError(
+            f"{path}: not a uni6d checkpoint (expected a torch .pth file written by uni6d train, got {kind})"
+        )
     try:
         with warnings.catch_warnings():  # e.g. "Detected pickle protocol 4": the error below says it all
             warnings.simplefilter("ignore")
@@ -171,8 +172,10 @@ def load_checkpoint(path: str | os.PathLike, map_location: str | torch.device = 
             ) from None
         raise ValueError(f"{path}: a truncated or corrupt checkpoint ({_first_line(exc)})") from None
     except Exception as exc:  # noqa: BLE001 - a torn file fails in many ways (RuntimeError, EOFError, KeyError, ...)
-        raise ValueError(f"{path}: a truncated or corrupt checkpoint ({type(exc).__name__}: "
-                         f"{_first_line(exc) or 'ends early'}); copy or export it again") from None  # fmt: skip
+        raise ValueError(
+            f"{path}: a truncated or corrupt checkpoint ({type(exc).__name__}: "
+            f"{_first_line(exc) or 'ends early'}); copy or export it again"
+        ) from None
     if not isinstance(data, dict):
         raise ValueError(f"{path} holds a {type(data).__name__}, expected a dict (a checkpoint or a state_dict)")
     return data
@@ -194,8 +197,9 @@ def _state_dict_of(path_or_state: str | os.PathLike | Mapping[str, Any]) -> tupl
     if "model" in state and isinstance(state["model"], Mapping):
         state = state["model"]
     # modules may store plain data beside their tensors (nn.Module.get_extra_state)
-    bad = next((k for k, v in state.items() if not isinstance(v, torch.Tensor) and not k.endswith("_extra_state")),
-               None)
+    bad = next(
+        (k for k, v in state.items() if not isinstance(v, torch.Tensor) and not k.endswith("_extra_state")), None
+    )
     if bad is not None:
         raise ValueError(f"{source} is not a model state_dict: entry {bad!r} is not a tensor")
     return state, source
@@ -220,7 +224,7 @@ def load_model_weights(
     state, source = _state_dict_of(path_or_state)
     own = model.state_dict()
     if state and all(k.startswith("module.") for k in state) and not any(k.startswith("module.") for k in own):
-        state = {k[len("module."):]: v for k, v in state.items()}
+        state = {k[len("module.") :]: v for k, v in state.items()}
     shape_errors = [
         f"{k}: {tuple(v.shape)} in {source}, {tuple(own[k].shape)} in the model"
         for k, v in state.items()
@@ -279,8 +283,10 @@ def export_weights(src: str | os.PathLike, dst: str | os.PathLike, half: bool = 
         raise ValueError(f"{src} is not a uni6d training checkpoint (no format {CHECKPOINT_FORMAT!r} with a model)")
     out = {k: ckpt[k] for k in _INFERENCE_KEYS if k in ckpt}
     if half:
-        out["model"] = {k: v.half() if isinstance(v, torch.Tensor) and v.is_floating_point() else v
-                        for k, v in ckpt["model"].items()}  # fmt: skip
+        out["model"] = {
+            k: v.half() if isinstance(v, torch.Tensor) and v.is_floating_point() else v
+            for k, v in ckpt["model"].items()
+        }
     out["exported"] = {"from": str(src), "half": bool(half)}
     return save_checkpoint(dst, out)
 
@@ -331,9 +337,16 @@ def object_records(models: Mapping[int, Any], n_points: int = 300) -> list[dict[
         m = models[obj_id]
         pts = np.asarray(m.points, np.float32)
         pts = pts[:: max(1, -(-len(pts) // n_points))]
-        records.append({"obj_id": int(obj_id), "name": str(m.name), "diameter": float(m.diameter),
-                        "bbox_min": [float(v) for v in m.bbox_min], "bbox_size": [float(v) for v in m.bbox_size],
-                        "points": torch.from_numpy(np.ascontiguousarray(pts))})  # fmt: skip
+        records.append(
+            {
+                "obj_id": int(obj_id),
+                "name": str(m.name),
+                "diameter": float(m.diameter),
+                "bbox_min": [float(v) for v in m.bbox_min],
+                "bbox_size": [float(v) for v in m.bbox_size],
+                "points": torch.from_numpy(np.ascontiguousarray(pts)),
+            }
+        )
     return records
 
 
@@ -349,20 +362,36 @@ def read_checkpoint_objects(path_or_checkpoint: str | os.PathLike | Mapping[str,
     models = {}
     for r in records:
         pts = r["points"].double().numpy() if isinstance(r["points"], torch.Tensor) else np.asarray(r["points"], float)
-        models[int(r["obj_id"])] = ObjectModel(obj_id=int(r["obj_id"]), name=str(r["name"]), vertices=pts, faces=None,
-                                               points=pts, diameter=float(r["diameter"]),
-                                               bbox_min=np.asarray(r["bbox_min"], float),
-                                               bbox_size=np.asarray(r["bbox_size"], float))  # fmt: skip
+        models[int(r["obj_id"])] = ObjectModel(
+            obj_id=int(r["obj_id"]),
+            name=str(r["name"]),
+            vertices=pts,
+            faces=None,
+            points=pts,
+            diameter=float(r["diameter"]),
+            bbox_min=np.asarray(r["bbox_min"], float),
+            bbox_size=np.asarray(r["bbox_size"], float),
+        )
     return models
 
 
 # Training inputs a published file does not need and must not carry (they name the trainer's disk).
-_TRAINING_PATHS = (("data", "path"), ("model", "pretrained"), ("detector", "pretrained"), ("aug", "background_dir"),
-                   ("loss", "target_cache"))  # fmt: skip
+_TRAINING_PATHS = (
+    ("data", "path"),
+    ("model", "pretrained"),
+    ("detector", "pretrained"),
+    ("aug", "background_dir"),
+    ("loss", "target_cache"),
+)
 
 
-def publish_weights(src: str | os.PathLike, dst: str | os.PathLike, seg_checkpoint: str | os.PathLike | None = None,
-                    models: Mapping[int, Any] | None = None, half: bool = False) -> Path:  # fmt: skip
+def publish_weights(
+    src: str | os.PathLike,
+    dst: str | os.PathLike,
+    seg_checkpoint: str | os.PathLike | None = None,
+    models: Mapping[int, Any] | None = None,
+    half: bool = False,
+) -> Path:
     """Write the inference part of ``src`` to ``dst`` as a file that travels; returns ``dst``.
 
     Like :func:`export_weights` (no optimiser, scheduler, scaler or RNG state), and:
@@ -389,8 +418,10 @@ def publish_weights(src: str | os.PathLike, dst: str | os.PathLike, seg_checkpoi
     out = {k: ckpt[k] for k in _INFERENCE_KEYS if k in ckpt}
     half = bool(half or (ckpt.get("exported") or {}).get("half"))
     if half:
-        out["model"] = {k: v.half() if isinstance(v, torch.Tensor) and v.is_floating_point() else v
-                        for k, v in ckpt["model"].items()}  # fmt: skip
+        out["model"] = {
+            k: v.half() if isinstance(v, torch.Tensor) and v.is_floating_point() else v
+            for k, v in ckpt["model"].items()
+        }
     config = {k: dict(v) if isinstance(v, dict) else v for k, v in (ckpt.get("config") or {}).items()}
     for section, key in _TRAINING_PATHS:
         if isinstance(config.get(section), dict) and config[section].get(key):
@@ -403,13 +434,17 @@ def publish_weights(src: str | os.PathLike, dst: str | os.PathLike, seg_checkpoi
             raise ValueError(f"{src}: its step-1 checkpoint {seg} does not exist; pass seg_checkpoint")
         relative = os.path.relpath(seg.resolve(), dst.parent.resolve())
         if relative.startswith(".."):
-            raise ValueError(f"the step-1 checkpoint {seg} must lie in {dst.parent} (or below) to be recorded "
-                             "relative to the published file; copy it there")  # fmt: skip
+            raise ValueError(
+                f"the step-1 checkpoint {seg} must lie in {dst.parent} (or below) to be recorded "
+                "relative to the published file; copy it there"
+            )
         config["seg_checkpoint"] = extra["seg_checkpoint"] = Path(relative).as_posix()
     if models is not None:
         extra["objects"] = object_records(models)
     out["config"], out["extra_state"] = config, extra
     origin = Path(str((ckpt.get("exported") or {}).get("from") or src))  # the training run, when re-published
-    out["exported"] = {"from": Path(*origin.parts[-2:]).as_posix() if len(origin.parts) > 1 else origin.name,
-                       "half": half}  # fmt: skip
+    out["exported"] = {
+        "from": Path(*origin.parts[-2:]).as_posix() if len(origin.parts) > 1 else origin.name,
+        "half": half,
+    }
     return save_checkpoint(dst, out)

@@ -87,18 +87,25 @@ class PoseObjects:
     use_nearest: torch.Tensor
 
     @classmethod
-    def from_models(cls, models: Mapping[int, ObjectModel], class_ids: Sequence[int], n_points: int,
-                    symmetric_ids: Sequence[int] = ()) -> "PoseObjects":  # fmt: skip
+    def from_models(
+        cls,
+        models: Mapping[int, ObjectModel],
+        class_ids: Sequence[int],
+        n_points: int,
+        symmetric_ids: Sequence[int] = (),
+    ) -> "PoseObjects":
         points, sym_R, sym_t, nearest = [], [], [], []
         for obj_id in class_ids:
             model = models[obj_id]
             pts = np.asarray(model.points, np.float64)
             points.append(pts[farthest_point_sampling(pts, n_points)] if len(pts) > n_points else pts)
-            R_s, t_s = symmetry_transformations({
-                "diameter": model.diameter,
-                "symmetries_discrete": [np.asarray(T) for T in model.symmetries_discrete],
-                "symmetries_continuous": [dict(c) for c in model.symmetries_continuous],
-            })  # fmt: skip
+            R_s, t_s = symmetry_transformations(
+                {
+                    "diameter": model.diameter,
+                    "symmetries_discrete": [np.asarray(T) for T in model.symmetries_discrete],
+                    "symmetries_continuous": [dict(c) for c in model.symmetries_continuous],
+                }
+            )
             sym_R.append(torch.as_tensor(R_s, dtype=torch.float32))
             sym_t.append(torch.as_tensor(t_s, dtype=torch.float32))
             nearest.append(obj_id in set(symmetric_ids) and len(R_s) == 1)
@@ -143,8 +150,18 @@ def _aux_target(out_channels: Sequence[str], targets: Mapping[str, torch.Tensor]
 def _pose_terms(out, batch: PoseBatch, objects: PoseObjects, cfg: PoseConfig) -> dict[str, torch.Tensor]:
     k = batch.labels - 1
     t_pred = out.translation(batch.batch.centroids)
-    terms = {"rt": rt_loss(objects.points[k], out.R, t_pred, batch.R_gt, batch.t_gt, objects.sym_R[k],
-                           objects.sym_t[k], use_nearest=objects.use_nearest[k])}  # fmt: skip
+    terms = {
+        "rt": rt_loss(
+            objects.points[k],
+            out.R,
+            t_pred,
+            batch.R_gt,
+            batch.t_gt,
+            objects.sym_R[k],
+            objects.sym_t[k],
+            use_nearest=objects.use_nearest[k],
+        )
+    }
     if out.abc is not None:
         terms["abc"] = abc_loss(out.abc, batch.targets["abc"], batch.targets["mask"])
     if out.aux is not None:
@@ -153,8 +170,9 @@ def _pose_terms(out, batch: PoseBatch, objects: PoseObjects, cfg: PoseConfig) ->
     return terms
 
 
-def pose_loss(model: nn.Module, batch: PoseBatch, ctx: StepContext, *, cfg: PoseConfig,
-              objects: PoseObjects) -> dict[str, torch.Tensor]:  # fmt: skip
+def pose_loss(
+    model: nn.Module, batch: PoseBatch, ctx: StepContext, *, cfg: PoseConfig, objects: PoseObjects
+) -> dict[str, torch.Tensor]:
     """The engine's loss function of step 2 (bind ``cfg`` and ``objects`` with functools.partial)."""
     lambdas = {"rt": _lambda0(cfg, ctx), "abc": cfg.loss.lambda_abc, "depth": cfg.loss.lambda_depth}
     objects = objects.to(ctx.device)
@@ -204,8 +222,9 @@ def build_pose_network(cfg: PoseConfig, num_classes: int) -> nn.Module:
     return build_pose_model(cfg.model, cfg.input, num_classes)
 
 
-def run_pose_training(cfg: PoseConfig, out_dir: str | Path, data_path: str | None = None, resume: bool = False,
-                      progress: bool = True) -> TrainResult:  # fmt: skip
+def run_pose_training(
+    cfg: PoseConfig, out_dir: str | Path, data_path: str | None = None, resume: bool = False, progress: bool = True
+) -> TrainResult:
     """Train step 2 (or the Uni6D baseline, ``cfg.method``) into ``out_dir``.
 
     Args:
@@ -240,9 +259,21 @@ def run_pose_training(cfg: PoseConfig, out_dir: str | Path, data_path: str | Non
     loss_fn = functools.partial(pose_loss, cfg=cfg, objects=objects)
     # at image level the FPN rule pools every crop box from one or two levels, and a frame
     # without instances has no pose term: some parameters may get no gradient in a step
-    return train(model, train_set, pose_collate, loss_fn, cfg.optim, cfg.train, out_dir, to_dict(cfg),
-                 extra_state=extra, resume=resume, progress=progress, num_workers=cfg.data.num_workers,
-                 find_unused_parameters=True)  # fmt: skip
+    return train(
+        model,
+        train_set,
+        pose_collate,
+        loss_fn,
+        cfg.optim,
+        cfg.train,
+        out_dir,
+        to_dict(cfg),
+        extra_state=extra,
+        resume=resume,
+        progress=progress,
+        num_workers=cfg.data.num_workers,
+        find_unused_parameters=True,
+    )
 
 
 # --------------------------------------------------------------------------------------------
@@ -271,8 +302,10 @@ def recorded_seg_checkpoint(pose: PoseCheckpoint, checkpoint: str | Path, hint: 
     or the recorded file is gone. ``hint`` is added to the first message (e.g. another way out)."""
     path = pose.cfg.seg_checkpoint
     if not path:
-        raise ValueError(f"{checkpoint} is a Uni6Dv2 step-2 checkpoint that records no step-1 checkpoint: give its "
-                         f"--seg-checkpoint{hint}")  # fmt: skip
+        raise ValueError(
+            f"{checkpoint} is a Uni6Dv2 step-2 checkpoint that records no step-1 checkpoint: give its "
+            f"--seg-checkpoint{hint}"
+        )
     if not Path(path).is_file():
         raise ValueError(f"{checkpoint}: its config's seg_checkpoint {path!r} does not exist; pass --seg-checkpoint")
     return path
@@ -288,22 +321,30 @@ def load_pose_checkpoint(path: str | Path, device: str | torch.device = "cpu") -
     ckpt = load_checkpoint(path, map_location="cpu")
     extra = ckpt.get("extra_state") or {}
     if extra.get("task") != TASK:
-        raise ValueError(f"{path} is not a step-2 (pose) checkpoint (task {extra.get('task')!r}); "
-                         "a step-1 checkpoint goes to --seg-checkpoint")  # fmt: skip
+        raise ValueError(
+            f"{path} is not a step-2 (pose) checkpoint (task {extra.get('task')!r}); "
+            "a step-1 checkpoint goes to --seg-checkpoint"
+        )
     if not isinstance(ckpt.get("config"), dict) or not isinstance(extra.get("class_ids"), list):
         raise ValueError(f"{path} is not a complete uni6d step-2 checkpoint (no config or class ids)")
     cfg = from_dict(PoseConfig, ckpt["config"])
-    resolved = {"seg_checkpoint": resolve_recorded_path(path, cfg.seg_checkpoint),
-                "data": {**to_dict(cfg.data), "path": resolve_recorded_path(path, cfg.data.path)},
-                "model": {**to_dict(cfg.model), "pretrained": ""},
-                "detector": {**to_dict(cfg.detector), "pretrained": ""}}  # fmt: skip
+    resolved = {
+        "seg_checkpoint": resolve_recorded_path(path, cfg.seg_checkpoint),
+        "data": {**to_dict(cfg.data), "path": resolve_recorded_path(path, cfg.data.path)},
+        "model": {**to_dict(cfg.model), "pretrained": ""},
+        "detector": {**to_dict(cfg.detector), "pretrained": ""},
+    }
     cfg = from_dict(PoseConfig, {**to_dict(cfg), **resolved})
     class_ids = tuple(int(c) for c in extra["class_ids"])
     model = build_pose_network(cfg, len(class_ids))
     load_model_weights(model, ckpt["model"])
-    return PoseCheckpoint(model=model.to(device).eval(), cfg=cfg, class_ids=class_ids,
-                          crop_cfg=instance_crop_config(cfg, str(extra.get("dataset", ""))),
-                          objects=read_checkpoint_objects(ckpt))  # fmt: skip
+    return PoseCheckpoint(
+        model=model.to(device).eval(),
+        cfg=cfg,
+        class_ids=class_ids,
+        crop_cfg=instance_crop_config(cfg, str(extra.get("dataset", ""))),
+        objects=read_checkpoint_objects(ckpt),
+    )
 
 
 def gt_detections(frame: RGBDFrame) -> Detections:
@@ -336,13 +377,20 @@ class FramePoses:
 
     def select(self, keep: np.ndarray) -> "FramePoses":
         """The rows where ``keep`` (bool (N,)) is True."""
-        return FramePoses(*(None if getattr(self, f.name) is None else getattr(self, f.name)[keep]
-                            for f in dataclasses.fields(self)))  # fmt: skip
+        return FramePoses(
+            *(None if getattr(self, f.name) is None else getattr(self, f.name)[keep] for f in dataclasses.fields(self))
+        )
 
 
 def _empty_poses() -> FramePoses:
-    return FramePoses(np.zeros(0, np.int64), np.zeros(0), np.zeros((0, 3, 3)), np.zeros((0, 3)), np.zeros((0, 4)),
-                      np.zeros(0, np.int64))  # fmt: skip
+    return FramePoses(
+        np.zeros(0, np.int64),
+        np.zeros(0),
+        np.zeros((0, 3, 3)),
+        np.zeros((0, 3)),
+        np.zeros((0, 4)),
+        np.zeros(0, np.int64),
+    )
 
 
 class _Stopwatch:
@@ -364,9 +412,14 @@ class _Stopwatch:
 
 
 @torch.inference_mode()
-def estimate_frame(pose: PoseCheckpoint, frame: RGBDFrame, detections: Detections | None = None,
-                   device: str | torch.device = "cpu", timings: dict[str, float] | None = None,
-                   filled_depth_m: np.ndarray | None = None) -> FramePoses:  # fmt: skip
+def estimate_frame(
+    pose: PoseCheckpoint,
+    frame: RGBDFrame,
+    detections: Detections | None = None,
+    device: str | torch.device = "cpu",
+    timings: dict[str, float] | None = None,
+    filled_depth_m: np.ndarray | None = None,
+) -> FramePoses:
     """Poses of one frame: step 2 on ``detections`` (Uni6Dv2), or the Uni6D network's own.
 
     Args:
@@ -395,14 +448,18 @@ def estimate_frame(pose: PoseCheckpoint, frame: RGBDFrame, detections: Detection
         if n == 0:
             return _empty_poses()
         masks = (out["masks"].float() > 0.5).cpu().numpy()
-        dets = Detections(obj_ids=np.asarray(pose.class_ids)[out["labels"].cpu().numpy() - 1],
-                          scores=out["scores"].float().cpu().numpy(), boxes=out["boxes"].float().cpu().numpy(),
-                          masks=masks)  # fmt: skip
+        dets = Detections(
+            obj_ids=np.asarray(pose.class_ids)[out["labels"].cpu().numpy() - 1],
+            scores=out["scores"].float().cpu().numpy(),
+            boxes=out["boxes"].float().cpu().numpy(),
+            masks=masks,
+        )
         R = out["R"].float().cpu().numpy()
         t_out = out["t_out"].float()
         if pose.model.translation_mode == "centroid_residual":
-            batch = build_instance_batch(InputStack(stack.data[:1], stack.channels[:1]), frame, pose.crop_cfg,
-                                         detections=dets)  # fmt: skip
+            batch = build_instance_batch(
+                InputStack(stack.data[:1], stack.channels[:1]), frame, pose.crop_cfg, detections=dets
+            )
             t_out = t_out + batch.centroids.to(t_out)  # every detection has a box: none is skipped
         return FramePoses(dets.obj_ids, dets.scores, R, t_out.cpu().numpy(), dets.boxes, np.arange(n), masks=masks)
     if detections is None:
@@ -419,27 +476,32 @@ def estimate_frame(pose: PoseCheckpoint, frame: RGBDFrame, detections: Detection
     batch = batch.to(device)
     watch.lap("crop_mask")
     if cfg.method == "uni6d":
-        out = pose.model.pose_of_boxes([torch.from_numpy(stack.data).to(device)], [batch.boxes_crop], labels,
-                                        with_aux=False)
+        out = pose.model.pose_of_boxes(
+            [torch.from_numpy(stack.data).to(device)], [batch.boxes_crop], labels, with_aux=False
+        )
     elif full_image:
-        masks = (roi_masks([batch.masks_crop], [batch.boxes_crop], cfg.model.roi_size)
-                 if cfg.instance.apply_mask else None)  # fmt: skip
-        out = pose.model(torch.from_numpy(stack.data)[None].to(device), [batch.boxes_crop], labels, roi_masks=masks,
-                         with_aux=False)
+        masks = (
+            roi_masks([batch.masks_crop], [batch.boxes_crop], cfg.model.roi_size) if cfg.instance.apply_mask else None
+        )
+        out = pose.model(
+            torch.from_numpy(stack.data)[None].to(device), [batch.boxes_crop], labels, roi_masks=masks, with_aux=False
+        )
     else:
         out = pose.model(batch.inputs, [batch.boxes_crop[i : i + 1] for i in range(len(batch))], labels, with_aux=False)
     t = out.translation(batch.centroids)
     watch.lap("step2")
     idx = batch.indices.cpu().numpy()
     return FramePoses(
-        obj_ids=batch.obj_ids.cpu().numpy(), scores=batch.scores.float().cpu().numpy(), R=out.R.float().cpu().numpy(),
-        t=t.float().cpu().numpy(), boxes=batch.boxes_image.cpu().numpy(), det_index=kept_index[idx],
-    )  # fmt: skip
+        obj_ids=batch.obj_ids.cpu().numpy(),
+        scores=batch.scores.float().cpu().numpy(),
+        R=out.R.float().cpu().numpy(),
+        t=t.float().cpu().numpy(),
+        boxes=batch.boxes_image.cpu().numpy(),
+        det_index=kept_index[idx],
+    )
 
 
-def match_estimates(
-    frame: RGBDFrame, obj_ids: np.ndarray, scores: np.ndarray, boxes: np.ndarray
-) -> list[int | None]:
+def match_estimates(frame: RGBDFrame, obj_ids: np.ndarray, scores: np.ndarray, boxes: np.ndarray) -> list[int | None]:
     """For each GT instance of ``frame``, the index of the estimate scored against it, or None (missed).
 
     Per object, estimates in decreasing score take the unmatched GT instance of that object

@@ -97,9 +97,14 @@ def build_optimizer(
             continue
         backbone = factor != 1.0 and name.startswith(BACKBONE_PREFIXES)
         decayed = decay_norm_and_bias or param.ndim >= 2
-        group = groups.setdefault((backbone, not decayed), {
-            "params": [], "weight_decay": optim_cfg.weight_decay if decayed else 0.0,
-            "lr": optim_cfg.lr * (factor if backbone else 1.0)})  # fmt: skip
+        group = groups.setdefault(
+            (backbone, not decayed),
+            {
+                "params": [],
+                "weight_decay": optim_cfg.weight_decay if decayed else 0.0,
+                "lr": optim_cfg.lr * (factor if backbone else 1.0),
+            },
+        )
         group["params"].append(param)
     if not groups:
         raise ValueError(f"model {type(model).__name__} has no trainable parameter (all requires_grad=False)")

@@ -96,8 +96,9 @@ def seg_loss(model, batch, ctx: StepContext) -> dict[str, torch.Tensor]:
     return model(images, targets)
 
 
-def run_seg_training(cfg: SegConfig, out_dir: str | Path, data_path: str | None = None, resume: bool = False,
-                     progress: bool = True) -> TrainResult:
+def run_seg_training(
+    cfg: SegConfig, out_dir: str | Path, data_path: str | None = None, resume: bool = False, progress: bool = True
+) -> TrainResult:
     """Train step 1 (SPEC §2.2, §2.4) into ``out_dir``: checkpoints, logs, resolved config.
 
     Args:
@@ -122,8 +123,20 @@ def run_seg_training(cfg: SegConfig, out_dir: str | Path, data_path: str | None 
         "image_std": model.transform.image_std.tolist(),
         "dataset": frames.info.name,
     }
-    return train(model, train_set, collate_fn, seg_loss, cfg.optim, cfg.train, out_dir, to_dict(cfg),
-                 extra_state=extra, resume=resume, progress=progress, num_workers=cfg.data.num_workers)
+    return train(
+        model,
+        train_set,
+        collate_fn,
+        seg_loss,
+        cfg.optim,
+        cfg.train,
+        out_dir,
+        to_dict(cfg),
+        extra_state=extra,
+        resume=resume,
+        progress=progress,
+        num_workers=cfg.data.num_workers,
+    )
 
 
 @dataclass(frozen=True)
@@ -147,15 +160,23 @@ def load_seg_checkpoint(path: str | Path, device: str | torch.device = "cpu") ->
     if not isinstance(ckpt.get("config"), dict) or not isinstance(extra.get("class_ids"), list):
         raise ValueError(f"{path} is not a complete uni6d step-1 checkpoint (no config or class ids)")
     cfg = from_dict(SegConfig, ckpt["config"])
-    cfg = from_dict(SegConfig, {**to_dict(cfg), "model": {**to_dict(cfg.model), "pretrained": ""},
-                                "data": {**to_dict(cfg.data), "path": resolve_recorded_path(path, cfg.data.path)}})
+    cfg = from_dict(
+        SegConfig,
+        {
+            **to_dict(cfg),
+            "model": {**to_dict(cfg.model), "pretrained": ""},
+            "data": {**to_dict(cfg.data), "path": resolve_recorded_path(path, cfg.data.path)},
+        },
+    )
     class_ids = tuple(int(c) for c in extra["class_ids"])
     model = build_seg_model(cfg, num_classes=len(class_ids))
     load_model_weights(model, ckpt["model"])
     return SegCheckpoint(model=model.to(device).eval(), cfg=cfg, class_ids=class_ids)
 
 
-def to_detections(output: dict[str, torch.Tensor], class_ids: tuple[int, ...], mask_threshold: float = 0.5) -> Detections:
+def to_detections(
+    output: dict[str, torch.Tensor], class_ids: tuple[int, ...], mask_threshold: float = 0.5
+) -> Detections:
     """One image's ``RGBDMaskRCNN.detect`` output as :class:`~uni6d.structures.Detections`
     (labels 1..K mapped to obj_ids, mask probabilities thresholded)."""
     labels = output["labels"].cpu().numpy()
@@ -164,12 +185,15 @@ def to_detections(output: dict[str, torch.Tensor], class_ids: tuple[int, ...], m
         obj_ids=lookup[labels - 1],
         scores=output["scores"].float().cpu().numpy(),  # float(): bf16 under autocast
         boxes=output["boxes"].float().cpu().numpy(),
-        masks=(output["masks"].float().cpu().numpy() > mask_threshold).reshape(len(labels), *output["masks"].shape[-2:]),
+        masks=(output["masks"].float().cpu().numpy() > mask_threshold).reshape(
+            len(labels), *output["masks"].shape[-2:]
+        ),
     )
 
 
-def detect_frame(seg: SegCheckpoint, frame, device: str | torch.device = "cpu",
-                 filled_depth_m: np.ndarray | None = None) -> Detections:  # fmt: skip
+def detect_frame(
+    seg: SegCheckpoint, frame, device: str | torch.device = "cpu", filled_depth_m: np.ndarray | None = None
+) -> Detections:
     """Step 1 on one :class:`~uni6d.structures.RGBDFrame` at its native resolution
     (``filled_depth_m``: its depth already hole-completed with the step-1 config's method)."""
     image = frame_to_input(frame, seg.cfg, filled_depth_m).to(device)
@@ -178,8 +202,13 @@ def detect_frame(seg: SegCheckpoint, frame, device: str | torch.device = "cpu",
     return to_detections(out, seg.class_ids)
 
 
-def evaluate_seg(seg: SegCheckpoint, dataset: PoseDataset, max_frames: int = 0, progress: bool = True,
-                 device: str | torch.device = "cpu") -> SegEvaluator:
+def evaluate_seg(
+    seg: SegCheckpoint,
+    dataset: PoseDataset,
+    max_frames: int = 0,
+    progress: bool = True,
+    device: str | torch.device = "cpu",
+) -> SegEvaluator:
     """COCO box/mask AP and matched-instance mIoU of the detector on a split."""
     evaluator = SegEvaluator(obj_ids=seg.class_ids, names=dict(dataset.info.obj_names))
     ids = dataset.frame_ids()
@@ -192,8 +221,14 @@ def evaluate_seg(seg: SegCheckpoint, dataset: PoseDataset, max_frames: int = 0, 
     return evaluator
 
 
-def evaluate_seg_checkpoint(checkpoint: str | Path, out_dir: str | Path, data_path: str | None = None,
-                            split: str | None = None, max_frames: int = 0, progress: bool = True) -> dict:
+def evaluate_seg_checkpoint(
+    checkpoint: str | Path,
+    out_dir: str | Path,
+    data_path: str | None = None,
+    split: str | None = None,
+    max_frames: int = 0,
+    progress: bool = True,
+) -> dict:
     """``uni6d evaluate --step seg``: writes ``seg_results.md`` and ``seg_results.json`` to ``out_dir``."""
     torch.set_flush_denormal(True)
     seg = load_seg_checkpoint(checkpoint)
@@ -207,11 +242,20 @@ def evaluate_seg_checkpoint(checkpoint: str | Path, out_dir: str | Path, data_pa
     evaluator = evaluate_seg(seg, dataset, max_frames=max_frames, progress=progress)
     summary = evaluator.summary()
     out_dir = Path(out_dir)
-    header = (f"# Step-1 segmentation: {Path(checkpoint).name} on {path} [{split}]\n\n"
-              f"{summary['n_images']} images, {summary['n_gt']} GT instances, {summary['n_det']} detections. "
-              f"AP in percent (COCO 0.50:0.95), mIoU of matched instances in percent.\n\n")
+    header = (
+        f"# Step-1 segmentation: {Path(checkpoint).name} on {path} [{split}]\n\n"
+        f"{summary['n_images']} images, {summary['n_gt']} GT instances, {summary['n_det']} detections. "
+        f"AP in percent (COCO 0.50:0.95), mIoU of matched instances in percent.\n\n"
+    )
     write_text_atomic(out_dir / "seg_results.md", header + evaluator.to_markdown())
-    record = {"checkpoint": str(checkpoint), "data": str(path), "split": split, "max_frames": max_frames,
-              "summary": summary, "per_object": evaluator.per_object_rows(), "config": to_dict(seg.cfg)}
+    record = {
+        "checkpoint": str(checkpoint),
+        "data": str(path),
+        "split": split,
+        "max_frames": max_frames,
+        "summary": summary,
+        "per_object": evaluator.per_object_rows(),
+        "config": to_dict(seg.cfg),
+    }
     write_json_atomic(out_dir / "seg_results.json", json.loads(json.dumps(record, default=float)))
     return record

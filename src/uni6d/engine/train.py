@@ -283,8 +283,18 @@ def _check_int(value: Any, name: str, minimum: int) -> None:
         raise ValueError(f"{name} must be an integer >= {minimum}, got {value!r}")
 
 
-def _check_args(model: Any, dataset: Any, collate_fn: Any, loss_fn: Any, optim_cfg: Any, train_cfg: Any,
-                out_dir: Any, evaluate_fn: Any, eval_every_epochs: Any, num_workers: Any) -> Path:
+def _check_args(
+    model: Any,
+    dataset: Any,
+    collate_fn: Any,
+    loss_fn: Any,
+    optim_cfg: Any,
+    train_cfg: Any,
+    out_dir: Any,
+    evaluate_fn: Any,
+    eval_every_epochs: Any,
+    num_workers: Any,
+) -> Path:
     """Type and value checks that need no process group (so every rank fails alike); the run folder."""
     if not isinstance(model, nn.Module):
         raise TypeError(f"model must be a torch.nn.Module, got {type(model).__name__}")
@@ -382,10 +392,24 @@ def _json_float(x: float) -> float | str:
 class _Run:
     """The state of one training run (one per process)."""
 
-    def __init__(self, model: nn.Module, dataset: Dataset, collate_fn: Callable | None, loss_fn: LossFn,
-                 optim_cfg: OptimConfig, train_cfg: TrainConfig, out_dir: Path, config: dict[str, Any],
-                 extra_state: dict[str, Any], evaluate_fn: EvaluateFn | None, eval_every_epochs: int,
-                 progress: bool, num_workers: int, find_unused_parameters: bool, decay_norm_and_bias: bool) -> None:
+    def __init__(
+        self,
+        model: nn.Module,
+        dataset: Dataset,
+        collate_fn: Callable | None,
+        loss_fn: LossFn,
+        optim_cfg: OptimConfig,
+        train_cfg: TrainConfig,
+        out_dir: Path,
+        config: dict[str, Any],
+        extra_state: dict[str, Any],
+        evaluate_fn: EvaluateFn | None,
+        eval_every_epochs: int,
+        progress: bool,
+        num_workers: int,
+        find_unused_parameters: bool,
+        decay_norm_and_bias: bool,
+    ) -> None:
         self.dataset, self.collate_fn, self.loss_fn = dataset, collate_fn, loss_fn
         self.optim_cfg, self.train_cfg, self.out_dir = optim_cfg, train_cfg, out_dir
         self.config, self.extra_state = config, extra_state
@@ -415,8 +439,11 @@ class _Run:
         self.use_amp = bool(train_cfg.amp and self.device.type == "cuda")
         self.use_cpu_bf16 = self.device.type == "cpu" and resolve_cpu_bf16(train_cfg.cpu_bf16)
         if self.use_cpu_bf16 and not _cpu_has_bf16():
-            warnings.warn("train.cpu_bf16 is on but this CPU has neither AVX-512 BF16 nor AMX: bf16 autocast "
-                          "may run slower than fp32 here (set train.cpu_bf16=false)", stacklevel=3)  # fmt: skip
+            warnings.warn(
+                "train.cpu_bf16 is on but this CPU has neither AVX-512 BF16 nor AMX: bf16 autocast "
+                "may run slower than fp32 here (set train.cpu_bf16=false)",
+                stacklevel=3,
+            )
         self.model = wrap_model(model, self.info, find_unused_parameters)
         self.module = unwrap_model(self.model)
         # Built after the move to the device, so the optimiser state lives there too.
@@ -470,7 +497,9 @@ class _Run:
     def restore(self) -> None:
         path = self.out_dir / "last.pth"
         if not path.is_file():
-            raise FileNotFoundError(f"resume (--resume) asks to continue a run, but there is no checkpoint to resume from: {path}")
+            raise FileNotFoundError(
+                f"resume (--resume) asks to continue a run, but there is no checkpoint to resume from: {path}"
+            )
         if self.info.is_main:
             remove_stale_temporaries(self.out_dir)
         ckpt = load_checkpoint(path)
@@ -478,8 +507,11 @@ class _Run:
             raise ValueError(f"{path} is not a uni6d training checkpoint (no format {CHECKPOINT_FORMAT!r})")
         if ckpt["config"] != self.config:
             missing = object()
-            changed = sorted(k for k in {*ckpt["config"], *self.config}
-                             if ckpt["config"].get(k, missing) != self.config.get(k, missing))
+            changed = sorted(
+                k
+                for k in {*ckpt["config"], *self.config}
+                if ckpt["config"].get(k, missing) != self.config.get(k, missing)
+            )
             warnings.warn(f"resuming {path} with a different config (changed: {changed})", stacklevel=3)
         if (ckpt["iters_per_epoch"], ckpt["global_batch"]) != (self.iters_per_epoch, self.global_batch):
             warnings.warn(
@@ -604,10 +636,17 @@ class _Run:
         shown = ", ".join(f"{k}={v:.6g}" for k, v in values.items())
         if self.info.is_main:
             _log.warning("%s at iteration %d (epoch %d): %s; step skipped", reason, ctx.iteration, ctx.epoch, shown)
-            self.write_log({
-                "event": "bad_step", "reason": reason, "iteration": ctx.iteration, "epoch": ctx.epoch, "lr": lr,
-                "consecutive": self.consecutive_bad, "losses": {k: _json_float(v) for k, v in values.items()},
-            })
+            self.write_log(
+                {
+                    "event": "bad_step",
+                    "reason": reason,
+                    "iteration": ctx.iteration,
+                    "epoch": ctx.epoch,
+                    "lr": lr,
+                    "consecutive": self.consecutive_bad,
+                    "losses": {k: _json_float(v) for k, v in values.items()},
+                }
+            )
         if self.consecutive_bad >= self.train_cfg.max_bad_steps:
             raise RuntimeError(
                 f"training stopped: {self.consecutive_bad} consecutive steps with a {reason} "
@@ -635,16 +674,28 @@ class _Run:
                 metrics = {str(k): float(v) for k, v in result.items()}
             except (TypeError, ValueError) as exc:
                 raise TypeError(f"evaluate_fn must return a dict of floats: {exc}") from exc
-            self.write_log({"event": "eval", "iteration": self.iteration, "epoch": ctx.epoch,
-                            "metrics": {k: _json_float(v) for k, v in metrics.items()}})
+            self.write_log(
+                {
+                    "event": "eval",
+                    "iteration": self.iteration,
+                    "epoch": ctx.epoch,
+                    "metrics": {k: _json_float(v) for k, v in metrics.items()},
+                }
+            )
             self.scalars("eval", metrics, self.iteration)
         # The other ranks wait here while rank 0 evaluates, then learn its metrics.
         self.metrics = broadcast_object(metrics)
 
     def _ctx(self, epoch: int, iteration: int) -> StepContext:
-        return StepContext(epoch=epoch, iteration=iteration, iters_per_epoch=self.iters_per_epoch,
-                           total_iters=self.total_iters, device=self.device, rank=self.info.rank,
-                           world_size=self.info.world_size)
+        return StepContext(
+            epoch=epoch,
+            iteration=iteration,
+            iters_per_epoch=self.iters_per_epoch,
+            total_iters=self.total_iters,
+            device=self.device,
+            rank=self.info.rank,
+            world_size=self.info.world_size,
+        )
 
     # -- the loop ------------------------------------------------------------------------------
 
@@ -668,8 +719,14 @@ class _Run:
         from tqdm.auto import tqdm
 
         cfg = self.train_cfg
-        bar = tqdm(total=self.total_iters, initial=self.iteration, desc="train", unit="it", dynamic_ncols=True,
-                   disable=not (self.progress and self.info.is_main))
+        bar = tqdm(
+            total=self.total_iters,
+            initial=self.iteration,
+            desc="train",
+            unit="it",
+            dynamic_ncols=True,
+            disable=not (self.progress and self.info.is_main),
+        )
         sums: torch.Tensor | None = None
         keys: list[str] = []
         good_in_window, steps_in_window, window_start = 0, 0, time.perf_counter()
@@ -709,8 +766,16 @@ class _Run:
         self.losses = means
         if not self.info.is_main:
             return
-        self.write_log({"event": "train", "iteration": ctx.iteration, "epoch": ctx.epoch, "lr": lr,
-                        "images_per_s": rate, "losses": {k: _json_float(v) for k, v in means.items()}})
+        self.write_log(
+            {
+                "event": "train",
+                "iteration": ctx.iteration,
+                "epoch": ctx.epoch,
+                "lr": lr,
+                "images_per_s": rate,
+                "losses": {k: _json_float(v) for k, v in means.items()},
+            }
+        )
         self.scalars("train", {**means, "lr": lr, "images_per_s": rate}, ctx.iteration)
         bar.set_postfix(loss=f"{means['loss']:.4g}", lr=f"{lr:.3g}", refresh=False)
 
@@ -784,8 +849,9 @@ def train(
         RuntimeError: ``train_cfg.max_bad_steps`` consecutive non-finite losses.
     """
     start = time.perf_counter()
-    out = _check_args(model, dataset, collate_fn, loss_fn, optim_cfg, train_cfg, out_dir, evaluate_fn,
-                      eval_every_epochs, num_workers)
+    out = _check_args(
+        model, dataset, collate_fn, loss_fn, optim_cfg, train_cfg, out_dir, evaluate_fn, eval_every_epochs, num_workers
+    )
     if dataclasses.is_dataclass(config_dict) and not isinstance(config_dict, type):
         config_dict = to_dict(config_dict)
     if not isinstance(config_dict, Mapping):
@@ -799,10 +865,27 @@ def train(
     if not isinstance(resume, bool):
         raise TypeError(f"resume must be True or False, got {resume!r}")
     if not resume and (out / "last.pth").exists():
-        raise ValueError(f"out_dir (--out) {out} already holds a run (last.pth); resume it (--resume) or choose another out_dir")
+        raise ValueError(
+            f"out_dir (--out) {out} already holds a run (last.pth); resume it (--resume) or choose another out_dir"
+        )
 
-    run = _Run(model, dataset, collate_fn, loss_fn, optim_cfg, train_cfg, out, config, extra, evaluate_fn,
-               eval_every_epochs, progress, num_workers, find_unused_parameters, decay_norm_and_bias)
+    run = _Run(
+        model,
+        dataset,
+        collate_fn,
+        loss_fn,
+        optim_cfg,
+        train_cfg,
+        out,
+        config,
+        extra,
+        evaluate_fn,
+        eval_every_epochs,
+        progress,
+        num_workers,
+        find_unused_parameters,
+        decay_norm_and_bias,
+    )
     if resume:
         run.restore()
     run.open_logs(resumed=resume)

@@ -29,12 +29,15 @@ def check_intrinsics(K, name: str = "K") -> np.ndarray:
     try:
         arr = np.asarray(K)
     except Exception as exc:  # e.g. a ragged list
-        raise TypeError(f"{name} must be a 3x3 numeric intrinsics matrix in pixels, got {type(K).__name__}: {exc}") from exc
+        raise TypeError(
+            f"{name} must be a 3x3 numeric intrinsics matrix in pixels, got {type(K).__name__}: {exc}"
+        ) from exc
     if arr.dtype == object:  # e.g. a list mixing numbers and None or other objects
         odd = [v for v in arr.flat if not isinstance(v, numbers.Real) or isinstance(v, bool)]
         if odd:
-            raise TypeError(f"{name} must be a 3x3 numeric intrinsics matrix in pixels, got non-numeric "
-                            f"entries {odd[:3]!r}")  # fmt: skip
+            raise TypeError(
+                f"{name} must be a 3x3 numeric intrinsics matrix in pixels, got non-numeric entries {odd[:3]!r}"
+            )
         arr = arr.astype(np.float64)
     if not (np.issubdtype(arr.dtype, np.floating) or np.issubdtype(arr.dtype, np.integer)):
         raise TypeError(f"{name} must be a 3x3 numeric intrinsics matrix in pixels, got non-numeric dtype {arr.dtype}")

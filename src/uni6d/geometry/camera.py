@@ -353,9 +353,13 @@ def _warp(image: np.ndarray, M: np.ndarray, out_size: tuple[int, int], interpola
             )
     if interpolation == "linear" or image.dtype in _CV2_NEAREST:
         out = cv2.warpAffine(
-            np.ascontiguousarray(image), M, (width, height), flags=_INTERPOLATIONS[interpolation],
-            borderMode=cv2.BORDER_CONSTANT, borderValue=0,
-        )  # fmt: skip
+            np.ascontiguousarray(image),
+            M,
+            (width, height),
+            flags=_INTERPOLATIONS[interpolation],
+            borderMode=cv2.BORDER_CONSTANT,
+            borderValue=0,
+        )
         return out.reshape(out_shape)
     # Nearest for dtypes OpenCV lacks (bool, int64, ...): warp the flat pixel index, then gather.
     source = np.arange(image.shape[0] * image.shape[1], dtype=np.int32).reshape(image.shape[:2])

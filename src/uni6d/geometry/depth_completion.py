@@ -97,9 +97,7 @@ def _zero_non_finite(depth: np.ndarray) -> None:
         depth[bad] = 0.0
 
 
-def _prepare(
-    depth_m: np.ndarray, max_depth: float, blur_type: str
-) -> tuple[np.ndarray, np.float32]:
+def _prepare(depth_m: np.ndarray, max_depth: float, blur_type: str) -> tuple[np.ndarray, np.float32]:
     """Validate and return a private C-contiguous float32 copy with non-finite pixels at 0."""
     depth = check_depth_m(depth_m, "depth_m")
     is_number = isinstance(max_depth, (int, float, np.integer, np.floating))

@@ -84,9 +84,7 @@ def _check_array(depth_m, name: str) -> np.ndarray:
     if depth_m.ndim != 2:
         raise ValueError(f"{name} must have shape (H, W), got {depth_m.shape}")
     if not np.issubdtype(depth_m.dtype, np.floating):
-        raise TypeError(
-            f"{name} must be float32 metres, got {depth_m.dtype} — apply the dataset's depth_scale first"
-        )
+        raise TypeError(f"{name} must be float32 metres, got {depth_m.dtype} — apply the dataset's depth_scale first")
     if depth_m.size == 0:
         raise ValueError(f"{name} must not be empty, got shape {depth_m.shape}")
     return depth_m
@@ -106,7 +104,7 @@ def _extremes(depth_m: np.ndarray) -> tuple[float, float, bool]:
 def _median_valid(depth_m: np.ndarray, all_finite: bool) -> float:
     """Median of the finite > 0 pixels, on a strided subsample; NaN when there is none."""
     step = max(1, int(math.sqrt(depth_m.size / _MEDIAN_SAMPLE_PX)))
-    for sample in ((depth_m[::step, ::step], depth_m) if step > 1 else (depth_m,)):
+    for sample in (depth_m[::step, ::step], depth_m) if step > 1 else (depth_m,):
         keep = sample > 0 if all_finite else (sample > 0) & np.isfinite(sample)
         valid = sample[keep]
         if valid.size:
@@ -188,8 +186,9 @@ def _judge_median(median: float, name: str, require_valid: bool, hint: str) -> f
     return median
 
 
-def sanitize_depth_m(depth_m, name: str = "depth_m", *, max_range_m: float = MAX_RANGE_M,
-                     require_valid: bool = True, hint: str = "") -> tuple[np.ndarray, DepthStats]:  # fmt: skip
+def sanitize_depth_m(
+    depth_m, name: str = "depth_m", *, max_range_m: float = MAX_RANGE_M, require_valid: bool = True, hint: str = ""
+) -> tuple[np.ndarray, DepthStats]:
     """A frame's depth through the rule: checked, far and NaN/inf pixels set to 0, counted.
 
     Args:

@@ -127,15 +127,12 @@ def depth_normals_mm(
         length except where the per-channel median mixed directions).
     """
     if not isinstance(depth_mm, np.ndarray):
-        raise TypeError(
-            f"depth_mm must be a numpy array (H, W) uint16 mm, got {type(depth_mm).__name__}"
-        )
+        raise TypeError(f"depth_mm must be a numpy array (H, W) uint16 mm, got {type(depth_mm).__name__}")
     if depth_mm.ndim != 2:
         raise ValueError(f"depth_mm must have shape (H, W), got {depth_mm.shape}")
     if depth_mm.dtype != np.uint16:
         raise TypeError(
-            f"depth_mm must be uint16 millimetres, got {depth_mm.dtype} — use depth_normals "
-            f"for float metres"
+            f"depth_mm must be uint16 millimetres, got {depth_mm.dtype} — use depth_normals for float metres"
         )
     fx32, fy32 = _positive_float32(fx, "fx"), _positive_float32(fy, "fy")
     r = _offset(offset_px)

@@ -209,12 +209,18 @@ def quaternion_to_matrix(q: Array) -> Array:
     s = 2.0 / norm2  # normalises q implicitly
     R = torch.stack(
         [
-            1 - s * (y * y + z * z), s * (x * y - z * w), s * (x * z + y * w),
-            s * (x * y + z * w), 1 - s * (x * x + z * z), s * (y * z - x * w),
-            s * (x * z - y * w), s * (y * z + x * w), 1 - s * (x * x + y * y),
+            1 - s * (y * y + z * z),
+            s * (x * y - z * w),
+            s * (x * z + y * w),
+            s * (x * y + z * w),
+            1 - s * (x * x + z * z),
+            s * (y * z - x * w),
+            s * (x * z - y * w),
+            s * (y * z + x * w),
+            1 - s * (x * x + y * y),
         ],
         dim=-1,
-    )  # fmt: skip
+    )
     return R.reshape(q.shape[:-1] + (3, 3))
 
 
@@ -409,8 +415,10 @@ def is_rotation_matrix(R: Array, atol: float = 1e-5) -> Array:
         (*,) bool mask (numpy bool for numpy input).
     """
     check_matrix_shape(R, 3, 3, "R")
-    if isinstance(atol, bool) or not isinstance(atol, (int, float, np.integer, np.floating)) or not (
-        math.isfinite(atol) and atol >= 0
+    if (
+        isinstance(atol, bool)
+        or not isinstance(atol, (int, float, np.integer, np.floating))
+        or not (math.isfinite(atol) and atol >= 0)
     ):
         raise ValueError(f"atol must be a finite number >= 0, got {atol!r}")
     eye = torch.eye(3, dtype=R.dtype, device=R.device)

@@ -293,8 +293,15 @@ def _closest_symmetric_gt(points, R_pred, t_pred, R_gt, t_gt, R_s, t_s):
             for length in torch.unique(lengths).tolist():
                 items = torch.nonzero(lengths == length).squeeze(1)
                 if length > 1:
-                    best[items] = _argmin_symmetry(points[items], R_pred[items], t_pred[items], R_gt[items],
-                                                   t_gt[items], R_s[items, :length], t_s[items, :length])  # fmt: skip
+                    best[items] = _argmin_symmetry(
+                        points[items],
+                        R_pred[items],
+                        t_pred[items],
+                        R_gt[items],
+                        t_gt[items],
+                        R_s[items, :length],
+                        t_s[items, :length],
+                    )
     rows = torch.arange(B, device=points.device)
     R_sel, t_sel = R_s[rows, best], t_s[rows, best]
     return R_gt @ R_sel, (R_gt @ t_sel[..., None]).squeeze(-1) + t_gt
@@ -630,8 +637,10 @@ def lambda0_schedule(
         raise ValueError(f"milestones must be strictly increasing, got {ms}")
     if len(values) != len(ms) + 1:
         raise ValueError(f"values must hold len(milestones) + 1 = {len(ms) + 1} weights, got {len(values)}")
-    if any(isinstance(v, bool) or not isinstance(v, (int, float, np.integer, np.floating)) or not math.isfinite(v)
-           for v in values):
+    if any(
+        isinstance(v, bool) or not isinstance(v, (int, float, np.integer, np.floating)) or not math.isfinite(v)
+        for v in values
+    ):
         raise ValueError(f"values must be finite numbers, got {list(values)}")
     return float(values[bisect.bisect_right(ms, int(epoch))])
 

@@ -125,9 +125,7 @@ def accuracy_within(distances, threshold) -> float:
         raise TypeError(f"threshold must be a number or an (N,) array of metres, got dtype {thr.dtype}")
     thr = thr.astype(np.float64)
     if thr.ndim != 0 and thr.shape != d.shape:
-        raise ValueError(
-            f"threshold must be a scalar or have the shape of distances {d.shape}, got {thr.shape}"
-        )
+        raise ValueError(f"threshold must be a scalar or have the shape of distances {d.shape}, got {thr.shape}")
     if np.any(np.isnan(thr)) or np.any(thr < 0):
         raise ValueError(f"threshold must be >= 0 metres and not NaN, got min {float(np.min(thr)):g}")
     return float(np.mean(d < thr))

@@ -130,9 +130,7 @@ def stack_symmetries(syms) -> tuple[np.ndarray, np.ndarray]:
     elif isinstance(syms, Sequence) and len(syms) > 0 and all(isinstance(s, Mapping) for s in syms):
         try:
             R_s = np.stack([_as_float_array(s["R"], f"syms[{i}]['R']") for i, s in enumerate(syms)])
-            t_s = np.stack(
-                [_as_float_array(s["t"], f"syms[{i}]['t']").reshape(-1) for i, s in enumerate(syms)]
-            )
+            t_s = np.stack([_as_float_array(s["t"], f"syms[{i}]['t']").reshape(-1) for i, s in enumerate(syms)])
         except KeyError as exc:
             raise ValueError(f"every entry of syms needs keys 'R' and 't', missing {exc}") from exc
         except ValueError as exc:

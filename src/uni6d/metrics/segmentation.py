@@ -293,34 +293,40 @@ class SegEvaluator:
         self._n_gt_empty += n_empty
         records = []
         for k, (oid, mask, box) in enumerate(zip(gt_ids, gt_masks, gt_boxes)):
-            self._gt_anns.append({
-                "id": len(self._gt_anns) + 1,
-                "image_id": image_id,
-                "category_id": oid,
-                "bbox": _coco_box(box),
-                "area": int(np.count_nonzero(mask)),
-                "segmentation": encode_mask_rle(mask),
-                "iscrowd": 0,
-            })
+            self._gt_anns.append(
+                {
+                    "id": len(self._gt_anns) + 1,
+                    "image_id": image_id,
+                    "category_id": oid,
+                    "bbox": _coco_box(box),
+                    "area": int(np.count_nonzero(mask)),
+                    "segmentation": encode_mask_rle(mask),
+                    "iscrowd": 0,
+                }
+            )
             d = int(gt_to_det[k])
-            records.append({
-                "image_key": key,
-                "obj_id": oid,
-                "gt_index": gt_index[k],
-                "det_index": d,
-                "iou": float(gt_iou[k]),
-                "score": float(detections.scores[d]) if d >= 0 else float("nan"),
-            })
+            records.append(
+                {
+                    "image_key": key,
+                    "obj_id": oid,
+                    "gt_index": gt_index[k],
+                    "det_index": d,
+                    "iou": float(gt_iou[k]),
+                    "score": float(detections.scores[d]) if d >= 0 else float("nan"),
+                }
+            )
         for j in range(len(detections)):
-            self._dt_anns.append({
-                "id": len(self._dt_anns) + 1,
-                "image_id": image_id,
-                "category_id": int(det_ids[j]),
-                "bbox": _coco_box(detections.boxes[j]),
-                "segmentation": encode_mask_rle(detections.masks[j]),
-                "score": float(detections.scores[j]),
-                "mask_area": int(np.count_nonzero(detections.masks[j])),
-            })
+            self._dt_anns.append(
+                {
+                    "id": len(self._dt_anns) + 1,
+                    "image_id": image_id,
+                    "category_id": int(det_ids[j]),
+                    "bbox": _coco_box(detections.boxes[j]),
+                    "segmentation": encode_mask_rle(detections.masks[j]),
+                    "score": float(detections.scores[j]),
+                    "mask_area": int(np.count_nonzero(detections.masks[j])),
+                }
+            )
         self._records.extend(records)
         self._cache = None
         return [dict(r) for r in records]
@@ -432,17 +438,19 @@ class SegEvaluator:
             ious = np.array([r["iou"] for r in self._records if r["obj_id"] == oid])
             n_det = sum(a["category_id"] == oid for a in self._dt_anns)
             n_matched = int(np.count_nonzero([r["det_index"] >= 0 for r in self._records if r["obj_id"] == oid]))
-            rows.append({
-                "obj_id": oid,
-                "name": self._name(oid),
-                "n_gt": int(ious.size),
-                "n_det": int(n_det),
-                "n_matched": n_matched,
-                "n_missed": int(ious.size) - n_matched,
-                "n_fp": int(n_det) - n_matched,
-                **dict(zip(_AP_KEYS, (*box[k], *segm[k]))),
-                "miou": 100.0 * float(ious.mean()) if ious.size else float("nan"),
-            })
+            rows.append(
+                {
+                    "obj_id": oid,
+                    "name": self._name(oid),
+                    "n_gt": int(ious.size),
+                    "n_det": int(n_det),
+                    "n_matched": n_matched,
+                    "n_missed": int(ious.size) - n_matched,
+                    "n_fp": int(n_det) - n_matched,
+                    **dict(zip(_AP_KEYS, (*box[k], *segm[k]))),
+                    "miou": 100.0 * float(ious.mean()) if ious.size else float("nan"),
+                }
+            )
         self._cache = {"rows": rows}
         return self._cache
 
@@ -486,6 +494,7 @@ class SegEvaluator:
         COCO AP has no pooled form, so the ALL row leaves the AP cells empty; the MEAN row
         holds COCO's overall AP. "n/a" marks an object without ground truth.
         """
+
         def cell(v: float) -> str:
             return "n/a" if math.isnan(v) else f"{v:.{decimals}f}"
 

@@ -42,9 +42,15 @@ from .segmentation.maskrcnn import (
 )
 
 __all__ = [
-    "NORMS", "SEG_BACKBONES", "SEG_GROUPS", "norm_layer", "load_pretrained", "build_seg_model", "build_pose_model",
+    "NORMS",
+    "SEG_BACKBONES",
+    "SEG_GROUPS",
+    "norm_layer",
+    "load_pretrained",
+    "build_seg_model",
+    "build_pose_model",
     "build_uni6d_model",
-]  # fmt: skip
+]
 
 logger = logging.getLogger(__name__)
 
@@ -137,7 +143,9 @@ def _backbone(m: SegModelConfig | PoseModelConfig, in_channels: int) -> nn.Modul
 # step 1: RGB-D Mask R-CNN
 # --------------------------------------------------------------------------------------------
 def _detector(
-    m: SegModelConfig, channels: tuple[str, ...], normalisation: tuple[Sequence[float], Sequence[float]],
+    m: SegModelConfig,
+    channels: tuple[str, ...],
+    normalisation: tuple[Sequence[float], Sequence[float]],
     num_classes: int,
 ) -> RGBDMaskRCNN:
     """The Mask R-CNN of a detector config over ``channels`` normalised by ``(mean, std)``, with
@@ -148,16 +156,22 @@ def _detector(
         transform=RGBDTransform(mean, std, min_size=m.min_size, max_size=m.max_size),
         backbone=backbone,
         rpn=build_rpn(
-            backbone.out_channels, anchor_sizes=m.anchor_sizes, batch_size_per_image=m.rpn_batch_size,
+            backbone.out_channels,
+            anchor_sizes=m.anchor_sizes,
+            batch_size_per_image=m.rpn_batch_size,
             pre_nms_top_n=(m.rpn_pre_nms_train, m.rpn_pre_nms_test),
             post_nms_top_n=(m.rpn_post_nms_train, m.rpn_post_nms_test),
         ),
         roi_heads=build_roi_heads(
-            backbone.out_channels, num_classes, representation_size=m.representation_size,
-            mask_head_layers=m.mask_head_layers, mask_head_channels=m.mask_head_channels,
-            batch_size_per_image=m.box_batch_size, score_thresh=m.box_score_thresh,
+            backbone.out_channels,
+            num_classes,
+            representation_size=m.representation_size,
+            mask_head_layers=m.mask_head_layers,
+            mask_head_channels=m.mask_head_channels,
+            batch_size_per_image=m.box_batch_size,
+            score_thresh=m.box_score_thresh,
             detections_per_img=m.box_detections_per_img,
-        ),  # fmt: skip
+        ),
         channels=channels,
     )
     if m.pretrained:
@@ -238,8 +252,14 @@ def build_pose_model(
         backbone=backbone,
         roi_pool=MultiLevelRoIAlign(output_size=m.roi_size, sampling_ratio=2, canonical_scale=m.roi_canonical_scale),
         denoiser=denoiser,
-        rt_head=RTHead(width, num_classes, m.roi_size, conv_channels=m.rt_conv_channels, fc_channels=m.rt_fc_channels,
-                       norm=m.rt_head_norm),
+        rt_head=RTHead(
+            width,
+            num_classes,
+            m.roi_size,
+            conv_channels=m.rt_conv_channels,
+            fc_channels=m.rt_fc_channels,
+            norm=m.rt_head_norm,
+        ),
         aux_head=AuxReconstructionHead(width, m.aux_targets) if m.aux_targets else None,
         abc_head=AbcHead(width, num_classes, m.abc_head_layers, m.abc_head_channels) if m.abc else None,
         channels=channels,
@@ -296,8 +316,14 @@ def build_uni6d_model(
     return Uni6DNet(
         detector=detector,
         roi_pool=MultiLevelRoIAlign(output_size=p.roi_size, sampling_ratio=2, canonical_scale=p.roi_canonical_scale),
-        rt_head=RTHead(width, num_classes, p.roi_size, conv_channels=p.rt_conv_channels, fc_channels=p.rt_fc_channels,
-                       norm=p.rt_head_norm),
+        rt_head=RTHead(
+            width,
+            num_classes,
+            p.roi_size,
+            conv_channels=p.rt_conv_channels,
+            fc_channels=p.rt_fc_channels,
+            norm=p.rt_head_norm,
+        ),
         abc_head=AbcHead(width, num_classes, p.abc_head_layers, p.abc_head_channels) if p.abc else None,
         translation_mode=p.translation,
     )

@@ -393,7 +393,9 @@ class PybulletRenderer:
             if isinstance(mesh_id, bool) or not isinstance(mesh_id, (int, np.integer)):
                 raise TypeError(f"objects[{i}] mesh_id must be an int, got {type(mesh_id).__name__}")
             if int(mesh_id) not in self._meshes:
-                raise KeyError(f"objects[{i}]: mesh_id {int(mesh_id)} is not registered (known: {list(self.mesh_ids)}); call add_mesh first")
+                raise KeyError(
+                    f"objects[{i}]: mesh_id {int(mesh_id)} is not registered (known: {list(self.mesh_ids)}); call add_mesh first"
+                )
             R = np.asarray(R, dtype=np.float64)
             t = np.asarray(t, dtype=np.float64).reshape(-1)
             if R.shape != (3, 3) or not np.all(np.isfinite(R)):

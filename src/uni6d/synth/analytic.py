@@ -121,7 +121,9 @@ def render_scene(scene: AnalyticScene) -> RenderedScene:
             b = np.asarray(obj.base, float)
             d_perp = d - (d @ a)[..., None] * a
             m_perp = -b - (-b @ a) * a
-            s = _smallest_positive_root((d_perp * d_perp).sum(-1), 2 * (d_perp @ m_perp), m_perp @ m_perp - obj.radius**2)
+            s = _smallest_positive_root(
+                (d_perp * d_perp).sum(-1), 2 * (d_perp @ m_perp), m_perp @ m_perp - obj.radius**2
+            )
             s_f = np.where(np.isfinite(s), s, 0.0)
             along = (d * s_f[..., None] - b) @ a
             s = np.where((along >= 0) & (along <= obj.height), s, np.inf)
@@ -160,7 +162,13 @@ def default_scene(height: int = 480, width: int = 640) -> AnalyticScene:
     ``K`` is the YCB-Video camera 1 scaled to the requested size.
     """
     s = width / 640.0
-    K = np.array([[1066.778 * s * 0.6, 0.0, (312.9869 + 0.5) * s - 0.5], [0.0, 1067.487 * s * 0.6, (241.3109 + 0.5) * s - 0.5], [0.0, 0.0, 1.0]])
+    K = np.array(
+        [
+            [1066.778 * s * 0.6, 0.0, (312.9869 + 0.5) * s - 0.5],
+            [0.0, 1067.487 * s * 0.6, (241.3109 + 0.5) * s - 0.5],
+            [0.0, 0.0, 1.0],
+        ]
+    )
     up = np.array([0.0, -0.8, -0.6])  # plane normal pointing up-and-towards the camera
     up /= np.linalg.norm(up)
     p0 = np.array([0.0, 0.05, 0.85])
@@ -177,10 +185,14 @@ def default_scene(height: int = 480, width: int = 640) -> AnalyticScene:
         Cylinder(tuple(on_plane(0.02, 0.05)), tuple(up), 0.035, 0.10, (0.2, 0.4, 0.85)),
         Cylinder(tuple(on_plane(0.10, 0.12)), tuple(up), 0.03, 0.13, (0.8, 0.7, 0.15)),
     )
-    return AnalyticScene(K=K, height=height, width=width, plane_point=tuple(p0), plane_normal=tuple(up), objects=objects)
+    return AnalyticScene(
+        K=K, height=height, width=width, plane_point=tuple(p0), plane_normal=tuple(up), objects=objects
+    )
 
 
-def punch_holes(depth_m: np.ndarray, labels: np.ndarray, seed: int = 0, n_blobs: int = 6, speckle: float = 0.003) -> np.ndarray:
+def punch_holes(
+    depth_m: np.ndarray, labels: np.ndarray, seed: int = 0, n_blobs: int = 6, speckle: float = 0.003
+) -> np.ndarray:
     """Sensor-like missing depth on an exact map: elliptic blobs, dropouts at label edges, speckle.
 
     Args:

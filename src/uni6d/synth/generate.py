@@ -114,7 +114,9 @@ class SplitConfig:
 
     def __post_init__(self) -> None:
         if not isinstance(self.name, str) or not _SPLIT_NAME.match(self.name):
-            raise ValueError(f"SplitConfig.name must be a folder name like 'train_pbr' ([a-z][a-z0-9_]*), got {self.name!r}")
+            raise ValueError(
+                f"SplitConfig.name must be a folder name like 'train_pbr' ([a-z][a-z0-9_]*), got {self.name!r}"
+            )
         if self.domain not in DOMAINS:
             raise ValueError(f"SplitConfig.domain must be one of {DOMAINS}, got {self.domain!r}")
         for name, lo in (("n_scenes", 0), ("views_per_scene", 1), ("first_scene_id", 0)):
@@ -174,10 +176,17 @@ class SynthConfig:
     def __post_init__(self) -> None:
         if not (_is_int(self.seed) and 0 <= self.seed < 2**63):
             raise ValueError(f"SynthConfig.seed must be an int in [0, 2^63), got {self.seed!r}")
-        for name, cls in (("camera", CameraConfig), ("scene", SceneConfig), ("light", LightConfig),
-                          ("depth_noise", SensorNoiseConfig), ("photometric_noise", PhotometricNoiseConfig)):
+        for name, cls in (
+            ("camera", CameraConfig),
+            ("scene", SceneConfig),
+            ("light", LightConfig),
+            ("depth_noise", SensorNoiseConfig),
+            ("photometric_noise", PhotometricNoiseConfig),
+        ):
             if not isinstance(getattr(self, name), cls):
-                raise TypeError(f"SynthConfig.{name} must be a {cls.__name__}, got {type(getattr(self, name)).__name__}")
+                raise TypeError(
+                    f"SynthConfig.{name} must be a {cls.__name__}, got {type(getattr(self, name)).__name__}"
+                )
         splits = tuple(self.splits)
         for k, split in enumerate(splits):
             if not isinstance(split, SplitConfig):
@@ -192,11 +201,19 @@ class SynthConfig:
                     f"SynthConfig.splits {a!r} and {b!r} overlap in scene ids; give each split its own first_scene_id range"
                 )
         object.__setattr__(self, "splits", splits)
-        if not (isinstance(self.depth_scale_mm, (int, float)) and not isinstance(self.depth_scale_mm, bool)
-                and math.isfinite(self.depth_scale_mm) and self.depth_scale_mm > 0):
-            raise ValueError(f"SynthConfig.depth_scale_mm must be a finite number > 0 (mm per unit), got {self.depth_scale_mm!r}")
+        if not (
+            isinstance(self.depth_scale_mm, (int, float))
+            and not isinstance(self.depth_scale_mm, bool)
+            and math.isfinite(self.depth_scale_mm)
+            and self.depth_scale_mm > 0
+        ):
+            raise ValueError(
+                f"SynthConfig.depth_scale_mm must be a finite number > 0 (mm per unit), got {self.depth_scale_mm!r}"
+            )
         if not (isinstance(self.targets_min_visib_fract, (int, float)) and 0 <= self.targets_min_visib_fract <= 1):
-            raise ValueError(f"SynthConfig.targets_min_visib_fract must be in [0, 1], got {self.targets_min_visib_fract!r}")
+            raise ValueError(
+                f"SynthConfig.targets_min_visib_fract must be in [0, 1], got {self.targets_min_visib_fract!r}"
+            )
 
     def split(self, name: str) -> SplitConfig:
         """The split called ``name``."""
@@ -228,15 +245,21 @@ def synth_preset(name: str, seed: int | None = None) -> SynthConfig:
             SplitConfig("train_pbr", "clean", n_scenes=2, views_per_scene=3, first_scene_id=0, view=near),
             SplitConfig("train_real", "sensor", n_scenes=1, views_per_scene=3, first_scene_id=100, view=near),
             SplitConfig("test", "sensor", n_scenes=1, views_per_scene=3, first_scene_id=200, view=near, targets=True),
-            SplitConfig("test_far", "sensor", n_scenes=1, views_per_scene=2, first_scene_id=300, view=far, targets=True),
+            SplitConfig(
+                "test_far", "sensor", n_scenes=1, views_per_scene=2, first_scene_id=300, view=far, targets=True
+            ),
         )
         config = SynthConfig(seed=1, splits=splits)
     else:
         splits = (
             SplitConfig("train_pbr", "clean", n_scenes=150, views_per_scene=10, first_scene_id=0, view=near),
             SplitConfig("train_real", "sensor", n_scenes=40, views_per_scene=10, first_scene_id=1000, view=near),
-            SplitConfig("test", "sensor", n_scenes=20, views_per_scene=10, first_scene_id=2000, view=near, targets=True),
-            SplitConfig("test_far", "sensor", n_scenes=10, views_per_scene=10, first_scene_id=3000, view=far, targets=True),
+            SplitConfig(
+                "test", "sensor", n_scenes=20, views_per_scene=10, first_scene_id=2000, view=near, targets=True
+            ),
+            SplitConfig(
+                "test_far", "sensor", n_scenes=10, views_per_scene=10, first_scene_id=3000, view=far, targets=True
+            ),
         )
         if name == "demo":
             scenes = {"train_pbr": 40, "train_real": 20, "test": 10}
@@ -320,10 +343,14 @@ class SynthSummary:
 
     def format(self) -> str:
         """A plain-text table of the run."""
-        lines = [f"synthetic dataset {self.root} ({'complete' if self.complete else 'INCOMPLETE'})",
-                 "split        domain  scenes  frames  instances  new frames"]
+        lines = [
+            f"synthetic dataset {self.root} ({'complete' if self.complete else 'INCOMPLETE'})",
+            "split        domain  scenes  frames  instances  new frames",
+        ]
         for s in self.splits:
-            lines.append(f"{s.name:<12} {s.domain:<6} {s.scenes:>7} {s.frames:>7} {s.instances:>10} {s.frames_generated:>11}")
+            lines.append(
+                f"{s.name:<12} {s.domain:<6} {s.scenes:>7} {s.frames:>7} {s.instances:>10} {s.frames_generated:>11}"
+            )
         lines.append(
             f"{self.frames_generated} frames in {self.seconds:.1f} s = {self.frames_per_s:.2f} frames/s "
             f"({self.workers} worker{'s' if self.workers != 1 else ''})"
@@ -418,8 +445,11 @@ class _SceneWriter:
                 write_png(bop_image_path(tmp, "mask", im_id, gt_id), inst.mask_full)
                 write_png(bop_image_path(tmp, "mask_visib", im_id, gt_id), inst.mask_visib)
                 gts.append(bop_scene_gt_entry(inst.obj_id, inst.R_m2c, inst.t_m2c))
-                infos.append(bop_gt_info_entry(inst.mask_visib, inst.mask_full, depth,
-                                               px_count_all=inst.px_count_all, bbox_obj=inst.bbox_obj))
+                infos.append(
+                    bop_gt_info_entry(
+                        inst.mask_visib, inst.mask_full, depth, px_count_all=inst.px_count_all, bbox_obj=inst.bbox_obj
+                    )
+                )
             scene_gt[im_id], scene_gt_info[im_id] = gts, infos
             n_instances += len(gts)
             hidden += view.n_hidden
@@ -452,8 +482,17 @@ def _run_task(task: _Task) -> _SceneResult:
 # the run
 # --------------------------------------------------------------------------------------
 def _objects_record(objects: Sequence[SynthObject]) -> list[dict[str, Any]]:
-    return [{"obj_id": int(o.obj_id), "name": o.name, "source": o.source, "mass_kg": float(o.mass_kg),
-             "n_vertices": int(len(o.model.vertices)), "diameter_m": float(o.model.diameter)} for o in objects]
+    return [
+        {
+            "obj_id": int(o.obj_id),
+            "name": o.name,
+            "source": o.source,
+            "mass_kg": float(o.mass_kg),
+            "n_vertices": int(len(o.model.vertices)),
+            "diameter_m": float(o.model.diameter),
+        }
+        for o in objects
+    ]
 
 
 def _check_config_file(root: Path, record: dict[str, Any]) -> None:
@@ -557,8 +596,13 @@ def generate_dataset(
     root.mkdir(parents=True, exist_ok=True)
     write_text_atomic(root / CONFIG_FILE, json.dumps(record, indent=2) + "\n")
     write_bop_models(objects, root / "models")
-    write_camera_json(root / "camera.json", camera_matrix(config.camera), config.camera.width,
-                      config.camera.height, config.depth_scale_mm)
+    write_camera_json(
+        root / "camera.json",
+        camera_matrix(config.camera),
+        config.camera.width,
+        config.camera.height,
+        config.depth_scale_mm,
+    )
 
     # what is left to do; stale temporary scene folders go first
     tasks: list[_Task] = []
@@ -573,8 +617,13 @@ def generate_dataset(
 
     results: list[_SceneResult] = []
     n_workers = min(workers, len(tasks)) if len(tasks) > 1 else 1
-    bar = tqdm(total=sum(config.splits[t.split_index].views_per_scene for t in tasks), unit="frame",
-               desc="synth", disable=not progress, dynamic_ncols=True)
+    bar = tqdm(
+        total=sum(config.splits[t.split_index].views_per_scene for t in tasks),
+        unit="frame",
+        desc="synth",
+        disable=not progress,
+        dynamic_ncols=True,
+    )
     try:
         if not tasks:
             pass
@@ -610,10 +659,19 @@ def generate_dataset(
                 f, i = _read_scene_counts(scene_dir)
                 scenes, frames, instances = scenes + 1, frames + f, instances + i
         complete &= scenes == split.n_scenes
-        summaries.append(SplitSummary(
-            name=split.name, domain=split.domain, scenes=scenes, frames=frames, instances=instances,
-            scenes_generated=len(done), frames_generated=sum(r.frames for r in done),
-            scenes_unsettled=sum(not r.settled for r in done), hidden_dropped=sum(r.hidden for r in done),
-        ))
-    return SynthSummary(root=root, splits=tuple(summaries), seconds=time.perf_counter() - start,
-                        workers=n_workers, complete=complete)
+        summaries.append(
+            SplitSummary(
+                name=split.name,
+                domain=split.domain,
+                scenes=scenes,
+                frames=frames,
+                instances=instances,
+                scenes_generated=len(done),
+                frames_generated=sum(r.frames for r in done),
+                scenes_unsettled=sum(not r.settled for r in done),
+                hidden_dropped=sum(r.hidden for r in done),
+            )
+        )
+    return SynthSummary(
+        root=root, splits=tuple(summaries), seconds=time.perf_counter() - start, workers=n_workers, complete=complete
+    )

@@ -187,8 +187,14 @@ class SensorNoiseConfig:
         if count is None or not all(_is_int(c) for c in count) or not 0 <= count[0] <= count[1]:
             raise _field_error(own, "hole_count", "two ints (lo, hi) with 0 <= lo <= hi", self.hole_count)
         radius = _pair(self.hole_radius_px)
-        if radius is None or not all(_is_number(r) and math.isfinite(r) for r in radius) or not 0 < radius[0] <= radius[1]:
-            raise _field_error(own, "hole_radius_px", "two numbers (lo, hi) with 0 < lo <= hi (pixels)", self.hole_radius_px)
+        if (
+            radius is None
+            or not all(_is_number(r) and math.isfinite(r) for r in radius)
+            or not 0 < radius[0] <= radius[1]
+        ):
+            raise _field_error(
+                own, "hole_radius_px", "two numbers (lo, hi) with 0 < lo <= hi (pixels)", self.hole_radius_px
+            )
         # YAML gives lists: store tuples so the frozen config stays hashable.
         object.__setattr__(self, "hole_count", (int(count[0]), int(count[1])))
         object.__setattr__(self, "hole_radius_px", (float(radius[0]), float(radius[1])))
@@ -201,7 +207,9 @@ class SensorNoiseConfig:
         if not (_is_number(self.min_depth_m) and math.isfinite(self.min_depth_m) and self.min_depth_m >= 0):
             raise _field_error(own, "min_depth_m", "a finite number >= 0 (metres)", self.min_depth_m)
         if not (_is_number(self.max_depth_m) and self.max_depth_m > self.min_depth_m):
-            raise _field_error(own, "max_depth_m", f"a number > min_depth_m = {self.min_depth_m!r} (metres)", self.max_depth_m)
+            raise _field_error(
+                own, "max_depth_m", f"a number > min_depth_m = {self.min_depth_m!r} (metres)", self.max_depth_m
+            )
 
     @classmethod
     def off(cls, **overrides) -> "SensorNoiseConfig":
@@ -212,10 +220,20 @@ class SensorNoiseConfig:
         angle term even with ``axial_a_m = axial_b_per_m = 0``.
         """
         base = dict(
-            axial_a_m=0.0, axial_b_per_m=0.0, use_incidence_angle=False, lateral_sigma_px=0.0,
-            lateral_band_px=0, edge_dropout_prob=0.0, edge_dropout_band_px=0, grazing_dropout_prob=0.0,
-            hole_count=(0, 0), speckle_prob=0.0, quantisation="none", min_depth_m=0.0, max_depth_m=math.inf,
-        )  # fmt: skip
+            axial_a_m=0.0,
+            axial_b_per_m=0.0,
+            use_incidence_angle=False,
+            lateral_sigma_px=0.0,
+            lateral_band_px=0,
+            edge_dropout_prob=0.0,
+            edge_dropout_band_px=0,
+            grazing_dropout_prob=0.0,
+            hole_count=(0, 0),
+            speckle_prob=0.0,
+            quantisation="none",
+            min_depth_m=0.0,
+            max_depth_m=math.inf,
+        )
         base.update(overrides)
         return cls(**base)
 
@@ -475,9 +493,7 @@ def incidence_angles(depth_m: np.ndarray, K: np.ndarray, normals: np.ndarray | N
 # --------------------------------------------------------------------------------------
 # depth
 # --------------------------------------------------------------------------------------
-def axial_noise_sigma(
-    depth_m, incidence_rad=None, config: SensorNoiseConfig = SensorNoiseConfig()
-) -> np.ndarray:
+def axial_noise_sigma(depth_m, incidence_rad=None, config: SensorNoiseConfig = SensorNoiseConfig()) -> np.ndarray:
     """The configured axial noise sigma_z(z, theta) (Nguyen et al. 2012; module docstring).
 
     Args:
@@ -589,7 +605,9 @@ def apply_depth_noise(
             steep = np.flatnonzero((cos2 < math.cos(cfg.axial_angle_from_rad) ** 2).ravel() & (flat > 0))
             theta = theta_of(steep)
             sigma.ravel()[steep] += (
-                np.float32(cfg.axial_angle_coeff) / np.sqrt(flat[steep]) * np.square(theta / (np.float32(math.pi / 2) - theta))
+                np.float32(cfg.axial_angle_coeff)
+                / np.sqrt(flat[steep])
+                * np.square(theta / (np.float32(math.pi / 2) - theta))
             )
         out += sigma * rng.standard_normal((h, w), dtype=np.float32)
 
@@ -611,7 +629,9 @@ def apply_depth_noise(
             cu, cv = rng.uniform(0, w), rng.uniform(0, h)
             ru, rv = rng.uniform(*cfg.hole_radius_px, size=2)
             angle = rng.uniform(0.0, 180.0)
-            cv2.ellipse(holes, (int(cu), int(cv)), (max(1, round(ru)), max(1, round(rv))), angle, 0, 360, 1, thickness=-1)
+            cv2.ellipse(
+                holes, (int(cu), int(cv)), (max(1, round(ru)), max(1, round(rv))), angle, 0, 360, 1, thickness=-1
+            )
         missing |= holes.view(bool)
 
     # 7. speckle: a binomial count of uniform pixels is much cheaper than an (H, W) uniform draw
@@ -690,7 +710,9 @@ def apply_photometric_noise(
         image = image * np.maximum(gain, 0).astype(np.float32)
     out = np.clip(np.rint(image), 0, 255).astype(np.uint8)
     if cfg.jpeg_quality is not None:
-        ok, buffer = cv2.imencode(".jpg", cv2.cvtColor(out, cv2.COLOR_RGB2BGR), [cv2.IMWRITE_JPEG_QUALITY, cfg.jpeg_quality])
+        ok, buffer = cv2.imencode(
+            ".jpg", cv2.cvtColor(out, cv2.COLOR_RGB2BGR), [cv2.IMWRITE_JPEG_QUALITY, cfg.jpeg_quality]
+        )
         if not ok:  # pragma: no cover - OpenCV always encodes a valid uint8 image
             raise RuntimeError("cv2.imencode failed to JPEG-encode the image")
         out = cv2.cvtColor(cv2.imdecode(buffer, cv2.IMREAD_COLOR), cv2.COLOR_BGR2RGB)
@@ -774,4 +796,3 @@ def depth_noise_stats(clean_m: np.ndarray, noisy_m: np.ndarray, bins: int | np.n
     return DepthNoiseStats(
         edges_m=edges, count=count.astype(np.int64), missing_fraction=missing, mean_m=mean, std_m=std
     )
-

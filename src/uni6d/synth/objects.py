@@ -63,8 +63,14 @@ _MAX_FLAT_EDGE_M = 0.010
 
 # Colours of user meshes that carry none (distinct hues, cycled by obj_id).
 _PALETTE: tuple[tuple[int, int, int], ...] = (
-    (217, 191, 51), (230, 51, 51), (76, 128, 230), (60, 170, 90),
-    (150, 100, 200), (240, 140, 40), (60, 190, 200), (200, 90, 150),
+    (217, 191, 51),
+    (230, 51, 51),
+    (76, 128, 230),
+    (60, 170, 90),
+    (150, 100, 200),
+    (240, 140, 40),
+    (60, 190, 200),
+    (200, 90, 150),
 )
 
 
@@ -184,13 +190,13 @@ def default_object_set() -> list[SynthObject]:
 @functools.lru_cache(maxsize=1)
 def _default_objects() -> tuple[SynthObject, ...]:
     builders = {
-        "can": (_build_can, 900.0),        # a full 330 ml drink can: ~350 g
-        "duck": (_build_duck, 300.0),      # hollow rubber toy
-        "mug": (_build_mug, 1600.0),       # ceramic walls: ~360 g
-        "brick": (_build_brick, 600.0),    # wood
-        "bunny": (_build_bunny, 1000.0),   # solid plastic figurine
-        "ring": (_build_ring, 1100.0),     # rubber
-        "wedge": (_build_wedge, 700.0),    # wooden toy
+        "can": (_build_can, 900.0),  # a full 330 ml drink can: ~350 g
+        "duck": (_build_duck, 300.0),  # hollow rubber toy
+        "mug": (_build_mug, 1600.0),  # ceramic walls: ~360 g
+        "brick": (_build_brick, 600.0),  # wood
+        "bunny": (_build_bunny, 1000.0),  # solid plastic figurine
+        "ring": (_build_ring, 1100.0),  # rubber
+        "wedge": (_build_wedge, 700.0),  # wooden toy
     }
     objects = []
     for obj_id, name in enumerate(DEFAULT_OBJECT_NAMES, start=1):
@@ -203,9 +209,12 @@ def _default_objects() -> tuple[SynthObject, ...]:
 def _build_can() -> tuple[_Mesh, str]:
     gold, silver = (217, 191, 51), (200, 200, 205)
     mesh = _revolved_can(
-        radius=0.035, height=0.100, sections=40,
+        radius=0.035,
+        height=0.100,
+        sections=40,
         bands=((-0.050, 0.030, gold), (0.030, 0.050, silver)),
-        bottom_rgb=gold, top_rgb=silver,
+        bottom_rgb=gold,
+        top_rgb=silver,
     )
     # Colours depend on height only: every rotation about z maps the can onto itself, a flip does not.
     mesh.symmetries_continuous = [{"axis": [0.0, 0.0, 1.0], "offset": [0.0, 0.0, 0.0]}]
@@ -239,8 +248,11 @@ def _build_brick() -> tuple[_Mesh, str]:
     # Uniform colour (not the wood texture, which would break the symmetry): a box with three
     # different sides is symmetric under the three 180 deg rotations about its axes.
     mesh = _Mesh(vertices, faces, _uniform(len(vertices), (76, 128, 230)))
-    mesh.symmetries_discrete = [np.diag([1.0, -1.0, -1.0, 1.0]), np.diag([-1.0, 1.0, -1.0, 1.0]),
-                                np.diag([-1.0, -1.0, 1.0, 1.0])]
+    mesh.symmetries_discrete = [
+        np.diag([1.0, -1.0, -1.0, 1.0]),
+        np.diag([-1.0, 1.0, -1.0, 1.0]),
+        np.diag([-1.0, -1.0, 1.0, 1.0]),
+    ]
     return mesh, "pybullet_data/jenga/jenga.obj"
 
 
@@ -340,16 +352,21 @@ def load_object_folder(
         if _is_closed(vertices, faces) and _signed_volume(vertices, faces) < 0:
             faces = faces[:, ::-1].copy()
         sym = sym_by_stem.get(path.stem, {})
-        disc = [_discrete_to_m(T, scale, f"{path.stem} symmetries_discrete[{k}]")
-                for k, T in enumerate(sym.get("symmetries_discrete", []))]
-        cont = [_continuous_to_m(s, scale, f"{path.stem} symmetries_continuous[{k}]")
-                for k, s in enumerate(sym.get("symmetries_continuous", []))]
+        disc = [
+            _discrete_to_m(T, scale, f"{path.stem} symmetries_discrete[{k}]")
+            for k, T in enumerate(sym.get("symmetries_discrete", []))
+        ]
+        cont = [
+            _continuous_to_m(s, scale, f"{path.stem} symmetries_continuous[{k}]")
+            for k, s in enumerate(sym.get("symmetries_continuous", []))
+        ]
         if recentre:
             centre = _bbox_centre(vertices)
             vertices = vertices - centre
             disc, cont = _shift_symmetries(disc, cont, centre)
-        mesh = _Mesh(vertices, faces, colors, uv=uv, texture_path=texture,
-                     symmetries_discrete=disc, symmetries_continuous=cont)
+        mesh = _Mesh(
+            vertices, faces, colors, uv=uv, texture_path=texture, symmetries_discrete=disc, symmetries_continuous=cont
+        )
         objects.append(_make_object(obj_id, path.stem, mesh, density, str(path), n_points=n_points))
     return objects
 
@@ -463,8 +480,17 @@ def write_bop_models(objects: Sequence[SynthObject], models_dir: str | Path) -> 
 
 def _ply_bytes(obj: SynthObject, texture_name: str | None) -> bytes:
     vertices, faces = obj.model.vertices, obj.model.faces
-    fields = [("x", "<f4"), ("y", "<f4"), ("z", "<f4"), ("nx", "<f4"), ("ny", "<f4"), ("nz", "<f4"),
-              ("red", "u1"), ("green", "u1"), ("blue", "u1")]
+    fields = [
+        ("x", "<f4"),
+        ("y", "<f4"),
+        ("z", "<f4"),
+        ("nx", "<f4"),
+        ("ny", "<f4"),
+        ("nz", "<f4"),
+        ("red", "u1"),
+        ("green", "u1"),
+        ("blue", "u1"),
+    ]
     if obj.uv is not None:
         fields += [("texture_u", "<f4"), ("texture_v", "<f4")]
     vert = np.empty(len(vertices), dtype=fields)
@@ -483,8 +509,11 @@ def _ply_bytes(obj: SynthObject, texture_name: str | None) -> bytes:
 
     kind = {"<f4": "float", "u1": "uchar"}
     printable = "".join(ch if " " <= ch <= "~" else "?" for ch in obj.name)  # the header is ASCII lines
-    header = ["ply", "format binary_little_endian 1.0",
-              f"comment uni6d synthetic object {printable}, millimetres, model frame"]
+    header = [
+        "ply",
+        "format binary_little_endian 1.0",
+        f"comment uni6d synthetic object {printable}, millimetres, model frame",
+    ]
     if texture_name is not None:
         header.append(f"comment TextureFile {texture_name}")
     header.append(f"element vertex {len(vertices)}")
@@ -507,19 +536,27 @@ def _vertex_normals(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
 # --------------------------------------------------------------------------------------------
 # Building blocks
 # --------------------------------------------------------------------------------------------
-def _make_object(
-    obj_id: int, name: str, mesh: _Mesh, density: float, source: str, n_points: int = 1000
-) -> SynthObject:
+def _make_object(obj_id: int, name: str, mesh: _Mesh, density: float, source: str, n_points: int = 1000) -> SynthObject:
     vertices = _float32_mm(mesh.vertices)
     volume = _closed_volume(vertices, mesh.faces)
     model = ObjectModel.from_mesh(
-        obj_id, name, vertices, mesh.faces, n_points=n_points,
+        obj_id,
+        name,
+        vertices,
+        mesh.faces,
+        n_points=n_points,
         symmetries_discrete=mesh.symmetries_discrete,
         symmetries_continuous=mesh.symmetries_continuous,
     )
     return SynthObject(
-        obj_id=obj_id, name=name, model=model, vertex_colors=mesh.colors,
-        texture_path=mesh.texture_path, uv=mesh.uv, mass_kg=volume * density, source=source,
+        obj_id=obj_id,
+        name=name,
+        model=model,
+        vertex_colors=mesh.colors,
+        texture_path=mesh.texture_path,
+        uv=mesh.uv,
+        mass_kg=volume * density,
+        source=source,
     )
 
 

@@ -422,8 +422,9 @@ def _distractor_mesh(kind: str, size_m: float, rng: np.random.Generator):
         radius = size_m / 2 * rng.uniform(0.25, 0.5)
         mesh = trimesh.creation.capsule(height=max(size_m - 2 * radius, 1e-3), radius=radius, count=[16, 8])
     else:  # cone
-        mesh = trimesh.creation.cone(radius=size_m / 2 * rng.uniform(0.4, 1.0), height=size_m * rng.uniform(0.5, 1.0),
-                                     sections=24)
+        mesh = trimesh.creation.cone(
+            radius=size_m / 2 * rng.uniform(0.4, 1.0), height=size_m * rng.uniform(0.5, 1.0), sections=24
+        )
     vertices = np.asarray(mesh.vertices, dtype=np.float64)
     vertices -= (vertices.min(axis=0) + vertices.max(axis=0)) / 2
     return vertices, np.asarray(mesh.faces, dtype=np.int64), float(abs(mesh.volume))
@@ -581,17 +582,18 @@ class SceneSimulator:
 
         # build the world
         p.resetSimulation(physicsClientId=cid)
-        p.setPhysicsEngineParameter(
-            fixedTimeStep=cfg.time_step_s, deterministicOverlappingPairs=1, physicsClientId=cid
-        )
+        p.setPhysicsEngineParameter(fixedTimeStep=cfg.time_step_s, deterministicOverlappingPairs=1, physicsClientId=cid)
         p.setGravity(0.0, 0.0, -GRAVITY_M_S2, physicsClientId=cid)
         half = cfg.support_size_m / 2
         plane = p.createCollisionShape(
             p.GEOM_BOX, halfExtents=[half, half, _SUPPORT_THICKNESS_M / 2], physicsClientId=cid
         )
         ground = p.createMultiBody(
-            baseMass=0.0, baseCollisionShapeIndex=plane, basePosition=[0.0, 0.0, -_SUPPORT_THICKNESS_M / 2 - _CONTACT_MARGIN_M],
-            baseOrientation=_xyzw(R_support), physicsClientId=cid,
+            baseMass=0.0,
+            baseCollisionShapeIndex=plane,
+            basePosition=[0.0, 0.0, -_SUPPORT_THICKNESS_M / 2 - _CONTACT_MARGIN_M],
+            baseOrientation=_xyzw(R_support),
+            physicsClientId=cid,
         )
         self._set_dynamics(ground)
         uids: list[int] = [-1] * len(bodies)
@@ -603,8 +605,11 @@ class SceneSimulator:
                 p.GEOM_MESH, vertices=(asset.hull - asset.centre).tolist(), physicsClientId=cid
             )
             uid = p.createMultiBody(
-                baseMass=asset.mass_kg, baseCollisionShapeIndex=shape,
-                basePosition=[xy[k][0], xy[k][1], z], baseOrientation=_xyzw(rotations[k]), physicsClientId=cid,
+                baseMass=asset.mass_kg,
+                baseCollisionShapeIndex=shape,
+                basePosition=[xy[k][0], xy[k][1], z],
+                baseOrientation=_xyzw(rotations[k]),
+                physicsClientId=cid,
             )
             if uid < 0:
                 raise RuntimeError(f"pybullet could not create the body of mesh_id {asset.mesh_id}")
@@ -646,8 +651,12 @@ class SceneSimulator:
     def _set_dynamics(self, uid: int) -> None:
         cfg = self.assets.config
         self._p.changeDynamics(
-            uid, -1, lateralFriction=cfg.friction, restitution=cfg.restitution,
-            rollingFriction=cfg.rolling_friction, spinningFriction=cfg.rolling_friction,
+            uid,
+            -1,
+            lateralFriction=cfg.friction,
+            restitution=cfg.restitution,
+            rollingFriction=cfg.rolling_friction,
+            spinningFriction=cfg.rolling_friction,
             physicsClientId=self._client,
         )
 

@@ -127,9 +127,10 @@ class DepthDenoiser(nn.Module):
         _check_int(num_blocks, "num_blocks", 1)
         channels = in_channels if channels is None else _check_int(channels, "channels", 1)
         self.project = (
-            nn.Identity() if channels == in_channels
+            nn.Identity()
+            if channels == in_channels
             else Conv2dNormActivation(in_channels, channels, 1, norm_layer=group_norm)
-        )  # fmt: skip
+        )
         self.blocks = nn.Sequential(*(ResidualBlock(channels) for _ in range(num_blocks)))
         self.out_channels = channels
 
@@ -236,7 +237,12 @@ class RTHead(nn.Module):
     """
 
     def __init__(
-        self, in_channels: int, num_classes: int, roi_size: int = 14, conv_channels: int = 256, fc_channels: int = 1024,
+        self,
+        in_channels: int,
+        num_classes: int,
+        roi_size: int = 14,
+        conv_channels: int = 256,
+        fc_channels: int = 1024,
         norm: bool = False,
     ) -> None:
         super().__init__()

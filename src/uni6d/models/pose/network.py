@@ -94,8 +94,9 @@ def pose_channel_normalisation(channels: Sequence[str]) -> tuple[tuple[float, ..
         (mean, std), each a tuple of ``len(channels)`` floats.
     """
     channels = tuple(channels)
-    unknown = [c for c in channels if c not in _STEP1_CHANNELS + ("x", "y", "nx", "ny", "nz")
-               and not _PE_CHANNEL.match(c)]  # fmt: skip
+    unknown = [
+        c for c in channels if c not in _STEP1_CHANNELS + ("x", "y", "nx", "ny", "nz") and not _PE_CHANNEL.match(c)
+    ]
     if unknown or not channels:
         raise ValueError(
             "channels must be a non-empty sequence of input channel names (r, g, b, d, u, v, x, y, nx, ny, nz, "
@@ -188,8 +189,11 @@ class MultiLevelRoIAlign(nn.Module):
         levels = [math.log2(s) if isinstance(s, int) and s > 0 else -1.0 for s in strides]
         if any(lv != int(lv) or lv < 0 for lv in levels) or levels != sorted(set(levels)):
             raise ValueError(f"strides must be increasing powers of 2, got {strides}")
-        for name, value, low in (("output_size", output_size, 1), ("sampling_ratio", sampling_ratio, 1),
-                                 ("canonical_scale", canonical_scale, 1)):  # fmt: skip
+        for name, value, low in (
+            ("output_size", output_size, 1),
+            ("sampling_ratio", sampling_ratio, 1),
+            ("canonical_scale", canonical_scale, 1),
+        ):
             if isinstance(value, bool) or not isinstance(value, int) or value < low:
                 raise ValueError(f"{name} must be an int >= {low}, got {value!r}")
         self.featmap_names = featmap_names
@@ -226,8 +230,14 @@ class MultiLevelRoIAlign(nn.Module):
             idx = torch.where(levels == level)[0]
             if idx.numel() == 0:
                 continue
-            pooled = roi_align(fmap.to(dtype), rois[idx], (s, s), spatial_scale=1.0 / stride,
-                               sampling_ratio=self.sampling_ratio, aligned=True)  # fmt: skip
+            pooled = roi_align(
+                fmap.to(dtype),
+                rois[idx],
+                (s, s),
+                spatial_scale=1.0 / stride,
+                sampling_ratio=self.sampling_ratio,
+                aligned=True,
+            )
             out = out.index_put((idx,), pooled.to(out.dtype))
         return out
 
@@ -261,8 +271,16 @@ def roi_masks(masks: Sequence[Tensor], boxes: Sequence[Tensor], output_size: int
             continue
         index = torch.arange(m.shape[0], device=b.device, dtype=torch.float32)[:, None]
         rois = torch.cat([index, b.to(torch.float32)], dim=1)
-        out.append(roi_align(m[:, None].to(torch.float32), rois, (output_size, output_size), spatial_scale=1.0,
-                             sampling_ratio=2, aligned=True))  # fmt: skip
+        out.append(
+            roi_align(
+                m[:, None].to(torch.float32),
+                rois,
+                (output_size, output_size),
+                spatial_scale=1.0,
+                sampling_ratio=2,
+                aligned=True,
+            )
+        )
     if not out:
         device = boxes[0].device if boxes else None
         return torch.zeros((0, 1, output_size, output_size), device=device)
@@ -304,14 +322,29 @@ class PoseOutput:
         return int(self.rot6d.shape[0])
 
     @classmethod
-    def from_heads(cls, rot6d: Tensor, t_out: Tensor, translation_mode: str, features: Tensor,
-                   aux: Tensor | None = None, aux_channels: Sequence[str] = (),
-                   abc: Tensor | None = None) -> "PoseOutput":  # fmt: skip
+    def from_heads(
+        cls,
+        rot6d: Tensor,
+        t_out: Tensor,
+        translation_mode: str,
+        features: Tensor,
+        aux: Tensor | None = None,
+        aux_channels: Sequence[str] = (),
+        abc: Tensor | None = None,
+    ) -> "PoseOutput":
         """The output of the heads, with ``R`` the Gram-Schmidt of ``rot6d`` in at least float32
         (a half ``rot6d`` is decoded in float32)."""
         R = rotation_6d_to_matrix(rot6d.to(torch.promote_types(rot6d.dtype, torch.float32)))
-        return cls(rot6d=rot6d, R=R, t_out=t_out, translation_mode=translation_mode, aux=aux,
-                   aux_channels=tuple(aux_channels), abc=abc, features=features)  # fmt: skip
+        return cls(
+            rot6d=rot6d,
+            R=R,
+            t_out=t_out,
+            translation_mode=translation_mode,
+            aux=aux,
+            aux_channels=tuple(aux_channels),
+            abc=abc,
+            features=features,
+        )
 
     def translation(self, centroids: Tensor | None = None) -> Tensor:
         """(R, 3) t_m2c, metres, camera frame (:func:`uni6d.losses.decode_translation`).
@@ -323,8 +356,9 @@ class PoseOutput:
         return decode_translation(self.translation_mode, self.t_out, centroids)
 
 
-def check_boxes_and_labels(boxes: Sequence[Tensor], labels: Tensor, n_images: int, num_classes: int, *,
-                           one_per_image: bool = False) -> None:  # fmt: skip
+def check_boxes_and_labels(
+    boxes: Sequence[Tensor], labels: Tensor, n_images: int, num_classes: int, *, one_per_image: bool = False
+) -> None:
     """Validate the boxes and labels of a pose-head call (one error message for every network).
 
     Args:
@@ -354,8 +388,7 @@ def check_boxes_and_labels(boxes: Sequence[Tensor], labels: Tensor, n_images: in
         return
     all_boxes = torch.cat(list(boxes))
     # both value checks in one device sync
-    bad = torch.stack([((labels < 1) | (labels > num_classes)).any(),
-                       ~(all_boxes[:, 2:] > all_boxes[:, :2]).all()])  # fmt: skip
+    bad = torch.stack([((labels < 1) | (labels > num_classes)).any(), ~(all_boxes[:, 2:] > all_boxes[:, :2]).all()])
     bad_labels, bad_boxes = bad.tolist()
     if bad_labels:
         raise ValueError(f"labels must lie in 1..{num_classes} (0 is background), got {labels.tolist()}")
@@ -419,8 +452,10 @@ class PoseNet(nn.Module):
         if abc_head is not None and abc_head.num_classes != rt_head.num_classes:
             raise ValueError(f"abc_head has {abc_head.num_classes} classes, rt_head {rt_head.num_classes}")
         if rt_head.roi_size != roi_pool.output_size:
-            raise ValueError(f"rt_head expects {rt_head.roi_size}x{rt_head.roi_size} RoIs, roi_pool gives "
-                             f"{roi_pool.output_size}x{roi_pool.output_size}")  # fmt: skip
+            raise ValueError(
+                f"rt_head expects {rt_head.roi_size}x{rt_head.roi_size} RoIs, roi_pool gives "
+                f"{roi_pool.output_size}x{roi_pool.output_size}"
+            )
         if translation_mode not in TRANSLATION_MODES:
             raise ValueError(f"translation_mode must be one of {TRANSLATION_MODES}, got {translation_mode!r}")
         if denoising_level not in DENOISING_LEVELS:
@@ -490,22 +525,31 @@ class PoseNet(nn.Module):
         features = self.denoiser(pooled)
         rot6d, t_out = self.rt_head(features, labels)
         return PoseOutput.from_heads(
-            rot6d, t_out, self.translation_mode, features,
+            rot6d,
+            t_out,
+            self.translation_mode,
+            features,
             aux=None if self.aux_head is None or not with_aux else self.aux_head(features),
             aux_channels=self.aux_channels,
             abc=None if self.abc_head is None or not with_aux else self.abc_head(features, labels),
-        )  # fmt: skip
+        )
 
     def _check_inputs(self, images: Tensor, boxes: Sequence[Tensor], labels: Tensor) -> None:
-        if (not isinstance(images, Tensor) or images.ndim != 4 or images.shape[1] != self.in_channels
-                or images.shape[0] == 0):  # fmt: skip
+        if (
+            not isinstance(images, Tensor)
+            or images.ndim != 4
+            or images.shape[1] != self.in_channels
+            or images.shape[0] == 0
+        ):
             got = tuple(images.shape) if isinstance(images, Tensor) else type(images).__name__
-            raise ValueError(f"images must be an (N, {self.in_channels}, H, W) tensor, N >= 1 "
-                             f"(channels {self.channels}), got {got}")  # fmt: skip
+            raise ValueError(
+                f"images must be an (N, {self.in_channels}, H, W) tensor, N >= 1 (channels {self.channels}), got {got}"
+            )
         if not images.is_floating_point():
             raise TypeError(f"images must be float in natural units (rgb / 255, depth / divisor), got {images.dtype}")
-        check_boxes_and_labels(boxes, labels, images.shape[0], self.num_classes,
-                               one_per_image=self.denoising_level == "image")  # fmt: skip
+        check_boxes_and_labels(
+            boxes, labels, images.shape[0], self.num_classes, one_per_image=self.denoising_level == "image"
+        )
 
     # ---------------------------------------------------------------- state
     def get_extra_state(self) -> dict[str, Any]:
@@ -520,5 +564,6 @@ class PoseNet(nn.Module):
         }
 
     def set_extra_state(self, state: Any) -> None:
-        check_extra_state("PoseNet", state, self.get_extra_state(),
-                          ("channels", "num_classes", "aux_channels", "translation_mode"))  # fmt: skip
+        check_extra_state(
+            "PoseNet", state, self.get_extra_state(), ("channels", "num_classes", "aux_channels", "translation_mode")
+        )

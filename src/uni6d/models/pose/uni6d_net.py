@@ -86,8 +86,11 @@ class Uni6DNet(nn.Module):
         translation_mode: str = "absolute",
     ) -> None:
         super().__init__()
-        for name, value, cls in (("detector", detector, RGBDMaskRCNN), ("roi_pool", roi_pool, MultiLevelRoIAlign),
-                                 ("rt_head", rt_head, RTHead)):  # fmt: skip
+        for name, value, cls in (
+            ("detector", detector, RGBDMaskRCNN),
+            ("roi_pool", roi_pool, MultiLevelRoIAlign),
+            ("rt_head", rt_head, RTHead),
+        ):
             if not isinstance(value, cls):
                 raise TypeError(f"{name} must be a {cls.__name__}, got {type(value).__name__}")
         if abc_head is not None and not isinstance(abc_head, AbcHead):
@@ -104,8 +107,10 @@ class Uni6DNet(nn.Module):
                     f"{name} takes {_in_channels(head)}-channel RoI features, the detector's FPN gives {width}"
                 )
         if rt_head.roi_size != roi_pool.output_size:
-            raise ValueError(f"rt_head expects {rt_head.roi_size}x{rt_head.roi_size} RoIs, roi_pool gives "
-                             f"{roi_pool.output_size}x{roi_pool.output_size}")  # fmt: skip
+            raise ValueError(
+                f"rt_head expects {rt_head.roi_size}x{rt_head.roi_size} RoIs, roi_pool gives "
+                f"{roi_pool.output_size}x{roi_pool.output_size}"
+            )
         if translation_mode not in TRANSLATION_MODES:
             raise ValueError(f"translation_mode must be one of {TRANSLATION_MODES}, got {translation_mode!r}")
         self.detector = detector
@@ -141,9 +146,7 @@ class Uni6DNet(nn.Module):
         return ()
 
     # ---------------------------------------------------------------- training
-    def losses(
-        self, images: list[Tensor], targets: list[dict[str, Tensor]]
-    ) -> tuple[dict[str, Tensor], PoseOutput]:
+    def losses(self, images: list[Tensor], targets: list[dict[str, Tensor]]) -> tuple[dict[str, Tensor], PoseOutput]:
         """The Mask R-CNN losses and the poses of the ground-truth instances (training mode only).
 
         One transform and one backbone pass; the RPN and RoI heads give the standard Mask R-CNN
@@ -179,9 +182,7 @@ class Uni6DNet(nn.Module):
         pose = self._pose_heads(pyramid, [t["boxes"] for t in targets], labels)
         return {**rpn_losses, **head_losses}, pose
 
-    def forward(
-        self, images: list[Tensor], targets: list[dict[str, Tensor]]
-    ) -> tuple[dict[str, Tensor], PoseOutput]:
+    def forward(self, images: list[Tensor], targets: list[dict[str, Tensor]]) -> tuple[dict[str, Tensor], PoseOutput]:
         """Same as :meth:`losses`; ``forward`` exists so ``DistributedDataParallel(model)(images,
         targets)`` trains. Inference goes through :meth:`detect` / :meth:`pose_of_boxes`."""
         return self.losses(images, targets)
@@ -208,10 +209,11 @@ class Uni6DNet(nn.Module):
         image_list, _ = det.transform(list(images))
         pyramid = det.backbone(image_list.tensors)
         scaled = [
-            b.to(image_list.tensors.dtype) if size == tuple(img.shape[-2:])
+            b.to(image_list.tensors.dtype)
+            if size == tuple(img.shape[-2:])
             else resize_boxes(b.to(image_list.tensors.dtype), list(img.shape[-2:]), list(size))
             for b, img, size in zip(boxes, images, image_list.image_sizes)
-        ]  # fmt: skip
+        ]
         return self._pose_heads(pyramid, scaled, labels, with_aux)
 
     # ---------------------------------------------------------------- inference
@@ -264,8 +266,11 @@ class Uni6DNet(nn.Module):
     def get_extra_state(self) -> dict[str, Any]:
         """Saved in the state dict: input channels, K and the translation mode (the
         normalisation constants are buffers of ``detector.transform``)."""
-        return {"channels": list(self.channels), "num_classes": self.num_classes,
-                "translation_mode": self.translation_mode}  # fmt: skip
+        return {
+            "channels": list(self.channels),
+            "num_classes": self.num_classes,
+            "translation_mode": self.translation_mode,
+        }
 
     def set_extra_state(self, state: Any) -> None:
         check_extra_state("Uni6DNet", state, self.get_extra_state(), ("channels", "num_classes", "translation_mode"))

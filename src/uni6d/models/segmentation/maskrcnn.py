@@ -148,9 +148,15 @@ def adapt_first_conv(conv: nn.Conv2d, in_channels: int, rgb_weight: Tensor | Non
         if in_channels < 3:
             raise ValueError(f"rgb_weight needs in_channels >= 3 (channels 0..2 are RGB), got {in_channels}")
     new = nn.Conv2d(
-        in_channels, out_ch, conv.kernel_size, stride=conv.stride, padding=conv.padding, dilation=conv.dilation,
-        bias=conv.bias is not None, padding_mode=conv.padding_mode,
-    ).to(device=conv.weight.device, dtype=conv.weight.dtype)  # fmt: skip
+        in_channels,
+        out_ch,
+        conv.kernel_size,
+        stride=conv.stride,
+        padding=conv.padding,
+        dilation=conv.dilation,
+        bias=conv.bias is not None,
+        padding_mode=conv.padding_mode,
+    ).to(device=conv.weight.device, dtype=conv.weight.dtype)
     with torch.no_grad():
         nn.init.kaiming_uniform_(new.weight, mode="fan_in", nonlinearity="relu")
         if rgb_weight is not None:
@@ -194,8 +200,10 @@ def resnet_fpn(
     resnet.conv1 = adapt_first_conv(resnet.conv1, in_channels)
     stages = [(resnet.conv1, resnet.bn1), (resnet.layer1,), (resnet.layer2,), (resnet.layer3,), (resnet.layer4,)]
     _freeze(stages, trainable_layers)
-    widths = [layer[-1].conv3.out_channels if hasattr(layer[-1], "conv3") else layer[-1].conv2.out_channels
-              for layer in (resnet.layer1, resnet.layer2, resnet.layer3, resnet.layer4)]  # fmt: skip
+    widths = [
+        layer[-1].conv3.out_channels if hasattr(layer[-1], "conv3") else layer[-1].conv2.out_channels
+        for layer in (resnet.layer1, resnet.layer2, resnet.layer3, resnet.layer4)
+    ]
     return_layers = {f"layer{k}": FPN_LEVELS[k - 1] for k in range(1, 5)}
     return BackboneWithFPN(resnet, return_layers, widths, out_channels)
 
@@ -259,10 +267,16 @@ def build_rpn(
     anchors = AnchorGenerator(tuple((int(s),) for s in anchor_sizes), (tuple(aspect_ratios),) * 5)
     head = RPNHead(in_channels, anchors.num_anchors_per_location()[0])
     return RegionProposalNetwork(
-        anchors, head, fg_iou_thresh=0.7, bg_iou_thresh=0.3, batch_size_per_image=batch_size_per_image,
-        positive_fraction=0.5, pre_nms_top_n=dict(training=pre_nms_top_n[0], testing=pre_nms_top_n[1]),
-        post_nms_top_n=dict(training=post_nms_top_n[0], testing=post_nms_top_n[1]), nms_thresh=nms_thresh,
-    )  # fmt: skip
+        anchors,
+        head,
+        fg_iou_thresh=0.7,
+        bg_iou_thresh=0.3,
+        batch_size_per_image=batch_size_per_image,
+        positive_fraction=0.5,
+        pre_nms_top_n=dict(training=pre_nms_top_n[0], testing=pre_nms_top_n[1]),
+        post_nms_top_n=dict(training=post_nms_top_n[0], testing=post_nms_top_n[1]),
+        nms_thresh=nms_thresh,
+    )
 
 
 def build_roi_heads(
@@ -290,24 +304,35 @@ def build_roi_heads(
     """
     if isinstance(num_classes, bool) or not isinstance(num_classes, int) or num_classes < 1:
         raise ValueError(f"num_classes must be an int >= 1 (object classes, background excluded), got {num_classes!r}")
-    for name, value, low in (("representation_size", representation_size, 1), ("mask_head_layers", mask_head_layers, 0),
-                             ("mask_head_channels", mask_head_channels, 1),
-                             ("batch_size_per_image", batch_size_per_image, 1)):  # fmt: skip
+    for name, value, low in (
+        ("representation_size", representation_size, 1),
+        ("mask_head_layers", mask_head_layers, 0),
+        ("mask_head_channels", mask_head_channels, 1),
+        ("batch_size_per_image", batch_size_per_image, 1),
+    ):
         if isinstance(value, bool) or not isinstance(value, int) or value < low:
             raise ValueError(f"{name} must be an int >= {low}, got {value!r}")
     box_pool = MultiScaleRoIAlign(featmap_names=list(FPN_LEVELS), output_size=7, sampling_ratio=2)
     mask_pool = MultiScaleRoIAlign(featmap_names=list(FPN_LEVELS), output_size=14, sampling_ratio=2)
     mask_layers = (mask_head_channels,) * mask_head_layers
     return RoIHeads(
-        box_pool, TwoMLPHead(in_channels * 7 * 7, representation_size),
+        box_pool,
+        TwoMLPHead(in_channels * 7 * 7, representation_size),
         FastRCNNPredictor(representation_size, num_classes + 1),
-        fg_iou_thresh=0.5, bg_iou_thresh=0.5, batch_size_per_image=batch_size_per_image, positive_fraction=0.25,
-        bbox_reg_weights=None, score_thresh=score_thresh, nms_thresh=nms_thresh,
-        detections_per_img=detections_per_img, mask_roi_pool=mask_pool,
+        fg_iou_thresh=0.5,
+        bg_iou_thresh=0.5,
+        batch_size_per_image=batch_size_per_image,
+        positive_fraction=0.25,
+        bbox_reg_weights=None,
+        score_thresh=score_thresh,
+        nms_thresh=nms_thresh,
+        detections_per_img=detections_per_img,
+        mask_roi_pool=mask_pool,
         mask_head=MaskRCNNHeads(in_channels, mask_layers, 1),
-        mask_predictor=MaskRCNNPredictor(mask_layers[-1] if mask_layers else in_channels, mask_head_channels,
-                                         num_classes + 1),
-    )  # fmt: skip
+        mask_predictor=MaskRCNNPredictor(
+            mask_layers[-1] if mask_layers else in_channels, mask_head_channels, num_classes + 1
+        ),
+    )
 
 
 # --------------------------------------------------------------------------------------------
@@ -382,8 +407,9 @@ class RGBDTransform(nn.Module):
             return image, target
         h, w = image.shape[-2:]
         scale = min(self.min_size / min(h, w), self.max_size / max(h, w))
-        image = F.interpolate(image[None], scale_factor=scale, mode="bilinear", recompute_scale_factor=True,
-                              align_corners=False)[0]  # fmt: skip
+        image = F.interpolate(
+            image[None], scale_factor=scale, mode="bilinear", recompute_scale_factor=True, align_corners=False
+        )[0]
         if target is not None:
             target["boxes"] = resize_boxes(target["boxes"], [h, w], list(image.shape[-2:]))
             if "masks" in target:
@@ -772,11 +798,21 @@ def load_pretrained_state(
             if tkey == first_conv and source_channels is not None and channels is not None and value.ndim == 4:
                 pairs = [(i, tuple(channels).index(c)) for i, c in enumerate(source_channels) if c in channels]
                 if value.shape[1] != len(source_channels) or dst.shape[1] != len(channels):
-                    skipped.append((key, f"shape {tuple(value.shape)} vs model {tuple(dst.shape)} does not match the "
-                                         f"channel names {source_channels} / {tuple(channels)}"))  # fmt: skip
+                    skipped.append(
+                        (
+                            key,
+                            f"shape {tuple(value.shape)} vs model {tuple(dst.shape)} does not match the "
+                            f"channel names {source_channels} / {tuple(channels)}",
+                        )
+                    )
                 elif not pairs or dst.shape[0] != value.shape[0] or dst.shape[2:] != value.shape[2:]:
-                    skipped.append((key, f"shape {tuple(value.shape)} vs model {tuple(dst.shape)}, channels "
-                                         f"{source_channels} vs {tuple(channels)}"))  # fmt: skip
+                    skipped.append(
+                        (
+                            key,
+                            f"shape {tuple(value.shape)} vs model {tuple(dst.shape)}, channels "
+                            f"{source_channels} vs {tuple(channels)}",
+                        )
+                    )
                 elif tuple(source_channels) == tuple(channels):
                     dst.copy_(value)
                     loaded.append(tkey)
@@ -795,8 +831,11 @@ def load_pretrained_state(
                     adapted.append(tkey)
                 continue
             if dst.shape != value.shape:
-                why = "class-specific head for another number of classes" if canonical.startswith(_CLASS_SPECIFIC) \
-                    else f"shape {tuple(value.shape)} vs model {tuple(dst.shape)}"  # fmt: skip
+                why = (
+                    "class-specific head for another number of classes"
+                    if canonical.startswith(_CLASS_SPECIFIC)
+                    else f"shape {tuple(value.shape)} vs model {tuple(dst.shape)}"
+                )
                 skipped.append((key, why))
                 continue
             dst.copy_(value)
@@ -808,6 +847,9 @@ def load_pretrained_state(
         )
     used = set(loaded) | set(adapted)
     return PretrainedReport(
-        source=source, loaded=tuple(loaded), adapted=tuple(adapted), skipped=tuple(skipped),
+        source=source,
+        loaded=tuple(loaded),
+        adapted=tuple(adapted),
+        skipped=tuple(skipped),
         missing=tuple(k for k in target if k not in used),
-    )  # fmt: skip
+    )
