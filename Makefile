@@ -48,12 +48,12 @@ test-threads: install
 # JOBS=2: two workers share it, each with one thread per core they get (locks in outputs/repro/locks)
 JOBS ?= 1
 repro: install
-	@if [ "$(JOBS)" = 1 ]; then $(PY) benchmarks/repro.py --out outputs/repro; else \
+	@if [ "$(JOBS)" = 1 ]; then $(PY) benchmarks/study/repro.py --out outputs/repro; else \
 	  t=$$(( $$(nproc) / $(JOBS) )); [ $$t -ge 1 ] || t=1; \
-	  for i in $$(seq $(JOBS)); do $(PY) benchmarks/repro.py --out outputs/repro --threads $$t & sleep 5; done; wait; fi
+	  for i in $$(seq $(JOBS)); do $(PY) benchmarks/study/repro.py --out outputs/repro --threads $$t & sleep 5; done; wait; fi
 
 bench: install
-	$(PY) benchmarks/preprocess.py --write docs/benchmarks.md
+	$(PY) benchmarks/speed/preprocess.py --write docs/benchmarks.md
 
 clean:
 	rm -rf $(VENV) outputs

@@ -64,7 +64,7 @@ def tiny_runs(tiny_data, tmp_path_factory) -> dict[str, Path]:
     (``uni6d``), each trained for 4 iterations on :func:`tiny_data` (checkpoints every 2) with the
     narrow networks of ``SMALL_SEG`` / ``SMALL_POSE``. Each folder has ``final.pth``,
     ``last.pth``, ``config.yaml`` and ``log.jsonl``."""
-    from uni6d.cli import main
+    from uni6d.apps.cli import main
 
     root = tmp_path_factory.mktemp("tiny_runs")
     common = [

@@ -31,7 +31,7 @@ import numpy as np
 import pytest
 import torch
 
-from uni6d.cli import main
+from uni6d.apps.cli import main
 from uni6d.engine.checkpoint import load_checkpoint
 
 WEIGHTS = Path(__file__).resolve().parents[1] / "weights"
@@ -397,8 +397,9 @@ def _refuse_training(*args, **kwargs):
 def loaded_once():
     """The published weights are loaded once for the whole module (the loaders memoised for
     weights/ only; every other file goes through the real loaders)."""
-    from uni6d import estimator as estimator_module
-    from uni6d.engine import pose_task, seg_task
+    from uni6d.inference import estimator as estimator_module
+    from uni6d.inference import pose as pose_task
+    from uni6d.inference import seg as seg_task
 
     cache: dict = {}
 
@@ -478,7 +479,7 @@ def test_no_opencv_or_libpng_line_reaches_stderr_of_the_process(tmp_path):
         [
             sys.executable,
             "-m",
-            "uni6d.cli",
+            "uni6d",
             "predict",
             "--checkpoint",
             str(POSE),
@@ -568,7 +569,7 @@ API_ROWS = [
 
 @pytest.fixture(scope="module")
 def estimator(loaded_once):
-    from uni6d.estimator import PoseEstimator
+    from uni6d.inference.estimator import PoseEstimator
 
     return PoseEstimator.from_checkpoints(SEG, POSE)
 

@@ -1,6 +1,6 @@
 import json
 
-from uni6d.cli import main
+from uni6d.apps.cli import main
 
 
 def test_geometry_demo_writes_its_outputs(tmp_path, capsys):
@@ -110,7 +110,7 @@ def test_a_truncated_png_gives_one_line_and_no_opencv_or_libpng_noise(tmp_path):
         [
             sys.executable,
             "-m",
-            "uni6d.cli",
+            "uni6d",
             "predict",
             "--checkpoint",
             str(not_a_checkpoint),
@@ -165,7 +165,7 @@ def test_train_refuses_bad_values_before_it_generates_anything(tmp_path, capsys)
 
 
 def test_overlays_without_models_say_so_once(tmp_path, capsys):
-    from uni6d.cli import _overlay_models
+    from uni6d.apps.cli import _overlay_models
     from uni6d.engine.checkpoint import read_checkpoint_objects, save_checkpoint
 
     args = SimpleNamespace(models=None, command="predict")

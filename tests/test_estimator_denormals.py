@@ -8,8 +8,8 @@ from torch import nn
 
 from uni6d.config import PoseConfig
 from uni6d.data.instance_inputs import InstanceCropConfig
-from uni6d.engine.pose_task import PoseCheckpoint
-from uni6d.estimator import PoseEstimator
+from uni6d.inference.estimator import PoseEstimator
+from uni6d.inference.pose import PoseCheckpoint
 from uni6d.structures import Detections
 
 

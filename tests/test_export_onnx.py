@@ -7,7 +7,7 @@ import torch
 
 from uni6d.config import PoseConfig, load_config
 from uni6d.engine.pose_task import build_pose_network
-from uni6d.export_onnx import OnnxPoseNet, PoseCropGraph, export_pose_onnx
+from uni6d.inference.onnx import OnnxPoseNet, PoseCropGraph, export_pose_onnx
 
 pytest.importorskip("onnxruntime")
 
@@ -73,7 +73,7 @@ def test_feature_level_networks_do_not_export():
 
 
 def test_cli_exports_a_step2_checkpoint_and_refuses_what_it_cannot(tiny_runs, tmp_path, capsys):
-    from uni6d.cli import main
+    from uni6d.apps.cli import main
 
     tiny = tiny_runs["uni6dv2"]
     out = tmp_path / "pose.onnx"

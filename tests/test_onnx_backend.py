@@ -6,10 +6,11 @@ import numpy as np
 import onnx
 import pytest
 
-from uni6d.cli import main
+from uni6d.apps.cli import main
 from uni6d.data.detect import open_dataset
-from uni6d.engine.pose_task import gt_detections, load_pose_checkpoint
-from uni6d.estimator import PoseEstimator
+from uni6d.evaluation.oracle import gt_detections
+from uni6d.inference.estimator import PoseEstimator
+from uni6d.inference.pose import load_pose_checkpoint
 
 pytest.importorskip("onnxruntime")
 
@@ -197,8 +198,8 @@ def test_cli_evaluate_and_benchmark_take_the_backend(tiny, tmp_path, capsys):
 def test_a_frame_with_no_detection_gives_empty_outputs(tiny, tmp_path, name):
     """A score threshold no detection passes: every output is empty, with its shape (the Uni6D
     graph once failed here in onnxruntime on its per-class reshape)."""
-    from uni6d.engine.seg_task import load_seg_checkpoint
-    from uni6d.export_onnx import OnnxDetector, export_detector_onnx
+    from uni6d.inference.onnx import OnnxDetector, export_detector_onnx
+    from uni6d.inference.seg import load_seg_checkpoint
 
     _, root = tiny
     if name == "seg":

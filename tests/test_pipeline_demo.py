@@ -6,7 +6,7 @@ import json
 import cv2
 import pytest
 
-from uni6d.cli import main
+from uni6d.apps.cli import main
 from uni6d.engine.checkpoint import load_checkpoint
 
 
@@ -92,8 +92,8 @@ def test_demo_flag_errors(tmp_path, capsys):
 
 
 def test_demo_presets_are_the_lite_networks_for_a_shorter_run():
+    from uni6d.apps.demo import DEMO_MODES
     from uni6d.config import PoseConfig, SegConfig, load_config, to_dict
-    from uni6d.pipeline_demo import DEMO_MODES
 
     full = DEMO_MODES["full"]
     for cls, kind, preset in ((SegConfig, "seg", full.seg_preset), (PoseConfig, "pose", full.pose_preset)):
@@ -107,7 +107,7 @@ def test_demo_presets_are_the_lite_networks_for_a_shorter_run():
 
 
 def test_skip_train_on_a_fresh_folder_takes_the_published_weights(tmp_path, monkeypatch):
-    from uni6d import pipeline_demo
+    from uni6d.apps import demo as pipeline_demo
 
     weights = tmp_path / "weights"
     monkeypatch.setattr(pipeline_demo, "PUBLISHED_WEIGHTS", weights)
@@ -165,7 +165,7 @@ def _summary(weights: str) -> dict:
 
 
 def test_the_summary_says_which_weights_it_evaluated():
-    from uni6d.pipeline_demo import _summary_markdown, format_summary
+    from uni6d.apps.demo import _summary_markdown, format_summary
 
     published = _summary_markdown(_summary("published"))
     assert (
@@ -182,8 +182,8 @@ def test_the_summary_says_which_weights_it_evaluated():
 def test_a_finished_demo_run_keeps_only_its_final_checkpoint(tmp_path):
     import torch
 
+    from uni6d.apps.demo import _prune_run
     from uni6d.engine.checkpoint import save_checkpoint
-    from uni6d.pipeline_demo import _prune_run
 
     run = tmp_path / "seg"
     state = {"format": "uni6d-checkpoint", "model": {"w": torch.ones(3)}, "optimizer": {"state": {}}, "config": {}}

@@ -6,8 +6,8 @@ import cv2
 import numpy as np
 import pytest
 
+from uni6d.apps.predict import frames_from_files, read_camera
 from uni6d.models3d import ObjectModel
-from uni6d.predict import frames_from_files, read_camera
 from uni6d.structures import PoseEstimate
 from uni6d.viz import draw_poses, object_colour
 
@@ -154,7 +154,7 @@ class _Estimator:
 
 
 def test_predict_writes_all_or_nothing(tmp_path):
-    from uni6d.predict import predict_frames
+    from uni6d.apps.predict import predict_frames
 
     rgb, depth, cam = _write_frames(tmp_path / "in", [((48, 64), (48, 64))] * 3, depth_mm=500)
     out = tmp_path / "new" / "pred"

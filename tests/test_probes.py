@@ -9,10 +9,10 @@ import numpy as np
 import pytest
 import torch
 
-from uni6d.cli import main
+from uni6d.apps.cli import main
 from uni6d.geometry.rotations import axis_angle_to_matrix
 
-BENCHMARKS = Path(__file__).resolve().parents[1] / "benchmarks"
+BENCHMARKS = Path(__file__).resolve().parents[1] / "benchmarks" / "diagnostics"
 SMALL = [
     "model.fpn_channels=16",
     "model.rt_conv_channels=16",

@@ -1,4 +1,4 @@
-"""`benchmarks/repro.py`, the study's one-command rerun, on the tiny presets: it trains and
+"""`benchmarks/study/repro.py`, the study's one-command rerun, on the tiny presets: it trains and
 evaluates what a selection needs, publishes the kept runs' fp16 weights, records every evaluation
 in the store, and resumes from the store alone once its working folder is gone."""
 
@@ -9,7 +9,7 @@ from pathlib import Path
 
 import pytest
 
-BENCHMARKS = Path(__file__).resolve().parents[1] / "benchmarks"
+BENCHMARKS = Path(__file__).resolve().parents[1] / "benchmarks" / "study"
 
 
 @pytest.fixture(scope="module")
@@ -226,8 +226,8 @@ def test_the_reading_quotes_the_store(repro, tmp_path):
 
 def test_rotation_spread_is_the_median_angle_from_the_mean_rotation(repro, tmp_path):
     import numpy as np
-
     import repro_report
+
     from uni6d.data.bop import BopResult, write_bop_results
     from uni6d.geometry.rotations import axis_angle_to_matrix
 

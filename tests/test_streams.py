@@ -9,7 +9,7 @@ import types
 import numpy as np
 import pytest
 
-from uni6d.cli import main
+from uni6d.apps.cli import main
 from uni6d.data import open_dataset
 from uni6d.structures import RGBDFrame
 
@@ -22,7 +22,7 @@ def tiny(tiny_data, tiny_runs):
 
 def _record(path, frames, depth_scale=0.001):
     """Write frames into a RealSense recording through a software device (depth z16, colour rgb8)."""
-    from uni6d.streams import import_pyrealsense2
+    from uni6d.apps.streams import import_pyrealsense2
 
     rs = import_pyrealsense2()
     h, w = frames[0].rgb.shape[:2]
@@ -70,7 +70,7 @@ def _record(path, frames, depth_scale=0.001):
 
 
 def test_a_realsense_recording_plays_through_the_estimator(tiny, tmp_path, capsys):
-    from uni6d.streams import import_pyrealsense2
+    from uni6d.apps.streams import import_pyrealsense2
 
     try:
         import_pyrealsense2()
@@ -84,7 +84,7 @@ def test_a_realsense_recording_plays_through_the_estimator(tiny, tmp_path, capsy
     # so it starts with four warm-up frames that match none of the others (inverted colours)
     warmup = [dataclasses.replace(frames[0], rgb=255 - frames[0].rgb) for _ in range(4)]
     rec = _record(tmp_path / "rec.db3", warmup + frames)
-    from uni6d.streams import RealSenseStream
+    from uni6d.apps.streams import RealSenseStream
 
     stream = RealSenseStream(path=rec)
     played_all = list(stream)
@@ -155,8 +155,8 @@ def test_a_dataset_split_is_a_recorded_stream(tiny, tmp_path, capsys):
 
 
 def test_bad_frames_are_skipped_and_counted(tiny, tmp_path):
-    from uni6d.estimator import PoseEstimator
-    from uni6d.streams import run_stream
+    from uni6d.apps.streams import run_stream
+    from uni6d.inference.estimator import PoseEstimator
 
     data, ckpt = tiny
     est = PoseEstimator.from_checkpoints(None, ckpt, min_score=0.0)
@@ -170,7 +170,7 @@ def test_bad_frames_are_skipped_and_counted(tiny, tmp_path):
 
 
 def test_realsense_framesets_without_depth_are_skipped():
-    from uni6d.streams import RealSenseStream
+    from uni6d.apps.streams import RealSenseStream
 
     class Missing:
         def get_depth_frame(self):
@@ -214,7 +214,7 @@ def _frameset(z):
 
 
 def test_realsense_depth_goes_through_the_unit_rule():
-    from uni6d.streams import RealSenseStream
+    from uni6d.apps.streams import RealSenseStream
 
     stream = RealSenseStream()
     stream.depth_scale = 0.001
@@ -231,7 +231,7 @@ def test_realsense_depth_goes_through_the_unit_rule():
 
 
 def test_run_stream_counts_the_out_of_range_depth_pixels():
-    from uni6d.streams import run_stream
+    from uni6d.apps.streams import run_stream
 
     depth = np.full((6, 8), 0.7, np.float32)
     depth[0, :3] = 65.535  # three saturated pixels

@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 import torch
 
-from uni6d.cli import main
+from uni6d.apps.cli import main
 
 WEIGHTS = Path(__file__).resolve().parents[1] / "weights"
 FILES = sorted(WEIGHTS.glob("*.pth"))
@@ -80,7 +80,7 @@ def _frame_files(root: Path, n: int = 1, size=(48, 64)) -> tuple[Path, Path, Pat
 
 
 def test_a_copy_of_the_step2_weights_finds_its_step1_beside_it_or_says_where_it_looked(tmp_path, capsys):
-    from uni6d.engine.pose_task import load_pose_checkpoint
+    from uni6d.inference.pose import load_pose_checkpoint
 
     alone, paired = tmp_path / "alone", tmp_path / "paired"
     for folder in (alone, paired):

@@ -14,7 +14,7 @@ __all__ = ["__version__", "RGBDFrame", "Instance", "Detections", "PoseEstimate",
 def __getattr__(name: str):
     # PoseEstimator imports torch and the models: loaded on first use, so `import uni6d` stays light
     if name == "PoseEstimator":
-        from .estimator import PoseEstimator
+        from uni6d.inference.estimator import PoseEstimator
 
         return PoseEstimator
     raise AttributeError(f"module 'uni6d' has no attribute {name!r}")

@@ -2,6 +2,6 @@
 
 import sys
 
-from uni6d.cli import main
+from uni6d.apps.cli import main
 
 sys.exit(main())

@@ -22,7 +22,7 @@ import numpy as np
 
 from uni6d.conventions import M_PER_MM
 from uni6d.geometry import axis_angle_to_matrix
-from uni6d.geometry._checks import check_point_set
+from uni6d.geometry.checks import check_point_set
 
 __all__ = [
     "MESH_UNITS",

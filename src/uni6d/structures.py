@@ -14,7 +14,7 @@ from dataclasses import InitVar, dataclass, field
 
 import numpy as np
 
-from uni6d.geometry._checks import check_intrinsics
+from uni6d.geometry.checks import check_intrinsics
 from uni6d.geometry.depth_units import DepthStats, DepthUnitError, sanitize_depth_m
 
 __all__ = [

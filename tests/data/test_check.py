@@ -7,7 +7,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from uni6d.cli import main
+from uni6d.apps.cli import main
 from uni6d.data.base import DatasetError
 from uni6d.data.check import check_dataset
 from uni6d.data.detect import detect_format, open_dataset

@@ -10,21 +10,16 @@ import numpy as np
 import pytest
 import torch
 
-from uni6d.cli import main
+from uni6d.apps.cli import main
 from uni6d.config import PoseConfig, apply_overrides, load_config, to_dict
 from uni6d.data import open_dataset
 from uni6d.data.pose_dataset import PoseTrainingSet, pose_collate
 from uni6d.engine.checkpoint import load_checkpoint
-from uni6d.engine.pose_task import (
-    PoseCheckpoint,
-    PoseObjects,
-    build_pose_network,
-    gt_detections,
-    match_estimates,
-    pose_loss,
-)
+from uni6d.engine.pose_task import PoseObjects, build_pose_network, pose_loss
 from uni6d.engine.train import StepContext
-from uni6d.estimator import PoseEstimator
+from uni6d.evaluation.oracle import gt_detections, match_estimates
+from uni6d.inference.estimator import PoseEstimator
+from uni6d.inference.pose import PoseCheckpoint
 from uni6d.metrics.pose_errors import add, add_s
 from uni6d.structures import Instance, RGBDFrame
 
@@ -254,7 +249,7 @@ def test_match_estimates_per_object_by_score_and_box_overlap():
         K=np.array([[10, 0, 10], [0, 10, 10], [0, 0, 1.0]]),
         instances=[inst(1, [0, 0, 5, 5]), inst(1, [10, 10, 15, 15]), inst(2, [0, 0, 4, 4])],
     )
-    from uni6d.engine.pose_task import FramePoses
+    from uni6d.inference.pose import FramePoses
 
     poses = FramePoses(
         obj_ids=np.array([1, 1, 3]),
@@ -767,7 +762,7 @@ def test_export_keeps_what_inference_reads_and_drops_the_training_state(cli_runs
         [i["add_m"] for i in records["half"]], [i["add_m"] for i in records["src"]], rtol=0.02, atol=2e-4
     )
     # a step-1 checkpoint exports too and still loads as a detector
-    from uni6d.engine.seg_task import load_seg_checkpoint
+    from uni6d.inference.seg import load_seg_checkpoint
 
     assert main(["export", "--checkpoint", str(seg_run), "--out", str(tmp_path / "seg.pth"), "--half"]) == 0
     assert load_seg_checkpoint(tmp_path / "seg.pth").class_ids == load_seg_checkpoint(seg_run).class_ids

@@ -6,9 +6,9 @@ import numpy as np
 import pytest
 import torch
 
-from uni6d.cli import main
+from uni6d.apps.cli import main
 from uni6d.engine.checkpoint import load_checkpoint
-from uni6d.engine.seg_task import load_seg_checkpoint, to_detections
+from uni6d.inference.seg import load_seg_checkpoint, to_detections
 
 from conftest import SMALL_SEG, sets  # tests/conftest.py
 

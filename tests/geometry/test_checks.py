@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 
 from uni6d.geometry import depth_to_points
-from uni6d.geometry._checks import check_intrinsics
+from uni6d.geometry.checks import check_intrinsics
 
 K = [[500.0, 0.0, 319.5], [0.0, 510.0, 239.5], [0.0, 0.0, 1.0]]
 

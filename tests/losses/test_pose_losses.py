@@ -12,17 +12,15 @@ from uni6d.geometry import random_rotations
 from uni6d.losses import (
     LAMBDA0_MAIN_TEXT,
     abc_loss,
-    decode_translation,
     depth_loss,
-    encode_translation,
     lambda0_schedule,
-    masked_centroid,
     normals_valid,
     pad_symmetries,
     rt_loss,
     total_loss,
 )
 from uni6d.metrics import add, add_s
+from uni6d.models.pose.output import decode_translation, encode_translation, masked_centroid
 from uni6d.models3d import symmetry_transformations
 
 F64 = torch.float64

@@ -10,7 +10,8 @@ from uni6d.geometry import IMAGENET_MEAN, IMAGENET_STD, InputSpec
 from uni6d.geometry.rotations import rotation_6d_to_matrix
 from uni6d.models.build import build_uni6d_model
 from uni6d.models.pose.heads import AbcHead, RTHead
-from uni6d.models.pose.network import MultiLevelRoIAlign, PoseOutput, pose_channel_normalisation
+from uni6d.models.pose.network import MultiLevelRoIAlign, pose_channel_normalisation
+from uni6d.models.pose.output import PoseOutput
 from uni6d.models.pose.uni6d_net import Uni6DNet
 from uni6d.models.segmentation.maskrcnn import LOSS_KEYS
 

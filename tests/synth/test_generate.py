@@ -368,7 +368,7 @@ def test_presets_and_config_errors():
 
 
 def test_cli_synth_tiny_then_data_check(tmp_path, capsys):
-    from uni6d.cli import main
+    from uni6d.apps.cli import main
 
     out = tmp_path / "tiny"
     assert main(["synth", "--preset", "tiny", "--out", str(out), "--seed", "3"]) == 0
@@ -388,7 +388,7 @@ def test_cli_synth_tiny_then_data_check(tmp_path, capsys):
 def test_cli_synth_with_a_folder_of_meshes_in_mm(tmp_path):
     import trimesh
 
-    from uni6d.cli import main
+    from uni6d.apps.cli import main
 
     meshes = tmp_path / "meshes"
     meshes.mkdir()

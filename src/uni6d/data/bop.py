@@ -40,7 +40,7 @@ from uni6d.data.image_io import read_depth_m, read_mask, read_rgb
 from uni6d.data.presets import PRESETS, preset_info
 from uni6d.files import write_text_atomic
 from uni6d.geometry import is_rotation_matrix
-from uni6d.geometry._checks import check_intrinsics
+from uni6d.geometry.checks import check_intrinsics
 from uni6d.models3d import ObjectModel, load_bop_models
 from uni6d.structures import Instance, RGBDFrame, box_from_bop_xywh
 

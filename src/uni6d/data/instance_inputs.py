@@ -77,8 +77,8 @@ from uni6d.data.transforms import (
     instance_crop,
     jitter_mask,
 )
-from uni6d.geometry._checks import check_intrinsics
 from uni6d.geometry.camera import box_to_affine
+from uni6d.geometry.checks import check_intrinsics
 from uni6d.geometry.input_maps import GROUPS as INPUT_GROUPS
 from uni6d.geometry.input_maps import InputStack
 from uni6d.models3d import ObjectModel

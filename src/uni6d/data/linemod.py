@@ -40,7 +40,7 @@ from uni6d.conventions import M_PER_MM
 from uni6d.data.base import DatasetError, DatasetInfo, FrameAnnotation, PoseDataset
 from uni6d.data.image_io import read_depth_m, read_mask, read_rgb
 from uni6d.data.presets import LINEMOD_OBJECTS, PRESETS
-from uni6d.geometry._checks import check_intrinsics
+from uni6d.geometry.checks import check_intrinsics
 from uni6d.models3d import ObjectModel, load_mesh
 from uni6d.structures import Instance, RGBDFrame, box_from_bop_xywh
 

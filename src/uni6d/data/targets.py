@@ -43,7 +43,7 @@ import numpy as np
 
 from uni6d.files import atomic_write
 from uni6d.geometry import depth_normals
-from uni6d.geometry._checks import check_intrinsics
+from uni6d.geometry.checks import check_intrinsics
 from uni6d.models3d import ObjectModel
 from uni6d.render import MeshRenderer
 from uni6d.structures import Instance, RGBDFrame

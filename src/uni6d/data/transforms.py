@@ -56,8 +56,8 @@ from typing import Sequence
 import cv2
 import numpy as np
 
-from uni6d.geometry._checks import check_depth_m
 from uni6d.geometry.camera import crop_and_resize
+from uni6d.geometry.checks import check_depth_m
 from uni6d.structures import Instance, RGBDFrame, box_from_mask
 
 __all__ = [

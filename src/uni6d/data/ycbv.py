@@ -40,7 +40,7 @@ from uni6d.data.base import DatasetError, DatasetInfo, FrameAnnotation, PoseData
 from uni6d.data.image_io import read_depth_m, read_label, read_rgb
 from uni6d.data.presets import PRESETS, YCBV_CAMERAS, YCBV_OBJECTS
 from uni6d.geometry import is_rotation_matrix
-from uni6d.geometry._checks import check_intrinsics
+from uni6d.geometry.checks import check_intrinsics
 from uni6d.models3d import ObjectModel, compute_bbox, compute_diameter
 from uni6d.structures import Instance, RGBDFrame, box_from_mask
 

@@ -30,7 +30,8 @@ import cv2
 import numpy as np
 import torch
 
-from ._checks import check_depth_m, check_intrinsics, check_last_dim, check_matrix_shape
+from uni6d.geometry.checks import check_depth_m, check_intrinsics, check_last_dim, check_matrix_shape
+
 from .rotations import Array, _numpy_or_torch, _resolve_dtype
 
 __all__ = [

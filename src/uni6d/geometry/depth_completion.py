@@ -34,7 +34,7 @@ from __future__ import annotations
 import cv2
 import numpy as np
 
-from ._checks import check_depth_m
+from uni6d.geometry.checks import check_depth_m
 
 __all__ = [
     "CROSS_KERNEL_3",

@@ -25,7 +25,8 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
-from ._checks import check_depth_m, check_intrinsics
+from uni6d.geometry.checks import check_depth_m, check_intrinsics
+
 from .depth_completion import fill_depth_holes
 from .normals import depth_normals
 

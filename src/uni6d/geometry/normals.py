@@ -41,7 +41,7 @@ import numbers
 import cv2
 import numpy as np
 
-from ._checks import check_depth_m, check_intrinsics
+from uni6d.geometry.checks import check_depth_m, check_intrinsics
 
 __all__ = ["depth_normals", "depth_normals_mm", "depth_m_to_mm"]
 

@@ -26,7 +26,7 @@ from typing import Callable, Mapping, Union
 import numpy as np
 import torch
 
-from ._checks import check_last_dim, check_matrix_shape
+from uni6d.geometry.checks import check_last_dim, check_matrix_shape
 
 __all__ = [
     "matrix_to_quaternion",

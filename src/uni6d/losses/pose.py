@@ -35,7 +35,6 @@ import numpy as np
 import torch
 
 __all__ = [
-    "TRANSLATION_MODES",
     "LAMBDA0_SUPPLEMENT",
     "LAMBDA0_MAIN_TEXT",
     "rt_loss",
@@ -45,13 +44,8 @@ __all__ = [
     "normals_valid",
     "lambda0_schedule",
     "total_loss",
-    "masked_centroid",
-    "encode_translation",
-    "decode_translation",
 ]
 
-TRANSLATION_MODES = ("absolute", "centroid_residual")
-"""The RT head's translation outputs (SPEC §2.3): camera-frame t, or t minus the crop's XYZ centroid."""
 
 LAMBDA0_SUPPLEMENT = ((15, 25, 35), (1.0, 5.0, 10.0, 20.0))
 """``(milestones, values)`` of λ0 in the paper's supplement (SPEC §2.4, the default): 1 in
@@ -280,7 +274,7 @@ def _closest_symmetric_gt(points, R_pred, t_pred, R_gt, t_gt, R_s, t_s):
     On the CPU, where reading values costs no device sync, the items are searched in groups of
     the same set length (:func:`_symmetry_lengths`): a batch padded to a 630-rotation ring
     otherwise searches 630 poses for an object with one (20 RoIs of the study's objects, 500
-    points, one core: 347 ms against 85 ms, ``benchmarks/rt_loss_speed.py``). The minimum is the
+    points, one core: 347 ms against 85 ms, ``benchmarks/speed/rt_loss_speed.py``). The minimum is the
     same either way.
     """
     B = points.shape[0]
@@ -690,73 +684,3 @@ def total_loss(
 # --------------------------------------------------------------------------------------
 # translation parametrisation (SPEC §2.3)
 # --------------------------------------------------------------------------------------
-def masked_centroid(xyz: torch.Tensor, mask: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-    """Mean camera-frame XYZ of the masked pixels with depth > 0 (the centroid of SPEC §2.3).
-
-    Args:
-        xyz: (B, 3, h, w) camera-frame (X, Y, Z) of the crop, metres; Z = 0 where depth is missing.
-        mask: (B, h, w) or (B, 1, h, w) instance mask (bool, or nonzero = in).
-
-    Returns:
-        ``(centroid, has_points)``: (B, 3) metres, camera frame, and (B,) bool. An item with
-        no masked pixel of Z > 0 gets the centroid (0, 0, 0) and ``has_points`` False (no NaN);
-        with a zero centroid ``centroid_residual`` degrades to ``absolute`` for that item.
-    """
-    _check_tensor(xyz, "xyz")
-    _check_shape(xyz, (None, 3, None, None), "xyz", " metres")
-    B, _, h, w = xyz.shape
-    m = _as_weight(mask, "mask", B, None, (h, w))
-    m = (m != 0) if m.is_floating_point() else m
-    inside = m & (xyz[:, 2:3] > 0)  # (B, 1, h, w)
-    total = torch.where(inside, xyz, torch.zeros((), dtype=xyz.dtype, device=xyz.device)).sum(dim=(-2, -1))
-    count = inside.sum(dim=(1, 2, 3))
-    centroid = total / count.clamp_min(1).to(xyz.dtype)[:, None]
-    return centroid, count > 0
-
-
-def _check_translation_args(mode: str, t: torch.Tensor, t_name: str, centroid: torch.Tensor | None):
-    if mode not in TRANSLATION_MODES:
-        raise ValueError(f"mode must be one of {TRANSLATION_MODES}, got {mode!r}")
-    _check_tensor(t, t_name)
-    _check_shape(t, (None, 3), t_name, " metres")
-    if mode == "centroid_residual":
-        if centroid is None:
-            raise ValueError("mode 'centroid_residual' needs centroid (B, 3) metres — see masked_centroid")
-        _check_tensor(centroid, "centroid")
-        _check_shape(centroid, (t.shape[0], 3), "centroid", " metres")
-
-
-def decode_translation(mode: str, t_out: torch.Tensor, centroid: torch.Tensor | None = None) -> torch.Tensor:
-    """Camera-frame translation from the RT head's translation output (SPEC §2.3).
-
-    ``absolute``: ``t = t_out`` (paper-faithful; ``centroid`` is ignored).
-    ``centroid_residual``: ``t = centroid + t_out`` with ``centroid`` the mean of the crop's
-    masked valid XYZ (:func:`masked_centroid`) [ours].
-
-    Args:
-        mode: one of ``TRANSLATION_MODES``.
-        t_out: (B, 3) head output, metres, camera frame.
-        centroid: (B, 3) metres, camera frame; required for ``centroid_residual``.
-
-    Returns:
-        (B, 3) translation, metres, camera frame.
-    """
-    _check_translation_args(mode, t_out, "t_out", centroid)
-    return t_out if mode == "absolute" else centroid + t_out
-
-
-def encode_translation(mode: str, t: torch.Tensor, centroid: torch.Tensor | None = None) -> torch.Tensor:
-    """The RT head's regression target for a translation; the inverse of :func:`decode_translation`.
-
-    ``absolute``: ``t``; ``centroid_residual``: ``t - centroid``.
-
-    Args:
-        mode: one of ``TRANSLATION_MODES``.
-        t: (B, 3) GT translation, metres, camera frame.
-        centroid: (B, 3) metres, camera frame; required for ``centroid_residual``.
-
-    Returns:
-        (B, 3) metres.
-    """
-    _check_translation_args(mode, t, "t", centroid)
-    return t if mode == "absolute" else t - centroid

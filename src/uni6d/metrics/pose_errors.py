@@ -27,8 +27,8 @@ from collections.abc import Mapping, Sequence
 import numpy as np
 from scipy.spatial import cKDTree
 
-from uni6d.geometry._checks import as_float64_array as _as_float_array
-from uni6d.geometry._checks import check_intrinsics, check_point_set
+from uni6d.geometry.checks import as_float64_array as _as_float_array
+from uni6d.geometry.checks import check_intrinsics, check_point_set
 
 __all__ = [
     "add",
@@ -40,6 +40,7 @@ __all__ = [
     "mspd",
     "proj",
     "stack_symmetries",
+    "rotation_spread",
 ]
 
 # mssd/mspd evaluate all symmetries of one pose at once; this caps the (S, N, 3)
@@ -391,3 +392,24 @@ def proj(points, R_est, t_est, R_gt, t_gt, K):
     uv_est = _project(_transform(pts, R_est, t_est), Ks)
     uv_gt = _project(_transform(pts, R_gt, t_gt), Ks)
     return _finish(np.linalg.norm(uv_est - uv_gt, axis=-1).mean(axis=-1), batched)
+
+
+def rotation_spread(rotations: dict[int, list]) -> dict[int, float]:
+    """Per object, the median angle (degrees) of its rotations from their chordal mean (the
+    rotation nearest to their arithmetic mean, by SVD).
+
+    Tells whether a network's rotation depends on its input: 0 when every instance of a class
+    gets the same rotation (a collapsed RT head), the test set's own spread (``gt_rotations``)
+    when the rotations are right.
+    """
+    import numpy as np
+
+    from uni6d.geometry.rotations import geodesic_angle
+
+    spread = {}
+    for obj_id, Rs in sorted(rotations.items()):
+        Rs = np.asarray(Rs, float).reshape(-1, 3, 3)
+        U, _, Vt = np.linalg.svd(Rs.mean(0))
+        mean = U @ np.diag([1.0, 1.0, np.linalg.det(U @ Vt)]) @ Vt
+        spread[int(obj_id)] = float(np.degrees(np.median(geodesic_angle(np.broadcast_to(mean, Rs.shape), Rs))))
+    return spread

@@ -10,51 +10,32 @@ config names as ``pretrained``.
 from __future__ import annotations
 
 import logging
-import os
-from collections.abc import Callable, Sequence
-from functools import partial
-from pathlib import Path
+from collections.abc import Sequence
 
-import torch
-import torchvision
 from torch import nn
-from torchvision.ops import FrozenBatchNorm2d
 
 from uni6d.config.common import InputConfig
 from uni6d.config.pose import PoseModelConfig
 from uni6d.config.seg import SegConfig, SegModelConfig
 from uni6d.geometry.input_maps import InputSpec
-
-from .pose.heads import AbcHead, AuxReconstructionHead, DepthDenoiser, RTHead
-from .pose.network import ChannelNormalisation, MultiLevelRoIAlign, PoseNet, pose_channel_normalisation
-from .pose.uni6d_net import Uni6DNet
-from .segmentation.maskrcnn import (
-    PretrainedReport,
+from uni6d.models.backbones import _backbone, load_pretrained
+from uni6d.models.pose.denoiser import DepthDenoiser
+from uni6d.models.pose.heads import AbcHead, AuxReconstructionHead, RTHead
+from uni6d.models.segmentation.maskrcnn import (
     RGBDMaskRCNN,
     RGBDTransform,
     build_roi_heads,
     build_rpn,
     channel_normalisation,
-    group_norm,
-    load_pretrained_state,
-    mobilenet_fpn,
-    resnet_fpn,
 )
 
-__all__ = [
-    "NORMS",
-    "SEG_BACKBONES",
-    "SEG_GROUPS",
-    "norm_layer",
-    "load_pretrained",
-    "build_seg_model",
-    "build_pose_model",
-    "build_uni6d_model",
-]
+from .pose.network import ChannelNormalisation, MultiLevelRoIAlign, PoseNet, pose_channel_normalisation
+from .pose.uni6d_net import Uni6DNet
+
+__all__ = ["SEG_BACKBONES", "SEG_GROUPS", "build_seg_model", "build_pose_model", "build_uni6d_model"]
 
 logger = logging.getLogger(__name__)
 
-NORMS = ("batch", "group", "frozen")
 SEG_BACKBONES = ("resnet18", "resnet34", "resnet50", "mobilenet_v3_large")
 SEG_GROUPS = ("rgb", "depth", "uv")  # the input groups the step-1 detector takes (SPEC §2.2)
 
@@ -62,51 +43,6 @@ SEG_GROUPS = ("rgb", "depth", "uv")  # the input groups the step-1 detector take
 # --------------------------------------------------------------------------------------------
 # shared parts
 # --------------------------------------------------------------------------------------------
-def norm_layer(norm: str, *, eps: float | None = None) -> Callable[[int], nn.Module]:
-    """The ``norm_layer`` factory of a config's ``norm``.
-
-    Args:
-        norm: ``"batch"`` (BatchNorm2d, trained statistics), ``"group"`` (:func:`group_norm`, 32
-            groups) or ``"frozen"`` (torchvision FrozenBatchNorm2d: fixed affine and statistics).
-        eps: the BatchNorm epsilon (None = PyTorch's 1e-5; MobileNetV3 was trained with 1e-3).
-    """
-    if norm not in NORMS:
-        raise ValueError(f"norm must be one of {NORMS}, got {norm!r}")
-    if norm == "group":
-        return group_norm
-    cls = nn.BatchNorm2d if norm == "batch" else FrozenBatchNorm2d
-    return cls if eps is None else partial(cls, eps=eps)
-
-
-def load_pretrained(
-    module: nn.Module, path: str | os.PathLike, channels: Sequence[str] | None = None
-) -> PretrainedReport:
-    """Load a local ``.pth`` (a torchvision ImageNet ResNet / MobileNetV3 state dict, a Mask
-    R-CNN one such as torchvision's COCO release, or a uni6d step-1 checkpoint) into a model or
-    backbone, in place.
-
-    ``torch.load(weights_only=True)``; which keys were loaded, adapted (the first conv's RGB
-    slices, or those of the channels a step-1 checkpoint names) and skipped (e.g.
-    class-specific heads for a different number of classes) is logged and returned
-    (:func:`~uni6d.models.segmentation.load_pretrained_state`).
-
-    Args:
-        module: an :class:`RGBDMaskRCNN` or a backbone with FPN.
-        path: the local file (never downloaded).
-        channels: the module's input channel names (None: an RGBDMaskRCNN's own).
-    """
-    path = Path(path)
-    if not path.is_file():
-        raise FileNotFoundError(
-            f"pretrained weights {str(path)!r} not found (a local .pth file; nothing is downloaded)"
-        )
-    try:
-        state = torch.load(path, map_location="cpu", weights_only=True)
-    except Exception as err:  # pickle / zip errors of many kinds
-        raise ValueError(f"pretrained weights {str(path)!r} could not be read as a torch state dict: {err}") from err
-    report = load_pretrained_state(module, state, source=str(path), channels=channels)
-    logger.info("%s", report.summary())
-    return report
 
 
 def _channels_of(input_spec_or_channels: InputSpec | InputConfig | Sequence[str]) -> tuple[str, ...]:
@@ -127,16 +63,6 @@ def _check_num_classes(num_classes: object) -> int:
     if isinstance(num_classes, bool) or not isinstance(num_classes, int) or num_classes < 1:
         raise ValueError(f"num_classes must be an int >= 1 (object classes, labels 1..K), got {num_classes!r}")
     return num_classes
-
-
-def _backbone(m: SegModelConfig | PoseModelConfig, in_channels: int) -> nn.Module:
-    """The C-channel backbone + FPN of a step-1 or step-2 model config (``weights=None``;
-    ``m.backbone`` checked by the caller)."""
-    if m.backbone == "mobilenet_v3_large":
-        net = torchvision.models.mobilenet_v3_large(weights=None, norm_layer=norm_layer(m.norm, eps=1e-3))
-        return mobilenet_fpn(net, in_channels, trainable_layers=m.trainable_layers, out_channels=m.fpn_channels)
-    net = getattr(torchvision.models, m.backbone)(weights=None, norm_layer=norm_layer(m.norm))
-    return resnet_fpn(net, in_channels, trainable_layers=m.trainable_layers, out_channels=m.fpn_channels)
 
 
 # --------------------------------------------------------------------------------------------

@@ -44,7 +44,7 @@ from dataclasses import dataclass, field
 import cv2
 import numpy as np
 
-from uni6d.geometry._checks import check_intrinsics, check_point_set
+from uni6d.geometry.checks import check_intrinsics, check_point_set
 from uni6d.render import Light, RenderObject, RenderOutput
 
 __all__ = ["NEAR_M", "FAR_M", "PybulletRenderer"]

@@ -73,7 +73,7 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
-from uni6d.geometry._checks import check_depth_m, check_intrinsics
+from uni6d.geometry.checks import check_depth_m, check_intrinsics
 
 __all__ = [
     "SensorNoiseConfig",

@@ -30,17 +30,9 @@ from torch import Tensor, nn
 from torchvision.models.detection.mask_rcnn import MaskRCNNHeads, MaskRCNNPredictor
 from torchvision.ops.misc import Conv2dNormActivation
 
-from ..segmentation.maskrcnn import group_norm
+from uni6d.models.backbones import group_norm
 
-__all__ = [
-    "AUX_TARGET_CHANNELS",
-    "aux_channel_names",
-    "ResidualBlock",
-    "DepthDenoiser",
-    "AuxReconstructionHead",
-    "AbcHead",
-    "RTHead",
-]
+__all__ = ["AUX_TARGET_CHANNELS", "aux_channel_names", "AuxReconstructionHead", "AbcHead", "RTHead"]
 
 AUX_TARGET_CHANNELS: dict[str, tuple[str, ...]] = {"depth": ("d",), "xy": ("x", "y"), "nrm": ("nx", "ny", "nz")}
 """The auxiliary reconstruction targets (SPEC §2.3, the groups of ``build_target_batch``) and
@@ -88,55 +80,6 @@ def _select_class(out: Tensor, labels: Tensor, num_classes: int) -> Tensor:
 # --------------------------------------------------------------------------------------------
 # depth denoising module
 # --------------------------------------------------------------------------------------------
-class ResidualBlock(nn.Module):
-    """``relu(x + GN(conv3x3(x)))`` (ResNet post-activation order, one conv): the residual
-    branch is signed, so it can raise or lower features.
-
-    Args:
-        channels: W, input and output width.
-    """
-
-    def __init__(self, channels: int) -> None:
-        super().__init__()
-        _check_int(channels, "channels", 1)
-        # no bias: the GroupNorm that follows has its own shift
-        self.body = Conv2dNormActivation(channels, channels, 3, norm_layer=group_norm, activation_layer=None)
-        self.relu = nn.ReLU(inplace=True)
-
-    def forward(self, x: Tensor) -> Tensor:
-        """(R, W, s, s) -> (R, W, s, s)."""
-        return self.relu(x + self.body(x))
-
-
-class DepthDenoiser(nn.Module):
-    """Uni6Dv2's depth denoising module on the RoI features (SPEC §2.3): ``num_blocks``
-    :class:`ResidualBlock` of width ``channels`` (3x3 conv + GroupNorm(32) + ReLU, residual add).
-
-    When ``channels`` differs from ``in_channels`` a 1x1 conv + GroupNorm + ReLU maps the input
-    to the denoiser's width first (none when they are equal, the paper's 256 = the FPN width).
-
-    Args:
-        in_channels: width of the RoI features (the FPN width).
-        num_blocks: residual blocks, >= 1 (2).
-        channels: W, the width of the blocks and of the output; None = ``in_channels``.
-    """
-
-    def __init__(self, in_channels: int, num_blocks: int = 2, channels: int | None = None) -> None:
-        super().__init__()
-        _check_int(in_channels, "in_channels", 1)
-        _check_int(num_blocks, "num_blocks", 1)
-        channels = in_channels if channels is None else _check_int(channels, "channels", 1)
-        self.project = (
-            nn.Identity()
-            if channels == in_channels
-            else Conv2dNormActivation(in_channels, channels, 1, norm_layer=group_norm)
-        )
-        self.blocks = nn.Sequential(*(ResidualBlock(channels) for _ in range(num_blocks)))
-        self.out_channels = channels
-
-    def forward(self, x: Tensor) -> Tensor:
-        """(R, in_channels, s, s) RoI features -> (R, W, s, s) denoised features."""
-        return self.blocks(self.project(x))
 
 
 # --------------------------------------------------------------------------------------------

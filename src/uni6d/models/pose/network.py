@@ -50,7 +50,6 @@ from __future__ import annotations
 import math
 import re
 from collections.abc import Mapping, Sequence
-from dataclasses import dataclass
 from typing import Any
 
 import torch
@@ -58,8 +57,7 @@ from torch import Tensor, nn
 from torchvision.ops import roi_align
 from torchvision.ops.poolers import LevelMapper
 
-from uni6d.geometry.rotations import rotation_6d_to_matrix
-from uni6d.losses.pose import TRANSLATION_MODES, decode_translation
+from uni6d.models.pose.output import TRANSLATION_MODES, PoseOutput
 
 from ..segmentation.maskrcnn import FPN_LEVELS, channel_normalisation
 from .heads import AbcHead, AuxReconstructionHead, RTHead
@@ -70,7 +68,6 @@ __all__ = [
     "pose_channel_normalisation",
     "ChannelNormalisation",
     "MultiLevelRoIAlign",
-    "PoseOutput",
     "PoseNet",
     "roi_masks",
     "check_boxes_and_labels",
@@ -290,70 +287,6 @@ def roi_masks(masks: Sequence[Tensor], boxes: Sequence[Tensor], output_size: int
 # --------------------------------------------------------------------------------------------
 # output
 # --------------------------------------------------------------------------------------------
-@dataclass(frozen=True)
-class PoseOutput:
-    """What :class:`PoseNet` predicts for R RoIs (in the order of the boxes, image by image).
-
-    Attributes:
-        rot6d: (R, 6) raw 6D rotation, the first two columns of R_m2c (r11, r21, r31, r12, r22, r32);
-            float32 (also under autocast: the RT head's last layer runs in fp32).
-        R: (R, 3, 3) model-to-camera rotation, Gram-Schmidt of ``rot6d`` (at least float32).
-        t_out: (R, 3) float32 raw translation output, metres, camera frame: t_m2c itself
-            (``translation_mode == "absolute"``) or t_m2c minus the crop's XYZ centroid
-            (``"centroid_residual"``); decode with :meth:`translation`.
-        translation_mode: how ``t_out`` is parametrised (``uni6d.losses.TRANSLATION_MODES``).
-        aux: (R, K, 2s, 2s) auxiliary reconstruction (D, X, Y in metres, normals unitless), or
-            None without an aux head.
-        aux_channels: the K channel names of ``aux`` (e.g. ``("d", "x", "y", "nx", "ny", "nz")``).
-        abc: (R, 3, 2s, 2s) model-frame (a, b, c) of each RoI's class, or None without an abc head.
-        features: (R, W, s, s) the denoised RoI features the heads read (for inspection).
-    """
-
-    rot6d: Tensor
-    R: Tensor
-    t_out: Tensor
-    translation_mode: str
-    aux: Tensor | None
-    aux_channels: tuple[str, ...]
-    abc: Tensor | None
-    features: Tensor
-
-    def __len__(self) -> int:
-        return int(self.rot6d.shape[0])
-
-    @classmethod
-    def from_heads(
-        cls,
-        rot6d: Tensor,
-        t_out: Tensor,
-        translation_mode: str,
-        features: Tensor,
-        aux: Tensor | None = None,
-        aux_channels: Sequence[str] = (),
-        abc: Tensor | None = None,
-    ) -> "PoseOutput":
-        """The output of the heads, with ``R`` the Gram-Schmidt of ``rot6d`` in at least float32
-        (a half ``rot6d`` is decoded in float32)."""
-        R = rotation_6d_to_matrix(rot6d.to(torch.promote_types(rot6d.dtype, torch.float32)))
-        return cls(
-            rot6d=rot6d,
-            R=R,
-            t_out=t_out,
-            translation_mode=translation_mode,
-            aux=aux,
-            aux_channels=tuple(aux_channels),
-            abc=abc,
-            features=features,
-        )
-
-    def translation(self, centroids: Tensor | None = None) -> Tensor:
-        """(R, 3) t_m2c, metres, camera frame (:func:`uni6d.losses.decode_translation`).
-
-        Args:
-            centroids: (R, 3) metres, camera frame (``InstanceBatch.centroids``); needed for
-                ``"centroid_residual"``, ignored for ``"absolute"``.
-        """
-        return decode_translation(self.translation_mode, self.t_out, centroids)
 
 
 def check_boxes_and_labels(

@@ -47,11 +47,11 @@ import torch
 from torch import Tensor, nn
 from torchvision.models.detection.transform import resize_boxes
 
-from uni6d.losses.pose import TRANSLATION_MODES
+from uni6d.models.pose.network import MultiLevelRoIAlign, check_boxes_and_labels, check_extra_state
+from uni6d.models.pose.output import TRANSLATION_MODES, PoseOutput
 
 from ..segmentation.maskrcnn import RGBDMaskRCNN
 from .heads import AbcHead, RTHead
-from .network import MultiLevelRoIAlign, PoseOutput, check_boxes_and_labels, check_extra_state
 
 __all__ = ["Uni6DNet"]
 

@@ -1,0 +1,356 @@
+"""``uni6d demo``: the whole pipeline on generated frames, end to end, on 2 CPU cores.
+
+1. generate the synthetic frames into ``out/data`` (:func:`uni6d.synth.generate.generate_dataset`
+   resumes an interrupted run and does nothing when the data is complete);
+2. train step 1 into ``out/seg`` and step 2 (Uni6Dv2) into ``out/pose``, each skipped when its
+   ``final.pth`` exists and resumed from its ``last.pth`` after an interruption; ``--skip-train``
+   / ``checkpoints`` use trained weights instead (``--skip-train`` on a fresh folder: the
+   published ``lite`` models of ``weights/``, trained on a superset of these frames). Once a
+   step is trained only its ``final.pth`` is kept, without optimiser state (no ``last.pth`` /
+   ``iter_*.pth``): the quick demo's folder holds about 100 MB (two 45 MB checkpoints), not 700;
+3. evaluate step 1 (mask AP) and the pipeline (step-1 detections) on the ``test`` split into
+   ``out/report`` (:func:`uni6d.evaluation.evaluate_split`: tables, results.json, BOP CSV, curves);
+4. predict a few test frames and tile their overlays into ``out/report/overlays_grid.png``;
+5. write ``out/report/summary.md`` and ``summary.json`` (stage times, the headline numbers, which
+   weights were evaluated and where they came from, the command that reruns the evaluation).
+
+Two modes (:data:`DEMO_MODES`):
+
+- ``full`` (``uni6d demo``, ``make demo``): synth preset ``demo`` (the first 700 frames of the
+  ``lite`` benchmark: 600 for training, 100 for test) and the ``seg_demo`` / ``pose_demo`` presets,
+  which are the ``lite`` networks trained for 480 iterations each (bf16 autocast where the CPU has it).
+  About 16 minutes on 2 cores; the numbers it reaches are in the README and docs/benchmarks.md.
+- ``quick`` (``uni6d demo --quick``, CI): the ``tiny`` presets, which train for seconds, so their
+  numbers mean nothing; the estimator keeps every detection (score >= 0.05) so that the path
+  from detections to poses is exercised.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+__all__ = ["DEMO_MODES", "DemoMode", "WEIGHT_SOURCES", "format_summary", "overlay_grid", "run_pipeline_demo"]
+
+
+@dataclass(frozen=True)
+class DemoMode:
+    """What one demo mode runs: the synth preset, the two training presets, the score cut."""
+
+    name: str
+    synth_preset: str
+    seg_preset: str
+    pose_preset: str
+    min_score: float
+
+
+DEMO_MODES: dict[str, DemoMode] = {
+    "full": DemoMode("full", synth_preset="demo", seg_preset="demo", pose_preset="demo", min_score=0.3),
+    "quick": DemoMode("quick", synth_preset="tiny", seg_preset="tiny", pose_preset="tiny", min_score=0.05),
+}
+
+
+def overlay_grid(paths: list[Path], out: Path, columns: int = 3) -> Path:
+    """Tile PNG images (same size) into one picture, row by row."""
+    from uni6d.data.image_io import write_png
+
+    images = [cv2.imread(str(p)) for p in paths]
+    images = [im for im in images if im is not None]
+    if not images:
+        raise ValueError("no overlay image to tile")
+    h, w = images[0].shape[:2]
+    images = [im if im.shape[:2] == (h, w) else cv2.resize(im, (w, h)) for im in images]
+    rows = -(-len(images) // columns)
+    grid = np.zeros((rows * h, min(columns, len(images)) * w, 3), np.uint8)
+    for k, im in enumerate(images):
+        r, c = divmod(k, columns)
+        grid[r * h : (r + 1) * h, c * w : (c + 1) * w] = im
+    return write_png(out, grid[:, :, ::-1])  # read as BGR, written from RGB
+
+
+# The study's published lite models (benchmarks/study/repro.py, docs/results.md), in a source checkout.
+PUBLISHED_WEIGHTS = Path(__file__).resolve().parents[3] / "weights"
+PUBLISHED = ("seg_lite.pth", "uni6dv2_lite.pth")
+
+
+def published_checkpoints() -> tuple[Path, Path] | None:
+    """The published ``lite`` step-1 and Uni6Dv2 weights (``weights/`` of a source checkout), or
+    None when this installation has none."""
+    paths = tuple(PUBLISHED_WEIGHTS / name for name in PUBLISHED)
+    return paths if all(p.is_file() for p in paths) else None  # type: ignore[return-value]
+
+
+WEIGHT_SOURCES = ("trained", "published", "given")
+"""Where the evaluated weights come from: trained by the demo in ``OUT`` (now or by an earlier
+run), the published study weights (``--skip-train`` on a fresh folder), or ``--checkpoints``."""
+
+
+def _checkpoints(
+    out: Path, checkpoints: tuple[str, str] | None, skip_train: bool, published: bool = False
+) -> tuple[Path, Path, bool, str]:
+    """The step-1 and step-2 checkpoints to use, whether training may run, and where the weights
+    come from (:data:`WEIGHT_SOURCES`). With ``skip_train`` and nothing trained in ``out``,
+    ``published`` allows the published weights."""
+    if checkpoints is not None:
+        seg_ckpt, pose_ckpt = (Path(p) for p in checkpoints)
+        for p in (seg_ckpt, pose_ckpt):
+            if not p.is_file():
+                raise ValueError(f"--checkpoints: {p} is not a file")
+        return seg_ckpt, pose_ckpt, False, "given"
+    seg_ckpt, pose_ckpt = out / "seg" / "final.pth", out / "pose" / "final.pth"
+    if skip_train:
+        stored = published_checkpoints() if published else None
+        if stored is not None and not seg_ckpt.is_file() and not pose_ckpt.is_file():
+            return *stored, False, "published"
+        for p in (seg_ckpt, pose_ckpt):
+            if not p.is_file():
+                raise ValueError(
+                    f"--skip-train: {p} does not exist; train first (uni6d demo --out {out}) "
+                    "or name the weights with --checkpoints SEG POSE"
+                )
+    return seg_ckpt, pose_ckpt, not skip_train, "trained"
+
+
+def _prune_run(run_dir: Path, export: bool = False) -> None:
+    """Keep only ``final.pth`` of a finished demo run: its ``last.pth`` and ``iter_*.pth`` (90 MB
+    each for the tiny networks) only serve to resume, and so do the temporary files of an
+    interrupted write. ``export``: also rewrite ``final.pth`` without its optimiser state
+    (:func:`uni6d.engine.checkpoint.export_weights`; half the size, and all the report reads)."""
+    from uni6d.engine.checkpoint import export_weights, remove_stale_temporaries
+
+    final = run_dir / "final.pth"
+    if not final.is_file():
+        return
+    for stale in [run_dir / "last.pth", *run_dir.glob("iter_*.pth")]:
+        stale.unlink(missing_ok=True)
+    remove_stale_temporaries(run_dir)
+    if export:
+        lean = export_weights(final, run_dir / ".final.export.pth")
+        os.replace(lean, final)
+
+
+def run_pipeline_demo(
+    out_dir: str | Path,
+    mode: str = "full",
+    checkpoints: tuple[str, str] | None = None,
+    skip_train: bool = False,
+    n_overlays: int = 6,
+    progress: bool = True,
+) -> dict:
+    """Run the demo (module docstring) into ``out_dir``; returns the summary (also in summary.json).
+
+    Args:
+        mode: ``"full"`` or ``"quick"`` (:data:`DEMO_MODES`).
+        checkpoints: (step-1, step-2) checkpoint files to evaluate instead of training.
+        skip_train: use ``out_dir/seg/final.pth`` and ``out_dir/pose/final.pth`` as they are
+            instead of training what is missing; when neither exists, the full mode evaluates the
+            published ``lite`` weights (:func:`published_checkpoints`), else it is an error.
+    """
+    from uni6d.apps.predict import predict_frames
+    from uni6d.config import PoseConfig, SegConfig, load_config
+    from uni6d.data.detect import open_dataset
+    from uni6d.engine.pose_task import run_pose_training
+    from uni6d.engine.seg_task import run_seg_training
+    from uni6d.evaluation.pose import evaluate_split
+    from uni6d.evaluation.seg import evaluate_seg_checkpoint
+    from uni6d.files import write_json_atomic, write_text_atomic
+    from uni6d.inference.estimator import PoseEstimator
+    from uni6d.synth.generate import generate_dataset, synth_preset
+
+    if mode not in DEMO_MODES:
+        raise ValueError(f"mode must be one of {sorted(DEMO_MODES)}, got {mode!r}")
+    demo = DEMO_MODES[mode]
+    out = Path(out_dir)
+    seg_ckpt, pose_ckpt, may_train, source = _checkpoints(out, checkpoints, skip_train, published=mode == "full")
+    start = time.perf_counter()
+    seconds: dict[str, float | None] = {}
+
+    def timed(name: str, fn, *args, **kwargs):
+        t = time.perf_counter()
+        result = fn(*args, **kwargs)
+        seconds[name] = round(time.perf_counter() - t, 1)
+        return result
+
+    data = out / "data"
+    timed(
+        "generate",
+        generate_dataset,
+        data,
+        synth_preset(demo.synth_preset, seed=None),
+        workers=min(2, os.cpu_count() or 1),
+        progress=progress,
+    )
+    lean = ["train.keep_checkpoints=false"]  # only last.pth while training, removed once final.pth is written
+    for name, ckpt in (("train_seg", seg_ckpt), ("train_pose", pose_ckpt)):
+        seconds[name] = None  # reused weights
+        if not may_train or ckpt.is_file():
+            continue
+        resume = (ckpt.parent / "last.pth").is_file()
+        if name == "train_seg":
+            cfg = load_config(SegConfig, "seg", demo.seg_preset, lean)
+            timed(name, run_seg_training, cfg, ckpt.parent, data_path=str(data), resume=resume, progress=progress)
+        else:
+            cfg = load_config(PoseConfig, "pose", demo.pose_preset, [f"seg_checkpoint={seg_ckpt.resolve()}", *lean])
+            timed(name, run_pose_training, cfg, ckpt.parent, data_path=str(data), resume=resume, progress=progress)
+        _prune_run(ckpt.parent, export=True)
+    if source == "trained":
+        for ckpt in (seg_ckpt, pose_ckpt):  # also what an earlier run (or version) of the demo left
+            _prune_run(ckpt.parent)
+
+    report = out / "report"
+    seg_record = timed(
+        "evaluate_seg",
+        evaluate_seg_checkpoint,
+        seg_ckpt,
+        report / "seg",
+        data_path=str(data),
+        split="test",
+        progress=progress,
+    )
+    estimator = PoseEstimator.from_checkpoints(seg_ckpt, pose_ckpt, min_score=demo.min_score)
+    test = open_dataset(data, split="test", min_visib_fract=estimator.pose.cfg.data.min_visib_fract)
+    record = timed(
+        "evaluate_pose",
+        evaluate_split,
+        estimator,
+        test,
+        report,
+        progress=progress,
+        extra_record={"seg_checkpoint": str(seg_ckpt), "checkpoint": str(pose_ckpt)},
+    )
+    ids = test.frame_ids()[:n_overlays]
+    timed(
+        "overlays",
+        predict_frames,
+        estimator,
+        (test.load_frame(i) for i in ids),
+        report,
+        models=test.models(),
+        names=dict(test.info.obj_names),
+        total=len(ids),
+        progress=progress,
+    )
+    grid = overlay_grid(sorted((report / "overlays").glob("*.png")), report / "overlays_grid.png")
+    seconds["total"] = round(time.perf_counter() - start, 1)
+
+    seg_summary = seg_record["summary"]
+    summary = {
+        "mode": demo.name,
+        "out": str(out),
+        "presets": {"synth": demo.synth_preset, "seg": demo.seg_preset, "pose": demo.pose_preset},
+        "weights": source,
+        "data": str(data),
+        "seg_checkpoint": str(seg_ckpt),
+        "pose_checkpoint": str(pose_ckpt),
+        "report": str(report),
+        "tables": str(report / "tables.md"),
+        "grid": str(grid),
+        "min_score": demo.min_score,
+        "step1": {k: seg_summary[k] for k in ("mask_ap", "box_ap", "mask_ap50", "miou_mean_of_objects", "n_images")},
+        "pooled": record["pooled"],
+        "mean_of_objects": record["mean_of_objects"],
+        "timings_ms": record["timings_ms"],
+        "seconds": seconds,
+    }
+    write_json_atomic(report / "summary.json", json.loads(json.dumps(summary, default=float)))
+    write_text_atomic(report / "summary.md", _summary_markdown(summary))
+    return summary
+
+
+def format_summary(summary: dict) -> str:
+    """The lines ``uni6d demo`` prints: where everything went and the headline numbers."""
+    s, p, m = summary["seconds"], summary["pooled"], summary["mean_of_objects"]
+
+    def took(key: str) -> str:
+        return "reused" if s.get(key) is None else f"{s[key]:.0f} s"
+
+    s1 = summary["step1"]
+    total_ms = summary["timings_ms"].get("total", {}).get("median")
+    per_frame = f", {total_ms:.0f} ms per frame (median, CPU fp32)" if total_ms is not None else ""
+    lines = [
+        f"uni6d demo ({summary['mode']}: synth preset {summary['presets']['synth']}, {_weights_phrase(summary)}, "
+        "Uni6Dv2 on step-1 detections)",
+        f"  data     {summary['data']} ({took('generate')})",
+        f"  step 1   {summary['seg_checkpoint']} ({took('train_seg')}): mask AP {s1['mask_ap']:.1f}, "
+        f"box AP {s1['box_ap']:.1f} on {s1['n_images']} test frames",
+        f"  step 2   {summary['pose_checkpoint']} ({took('train_pose')})",
+        f"  pipeline ADD-S AUC {p['add_s_auc']:.1f}, ADD(S) AUC {p['add_or_add_s_auc']:.1f} (pooled); "
+        f"ADD(S) < 0.1d {m['add_or_add_s_acc']:.1f} (mean of objects); {p['n_instances']} instances, "
+        f"{p['n_missed']} missed{per_frame}",
+        f"  report   {summary['report']}/summary.md, tables.md, curves.png, overlays_grid.png",
+        f"  total    {s['total'] / 60:.1f} min",
+    ]
+    return "\n".join(lines)
+
+
+def _weights_phrase(summary: dict) -> str:
+    """Which weights the demo evaluated, in words (the first line of its output)."""
+    source = summary.get("weights", "trained")
+    if source == "published":
+        return "the published lite weights of weights/ (no training)"
+    if source == "given":
+        return "the --checkpoints weights (no training)"
+    return f"training presets seg {summary['presets']['seg']} + pose {summary['presets']['pose']}"
+
+
+def _weights_sentence(summary: dict) -> str:
+    """Which weights were evaluated and where they come from (summary.md)."""
+    source = summary.get("weights", "trained")
+    seg, pose = summary["seg_checkpoint"], summary["pose_checkpoint"]
+    if source == "published":
+        return (
+            f"evaluated the published study weights `{seg}` (step 1) and `{pose}` (step 2, Uni6Dv2): the "
+            "`lite` models of docs/results.md, trained on a superset of these frames (nothing trained here)"
+        )
+    if source == "given":
+        return f"evaluated the given checkpoints `{seg}` (step 1) and `{pose}` (step 2, Uni6Dv2; nothing trained here)"
+    return (
+        f"step 1 trained with preset `seg_{summary['presets']['seg']}`, step 2 (Uni6Dv2) with "
+        f"`pose_{summary['presets']['pose']}`"
+    )
+
+
+def _summary_markdown(summary: dict) -> str:
+    s, p, m, s1 = summary["seconds"], summary["pooled"], summary["mean_of_objects"], summary["step1"]
+    rows = [(k, "reused" if v is None else f"{v:.1f}") for k, v in s.items()]
+    out = summary["out"]
+    quick = " --quick" if summary["mode"] == "quick" else ""
+    if summary.get("weights") == "given":
+        pair = f"{summary['seg_checkpoint']} {summary['pose_checkpoint']}"
+        rerun = f"`uni6d demo{quick} --checkpoints {pair} --out {out}`"
+    else:
+        rerun = f"`uni6d demo{quick} --skip-train --out {out}`"
+    return "\n".join(
+        [
+            f"# uni6d demo ({summary['mode']})",
+            "",
+            f"Synth preset `{summary['presets']['synth']}` in `{summary['data']}`; {_weights_sentence(summary)}; "
+            f"evaluated on the `test` split with step-1 detections (score >= {summary['min_score']}).",
+            "",
+            "| result | value |",
+            "|---|---:|",
+            f"| step 1 mask AP / box AP / mask AP50 (%) | {s1['mask_ap']:.1f} / {s1['box_ap']:.1f} / {s1['mask_ap50']:.1f} |",
+            f"| ADD-S AUC, pooled (%) | {p['add_s_auc']:.1f} |",
+            f"| ADD(S) AUC, pooled (%) | {p['add_or_add_s_auc']:.1f} |",
+            f"| ADD(S) < 0.1 d, mean of objects (%) | {m['add_or_add_s_acc']:.1f} |",
+            f"| instances / missed | {p['n_instances']} / {p['n_missed']} |",
+            "",
+            "| stage | seconds |",
+            "|---|---:|",
+            *[f"| {k} | {v} |" for k, v in rows],
+            "",
+            "Per-object tables: [tables.md](tables.md); step 1: [seg/seg_results.md](seg/seg_results.md); "
+            "curves: ![curves](curves.png)",
+            "",
+            "![overlays](overlays_grid.png)",
+            "",
+            f"Rerun the evaluation on these weights: {rerun}",
+            "",
+        ]
+    )

@@ -1,0 +1,158 @@
+"""What a step-2 network returns (:class:`PoseOutput`) and the translation codec that turns its
+translation output into t (``TRANSLATION_MODES``, :func:`decode_translation`).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import torch
+from torch import Tensor
+
+from uni6d.geometry.rotations import rotation_6d_to_matrix
+from uni6d.losses.pose import _as_weight, _check_shape, _check_tensor
+
+__all__ = ["PoseOutput", "TRANSLATION_MODES", "masked_centroid", "encode_translation", "decode_translation"]
+
+
+@dataclass(frozen=True)
+class PoseOutput:
+    """What :class:`PoseNet` predicts for R RoIs (in the order of the boxes, image by image).
+
+    Attributes:
+        rot6d: (R, 6) raw 6D rotation, the first two columns of R_m2c (r11, r21, r31, r12, r22, r32);
+            float32 (also under autocast: the RT head's last layer runs in fp32).
+        R: (R, 3, 3) model-to-camera rotation, Gram-Schmidt of ``rot6d`` (at least float32).
+        t_out: (R, 3) float32 raw translation output, metres, camera frame: t_m2c itself
+            (``translation_mode == "absolute"``) or t_m2c minus the crop's XYZ centroid
+            (``"centroid_residual"``); decode with :meth:`translation`.
+        translation_mode: how ``t_out`` is parametrised (``uni6d.losses.TRANSLATION_MODES``).
+        aux: (R, K, 2s, 2s) auxiliary reconstruction (D, X, Y in metres, normals unitless), or
+            None without an aux head.
+        aux_channels: the K channel names of ``aux`` (e.g. ``("d", "x", "y", "nx", "ny", "nz")``).
+        abc: (R, 3, 2s, 2s) model-frame (a, b, c) of each RoI's class, or None without an abc head.
+        features: (R, W, s, s) the denoised RoI features the heads read (for inspection).
+    """
+
+    rot6d: Tensor
+    R: Tensor
+    t_out: Tensor
+    translation_mode: str
+    aux: Tensor | None
+    aux_channels: tuple[str, ...]
+    abc: Tensor | None
+    features: Tensor
+
+    def __len__(self) -> int:
+        return int(self.rot6d.shape[0])
+
+    @classmethod
+    def from_heads(
+        cls,
+        rot6d: Tensor,
+        t_out: Tensor,
+        translation_mode: str,
+        features: Tensor,
+        aux: Tensor | None = None,
+        aux_channels: Sequence[str] = (),
+        abc: Tensor | None = None,
+    ) -> "PoseOutput":
+        """The output of the heads, with ``R`` the Gram-Schmidt of ``rot6d`` in at least float32
+        (a half ``rot6d`` is decoded in float32)."""
+        R = rotation_6d_to_matrix(rot6d.to(torch.promote_types(rot6d.dtype, torch.float32)))
+        return cls(
+            rot6d=rot6d,
+            R=R,
+            t_out=t_out,
+            translation_mode=translation_mode,
+            aux=aux,
+            aux_channels=tuple(aux_channels),
+            abc=abc,
+            features=features,
+        )
+
+    def translation(self, centroids: Tensor | None = None) -> Tensor:
+        """(R, 3) t_m2c, metres, camera frame (:func:`uni6d.losses.decode_translation`).
+
+        Args:
+            centroids: (R, 3) metres, camera frame (``InstanceBatch.centroids``); needed for
+                ``"centroid_residual"``, ignored for ``"absolute"``.
+        """
+        return decode_translation(self.translation_mode, self.t_out, centroids)
+
+
+TRANSLATION_MODES = ("absolute", "centroid_residual")
+"""The RT head's translation outputs (SPEC §2.3): camera-frame t, or t minus the crop's XYZ centroid."""
+
+
+def masked_centroid(xyz: torch.Tensor, mask: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """Mean camera-frame XYZ of the masked pixels with depth > 0 (the centroid of SPEC §2.3).
+
+    Args:
+        xyz: (B, 3, h, w) camera-frame (X, Y, Z) of the crop, metres; Z = 0 where depth is missing.
+        mask: (B, h, w) or (B, 1, h, w) instance mask (bool, or nonzero = in).
+
+    Returns:
+        ``(centroid, has_points)``: (B, 3) metres, camera frame, and (B,) bool. An item with
+        no masked pixel of Z > 0 gets the centroid (0, 0, 0) and ``has_points`` False (no NaN);
+        with a zero centroid ``centroid_residual`` degrades to ``absolute`` for that item.
+    """
+    _check_tensor(xyz, "xyz")
+    _check_shape(xyz, (None, 3, None, None), "xyz", " metres")
+    B, _, h, w = xyz.shape
+    m = _as_weight(mask, "mask", B, None, (h, w))
+    m = (m != 0) if m.is_floating_point() else m
+    inside = m & (xyz[:, 2:3] > 0)  # (B, 1, h, w)
+    total = torch.where(inside, xyz, torch.zeros((), dtype=xyz.dtype, device=xyz.device)).sum(dim=(-2, -1))
+    count = inside.sum(dim=(1, 2, 3))
+    centroid = total / count.clamp_min(1).to(xyz.dtype)[:, None]
+    return centroid, count > 0
+
+
+def _check_translation_args(mode: str, t: torch.Tensor, t_name: str, centroid: torch.Tensor | None):
+    if mode not in TRANSLATION_MODES:
+        raise ValueError(f"mode must be one of {TRANSLATION_MODES}, got {mode!r}")
+    _check_tensor(t, t_name)
+    _check_shape(t, (None, 3), t_name, " metres")
+    if mode == "centroid_residual":
+        if centroid is None:
+            raise ValueError("mode 'centroid_residual' needs centroid (B, 3) metres — see masked_centroid")
+        _check_tensor(centroid, "centroid")
+        _check_shape(centroid, (t.shape[0], 3), "centroid", " metres")
+
+
+def decode_translation(mode: str, t_out: torch.Tensor, centroid: torch.Tensor | None = None) -> torch.Tensor:
+    """Camera-frame translation from the RT head's translation output (SPEC §2.3).
+
+    ``absolute``: ``t = t_out`` (paper-faithful; ``centroid`` is ignored).
+    ``centroid_residual``: ``t = centroid + t_out`` with ``centroid`` the mean of the crop's
+    masked valid XYZ (:func:`masked_centroid`) [ours].
+
+    Args:
+        mode: one of ``TRANSLATION_MODES``.
+        t_out: (B, 3) head output, metres, camera frame.
+        centroid: (B, 3) metres, camera frame; required for ``centroid_residual``.
+
+    Returns:
+        (B, 3) translation, metres, camera frame.
+    """
+    _check_translation_args(mode, t_out, "t_out", centroid)
+    return t_out if mode == "absolute" else centroid + t_out
+
+
+def encode_translation(mode: str, t: torch.Tensor, centroid: torch.Tensor | None = None) -> torch.Tensor:
+    """The RT head's regression target for a translation; the inverse of :func:`decode_translation`.
+
+    ``absolute``: ``t``; ``centroid_residual``: ``t - centroid``.
+
+    Args:
+        mode: one of ``TRANSLATION_MODES``.
+        t: (B, 3) GT translation, metres, camera frame.
+        centroid: (B, 3) metres, camera frame; required for ``centroid_residual``.
+
+    Returns:
+        (B, 3) metres.
+    """
+    _check_translation_args(mode, t, "t", centroid)
+    return t if mode == "absolute" else t - centroid
