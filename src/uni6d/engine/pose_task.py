@@ -28,6 +28,7 @@ import numpy as np
 import torch
 from torch import nn
 
+from uni6d._compat import moved_names
 from uni6d.config import PoseConfig, save_config, to_dict
 from uni6d.data.pose_dataset import PoseBatch, PoseTrainingSet, pose_collate
 from uni6d.engine.checkpoint import object_records
@@ -257,3 +258,20 @@ def run_pose_training(
 # --------------------------------------------------------------------------------------------
 # inference
 # --------------------------------------------------------------------------------------------
+
+
+# names that moved in 0.2 (issue 22); the old paths go in the next release
+__getattr__ = moved_names(
+    __name__,
+    {
+        "PoseCheckpoint": "uni6d.inference.pose",
+        "recorded_seg_checkpoint": "uni6d.inference.pose",
+        "load_pose_checkpoint": "uni6d.inference.pose",
+        "FramePoses": "uni6d.inference.pose",
+        "estimate_frame": "uni6d.inference.pose",
+        "ORACLE_MODES": "uni6d.evaluation.oracle",
+        "gt_detections": "uni6d.evaluation.oracle",
+        "match_estimates": "uni6d.evaluation.oracle",
+        "oracle_depth": "uni6d.evaluation.oracle",
+    },
+)

@@ -12,6 +12,7 @@ from pathlib import Path
 
 import torch
 
+from uni6d._compat import moved_names
 from uni6d.config import SegConfig, from_dict, save_config, to_dict
 from uni6d.data.base import PoseDataset
 from uni6d.data.compose import MixedDataset
@@ -117,3 +118,17 @@ def run_seg_training(
         progress=progress,
         num_workers=cfg.data.num_workers,
     )
+
+
+# names that moved in 0.2 (issue 22); the old paths go in the next release
+__getattr__ = moved_names(
+    __name__,
+    {
+        "SegCheckpoint": "uni6d.inference.seg",
+        "load_seg_checkpoint": "uni6d.inference.seg",
+        "to_detections": "uni6d.inference.seg",
+        "detect_frame": "uni6d.inference.seg",
+        "evaluate_seg": "uni6d.evaluation.seg",
+        "evaluate_seg_checkpoint": "uni6d.evaluation.seg",
+    },
+)

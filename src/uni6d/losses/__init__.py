@@ -6,6 +6,7 @@
 
 from __future__ import annotations
 
+from uni6d._compat import moved_names
 from uni6d.losses.pose import (
     LAMBDA0_MAIN_TEXT,
     LAMBDA0_SUPPLEMENT,
@@ -21,3 +22,15 @@ from uni6d.losses.pose import (
 from . import pose
 
 __all__ = [*pose.__all__]
+
+
+# names that moved in 0.2 (issue 22); the old paths go in the next release
+__getattr__ = moved_names(
+    __name__,
+    {
+        "TRANSLATION_MODES": "uni6d.models.pose.output",
+        "masked_centroid": "uni6d.models.pose.output",
+        "encode_translation": "uni6d.models.pose.output",
+        "decode_translation": "uni6d.models.pose.output",
+    },
+)

@@ -34,6 +34,8 @@ from typing import Union
 import numpy as np
 import torch
 
+from uni6d._compat import moved_names
+
 __all__ = [
     "LAMBDA0_SUPPLEMENT",
     "LAMBDA0_MAIN_TEXT",
@@ -684,3 +686,15 @@ def total_loss(
 # --------------------------------------------------------------------------------------
 # translation parametrisation (SPEC §2.3)
 # --------------------------------------------------------------------------------------
+
+
+# names that moved in 0.2 (issue 22); the old paths go in the next release
+__getattr__ = moved_names(
+    __name__,
+    {
+        "TRANSLATION_MODES": "uni6d.models.pose.output",
+        "masked_centroid": "uni6d.models.pose.output",
+        "encode_translation": "uni6d.models.pose.output",
+        "decode_translation": "uni6d.models.pose.output",
+    },
+)

@@ -14,6 +14,7 @@ from collections.abc import Sequence
 
 from torch import nn
 
+from uni6d._compat import moved_names
 from uni6d.config.common import InputConfig
 from uni6d.config.pose import PoseModelConfig
 from uni6d.config.seg import SegConfig, SegModelConfig
@@ -253,3 +254,13 @@ def build_uni6d_model(
         abc_head=AbcHead(width, num_classes, p.abc_head_layers, p.abc_head_channels) if p.abc else None,
         translation_mode=p.translation,
     )
+
+
+# names that moved in 0.2 (issue 22); the old paths go in the next release
+__getattr__ = moved_names(
+    __name__,
+    {
+        "NORMS": "uni6d.models.backbones",
+        "norm_layer": "uni6d.models.backbones",
+    },
+)

@@ -30,6 +30,7 @@ from torch import Tensor, nn
 from torchvision.models.detection.mask_rcnn import MaskRCNNHeads, MaskRCNNPredictor
 from torchvision.ops.misc import Conv2dNormActivation
 
+from uni6d._compat import moved_names
 from uni6d.models.backbones import group_norm
 
 __all__ = ["AUX_TARGET_CHANNELS", "aux_channel_names", "AuxReconstructionHead", "AbcHead", "RTHead"]
@@ -227,3 +228,13 @@ class RTHead(nn.Module):
             out = self.predictor(hidden.to(self.predictor.weight.dtype))
         out = _select_class(out, labels, self.num_classes)
         return out[:, :6], out[:, 6:]
+
+
+# names that moved in 0.2 (issue 22); the old paths go in the next release
+__getattr__ = moved_names(
+    __name__,
+    {
+        "ResidualBlock": "uni6d.models.pose.denoiser",
+        "DepthDenoiser": "uni6d.models.pose.denoiser",
+    },
+)

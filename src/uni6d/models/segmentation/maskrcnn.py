@@ -51,6 +51,7 @@ from torchvision.models.detection.rpn import RegionProposalNetwork, RPNHead
 from torchvision.models.detection.transform import resize_boxes
 from torchvision.ops import MultiScaleRoIAlign
 
+from uni6d._compat import moved_names
 from uni6d.geometry.input_maps import IMAGENET_MEAN, IMAGENET_STD
 from uni6d.models.backbones import FPN_LEVELS, _describe
 
@@ -519,3 +520,17 @@ class RGBDMaskRCNN(nn.Module):
 # --------------------------------------------------------------------------------------------
 # pretrained weights
 # --------------------------------------------------------------------------------------------
+
+
+# names that moved in 0.2 (issue 22); the old paths go in the next release
+__getattr__ = moved_names(
+    __name__,
+    {
+        "group_norm": "uni6d.models.backbones",
+        "adapt_first_conv": "uni6d.models.backbones",
+        "resnet_fpn": "uni6d.models.backbones",
+        "mobilenet_fpn": "uni6d.models.backbones",
+        "PretrainedReport": "uni6d.models.backbones",
+        "load_pretrained_state": "uni6d.models.backbones",
+    },
+)
