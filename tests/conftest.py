@@ -8,6 +8,11 @@ read-only by convention: a test that changes a run copies it first (``shutil.cop
 Tests that train to a measured quality (overfitting, probes) carry the ``training`` marker;
 ``make test-threads`` runs them under 1 and 2 threads and under the AVX2 kernels, since their
 outcome is where a machine's kernels and thread count show (see the Makefile).
+
+The reference data (the outputs of bop_toolkit, FFB6D, normalSpeed, ... and the mini datasets)
+lives in ``shared/reference`` beside the repository clone, not in it: a test that needs it asks
+for the ``reference`` fixture or calls :func:`reference_path` (module level: :data:`REFERENCE`,
+:func:`requires_reference`), and is skipped, with one reason, where it is absent.
 """
 
 from __future__ import annotations
@@ -41,6 +46,37 @@ SMALL_SEG = [
     "model.rpn_batch_size=32",
     "model.box_batch_size=32",
 ]
+
+
+# the reference data: shared/reference beside the repository clone (tests/ -> repo -> its parent)
+REFERENCE = Path(__file__).resolve().parents[1].parent / "shared" / "reference"
+
+
+def reference_missing(path: Path) -> str:
+    """The one reason a test is skipped for: reference data that is not there."""
+    return f"reference data not found: {path} (expected shared/reference beside the repository clone)"
+
+
+def reference_path(*parts: str | Path) -> Path:
+    """``REFERENCE / parts`` (a path already under it passes as is); skips the calling test when
+    it does not exist."""
+    path = REFERENCE.joinpath(*parts)
+    if not path.exists():
+        pytest.skip(reference_missing(path))
+    return path
+
+
+def requires_reference(*parts: str) -> pytest.MarkDecorator:
+    """A ``skipif`` mark (e.g. a module's ``pytestmark``) for tests that read these entries of
+    the reference folder."""
+    missing = [REFERENCE / p for p in parts if not (REFERENCE / p).exists()]
+    return pytest.mark.skipif(bool(missing), reason=reference_missing(missing[0]) if missing else "")
+
+
+@pytest.fixture(scope="session")
+def reference() -> Path:
+    """The reference folder, ``shared/reference``; the test is skipped where it is absent."""
+    return reference_path()
 
 
 def sets(overrides: list[str]) -> list[str]:

@@ -34,9 +34,10 @@ import torch
 from uni6d.apps.cli import main
 from uni6d.engine.checkpoint import load_checkpoint
 
+from conftest import reference_path  # tests/conftest.py
+
 WEIGHTS = Path(__file__).resolve().parents[1] / "weights"
 SEG, POSE = WEIGHTS / "seg_lite.pth", WEIGHTS / "uni6dv2_lite.pth"
-BOP_MINI = Path(__file__).resolve().parents[2] / "shared" / "reference" / "bop_mini"
 
 H, W = 48, 64
 K = np.array([[60.0, 0.0, 31.5], [0.0, 60.0, 23.5], [0.0, 0.0, 1.0]])
@@ -323,9 +324,7 @@ def bop(edit: Callable[[Path], None]) -> Callable:
     """A builder of a copy of the reference BOP mini dataset at ``{tmp}/ds``, ``edit(scene)`` spoiling it."""
 
     def make(tmp: Path) -> Path:
-        if not BOP_MINI.is_dir():
-            pytest.skip(f"reference data not found at {BOP_MINI}")
-        shutil.copytree(BOP_MINI, tmp / "ds")
+        shutil.copytree(reference_path("bop_mini"), tmp / "ds")
         edit(tmp / "ds" / "test" / "000001")
         return tmp / "ds"
 

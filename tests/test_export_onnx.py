@@ -6,8 +6,8 @@ import pytest
 import torch
 
 from uni6d.config import PoseConfig, load_config
-from uni6d.engine.pose_task import build_pose_network
 from uni6d.inference.onnx import OnnxPoseNet, PoseCropGraph, export_pose_onnx
+from uni6d.models.build import build_pose_network
 
 pytest.importorskip("onnxruntime")
 

@@ -24,15 +24,9 @@ from uni6d.models3d import (
     symmetry_transformations,
 )
 
-REPO = Path(__file__).resolve().parents[1]
-REF = REPO.parent / "shared" / "reference"
-BOP_MODELS = REF / "bop_mini" / "models"
+from conftest import REFERENCE, reference_path  # tests/conftest.py
 
-
-def _need(path: Path) -> Path:
-    if not path.exists():
-        pytest.skip(f"reference data not found: {path} (expected shared/reference next to the repo)")
-    return path
+BOP_MODELS = REFERENCE / "bop_mini" / "models"
 
 
 def _distance_to_mesh(points: np.ndarray, vertices: np.ndarray, faces: np.ndarray, chunk: int = 256) -> np.ndarray:
@@ -109,7 +103,7 @@ def test_diameter_hull_path_equals_brute_force_on_large_sets():
 
 
 def test_diameter_matches_bop_toolkit_reference():
-    ref = np.load(_need(REF / "metrics.npz"))
+    ref = np.load(reference_path("metrics.npz"))
     for k in range(int(ref["n_cases"])):
         pts = ref[f"pts_{k:02d}"]
         expected = float(ref["diameter"][k])
@@ -153,7 +147,7 @@ def test_sample_points_uniform_inside_a_triangle():
 
 
 def test_sample_points_lie_on_a_real_mesh():
-    v, f = load_mesh(_need(BOP_MODELS / "obj_000002.ply"), unit="mm")
+    v, f = load_mesh(reference_path(BOP_MODELS / "obj_000002.ply"), unit="mm")
     pts = sample_points(v, f, 100, seed=0)
     assert _distance_to_mesh(pts, v, f).max() < 1e-12
     # Not just the vertices: uniform surface samples are almost surely off them.
@@ -180,8 +174,8 @@ def test_farthest_point_sampling_on_a_line():
 
 # ------------------------------------------------------------------------------ symmetries
 def test_symmetry_transformations_match_bop_toolkit_reference():
-    ref = np.load(_need(REF / "metrics.npz"))
-    cases = json.loads(_need(REF / "metrics_cases.json").read_text())["cases"]
+    ref = np.load(reference_path("metrics.npz"))
+    cases = json.loads(reference_path("metrics_cases.json").read_text())["cases"]
     n_sym = 0
     for case in cases:
         R, t = symmetry_transformations(case["model_info_symmetries"], max_sym_disc_step=0.01)
@@ -240,7 +234,7 @@ def test_symmetry_transformations_errors():
 
 # ------------------------------------------------------------------------------ mesh files
 def test_load_mesh_units_and_vertices():
-    ply = _need(BOP_MODELS / "obj_000004.ply")
+    ply = reference_path(BOP_MODELS / "obj_000004.ply")
     v_mm_file = _read_ascii_ply_xyz_mm(ply)
     v_m, faces = load_mesh(ply, unit="mm")
     v_as_m, _ = load_mesh(ply, unit="m")
@@ -292,7 +286,7 @@ def test_load_mesh_errors(tmp_path):
     (tmp_path / "empty.obj").write_text("# nothing here\n")
     with pytest.raises(ValueError, match=r"empty\.obj is empty"):
         load_mesh(tmp_path / "empty.obj", unit="mm")
-    ply = _need(BOP_MODELS / "obj_000004.ply")
+    ply = reference_path(BOP_MODELS / "obj_000004.ply")
     with pytest.raises(ValueError, match="unit must be one of"):
         load_mesh(ply, unit="inch")
     with pytest.raises(TypeError, match="unit must be a str"):
@@ -301,7 +295,7 @@ def test_load_mesh_errors(tmp_path):
 
 # ------------------------------------------------------------------------------ BOP models
 def test_load_models_info_converts_mm_to_m(tmp_path):
-    info = load_models_info(_need(BOP_MODELS / "models_info.json"))
+    info = load_models_info(reference_path(BOP_MODELS / "models_info.json"))
     assert sorted(info) == [1, 2, 3, 4]
     assert info[1]["diameter"] == pytest.approx(122.06558191988437e-3, abs=1e-15)
     assert info[2]["min_y"] == pytest.approx(-31.3419e-3, abs=1e-15)
@@ -346,7 +340,7 @@ def test_load_models_info_malformed_names_file(tmp_path, content, message):
 
 
 def test_load_bop_models_reference_objects():
-    info_mm = json.loads(_need(BOP_MODELS / "models_info.json").read_text())
+    info_mm = json.loads(reference_path(BOP_MODELS / "models_info.json").read_text())
     models = load_bop_models(BOP_MODELS, n_points=200)
     assert sorted(models) == [1, 2, 3, 4]
     for obj_id, m in models.items():
@@ -368,7 +362,7 @@ def test_load_bop_models_reference_objects():
 
 
 def test_bop_brick_discrete_symmetries_map_the_model_onto_itself():
-    brick = load_bop_models(_need(BOP_MODELS), obj_ids=[4], n_points=10)[4]
+    brick = load_bop_models(reference_path(BOP_MODELS), obj_ids=[4], n_points=10)[4]
     R, t = brick.symmetry_transformations()
     assert R.shape == (4, 3, 3)
     tree = cKDTree(brick.vertices)
@@ -380,7 +374,7 @@ def test_bop_brick_discrete_symmetries_map_the_model_onto_itself():
 
 
 def test_bop_can_continuous_symmetry_keeps_the_model_on_its_surface():
-    can = load_bop_models(_need(BOP_MODELS), obj_ids=[1], n_points=10)[1]
+    can = load_bop_models(reference_path(BOP_MODELS), obj_ids=[1], n_points=10)[1]
     R, t = can.symmetry_transformations()
     assert R.shape == (315, 3, 3)
     verts = can.vertices[::10]
@@ -393,7 +387,7 @@ def test_bop_can_continuous_symmetry_keeps_the_model_on_its_surface():
 
 
 def test_load_bop_models_errors(tmp_path):
-    shutil.copy(_need(BOP_MODELS / "models_info.json"), tmp_path / "models_info.json")
+    shutil.copy(reference_path(BOP_MODELS / "models_info.json"), tmp_path / "models_info.json")
     with pytest.raises(FileNotFoundError, match="obj_000001.ply"):
         load_bop_models(tmp_path, n_points=10)
     with pytest.raises(ValueError, match=r"no entry for obj_ids \[9\]"):
@@ -421,3 +415,27 @@ def test_object_model_is_frozen_and_validates():
         ObjectModel.from_mesh(1, "bad", np.zeros((4, 2)), None)
     with pytest.raises(ValueError, match=r"faces indices must be in \[0, 8\)"):
         ObjectModel.from_mesh(1, "bad", v, f + 1)
+
+
+def test_scale_symmetries_scales_only_the_lengths_and_names_a_bad_entry():
+    from uni6d.models3d import scale_symmetries
+
+    T = np.eye(4)
+    T[:3, 3] = [10.0, 0.0, -20.0]  # mm
+    info = {
+        "symmetries_discrete": [T.reshape(16).tolist()],
+        "symmetries_continuous": [{"axis": [0, 0, 1], "offset": [0, 5.0, 0]}],
+        "diameter": 3.0,
+    }
+    out = scale_symmetries(info, 1e-3, "models_info.json object 3")
+    assert set(out) == {"symmetries_discrete", "symmetries_continuous"}  # only the symmetry keys
+    back = np.reshape(out["symmetries_discrete"][0], (4, 4))
+    np.testing.assert_allclose(back[:3, 3], [0.01, 0.0, -0.02])
+    np.testing.assert_array_equal(back[:3, :3], np.eye(3))  # rotations are unit-free
+    assert out["symmetries_continuous"][0]["axis"] == [0, 0, 1]
+    np.testing.assert_allclose(out["symmetries_continuous"][0]["offset"], [0, 0.005, 0])
+    assert scale_symmetries({}, 1e-3, "x") == {}
+    with pytest.raises(ValueError, match=r"^models_info.json object 3 symmetries_discrete\[0\] must hold 16 numbers"):
+        scale_symmetries({"symmetries_discrete": [[1, 0]]}, 1e-3, "models_info.json object 3")
+    with pytest.raises(ValueError, match=r"symmetries_continuous\[0\] must be an object with 'axis'"):
+        scale_symmetries({"symmetries_continuous": [[0, 0, 1]]}, 1e-3, "cube")

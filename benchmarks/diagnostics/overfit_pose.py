@@ -21,14 +21,15 @@ import time
 from pathlib import Path
 
 import torch
-from probe_rt_head import _layers
+from rotation_probes import rt_head_layers
 
 from uni6d.config import PoseConfig, load_config
 from uni6d.data.pose_dataset import PoseTrainingSet, pose_collate
-from uni6d.engine.pose_task import PoseObjects, build_pose_network, pose_loss
+from uni6d.engine.pose_task import PoseObjects, pose_loss
+from uni6d.engine.run import prepare_run, seg_training_frames
 from uni6d.engine.schedule import build_optimizer
-from uni6d.engine.seg_task import prepare_run, seg_training_frames
 from uni6d.engine.train import StepContext
+from uni6d.models.build import build_pose_network
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -59,7 +60,7 @@ def main(argv: list[str] | None = None) -> int:
     model = build_pose_network(cfg, len(train_set.class_ids)).train()
     optimizer = build_optimizer(model, cfg.optim)
     outputs: dict[str, torch.Tensor] = {}
-    for name, layer in _layers(model.rt_head).items():
+    for name, layer in rt_head_layers(model.rt_head).items():
         layer.register_forward_hook(lambda m, i, o, name=name: outputs.__setitem__(name, o.detach()))
     print(f"{len(batch)} instances of {args.frames} frames, labels {batch.labels.tolist()}")
     log = []

@@ -37,16 +37,16 @@ from pathlib import Path
 
 import numpy as np
 import torch
-from probe_rotation_readout import _angle_deg, _project, readout
+from rotation_probes import angle_deg, readout
 
-from uni6d.data import open_dataset
-from uni6d.engine.pose_task import PoseObjects, build_pose_network
+from uni6d.data import open_dataset, select_frames
+from uni6d.engine.pose_task import PoseObjects
 from uni6d.evaluation.oracle import gt_detections
-from uni6d.geometry.rotations import rotation_6d_to_matrix
+from uni6d.geometry import project_to_so3, rotation_6d_to_matrix
 from uni6d.inference.pose import estimate_frame, load_pose_checkpoint
-from uni6d.losses import rt_loss
-from uni6d.losses.pose import _batched_symmetries, _closest_symmetric_gt
+from uni6d.losses import closest_symmetric_gt, rt_loss
 from uni6d.metrics.pose_errors import rotation_spread
+from uni6d.models.build import build_pose_network
 from uni6d.models.pose.heads import RTHead
 
 LOSSES = ("gs", "mse", "gs+mse")
@@ -74,8 +74,7 @@ def collect(pose, data: str | Path, split: str, frames: int, first: int = 0) -> 
     seen: list[tuple[torch.Tensor, torch.Tensor]] = []
     hook = pose.model.rt_head.register_forward_pre_hook(lambda m, args: seen.append((args[0].float(), args[1])))
     dataset = open_dataset(data, split=split)
-    ids = dataset.frame_ids()[first:]
-    ids = ids[:: max(1, len(ids) // frames)][:frames]
+    ids = select_frames(dataset.frame_ids()[first:], frames, "stride")
     xs, labels, Rs, objs, frame_of = [], [], [], [], []
     try:
         with torch.no_grad():
@@ -102,11 +101,11 @@ def collect(pose, data: str | Path, split: str, frames: int, first: int = 0) -> 
 
 def _target_6d(objects: PoseObjects, k: torch.Tensor, R_pred: torch.Tensor, R_gt: torch.Tensor) -> torch.Tensor:
     """The first two columns of the GT equivalent closest to ``R_pred`` (L_rt's choice), (B, 6)."""
-    points = objects.points[k]
     t0 = torch.zeros(len(k), 3)
-    syms = _batched_symmetries(objects.sym_R[k], objects.sym_t[k], len(k), torch.float32, torch.device("cpu"))
     with torch.no_grad():
-        R_ref, _ = _closest_symmetric_gt(points, R_pred.detach(), t0, R_gt, t0, *syms)
+        R_ref, _ = closest_symmetric_gt(
+            objects.points[k], R_pred.detach(), t0, R_gt, t0, objects.sym_R[k], objects.sym_t[k]
+        )
     return torch.cat([R_ref[:, :, 0], R_ref[:, :, 1]], dim=1)
 
 
@@ -177,7 +176,7 @@ def evaluate(head: RTHead, crops: Crops, symmetric: set[int]) -> dict[int, dict]
     out = {}
     for obj in sorted(set(crops.obj_ids.tolist()) - symmetric):
         sel = np.flatnonzero(crops.obj_ids == obj)
-        errors = [_angle_deg(R[i], crops.R[i].numpy()) for i in sel]
+        errors = angle_deg(R[sel], crops.R[sel].numpy())
         spread = rotation_spread({obj: list(R[sel])}).get(obj, float("nan")) if len(sel) >= 2 else float("nan")
         out[obj] = {"median_deg": round(float(np.median(errors)), 1), "spread_deg": round(float(spread), 2)}
     return out
@@ -186,9 +185,9 @@ def evaluate(head: RTHead, crops: Crops, symmetric: set[int]) -> dict[int, dict]
 def _mean_rotation_error(train: Crops, test: Crops, symmetric: set[int]) -> dict[int, float]:
     out = {}
     for obj in sorted(set(train.obj_ids.tolist()) - symmetric):
-        mean_R = _project(train.R[train.obj_ids == obj].reshape(-1, 9).mean(0).numpy())
-        errors = [_angle_deg(mean_R, R.numpy()) for R in test.R[test.obj_ids == obj]]
-        out[obj] = round(float(np.median(errors)), 1) if errors else float("nan")
+        mean_R = project_to_so3(train.R[train.obj_ids == obj].reshape(-1, 9).mean(0).numpy().reshape(3, 3))
+        errors = angle_deg(mean_R, test.R[test.obj_ids == obj].numpy())
+        out[obj] = round(float(np.median(errors)), 1) if len(errors) else float("nan")
     return out
 
 
@@ -230,7 +229,7 @@ def main(argv: list[str] | None = None) -> int:
         variants.append((v, loss, norm == "norm"))
 
     pose = load_pose_checkpoint(args.checkpoint)
-    if pose.method != "uni6dv2":
+    if not pose.needs_detections:
         raise SystemExit(f"--checkpoint {args.checkpoint}: a {pose.method} checkpoint; this probe reads Uni6Dv2 crops")
     if args.pretrained or args.untrained:
         cfg = dataclasses.replace(pose.cfg, model=dataclasses.replace(pose.cfg.model, pretrained=args.pretrained))

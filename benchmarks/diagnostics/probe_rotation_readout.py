@@ -25,23 +25,11 @@ from pathlib import Path
 
 import numpy as np
 import torch
-from probe_rt_head import untrained
+from rotation_probes import ALPHAS, readout, untrained
 
-from uni6d.data import open_dataset
+from uni6d.data import open_dataset, select_frames
 from uni6d.evaluation.oracle import gt_detections
 from uni6d.inference.pose import PoseCheckpoint, estimate_frame, load_pose_checkpoint
-
-ALPHAS = (1.0, 10.0, 100.0, 1000.0)
-
-
-def _project(m: np.ndarray) -> np.ndarray:
-    """The rotation closest (Frobenius) to a 3x3 matrix."""
-    u, _, vt = np.linalg.svd(m.reshape(3, 3))
-    return u @ np.diag([1.0, 1.0, np.sign(np.linalg.det(u @ vt))]) @ vt
-
-
-def _angle_deg(a: np.ndarray, b: np.ndarray) -> float:
-    return float(np.degrees(np.arccos(np.clip((np.trace(a.T @ b) - 1.0) / 2.0, -1.0, 1.0))))
 
 
 def collect(pose: PoseCheckpoint, data: str | Path, split: str, frames: int):
@@ -52,8 +40,7 @@ def collect(pose: PoseCheckpoint, data: str | Path, split: str, frames: int):
         lambda m, args: pooled.append(torch.nn.functional.adaptive_avg_pool2d(args[0], 4).flatten(1).float().numpy())
     )
     dataset = open_dataset(data, split=split)
-    ids = dataset.frame_ids()
-    ids = ids[:: max(1, len(ids) // frames)][:frames]
+    ids = select_frames(dataset.frame_ids(), frames, "stride")
     X, Y, C = [], [], []
     try:
         with torch.no_grad():
@@ -72,33 +59,6 @@ def collect(pose: PoseCheckpoint, data: str | Path, split: str, frames: int):
     finally:
         hook.remove()
     return np.array(X), np.array(Y), np.array(C)
-
-
-def readout(train, test, symmetric: set[int]) -> dict[int, dict]:
-    """Per non-symmetric object: crop counts, the mean-rotation baseline and the ridge errors (deg)."""
-    (Xtr, Ytr, Ctr), (Xte, Yte, Cte) = train, test
-    out = {}
-    for obj in sorted(set(Ctr.tolist()) - symmetric):
-        tr, te = Ctr == obj, Cte == obj
-        if tr.sum() < 10 or te.sum() < 3:
-            continue
-        mu, sd = Xtr[tr].mean(0), Xtr[tr].std(0) + 1e-6
-        A, B = (Xtr[tr] - mu) / sd, (Xte[te] - mu) / sd
-        y_mean = Ytr[tr].mean(0)
-        mean_R = _project(y_mean)
-        row = {
-            "train": int(tr.sum()),
-            "test": int(te.sum()),
-            "mean_rotation": round(float(np.median([_angle_deg(mean_R, y.reshape(3, 3)) for y in Yte[te]])), 1),
-        }
-        for alpha in ALPHAS:
-            W = np.linalg.solve(A.T @ A + alpha * np.eye(A.shape[1]), A.T @ (Ytr[tr] - y_mean))
-            pred = B @ W + y_mean
-            row[f"ridge_{alpha:g}"] = round(
-                float(np.median([_angle_deg(_project(p), y.reshape(3, 3)) for p, y in zip(pred, Yte[te])])), 1
-            )
-        out[obj] = row
-    return out
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -121,7 +81,7 @@ def main(argv: list[str] | None = None) -> int:
         if not Path(path).exists():
             raise SystemExit(f"{flag} {path}: not found")
     pose = load_pose_checkpoint(args.checkpoint)
-    if pose.method != "uni6dv2":
+    if not pose.needs_detections:
         raise SystemExit(f"--checkpoint {args.checkpoint}: a {pose.method} checkpoint; this probe reads Uni6Dv2 crops")
     if args.untrained:
         pose = untrained(args.checkpoint, pose)

@@ -33,33 +33,13 @@ from pathlib import Path
 
 import numpy as np
 import torch
+from rotation_probes import LAYERS, rt_head_layers, untrained
 
-from uni6d.data import open_dataset
-from uni6d.engine.checkpoint import load_checkpoint
-from uni6d.engine.pose_task import build_pose_network
+from uni6d.data import open_dataset, select_frames
 from uni6d.evaluation.oracle import gt_detections
 from uni6d.inference.pose import PoseCheckpoint, estimate_frame, load_pose_checkpoint
 from uni6d.metrics.pose_errors import rotation_spread
-
-LAYERS = ("conv1", "conv2", "fc1", "fc2")
-
-
-def _layers(head: torch.nn.Module) -> dict[str, torch.nn.Module]:
-    """The outputs probed: the two conv blocks (after their ReLU) and the ReLUs of the FC layers."""
-    relus = [m for m in head.fcs if isinstance(m, torch.nn.ReLU)]
-    return dict(zip(LAYERS, [head.convs[0], head.convs[1], *relus]))
-
-
-def untrained(checkpoint: str | Path, pose: PoseCheckpoint) -> PoseCheckpoint:
-    """The network of the checkpoint's config as it starts training (seed 0): random weights,
-    the backbone from the config's ``model.pretrained`` when it names one (a file that must
-    still exist; :func:`load_pose_checkpoint` drops that path)."""
-    pretrained = load_checkpoint(checkpoint, map_location="cpu")["config"].get("model", {}).get("pretrained", "")
-    if pretrained and not Path(pretrained).is_file():
-        raise SystemExit(f"{checkpoint}: its config's model.pretrained {pretrained} is gone; cannot rebuild its start")
-    cfg = dataclasses.replace(pose.cfg, model=dataclasses.replace(pose.cfg.model, pretrained=pretrained))
-    torch.manual_seed(0)
-    return dataclasses.replace(pose, model=build_pose_network(cfg, len(pose.class_ids)).eval())
+from uni6d.models.build import build_pose_network
 
 
 def _fresh_rt_head(pose: PoseCheckpoint) -> PoseCheckpoint:
@@ -91,13 +71,13 @@ def probe(
     head = pose.model.rt_head
     outputs: dict[str, list[torch.Tensor]] = {name: [] for name in LAYERS}
     hooks = []
-    for name, layer in _layers(head).items():
+    for name, layer in rt_head_layers(head).items():
         hooks.append(layer.register_forward_hook(lambda m, i, o, name=name: outputs[name].append(o.detach().float())))
     dataset = open_dataset(data, split=split)
     rotations: dict[int, list[np.ndarray]] = {}
     try:
         with torch.no_grad():
-            for frame in list(dataset)[:frames]:
+            for frame in map(dataset.load_frame, select_frames(dataset.frame_ids(), frames, "first")):
                 est = estimate_frame(pose, frame, gt_detections(frame))
                 for obj_id, R in zip(est.obj_ids.tolist(), est.R):
                     rotations.setdefault(int(obj_id), []).append(R)

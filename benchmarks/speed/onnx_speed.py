@@ -21,8 +21,8 @@ import torch
 
 from uni6d.apps.benchmark import cpu_name, table_section, time_calls
 from uni6d.config import PoseConfig, load_config
-from uni6d.engine.pose_task import build_pose_network
 from uni6d.inference.onnx import OnnxPoseNet, PoseCropGraph, export_pose_onnx
+from uni6d.models.build import build_pose_network
 
 N_CLASSES = 7
 

@@ -31,7 +31,7 @@ import torch
 
 from uni6d.apps.benchmark import append_section, cpu_name, time_calls
 from uni6d.config import PoseConfig, apply_overrides, load_config, to_dict
-from uni6d.engine.pose_task import build_pose_network
+from uni6d.models.build import build_pose_network
 
 BACKBONES = ("resnet18", "resnet34", "resnet50", "mobilenet_v3_large")
 N_CLASSES = 7

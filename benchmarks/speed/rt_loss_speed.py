@@ -3,7 +3,7 @@
 A batch that holds an object with many symmetries (the study's ring: 630 rotations) pads every
 item's set to that size with the identity (:func:`uni6d.losses.pad_symmetries`). Searching the
 padded rows costs as much as the ring's search for every item; the CPU search stops at each
-item's own set instead (:func:`uni6d.losses.pose._closest_symmetric_gt`). This measures both on
+item's own set instead (:func:`uni6d.losses.closest_symmetric_gt`, ``per_item_sets``). This measures both on
 a batch of the study's seven objects (can 315, duck 1, mug 1, brick 4, bunny 1, ring 630,
 wedge 2 symmetries), forward + backward, and checks that their losses are equal.
 
@@ -14,23 +14,23 @@ from __future__ import annotations
 
 import argparse
 import time
-from unittest import mock
 
 import torch
 
-import uni6d.losses.pose as pose_losses
 from uni6d.apps.benchmark import cpu_name
 from uni6d.geometry import random_rotations
-from uni6d.losses import pad_symmetries, rt_loss
+from uni6d.losses import closest_symmetric_gt, pad_symmetries, rt_loss
 
 STUDY_SYMMETRIES = (315, 1, 1, 4, 1, 630, 2)
 
 
-def _time(args, inputs) -> tuple[float, float]:
+def _time(args, inputs, per_item_sets: bool) -> tuple[float, float]:
+    """ms per L_rt forward + backward, the symmetry search done one way or the other, and the loss."""
     pts, R_p, t_p, R_g, t_g, sym_R, sym_t = inputs
     start = time.perf_counter()
     for _ in range(args.repeats):
-        loss = rt_loss(pts, R_p, t_p, R_g, t_g, sym_R, sym_t)
+        R_ref, t_ref = closest_symmetric_gt(pts, R_p, t_p, R_g, t_g, sym_R, sym_t, per_item_sets=per_item_sets)
+        loss = rt_loss(pts, R_p, t_p, R_ref, t_ref)
         loss.backward()
     return (time.perf_counter() - start) / args.repeats * 1000, float(loss.detach())
 
@@ -52,10 +52,8 @@ def main(argv: list[str] | None = None) -> int:
     t_pred = torch.randn(args.items, 3, requires_grad=True)
     R_gt, t_gt = random_rotations(args.items, 2, dtype=f32), torch.randn(args.items, 3, generator=gen)
     inputs = (points, R_pred, t_pred, R_gt, t_gt, sym_R, sym_t)
-    per_set, loss_per_set = _time(args, inputs)
-    full_rows = lambda R_s, t_s: torch.full((R_s.shape[0],), R_s.shape[1])  # noqa: E731
-    with mock.patch.object(pose_losses, "_symmetry_lengths", full_rows):
-        full, loss_full = _time(args, inputs)
+    per_set, loss_per_set = _time(args, inputs, per_item_sets=True)
+    full, loss_full = _time(args, inputs, per_item_sets=False)
     if abs(loss_full - loss_per_set) > 1e-6 * max(1.0, abs(loss_full)):
         raise SystemExit(f"the two searches disagree: {loss_full} vs {loss_per_set}")
     print(

@@ -27,6 +27,7 @@ from pathlib import Path
 import numpy as np
 
 from uni6d.apps.benchmark import cpu_name
+from uni6d.data import select_frames
 from uni6d.data.bop import BopDataset
 from uni6d.synth.generate import SynthConfig, SynthSummary, generate_dataset, synth_preset
 from uni6d.synth.objects import default_object_set
@@ -64,9 +65,8 @@ def picture(root: Path, path: Path, n_frames: int = 2) -> None:
     rows = []
     for split, label in (("train_pbr", "clean (train_pbr)"), ("test", "sensor (test)")):
         ds = BopDataset(root, split=split)
-        ids = ds.frame_ids()
-        for k in np.linspace(0, len(ids) - 1, n_frames).round().astype(int):
-            rows.append((label, ids[k], ds.load_frame(ids[k])))
+        for frame_id in select_frames(ds.frame_ids(), n_frames):
+            rows.append((label, frame_id, ds.load_frame(frame_id)))
     colours = np.array(
         [
             [230, 25, 75],

@@ -27,10 +27,11 @@ from uni6d.apps.benchmark import cpu_name, table_section
 from uni6d.config import PoseConfig, SegConfig, load_config
 from uni6d.data.pose_dataset import PoseTrainingSet, pose_collate
 from uni6d.data.seg_dataset import SegTrainingSet, collate_fn
-from uni6d.engine.pose_task import PoseObjects, build_pose_network, pose_loss
-from uni6d.engine.seg_task import seg_loss, seg_training_frames
-from uni6d.engine.train import StepContext, _cpu_has_bf16
-from uni6d.models.build import build_seg_model
+from uni6d.engine.pose_task import PoseObjects, pose_loss
+from uni6d.engine.run import seg_training_frames
+from uni6d.engine.seg_task import seg_loss
+from uni6d.engine.train import StepContext, resolve_cpu_bf16
+from uni6d.models.build import build_pose_network, build_seg_model
 
 BATCH = 4
 
@@ -96,7 +97,7 @@ def main(argv=None) -> str:
         rows.append(f"| {name} | {r['fp32']:.0f} | {r['bf16']:.0f} | {r['fp32'] / r['bf16']:.2f}x | {r['load']:.0f} |")
         print(rows[-1], flush=True)
     bullets = [
-        f"- Machine: {cpu_name()}, {os.cpu_count()} cores (native bf16: {'yes' if _cpu_has_bf16() else 'no'}), "
+        f"- Machine: {cpu_name()}, {os.cpu_count()} cores (native bf16: {'yes' if resolve_cpu_bf16('auto') else 'no'}), "
         f"torch {torch.__version__} with {torch.get_num_threads()} threads; Python {platform.python_version()}.",
         f"- One step = forward with the losses, backward, AdamW step, on a batch of {BATCH} training samples "
         f"(320x240 frames; step 2: the instance crops of 4 frames); median of {2 * args.steps} steps per "

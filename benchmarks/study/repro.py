@@ -266,7 +266,9 @@ def _alive(pid: int) -> bool:
 
 def _detector(run: Run, ev: Eval) -> str | None:
     """The step-1 run whose detections ``ev`` uses (None: an oracle, Uni6D's own, or a step-1 run)."""
-    return ev.seg if run.step == "pose" and run.method == "uni6dv2" and ev.oracle == "none" else None
+    from uni6d.config.pose import method_needs_detections
+
+    return ev.seg if run.step == "pose" and method_needs_detections(run.method) and ev.oracle == "none" else None
 
 
 def _by_name() -> dict[str, Run]:

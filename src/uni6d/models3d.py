@@ -8,6 +8,10 @@ Symmetries follow the BOP ``models_info.json`` form: a discrete symmetry is a 4x
 ``[R | t]`` (``x' = R x + t``, model frame), a continuous one an ``axis`` through an ``offset``
 point. ``symmetry_transformations`` expands both into the finite set that BOP's
 ``misc.get_symmetry_transformations`` defines, so losses and metrics agree with the BOP toolkit.
+
+This module is the one mesh and symmetry reader: :mod:`uni6d.synth.objects` loads its user
+meshes with ``load_mesh`` / ``mesh_unit_scale`` and converts their symmetries with
+``scale_symmetries``, as ``load_models_info`` does for BOP files.
 """
 
 from __future__ import annotations
@@ -22,7 +26,7 @@ import numpy as np
 
 from uni6d.conventions import M_PER_MM
 from uni6d.geometry import axis_angle_to_matrix
-from uni6d.geometry.checks import check_point_set
+from uni6d.geometry.checks import check_integer, check_point_set
 
 __all__ = [
     "MESH_UNITS",
@@ -32,7 +36,9 @@ __all__ = [
     "farthest_point_sampling",
     "compute_diameter",
     "compute_bbox",
+    "mesh_unit_scale",
     "symmetry_transformations",
+    "scale_symmetries",
     "load_models_info",
     "load_bop_models",
 ]
@@ -92,8 +98,7 @@ class ObjectModel:
     symmetries_continuous: list[dict[str, np.ndarray]] = field(default_factory=list)
 
     def __post_init__(self) -> None:
-        if isinstance(self.obj_id, bool) or not isinstance(self.obj_id, (int, np.integer)):
-            raise TypeError(f"obj_id must be an int, got {type(self.obj_id).__name__}")
+        check_integer(self.obj_id, "obj_id")
         if not isinstance(self.name, str):
             raise TypeError(f"name must be a str, got {type(self.name).__name__}")
         vertices = check_point_set(self.vertices, "vertices")
@@ -197,7 +202,7 @@ def load_mesh(path: str | Path, unit: str) -> tuple[np.ndarray, np.ndarray | Non
         vertices: (N, 3) float64 m, model frame.
         faces: (F, 3) int64 vertex indices, or None if the file has no faces (point cloud).
     """
-    scale = _unit_scale(unit)
+    scale = mesh_unit_scale(unit)
     path = Path(path)
     if path.suffix.lower() not in _MESH_EXTENSIONS:
         raise ValueError(
@@ -226,11 +231,15 @@ def load_mesh(path: str | Path, unit: str) -> tuple[np.ndarray, np.ndarray | Non
     return vertices * scale, (faces if len(faces) else None)
 
 
-def _unit_scale(unit: Any) -> float:
+def mesh_unit_scale(unit: Any, hint: str = "") -> float:
+    """Metres per ``unit``, one of ``MESH_UNITS`` (a mesh file records no unit: the caller states it).
+
+    ``hint`` follows the choices in the ValueError (e.g. ``" (the files' length unit)"``).
+    """
     if not isinstance(unit, str):
         raise TypeError(f"unit must be a str, one of {sorted(MESH_UNITS)}, got {type(unit).__name__}")
     if unit not in MESH_UNITS:
-        raise ValueError(f"unit must be one of {sorted(MESH_UNITS)}, got {unit!r}")
+        raise ValueError(f"unit must be one of {sorted(MESH_UNITS)}{hint}, got {unit!r}")
     return MESH_UNITS[unit]
 
 
@@ -252,9 +261,8 @@ def sample_points(vertices: np.ndarray, faces: np.ndarray | None, n: int, seed: 
         (n, 3) float64 m, model frame.
     """
     vertices = check_point_set(vertices, "vertices")
-    n = _check_positive_int(n, "n")
-    if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)):
-        raise TypeError(f"seed must be an int, got {type(seed).__name__}")
+    n = check_integer(n, "n", 1)
+    check_integer(seed, "seed")
     rng = np.random.default_rng(int(seed))
 
     if faces is None or len(faces) == 0:
@@ -290,7 +298,7 @@ def farthest_point_sampling(points: np.ndarray, n: int, start_index: int = 0) ->
         (n,) int64 indices into ``points``, in the order picked.
     """
     points = check_point_set(points, "points")
-    n = _check_positive_int(n, "n")
+    n = check_integer(n, "n", 1)
     if n > len(points):
         raise ValueError(f"n must be <= the number of points ({len(points)}), got {n}")
     if not 0 <= start_index < len(points):
@@ -514,44 +522,52 @@ def load_models_info(path: str | Path) -> dict[int, dict[str, Any]]:
                 if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
                     raise ValueError(f"{where} {name} must be a finite number in mm, got {value!r}")
                 info[name] = float(value) * M_PER_MM
-        if "symmetries_discrete" in info:
-            info["symmetries_discrete"] = _discrete_mm_to_m(info["symmetries_discrete"], where)
-        if "symmetries_continuous" in info:
-            info["symmetries_continuous"] = _continuous_mm_to_m(info["symmetries_continuous"], where)
+        info.update(scale_symmetries(info, M_PER_MM, where))
         # Checked after scaling: the plausibility bound on translations is in metres.
         _parse_symmetries(info, source=where)
         out[obj_id] = info
     return out
 
 
-def _discrete_mm_to_m(syms: Any, where: str) -> list[list[float]]:
-    if not isinstance(syms, list):
-        raise ValueError(f"{where} symmetries_discrete must be a list, got {type(syms).__name__}")
-    out = []
-    for k, sym in enumerate(syms):
-        T = _as_float_array(sym, f"{where} symmetries_discrete[{k}]")
-        if T.size != 16:
-            raise ValueError(
-                f"{where} symmetries_discrete[{k}] must hold 16 numbers (a row-major 4x4 [R|t]), got {T.size}"
-            )
-        T = T.reshape(4, 4).copy()
-        T[:3, 3] *= M_PER_MM
-        out.append(T.reshape(16).tolist())
+def scale_symmetries(info: Mapping[str, Any], scale: float, where: str) -> dict[str, list]:
+    """The BOP-form symmetries of ``info`` with their lengths in metres (file unit x ``scale``).
+
+    Every discrete ``[R | t]`` has its ``t`` scaled (returned as a 16-number row-major list) and
+    every continuous symmetry its ``offset`` (its other keys are kept). Only the keys ``info``
+    has are returned. The one reader of symmetries in a file unit: ``load_models_info`` (BOP mm)
+    and :func:`uni6d.synth.objects.load_object_folder` (the folder's unit) both call it;
+    :func:`symmetry_transformations` then checks the values in metres.
+
+    Args:
+        info: a mapping with optional ``symmetries_discrete`` / ``symmetries_continuous``.
+        scale: metres per file unit (``M_PER_MM`` for BOP files).
+        where: names the entry in errors (``"models_info.json object 3"``, a file stem).
+    """
+    out: dict[str, list] = {}
+    for key, scaled in (("symmetries_discrete", _scaled_discrete), ("symmetries_continuous", _scaled_continuous)):
+        if key not in info:
+            continue
+        syms = info[key]
+        if not isinstance(syms, (list, tuple)):
+            raise ValueError(f"{where} {key} must be a list, got {type(syms).__name__}")
+        out[key] = [scaled(sym, scale, f"{where} {key}[{k}]") for k, sym in enumerate(syms)]
     return out
 
 
-def _continuous_mm_to_m(syms: Any, where: str) -> list[dict[str, list[float]]]:
-    if not isinstance(syms, list):
-        raise ValueError(f"{where} symmetries_continuous must be a list, got {type(syms).__name__}")
-    out = []
-    for k, sym in enumerate(syms):
-        if not isinstance(sym, dict) or "axis" not in sym:
-            raise ValueError(
-                f"{where} symmetries_continuous[{k}] must be an object with 'axis' and 'offset', got {sym!r}"
-            )
-        offset = _as_float_array(sym.get("offset", (0.0, 0.0, 0.0)), f"{where} symmetries_continuous[{k}] offset")
-        out.append({**sym, "offset": (offset * M_PER_MM).tolist()})
-    return out
+def _scaled_discrete(sym: Any, scale: float, name: str) -> list[float]:
+    T = _as_float_array(sym, name)
+    if T.size != 16:
+        raise ValueError(f"{name} must hold 16 numbers (a row-major 4x4 [R|t]), got {T.size}")
+    T = T.reshape(4, 4).copy()
+    T[:3, 3] *= scale
+    return T.reshape(16).tolist()
+
+
+def _scaled_continuous(sym: Any, scale: float, name: str) -> dict[str, Any]:
+    if not isinstance(sym, Mapping) or "axis" not in sym:
+        raise ValueError(f"{name} must be an object with 'axis' and 'offset', got {sym!r}")
+    offset = _as_float_array(sym.get("offset", (0.0, 0.0, 0.0)), f"{name} offset")
+    return {**sym, "offset": (offset * scale).tolist()}
 
 
 def load_bop_models(
@@ -625,14 +641,6 @@ def _check_vector3(v: Any, name: str) -> np.ndarray:
     if v.shape != (3,) or not np.all(np.isfinite(v)):
         raise ValueError(f"{name} must be 3 finite numbers (m), got shape {v.shape}")
     return v
-
-
-def _check_positive_int(n: Any, name: str) -> int:
-    if isinstance(n, bool) or not isinstance(n, (int, np.integer)):
-        raise TypeError(f"{name} must be an int, got {type(n).__name__}")
-    if n < 1:
-        raise ValueError(f"{name} must be >= 1, got {n}")
-    return int(n)
 
 
 def _as_float_array(value: Any, name: str) -> np.ndarray:

@@ -26,6 +26,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from uni6d.geometry.rotations import project_to_so3
+
 __all__ = ["IcpConfig", "IcpResult", "ModelSurface", "refine_pose_icp", "observed_points"]
 
 
@@ -169,8 +171,7 @@ def refine_pose_icp(
         tc = tc - Rc @ x[3:]
         if np.linalg.norm(x[:3]) < cfg.tolerance and np.linalg.norm(x[3:]) < cfg.tolerance:
             break
-    U, _, Vt = np.linalg.svd(Rc)  # re-orthonormalise the accumulated product
-    Rc = U @ np.diag([1.0, 1.0, np.linalg.det(U @ Vt)]) @ Vt
+    Rc = project_to_so3(Rc)  # re-orthonormalise the accumulated product
     if np.linalg.norm(tc - t0) > cfg.max_shift_m:
         return IcpResult(R0.copy(), t0.copy(), False, it, inliers, rmse)
     return IcpResult(Rc, tc, True, it, inliers, rmse)

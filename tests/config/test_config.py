@@ -150,3 +150,20 @@ def test_pose_config_validation():
         load_config(PoseConfig, "pose", "tiny", ["model.aux_targets=[depth, uv]"])
     with pytest.raises(ConfigError, match="method must be one of"):
         load_config(PoseConfig, "pose", "tiny", ["method=uni6dv3"])
+
+
+def test_field_choices_reads_a_literal_field_of_a_config_type():
+    from uni6d.config import BACKBONES, PoseConfig
+    from uni6d.config.core import field_choices
+    from uni6d.config.pose import PoseModelConfig
+    from uni6d.config.seg import SegModelConfig
+
+    assert (
+        field_choices(SegModelConfig, "backbone")
+        == BACKBONES
+        == ("resnet18", "resnet34", "resnet50", "mobilenet_v3_large")
+    )
+    assert field_choices(PoseConfig, "method") == ("uni6dv2", "uni6d")
+    assert "xy" in field_choices(PoseModelConfig, "aux_targets")  # a tuple of literals: its items' values
+    with pytest.raises(TypeError, match="is not a Literal field"):
+        field_choices(PoseConfig, "seg_checkpoint")

@@ -39,27 +39,21 @@ from uni6d.geometry import project_points, transform_points
 from uni6d.models3d import ObjectModel
 from uni6d.structures import box_from_mask
 
-REPO = Path(__file__).resolve().parents[2]
-REF = REPO.parent / "shared" / "reference"
-BOP_MINI = REF / "bop_mini"
-TRUTH = REF / "bop_mini_truth.json"
+from conftest import REFERENCE, reference_path  # tests/conftest.py
+
+BOP_MINI = REFERENCE / "bop_mini"
+TRUTH = REFERENCE / "bop_mini_truth.json"
 SCENE = BOP_MINI / "test" / "000001"
-
-
-def _need(path: Path) -> Path:
-    if not path.exists():
-        pytest.skip(f"reference data not found: {path} (expected shared/reference next to the repo)")
-    return path
 
 
 @pytest.fixture(scope="module")
 def truth() -> dict:
-    return json.loads(_need(TRUTH).read_text())
+    return json.loads(reference_path(TRUTH).read_text())
 
 
 @pytest.fixture(scope="module")
 def ds() -> BopDataset:
-    return BopDataset(_need(BOP_MINI))
+    return BopDataset(reference_path(BOP_MINI))
 
 
 @pytest.fixture(scope="module")
@@ -70,7 +64,7 @@ def frames(ds) -> dict:
 def _writable_copy(tmp_path: Path) -> Path:
     """A copy of bop_mini that can be broken (the reference files are read-only)."""
     root = tmp_path / "bop_mini"
-    shutil.copytree(_need(BOP_MINI), root)
+    shutil.copytree(reference_path(BOP_MINI), root)
     for dirpath, _, filenames in os.walk(root):
         os.chmod(dirpath, stat.S_IRWXU)
         for name in filenames:
@@ -185,7 +179,7 @@ def test_bop19_targets_equal_the_file(ds, truth):
 
 
 def test_obj_ids_skip_empty_and_no_masks():
-    bricks = BopDataset(_need(BOP_MINI), obj_ids=[4], load_masks=False)
+    bricks = BopDataset(reference_path(BOP_MINI), obj_ids=[4], load_masks=False)
     frame = bricks[0]
     assert [(i.gt_id, i.obj_id) for i in frame.instances] == [(3, 4), (4, 4)]
     assert all(i.mask_visib is None and i.mask_full is None for i in frame.instances)
@@ -292,7 +286,7 @@ def test_mask_of_wrong_size_names_mask_and_frame(tmp_path):
 
 def test_unknown_and_empty_split_list_the_available_ones(tmp_path):
     with pytest.raises(DatasetError, match=r"'val'.*\['test'\]"):
-        BopDataset(_need(BOP_MINI), split="val")
+        BopDataset(reference_path(BOP_MINI), split="val")
     root = _writable_copy(tmp_path)
     (root / "train_pbr").mkdir()
     with pytest.raises(DatasetError, match=r"empty.*\['test'\]"):
@@ -316,7 +310,7 @@ def test_targets_outside_the_split_are_an_error(tmp_path):
     path = tmp_path / "targets.json"
     write_bop_targets(path, [BopTarget(1, 1, 1, 1), BopTarget(1, 9, 1, 1)])
     with pytest.raises(DatasetError, match=r"scene 1 image 9"):
-        BopDataset(_need(BOP_MINI), targets=path)
+        BopDataset(reference_path(BOP_MINI), targets=path)
     write_bop_targets(path, [BopTarget(1, 1, 4, 3)])  # image 1 annotates two bricks, not three
     with pytest.raises(DatasetError, match=r"3 instances of obj_id 4"):
         BopDataset(BOP_MINI, targets=path).load_frame("000001/000001")
@@ -516,9 +510,7 @@ def test_results_csv_errors(tmp_path):
 
 
 def test_relative_root_finds_its_models(monkeypatch):
-    root = REF / "bop_mini"
-    if not root.is_dir():
-        pytest.skip(f"reference data not found at {root}")
+    root = reference_path("bop_mini")
     monkeypatch.chdir(root.parent)
     ds = BopDataset("bop_mini", split="test")
     assert ds.models_dir == Path("bop_mini") / "models"

@@ -12,20 +12,14 @@ from uni6d.data.base import DatasetError
 from uni6d.data.check import check_dataset
 from uni6d.data.detect import detect_format, open_dataset
 
-REPO = Path(__file__).resolve().parents[2]
-REF = REPO.parent / "shared" / "reference"
+from conftest import reference_path  # tests/conftest.py
+
 MINIS = {"bop": "bop_mini", "ycbv": "ycbv_orig_mini", "linemod": "linemod_mini"}
-
-
-def _need(path: Path) -> Path:
-    if not path.exists():
-        pytest.skip(f"reference data not found at {path} (shared/ must sit beside the repo clone)")
-    return path
 
 
 @pytest.mark.parametrize("fmt", sorted(MINIS))
 def test_reference_datasets_are_detected_and_pass(fmt):
-    root = _need(REF / MINIS[fmt])
+    root = reference_path(MINIS[fmt])
     assert detect_format(root)[0] == fmt
     report = check_dataset(root)
     assert report.ok, report.to_text()
@@ -35,7 +29,7 @@ def test_reference_datasets_are_detected_and_pass(fmt):
 
 
 def test_bop_split_folder_is_accepted_as_path():
-    root = _need(REF / "bop_mini")
+    root = reference_path("bop_mini")
     assert detect_format(root / "test") == ("bop", root, "test")
     assert open_dataset(root / "test").frame_ids()[0] == "000001/000001"
     with pytest.raises(ValueError, match="conflicts"):
@@ -51,7 +45,7 @@ def test_unknown_folder_is_a_clear_error(tmp_path):
 
 def _broken_bop_copy(tmp_path: Path) -> Path:
     root = tmp_path / "bop_broken"
-    shutil.copytree(_need(REF / "bop_mini"), root)
+    shutil.copytree(reference_path("bop_mini"), root)
     scene = root / "test" / "000001"
     # frame 1: depth in the wrong unit (a depth_scale 10000x too large)
     cam = json.loads((scene / "scene_camera.json").read_text())
@@ -96,7 +90,7 @@ def test_check_depth_rule_no_valid_pixel_and_saturated_pixels(tmp_path):
     import cv2
 
     root = tmp_path / "bop_depth"
-    shutil.copytree(_need(REF / "bop_mini"), root)
+    shutil.copytree(reference_path("bop_mini"), root)
     depth_dir = root / "test" / "000001" / "depth"
     cv2.imwrite(str(depth_dir / "000002.png"), np.zeros((480, 640), np.uint16))  # the sensor gave nothing
     raw = cv2.imread(str(depth_dir / "000003.png"), cv2.IMREAD_UNCHANGED)
@@ -118,7 +112,7 @@ def test_check_depth_rule_no_valid_pixel_and_saturated_pixels(tmp_path):
 
 def test_check_empty_split(tmp_path):
     root = tmp_path / "bop_empty"
-    shutil.copytree(_need(REF / "bop_mini") / "models", root / "models")
+    shutil.copytree(reference_path("bop_mini") / "models", root / "models")
     (root / "test" / "000001").mkdir(parents=True)
     (root / "test" / "000001" / "scene_camera.json").write_text("{}")
     (root / "test" / "000001" / "scene_gt.json").write_text("{}")
@@ -127,7 +121,7 @@ def test_check_empty_split(tmp_path):
 
 
 def test_cli_check_exit_codes(tmp_path, capsys):
-    assert main(["data", "check", str(_need(REF / "linemod_mini"))]) == 0
+    assert main(["data", "check", str(reference_path("linemod_mini"))]) == 0
     assert "OK" in capsys.readouterr().out
     assert main(["data", "check", str(_broken_bop_copy(tmp_path))]) == 1
     out = capsys.readouterr().out
@@ -136,7 +130,7 @@ def test_cli_check_exit_codes(tmp_path, capsys):
 
 @pytest.mark.parametrize("fmt", sorted(MINIS))
 def test_export_gt_matches_the_truth_files(fmt, tmp_path, capsys):
-    root = _need(REF / MINIS[fmt])
+    root = reference_path(MINIS[fmt])
     out = tmp_path / "gt.json"
     assert main(["data", "export-gt", str(root), "--out", str(out)]) == 0
     assert "wrote" in capsys.readouterr().out
@@ -157,7 +151,7 @@ def test_export_gt_matches_the_truth_files(fmt, tmp_path, capsys):
 def test_cli_export_coco_reads_back_with_pycocotools(tmp_path, capsys):
     from pycocotools.coco import COCO
 
-    root = _need(REF / "bop_mini")
+    root = reference_path("bop_mini")
     out = tmp_path / "coco.json"
     assert main(["data", "export-coco", str(root), "--out", str(out), "--min-visib-fract", "0.1"]) == 0
     assert "24 annotations" in capsys.readouterr().out  # the 0.057-visible instance is skipped

@@ -15,12 +15,12 @@ from uni6d.data.base import DatasetError
 from uni6d.data.linemod import LinemodDataset
 from uni6d.data.presets import LINEMOD_K
 
-REPO = Path(__file__).resolve().parents[2]
-REF = REPO.parent / "shared" / "reference"
-ROOT = REF / "linemod_mini"
-TRUTH = REF / "linemod_mini_truth.json"
+from conftest import REFERENCE, requires_reference  # tests/conftest.py
 
-pytestmark = pytest.mark.skipif(not (ROOT.is_dir() and TRUTH.is_file()), reason=f"reference data not found under {REF}")
+ROOT = REFERENCE / "linemod_mini"
+TRUTH = REFERENCE / "linemod_mini_truth.json"
+
+pytestmark = requires_reference("linemod_mini", "linemod_mini_truth.json")
 
 
 @pytest.fixture(scope="module")

@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import dataclasses
 import json
-from pathlib import Path
 
 import cv2
 import numpy as np
@@ -17,17 +16,11 @@ from uni6d.models3d import load_bop_models
 from uni6d.render import PybulletRenderer
 from uni6d.structures import Instance, RGBDFrame
 
-REPO = Path(__file__).resolve().parents[2]
-REF = REPO.parent / "shared" / "reference"
-BOP = REF / "bop_mini"
+from conftest import REFERENCE, reference_path  # tests/conftest.py
+
+BOP = REFERENCE / "bop_mini"
 SCENE = BOP / "test" / "000001"
 FIELDS = [f.name for f in dataclasses.fields(InstanceTargets)]
-
-
-def _need(path: Path) -> Path:
-    if not path.exists():
-        pytest.skip(f"reference data not found: {path} (expected shared/reference next to the repo)")
-    return path
 
 
 class CountingRenderer:
@@ -58,7 +51,7 @@ class CountingRenderer:
 
 @pytest.fixture(scope="module")
 def models():
-    _need(BOP)
+    reference_path(BOP)
     return load_bop_models(BOP / "models", n_points=10)
 
 
@@ -70,7 +63,7 @@ def renderer():
 
 def _frame(im: int, with_full: bool = False) -> RGBDFrame:
     """bop_mini image ``im`` as an RGBDFrame, read straight from the BOP files."""
-    _need(SCENE)
+    reference_path(SCENE)
     cam = json.loads((SCENE / "scene_camera.json").read_text())[str(im)]
     gts = json.loads((SCENE / "scene_gt.json").read_text())[str(im)]
     rgb = cv2.cvtColor(cv2.imread(str(SCENE / "rgb" / f"{im:06d}.png")), cv2.COLOR_BGR2RGB)

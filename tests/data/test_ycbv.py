@@ -16,12 +16,12 @@ from uni6d.data.base import DatasetError
 from uni6d.data.presets import YCBV_CAMERAS
 from uni6d.data.ycbv import SYN_SCENE_ID, YcbvDataset, ycbv_camera_for_video
 
-REPO = Path(__file__).resolve().parents[2]
-REF = REPO.parent / "shared" / "reference"
-ROOT = REF / "ycbv_orig_mini"
-TRUTH = REF / "ycbv_orig_mini_truth.json"
+from conftest import REFERENCE, requires_reference  # tests/conftest.py
 
-pytestmark = pytest.mark.skipif(not (ROOT.is_dir() and TRUTH.is_file()), reason=f"reference data not found under {REF}")
+ROOT = REFERENCE / "ycbv_orig_mini"
+TRUTH = REFERENCE / "ycbv_orig_mini_truth.json"
+
+pytestmark = requires_reference("ycbv_orig_mini", "ycbv_orig_mini_truth.json")
 
 
 @pytest.fixture(scope="module")

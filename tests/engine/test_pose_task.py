@@ -15,15 +15,17 @@ from uni6d.config import PoseConfig, apply_overrides, load_config, to_dict
 from uni6d.data import open_dataset
 from uni6d.data.pose_dataset import PoseTrainingSet, pose_collate
 from uni6d.engine.checkpoint import load_checkpoint
-from uni6d.engine.pose_task import PoseObjects, build_pose_network, pose_loss
+from uni6d.engine.pose_task import PoseObjects, pose_loss
 from uni6d.engine.train import StepContext
 from uni6d.evaluation.oracle import gt_detections, match_estimates
 from uni6d.inference.estimator import PoseEstimator
 from uni6d.inference.pose import PoseCheckpoint
 from uni6d.metrics.pose_errors import add, add_s
+from uni6d.models.build import build_pose_network
 from uni6d.structures import Instance, RGBDFrame
 
 from conftest import SMALL_POSE as SMALL  # tests/conftest.py, which also holds the tiny_data fixture
+from conftest import reference_path
 
 
 def _cfg(tiny_data, *overrides) -> PoseConfig:
@@ -603,9 +605,6 @@ def test_two_runs_of_one_config_start_and_end_with_the_same_weights(tiny_data, t
         assert not all(torch.equal(a[k], c[k]) for k in tensors if a[k].is_floating_point())
 
 
-REFERENCE = Path(__file__).resolve().parents[2].parent / "shared" / "reference"
-
-
 def _relabelled(checkpoint: Path, obj_ids: list[int], out: Path) -> str:
     """A copy of a tiny checkpoint whose classes are the given objects (unused ids pad the rest):
     the networks are untrained for these objects, which is all these format tests need."""
@@ -623,9 +622,7 @@ def _relabelled(checkpoint: Path, obj_ids: list[int], out: Path) -> str:
 def test_evaluate_predict_and_benchmark_read_the_reference_datasets(name, cli_runs, seg_run, tmp_path, capsys):
     from uni6d.data.bop import read_bop_results
 
-    root = REFERENCE / name
-    if not root.is_dir():
-        pytest.skip(f"reference data not found: {root} (expected shared/reference next to the repo)")
+    root = reference_path(name)
     # the instances evaluate scores: BOP keeps those visible enough (min_visib_fract 0.1)
     dataset = open_dataset(root, **({"min_visib_fract": 0.1} if name == "bop_mini" else {}))
     ids = sorted(dataset.models())

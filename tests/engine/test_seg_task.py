@@ -181,3 +181,43 @@ def test_torchrun_two_processes_through_the_cli(tiny_data, tmp_path):
     assert proc.stdout.count("trained 2 iterations") == 1
     ckpt = load_checkpoint(out / "final.pth")
     assert ckpt["world_size"] == 2 and ckpt["iteration"] == 2
+
+
+def test_the_engine_trains_only_on_a_dataset_it_is_given(tmp_path):
+    from uni6d.config import SegConfig, load_config
+    from uni6d.engine.seg_task import run_seg_training
+
+    cfg = load_config(SegConfig, "seg", "tiny", SMALL_SEG)
+    with pytest.raises(ValueError, match=r"has no dataset: cfg\.data\.path is empty and no data_path was given"):
+        run_seg_training(cfg, tmp_path / "run")
+    assert not (tmp_path / "run").exists()  # refused before anything is written
+
+
+def test_the_loader_checks_the_task_and_resolves_the_recorded_paths(tmp_path):
+    from uni6d.config import SegConfig, load_config, to_dict
+    from uni6d.engine.checkpoint import save_checkpoint
+    from uni6d.models.build import build_seg_model
+
+    cfg = load_config(SegConfig, "seg", "tiny", SMALL_SEG)
+    recorded = {**to_dict(cfg), "data": {**to_dict(cfg.data), "path": "frames"}}
+    recorded["model"] = {**recorded["model"], "pretrained": "/gone/imagenet.pth"}
+    model = build_seg_model(cfg, num_classes=2)
+    extra = {"task": "seg", "class_ids": [3, 7]}
+    path = save_checkpoint(
+        tmp_path / "seg.pth", {"model": model.state_dict(), "config": recorded, "extra_state": extra}
+    )
+    (tmp_path / "frames").mkdir()
+    seg = load_seg_checkpoint(path)
+    # a relative data path is found beside the file; the weights come from it, not from pretrained
+    assert seg.cfg.data.path == str(tmp_path / "frames") and seg.cfg.model.pretrained == ""
+    assert seg.class_ids == (3, 7) and not seg.model.training
+    tensors = {k: v for k, v in model.state_dict().items() if isinstance(v, torch.Tensor)}
+    assert len(tensors) > 50
+    for key, value in tensors.items():
+        torch.testing.assert_close(seg.model.state_dict()[key], value)
+    save_checkpoint(tmp_path / "pose.pth", {"config": recorded, "extra_state": {"task": "pose", "class_ids": [3]}})
+    with pytest.raises(ValueError, match=r"pose\.pth is not a step-1 \(seg\) checkpoint \(task 'pose'\)$"):
+        load_seg_checkpoint(tmp_path / "pose.pth")
+    save_checkpoint(tmp_path / "bare.pth", {"extra_state": {"task": "seg"}})
+    with pytest.raises(ValueError, match=r"bare\.pth is not a complete uni6d step-1 checkpoint \(no config or class"):
+        load_seg_checkpoint(tmp_path / "bare.pth")

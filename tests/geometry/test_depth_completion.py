@@ -1,5 +1,3 @@
-from pathlib import Path
-
 import numpy as np
 import pytest
 
@@ -15,18 +13,13 @@ from uni6d.geometry.depth_completion import (
     fill_depth_multiscale,
 )
 
-REPO = Path(__file__).resolve().parents[2]
-REF = REPO.parent / "shared" / "reference"
 MAP_KEYS = ("00", "01", "02", "03", "04", "05")
 YCB_FACTOR_DEPTH = np.float32(10000.0)
 
 
 @pytest.fixture(scope="module")
-def ref():
-    path = REF / "depth_fill.npz"
-    if not path.is_file():
-        pytest.skip(f"reference data not found at {path} (shared/ must sit beside the repo clone)")
-    with np.load(path) as data:
+def ref(reference):
+    with np.load(reference / "depth_fill.npz") as data:
         return {k: data[k] for k in data.files}
 
 

@@ -1,18 +1,16 @@
 """Tests of the depth-map normals (SPEC §2.5) against normalSpeed's outputs, a per-pixel
 oracle of the published algorithm, and surfaces whose true normal is known."""
 
-from pathlib import Path
-
 import cv2
 import numpy as np
 import pytest
 
 from uni6d.geometry.normals import depth_m_to_mm, depth_normals, depth_normals_mm
 
-REPO = Path(__file__).resolve().parents[2]
-REF = REPO.parent / "shared" / "reference"
-NORMALS_NPZ = REF / "normals.npz"
-DEPTH_FILL_NPZ = REF / "depth_fill.npz"
+from conftest import REFERENCE, reference_path  # tests/conftest.py
+
+NORMALS_NPZ = REFERENCE / "normals.npz"
+DEPTH_FILL_NPZ = REFERENCE / "depth_fill.npz"
 
 # LineMOD focal lengths; a small image keeps the per-pixel oracle and the analytic cases fast.
 FX, FY = 572.4114, 573.57043
@@ -20,12 +18,6 @@ H, W = 120, 160
 CX, CY = 79.5, 59.5
 K_SMALL = np.array([[FX, 0.0, CX], [0.0, FY, CY], [0.0, 0.0, 1.0]])
 R = 5  # FFB6D's offset: the fit covers rows [R, H - R - 1) and columns [R, W - R - 1)
-
-
-def _load(path: Path):
-    if not path.exists():
-        pytest.skip(f"reference data not found at {path} (shared/reference is not checked out)")
-    return np.load(path)
 
 
 def _K(fx: float, fy: float) -> np.ndarray:
@@ -86,7 +78,7 @@ def _oracle_mm(depth_mm, fx, fy, r, max_depth, threshold, median):
 
 @pytest.mark.parametrize("key", ["00", "01", "02", "03"])
 def test_matches_normalspeed_reference_both_apis(key):
-    ref_npz = _load(NORMALS_NPZ)
+    ref_npz = np.load(reference_path(NORMALS_NPZ))
     depth_mm, ref = ref_npz[f"depth_mm_{key}"], ref_npz[f"normal_{key}"]
     fx, fy = float(ref_npz[f"fx_{key}"]), float(ref_npz[f"fy_{key}"])
     from_mm = depth_normals_mm(depth_mm, fx, fy)  # the FFB6D call: 5, 2000, 20, False
@@ -103,8 +95,8 @@ def test_matches_normalspeed_reference_both_apis(key):
 
 def test_metre_api_truncates_to_mm_like_ffb6d():
     # Reference map 01 is normalSpeed on depth_raw_05 // 10 (YCB 0.1 mm units -> mm, truncated).
-    fill = _load(DEPTH_FILL_NPZ)
-    ref_npz = _load(NORMALS_NPZ)
+    fill = np.load(reference_path(DEPTH_FILL_NPZ))
+    ref_npz = np.load(reference_path(NORMALS_NPZ))
     raw, depth_m = fill["depth_raw_05"], fill["depth_m_05"]  # depth_m = raw / 10000 in float32
     # Rounding instead of truncating would move these pixels by 1 mm: the test can tell.
     assert ((raw % 10) >= 5).mean() > 0.3
@@ -114,7 +106,7 @@ def test_metre_api_truncates_to_mm_like_ffb6d():
 
 
 def test_without_median_unit_length_and_median_is_per_channel():
-    ref_npz = _load(NORMALS_NPZ)
+    ref_npz = np.load(reference_path(NORMALS_NPZ))
     depth_mm = ref_npz["depth_mm_02"]
     raw = depth_normals_mm(depth_mm, FX, FY, median=False)
     nonzero = (raw != 0).any(-1)

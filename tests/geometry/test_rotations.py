@@ -321,3 +321,32 @@ def test_torch_float32_in_torch_float32_out_with_autograd():
     out = geodesic_angle(R.detach(), np.eye(3))
     assert isinstance(out, torch.Tensor) and out.dtype == torch.float32
     assert matrix_to_quaternion(torch.eye(3, dtype=torch.float64)).dtype == torch.float64
+
+
+# ------------------------------------------------------------------ project_to_so3
+def test_project_to_so3_hand_cases_batch_and_errors():
+    from uni6d.geometry.rotations import project_to_so3
+
+    R = random_rotations(4, seed=3)
+    np.testing.assert_allclose(project_to_so3(R), R, atol=1e-12)  # a rotation projects to itself
+    np.testing.assert_allclose(project_to_so3(2.5 * RZ90), RZ90, atol=1e-12)  # scale is dropped
+    # det < 0: diag(3, 2, -1) = U S V^T with U = diag(1, 1, -1), S = diag(3, 2, 1), V = I; the
+    # nearest proper rotation flips the smallest singular direction back: U diag(1, 1, -1) V^T = I
+    np.testing.assert_allclose(project_to_so3(np.diag([3.0, 2.0, -1.0])), np.eye(3), atol=1e-12)
+    # the chordal mean of +-30 degrees about z is the identity
+    mean = (rot([0, 0, 1], math.pi / 6) + rot([0, 0, 1], -math.pi / 6)) / 2
+    np.testing.assert_allclose(project_to_so3(mean), np.eye(3), atol=1e-12)
+    # noisy matrices: proper rotations, each nearer (Frobenius) to its matrix than other rotations
+    M = R + np.random.default_rng(0).normal(scale=0.2, size=R.shape)
+    P = project_to_so3(M.reshape(2, 2, 3, 3))
+    assert P.shape == (2, 2, 3, 3) and P.dtype == np.float64
+    P = P.reshape(4, 3, 3)
+    assert is_rotation_matrix(P, atol=1e-12).all()
+    np.testing.assert_array_equal(P, np.stack([project_to_so3(m) for m in M]))  # a batch is its items
+    others = random_rotations(200, seed=4)
+    for m, p in zip(M, P):
+        assert np.linalg.norm(m - p) < np.linalg.norm(m - others, axis=(1, 2)).min()
+    with pytest.raises(ValueError, match=r"M must have shape \(\*, 3, 3\), got \(3, 4\)"):
+        project_to_so3(np.zeros((3, 4)))
+    with pytest.raises(ValueError, match="M must be finite, got 1 non-finite value"):
+        project_to_so3(np.diag([1.0, np.nan, 1.0]))

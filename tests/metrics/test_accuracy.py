@@ -2,23 +2,15 @@
 
 from __future__ import annotations
 
-from pathlib import Path
-
 import numpy as np
 import pytest
 
 from uni6d.metrics import accuracy_curve, accuracy_within, auc, auc_exact
 
-REPO = Path(__file__).resolve().parents[2]
-REF = REPO.parent / "shared" / "reference"
-AUC_NPZ = REF / "auc.npz"
-
 
 @pytest.fixture(scope="module")
-def ref():
-    if not AUC_NPZ.exists():
-        pytest.skip(f"reference data not found at {AUC_NPZ} (shared/reference is not checked out)")
-    with np.load(AUC_NPZ) as z:
+def ref(reference):
+    with np.load(reference / "auc.npz") as z:
         return {k: z[k] for k in z.files}
 
 

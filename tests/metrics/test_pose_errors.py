@@ -2,8 +2,6 @@
 
 from __future__ import annotations
 
-from pathlib import Path
-
 import numpy as np
 import pytest
 
@@ -18,10 +16,6 @@ from uni6d.metrics import (
     stack_symmetries,
     translation_error,
 )
-
-REPO = Path(__file__).resolve().parents[2]
-REF = REPO.parent / "shared" / "reference"
-METRICS_NPZ = REF / "metrics.npz"
 
 # MANIFEST tolerances (float64 implementation).
 TOL_M = dict(abs=1e-9, rel=1e-9)
@@ -51,10 +45,8 @@ def ring(radius: float, n: int = 36, heights=(-0.05, 0.05)) -> np.ndarray:
 
 # ----------------------------------------------------------------------------- reference
 @pytest.fixture(scope="module")
-def ref():
-    if not METRICS_NPZ.exists():
-        pytest.skip(f"reference data not found at {METRICS_NPZ} (shared/reference is not checked out)")
-    with np.load(METRICS_NPZ) as z:
+def ref(reference):
+    with np.load(reference / "metrics.npz") as z:
         data = {k: z[k] for k in z.files}
     n = int(data["n_cases"])
     data["pts"] = [data[f"pts_{i:02d}"] for i in range(n)]

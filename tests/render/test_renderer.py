@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import json
 import pickle
-from pathlib import Path
 
 import cv2
 import numpy as np
@@ -13,9 +12,9 @@ import pytest
 from uni6d.models3d import load_bop_models
 from uni6d.render import Light, MeshRenderer, PybulletRenderer, RenderOutput
 
-REPO = Path(__file__).resolve().parents[2]
-REF = REPO.parent / "shared" / "reference"
-BOP = REF / "bop_mini"
+from conftest import REFERENCE, reference_path  # tests/conftest.py
+
+BOP = REFERENCE / "bop_mini"
 SCENE = BOP / "test" / "000001"
 
 # A quad of half-extent 1 in the z = 0 plane, both triangles facing -z (towards a camera at
@@ -23,12 +22,6 @@ SCENE = BOP / "test" / "000001"
 QUAD_V = np.array([[-1.0, -1.0, 0.0], [1.0, -1.0, 0.0], [1.0, 1.0, 0.0], [-1.0, 1.0, 0.0]])
 QUAD_F = np.array([[0, 2, 1], [0, 3, 2]])
 EYE = np.eye(3)
-
-
-def _need(path: Path) -> Path:
-    if not path.exists():
-        pytest.skip(f"reference data not found: {path} (expected shared/reference next to the repo)")
-    return path
 
 
 @pytest.fixture(scope="module")
@@ -40,7 +33,7 @@ def renderer():
 @pytest.fixture(scope="module")
 def bop():
     """Models, cameras and annotations of bop_mini, read directly from the files."""
-    _need(SCENE)
+    reference_path(SCENE)
     models = load_bop_models(BOP / "models", n_points=10)
     cams = json.loads((SCENE / "scene_camera.json").read_text())
     gts = json.loads((SCENE / "scene_gt.json").read_text())

@@ -5,7 +5,6 @@ from __future__ import annotations
 import json
 import math
 import pickle
-from pathlib import Path
 
 import numpy as np
 import pytest
@@ -23,8 +22,7 @@ from uni6d.synth.objects import (
     write_bop_models,
 )
 
-REPO = Path(__file__).resolve().parents[2]
-BOP_MINI_MODELS = REPO.parent / "shared" / "reference" / "bop_mini" / "models"
+from conftest import reference_path  # tests/conftest.py
 
 
 @pytest.fixture(scope="module")
@@ -250,10 +248,9 @@ def test_masses_are_volume_times_density(objects):
 
 
 def test_duck_and_mug_are_the_bop_mini_models(objects):
-    if not BOP_MINI_MODELS.is_dir():
-        pytest.skip(f"reference data not found: {BOP_MINI_MODELS}")
+    models = reference_path("bop_mini", "models")
     for name, obj_id in (("duck", 2), ("mug", 3)):
-        path = BOP_MINI_MODELS / f"obj_{obj_id:06d}.ply"
+        path = models / f"obj_{obj_id:06d}.ply"
         v, f = load_mesh(path, "mm")
         ours = objects[name]
         # the reference PLY is rounded to 1e-4 mm

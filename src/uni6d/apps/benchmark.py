@@ -5,6 +5,9 @@ warm-up, then per frame the wall time of each stage as :class:`uni6d.PoseEstimat
 (CUDA synchronised around every stage): preprocessing (hole completion + input groups), step 1,
 crop/mask, step 2, total; the median, p10 and p90 over the timed frames and the FPS of the median
 total. Uni6D is one network: its stages are preprocessing and the network (detection and pose).
+
+The report helpers (:func:`cpu_name`, :func:`time_calls`, :func:`table_section`,
+:func:`append_section`) also serve the scripts of ``benchmarks/speed/``.
 """
 
 from __future__ import annotations
@@ -12,11 +15,11 @@ from __future__ import annotations
 import datetime as dt
 import os
 import platform
-import statistics
 import sys
 import time
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from pathlib import Path
+from typing import TypeVar
 
 import cv2
 import numpy as np
@@ -24,6 +27,7 @@ import torch
 from tqdm import tqdm
 
 from uni6d.inference.estimator import PoseEstimator
+from uni6d.metrics.timing import timing_spread
 from uni6d.structures import RGBDFrame
 
 __all__ = [
@@ -34,7 +38,11 @@ __all__ = [
     "format_report",
     "append_section",
     "run_benchmark",
+    "table_section",
+    "time_calls",
 ]
+
+T = TypeVar("T")
 
 STAGES = ("preprocess", "step1", "crop_mask", "step2", "network", "total")
 
@@ -48,14 +56,6 @@ def cpu_name() -> str:
     except OSError:
         pass
     return platform.processor() or "unknown CPU"
-
-
-def timing_spread(values: Sequence[float]) -> dict[str, float]:
-    """``{"median", "p10", "p90", "n"}`` of a list of times (ms); {} for none."""
-    if not values:
-        return {}
-    p10, p90 = np.percentile(values, [10, 90])
-    return {"median": float(statistics.median(values)), "p10": float(p10), "p90": float(p90), "n": len(values)}
 
 
 def resize_frame(frame: RGBDFrame, size: tuple[int, int]) -> RGBDFrame:
@@ -178,7 +178,7 @@ def table_section(
     return text
 
 
-def time_calls(fn, items, n_calls: int, warmup: int) -> list[float]:
+def time_calls(fn: Callable[[T], object], items: Sequence[T], n_calls: int, warmup: int) -> list[float]:
     """Wall times in ms of ``n_calls`` calls ``fn(item)`` cycling over ``items``, after ``warmup``
     untimed calls (cycling the same way)."""
     for i in range(warmup):

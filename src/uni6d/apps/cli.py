@@ -404,6 +404,10 @@ def _run_train(args: argparse.Namespace) -> int:
     data = os.path.abspath(args.data) if args.data else None  # the checkpoints record it: from any folder
     created = missing_folders(out)
     try:
+        if not (data or cfg.data.path):  # the tiny presets train on frames generated for the run
+            from uni6d.apps.demo import generate_tiny_data
+
+            data = generate_tiny_data(out, cfg.train.seed, cfg.train.device)
         result = run(cfg, args.out, data_path=data, resume=args.resume, progress=sys.stderr.isatty())
     except (ValueError, TypeError, OSError):
         if created and os.environ.get("RANK", "0") == "0" and not (out / "last.pth").exists():
@@ -494,9 +498,9 @@ def _load_estimator(
     _check_checkpoint_flags(args)
     pose = load_pose_checkpoint(path)
     seg_path = args.seg_checkpoint
-    if not seg_path and pose.method == "uni6dv2":
+    if not seg_path and pose.needs_detections:
         seg_path = recorded_seg_checkpoint(pose, path)
-    if seg_only_for_uni6dv2 and pose.method != "uni6dv2":
+    if seg_only_for_uni6dv2 and not pose.needs_detections:
         seg_path = None
     estimator = PoseEstimator.from_checkpoints(
         seg_path,
@@ -551,16 +555,14 @@ def _overlay_models(args: argparse.Namespace, checkpoint: str, pose, models: dic
 def _frames_of(args: argparse.Namespace, check: bool = False):
     """(frames, total, models, names) of --data or --rgb/--depth/--camera; ``check``: read every
     file pair once now, so that a bad one fails before the networks load."""
-    import numpy as np
 
     from uni6d.apps.predict import frames_from_files
     from uni6d.data.detect import open_dataset
+    from uni6d.data.subset import select_frames
 
     if args.data is not None:
         dataset = open_dataset(args.data, split=args.split)
-        ids = dataset.frame_ids()
-        if args.max_frames and len(ids) > args.max_frames:
-            ids = [ids[i] for i in np.linspace(0, len(ids) - 1, args.max_frames).round().astype(int)]
+        ids = select_frames(dataset.frame_ids(), args.max_frames or None)
         return (dataset.load_frame(i) for i in ids), len(ids), dataset.models(), dict(dataset.info.obj_names)
     files = frames_from_files(args.rgb, args.depth, args.camera, depth_scale=args.depth_scale)
     if check:
@@ -636,10 +638,10 @@ def _run_live(args: argparse.Namespace) -> int:
 
 
 def _run_benchmark(args: argparse.Namespace) -> int:
-    import numpy as np
 
     from uni6d.apps.benchmark import resize_frame, run_benchmark
     from uni6d.data.detect import open_dataset
+    from uni6d.data.subset import select_frames
 
     if not args.checkpoint and not args.uni6d_checkpoint:
         raise ValueError("give --checkpoint (Uni6Dv2 or Uni6D) and/or --uni6d-checkpoint")
@@ -652,8 +654,7 @@ def _run_benchmark(args: argparse.Namespace) -> int:
                 name = estimator.method if len(args.backend) == 1 else f"{estimator.method} ({backend})"
                 estimators[name] = estimator
     dataset = open_dataset(args.data, split=args.split)
-    ids = dataset.frame_ids()
-    ids = [ids[i] for i in np.linspace(0, len(ids) - 1, min(args.frames, len(ids))).round().astype(int)]
+    ids = select_frames(dataset.frame_ids(), args.frames)
     frames = [dataset.load_frame(i) for i in ids]
     if args.size:
         frames = [resize_frame(f, tuple(args.size)) for f in frames]

@@ -36,7 +36,15 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-__all__ = ["DEMO_MODES", "DemoMode", "WEIGHT_SOURCES", "format_summary", "overlay_grid", "run_pipeline_demo"]
+__all__ = [
+    "DEMO_MODES",
+    "DemoMode",
+    "WEIGHT_SOURCES",
+    "format_summary",
+    "generate_tiny_data",
+    "overlay_grid",
+    "run_pipeline_demo",
+]
 
 
 @dataclass(frozen=True)
@@ -54,6 +62,26 @@ DEMO_MODES: dict[str, DemoMode] = {
     "full": DemoMode("full", synth_preset="demo", seg_preset="demo", pose_preset="demo", min_score=0.3),
     "quick": DemoMode("quick", synth_preset="tiny", seg_preset="tiny", pose_preset="tiny", min_score=0.05),
 }
+
+
+def generate_tiny_data(out_dir: str | Path, seed: int, device: str = "auto") -> str:
+    """The frames of a training run that names no dataset: the ``tiny`` synthetic set
+    (``uni6d synth --preset tiny --seed SEED``) generated into ``out_dir/data``; returns that path.
+
+    ``uni6d train`` calls it when neither ``--data`` nor ``data.path`` names a dataset, so the
+    ``tiny`` presets train on their own frames (the engine trains only on a dataset it is given).
+    Under torchrun rank 0 generates while the other ranks wait (``device``: the run's
+    ``train.device``, which selects each process's device). An interrupted generation resumes,
+    and a complete one is left as it is.
+    """
+    from uni6d.engine.distributed import barrier, init_distributed
+    from uni6d.synth.generate import generate_dataset, synth_preset
+
+    root = Path(out_dir) / "data"
+    if init_distributed(device).is_main:
+        generate_dataset(root, synth_preset("tiny", seed=seed), workers=1, progress=False)
+    barrier()
+    return str(root)
 
 
 def overlay_grid(paths: list[Path], out: Path, columns: int = 3) -> Path:

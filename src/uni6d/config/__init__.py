@@ -1,6 +1,6 @@
 """Typed configs (frozen dataclasses) with strict YAML presets and ``--set`` overrides."""
 
-from .common import DataConfig, InputConfig, OptimConfig, TrainConfig
+from .common import BACKBONES, NORMS, Backbone, DataConfig, InputConfig, Norm, OptimConfig, TrainConfig
 from .core import ConfigError, apply_overrides, from_dict, load_config, preset_names, save_config, to_dict
 from .pose import PoseAugConfig, PoseConfig, PoseInstanceConfig, PoseLossConfig, PoseModelConfig
 from .seg import SegAugConfig, SegConfig, SegModelConfig
@@ -13,6 +13,10 @@ __all__ = [
     "load_config",
     "preset_names",
     "save_config",
+    "Backbone",
+    "BACKBONES",
+    "Norm",
+    "NORMS",
     "DataConfig",
     "InputConfig",
     "OptimConfig",

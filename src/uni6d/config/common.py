@@ -1,13 +1,28 @@
-"""Config sections shared by both training steps (SPEC §2.4 defaults)."""
+"""Config sections shared by both training steps (SPEC §2.4 defaults), and the choices both steps'
+configs offer (``Backbone``, ``Norm``): the one place each is spelled; code that needs a list reads
+``BACKBONES`` / ``NORMS`` (or :func:`uni6d.config.core.field_choices`)."""
 
 from __future__ import annotations
 
+import dataclasses
+import typing
 from dataclasses import dataclass
 from typing import Literal
 
+from uni6d.geometry.input_maps import InputSpec
+
 from .core import check_ranges, ranged
 
-__all__ = ["DataConfig", "InputConfig", "OptimConfig", "TrainConfig"]
+__all__ = ["Backbone", "BACKBONES", "Norm", "NORMS", "DataConfig", "InputConfig", "OptimConfig", "TrainConfig"]
+
+Backbone = Literal["resnet18", "resnet34", "resnet50", "mobilenet_v3_large"]
+"""A backbone of either step (``uni6d.models.backbones``): ResNet-50 is the paper's, the others are for CPU work."""
+BACKBONES: tuple[str, ...] = typing.get_args(Backbone)
+
+Norm = Literal["batch", "group", "frozen"]
+"""The backbone's normalisation layers: batch and group norm train their statistics, ``frozen`` is
+torchvision's FrozenBatchNorm (only over pretrained statistics)."""
+NORMS: tuple[str, ...] = typing.get_args(Norm)
 
 
 @dataclass(frozen=True)
@@ -42,36 +57,28 @@ class DataConfig:
 
 
 @dataclass(frozen=True)
-class InputConfig:
-    """Input groups of SPEC §2.1 (see :class:`uni6d.geometry.InputSpec`) and depth completion."""
+class InputConfig(InputSpec):
+    """The ``input`` section of both configs: the :class:`uni6d.geometry.InputSpec` of the run.
 
-    rgb: bool = True
-    depth: bool = True
+    The same fields and channels as ``InputSpec`` (its keys: ``rgb, depth, uv, xy, nrm, pe,
+    pe_levels, depth_divisor, fill``; ``normal_max_depth_m`` is no config key). Two things differ,
+    as a config section needs: the map groups are off unless switched on (a section that names
+    only some keys gives RGB-D, step 1's input; the pose config switches all six on), and the
+    values are checked like every config field (:func:`uni6d.config.core.check_ranges`, a
+    ``ConfigError`` naming the key), not by ``InputSpec``'s rules, which :meth:`spec` applies.
+    """
+
     uv: bool = False
     xy: bool = False
     nrm: bool = False
     pe: bool = False
-    pe_levels: int = ranged(4, ge=1)
-    depth_divisor: float = ranged(2.0, gt=0)
-    fill: Literal["multiscale", "fast", "none"] = "multiscale"
 
     def __post_init__(self) -> None:
         check_ranges(self)
 
-    def spec(self):
-        """The :class:`uni6d.geometry.InputSpec` these switches describe."""
-        from uni6d.geometry import InputSpec
-
-        return InputSpec(
-            rgb=self.rgb,
-            depth=self.depth,
-            uv=self.uv,
-            xy=self.xy,
-            nrm=self.nrm,
-            pe=self.pe,
-            pe_levels=self.pe_levels,
-            depth_divisor=self.depth_divisor,
-        )
+    def spec(self) -> InputSpec:
+        """This section as a plain :class:`uni6d.geometry.InputSpec` (which refuses a stack with no group)."""
+        return InputSpec(**{f.name: getattr(self, f.name) for f in dataclasses.fields(InputSpec)})
 
 
 @dataclass(frozen=True)

@@ -23,6 +23,7 @@ import difflib
 import math
 import types
 import typing
+from collections.abc import Mapping
 from pathlib import Path
 from typing import Any, TypeVar
 
@@ -32,6 +33,7 @@ __all__ = [
     "ConfigError",
     "ranged",
     "check_ranges",
+    "field_choices",
     "from_dict",
     "to_dict",
     "apply_overrides",
@@ -110,11 +112,18 @@ def ranged(
 
 
 def check_ranges(config: Any) -> None:
-    """Raise :class:`ConfigError` naming the first field of ``config`` outside its declared range."""
+    """Raise :class:`ConfigError` naming the first field of ``config`` outside its declared range.
+
+    A range is the metadata :func:`ranged` declares, or a plain mapping of the same bounds
+    (``{"ge": 1}``): a type below the config (:class:`uni6d.geometry.InputSpec`) declares its
+    ranges so without importing this module.
+    """
     for f in dataclasses.fields(config):
         bounds = f.metadata.get("range")
         if bounds is None:
             continue
+        if isinstance(bounds, Mapping):
+            bounds = _Range(**bounds)
         integer = "int" in str(f.type)  # the annotation: "int", "tuple[int, ...]" or "float", ...
         value = getattr(config, f.name)
         items = list(enumerate(value)) if isinstance(value, (list, tuple)) else [(None, value)]
@@ -131,6 +140,32 @@ def check_ranges(config: Any) -> None:
 
 def _hints(cls: type) -> dict[str, Any]:
     return typing.get_type_hints(cls)
+
+
+def field_choices(cls: type, name: str) -> tuple[Any, ...]:
+    """The values a ``Literal`` field of config class ``cls`` allows, in declaration order.
+
+    The config type is where a choice is spelled; code that needs the list reads it here
+    (``field_choices(TrainConfig, "device")`` -> ``("auto", "cpu", "cuda")``). For a tuple of
+    literals (``aux_targets``) the item's values; a union contributes its literal members.
+    """
+    tp = _hints(cls)[name]
+    if typing.get_origin(tp) in (tuple, list):
+        tp = typing.get_args(tp)[0]
+    parts = typing.get_args(tp) if typing.get_origin(tp) in (typing.Union, types.UnionType) else (tp,)
+    values = tuple(v for part in parts if typing.get_origin(part) is typing.Literal for v in typing.get_args(part))
+    if not values:
+        raise TypeError(f"{cls.__name__}.{name} is not a Literal field, got {tp!r}")
+    return values
+
+
+def _config_fields(cls_or_config: Any) -> tuple[dataclasses.Field, ...]:
+    """The fields of a config class that are config keys: all but those with ``metadata={"saved": False}``.
+
+    Such a field (``InputSpec.normal_max_depth_m``) keeps its default: it is neither saved in a
+    checkpoint nor read from YAML or an override.
+    """
+    return tuple(f for f in dataclasses.fields(cls_or_config) if f.metadata.get("saved", True))
 
 
 def _coerce(value: Any, tp: Any, key: str) -> Any:
@@ -195,7 +230,7 @@ def _coerce(value: Any, tp: Any, key: str) -> Any:
 
 def _build(cls: type[T], data: dict, prefix: str = "") -> T:
     hints = _hints(cls)
-    names = [f.name for f in dataclasses.fields(cls)]
+    names = [f.name for f in _config_fields(cls)]
     unknown = [k for k in data if k not in names]
     if unknown:
         key = unknown[0]
@@ -231,7 +266,7 @@ def to_dict(config: Any) -> dict:
 
     def plain(v):
         if dataclasses.is_dataclass(v):
-            return {f.name: plain(getattr(v, f.name)) for f in dataclasses.fields(v)}
+            return {f.name: plain(getattr(v, f.name)) for f in _config_fields(v)}
         if isinstance(v, (list, tuple)):
             return [plain(x) for x in v]
         return v
@@ -243,7 +278,7 @@ def _set_path(data: dict, cls: type, dotted: str, value: Any) -> None:
     parts = dotted.split(".")
     node, node_cls, prefix = data, cls, ""
     for i, part in enumerate(parts):
-        names = [f.name for f in dataclasses.fields(node_cls)]
+        names = [f.name for f in _config_fields(node_cls)]
         if part not in names:
             close = difflib.get_close_matches(part, names, n=1)
             hint = (

@@ -18,17 +18,21 @@ Every ablation of the paper's tables is a config value, not a code edit:
 
 from __future__ import annotations
 
+import typing
 from dataclasses import dataclass, field
 from typing import Literal
 
-from .common import DataConfig, InputConfig, OptimConfig, TrainConfig
+from .common import BACKBONES, NORMS, Backbone, DataConfig, InputConfig, Norm, OptimConfig, TrainConfig
 from .core import check_ranges, ranged
 from .seg import SegModelConfig
 
 __all__ = [
     "AUX_TARGETS",
     "POSE_BACKBONES",
+    "TRANSLATION_MODES",
+    "DENOISING_LEVELS",
     "METHODS",
+    "method_needs_detections",
     "PoseModelConfig",
     "PoseInstanceConfig",
     "PoseAugConfig",
@@ -40,14 +44,30 @@ METHODS = ("uni6dv2", "uni6d")
 """``uni6dv2``: step 2 on image-level instance crops behind a frozen step 1 (the default);
 ``uni6d``: the single-network baseline (SPEC §2.6)."""
 
+
+def method_needs_detections(method: str) -> bool:
+    """Whether a method's step-2 network poses given detections (step 1's, or an oracle's):
+    ``uni6dv2``; the ``uni6d`` baseline detects its instances itself."""
+    if method not in METHODS:
+        raise ValueError(f"method must be one of {METHODS}, got {method!r}")
+    return method == "uni6dv2"
+
+
 AUX_TARGETS = ("depth", "xy", "nrm")
 """The auxiliary reconstruction targets, in the head's channel order (D; X, Y; nx, ny, nz)."""
-POSE_BACKBONES = ("resnet18", "resnet34", "resnet50", "mobilenet_v3_large")
+POSE_BACKBONES = BACKBONES
+TranslationMode = Literal["absolute", "centroid_residual"]
+TRANSLATION_MODES: tuple[str, ...] = typing.get_args(TranslationMode)
+"""The RT head's translation outputs (SPEC §2.3): camera-frame t, or t minus the crop's XYZ centroid."""
+DenoisingLevel = Literal["image", "feature"]
+DENOISING_LEVELS: tuple[str, ...] = typing.get_args(DenoisingLevel)
+"""Where the step-2 network removes the instance-outside noise: image-level crops, or RoIAlign on
+the full image's features (the Table-6 ablation)."""
 _CHOICES = {
-    "backbone": POSE_BACKBONES,
-    "norm": ("batch", "group", "frozen"),
-    "translation": ("absolute", "centroid_residual"),
-    "denoising_level": ("image", "feature"),
+    "backbone": BACKBONES,
+    "norm": NORMS,
+    "translation": TRANSLATION_MODES,
+    "denoising_level": DENOISING_LEVELS,
 }
 
 
@@ -85,8 +105,8 @@ class PoseModelConfig:
             ``"feature"`` (full image, RoIAlign crops the features; the Table-6 ablation).
     """
 
-    backbone: Literal["resnet18", "resnet34", "resnet50", "mobilenet_v3_large"] = "resnet50"
-    norm: Literal["batch", "group", "frozen"] = "batch"
+    backbone: Backbone = "resnet50"
+    norm: Norm = "batch"
     pretrained: str = ""
     trainable_layers: int = ranged(5, ge=0, le=5, note="5 = all stages")
     fpn_channels: int = ranged(256, ge=1)
@@ -99,11 +119,11 @@ class PoseModelConfig:
     rt_conv_channels: int = ranged(256, ge=1)
     rt_fc_channels: int = ranged(1024, ge=1)
     rt_head_norm: bool = False
-    translation: Literal["absolute", "centroid_residual"] = "absolute"
+    translation: TranslationMode = "absolute"
     abc: bool = True
     abc_head_layers: int = ranged(4, ge=0)
     abc_head_channels: int = ranged(256, ge=1)
-    denoising_level: Literal["image", "feature"] = "image"
+    denoising_level: DenoisingLevel = "image"
 
     def __post_init__(self) -> None:
         for name, choices in _CHOICES.items():
@@ -233,6 +253,27 @@ class PoseConfig:
     loss: PoseLossConfig = field(default_factory=PoseLossConfig)
     optim: OptimConfig = field(default_factory=OptimConfig)
     train: TrainConfig = field(default_factory=TrainConfig)
+
+    # what the method implies, for the code that reads a config before (or instead of) its
+    # network (data, CLI, evaluation): uni6d.models.build.build_pose_network is the one place
+    # the method itself chooses
+    @property
+    def needs_detections(self) -> bool:
+        """The network poses given detections (step 1's or an oracle's), so inference needs
+        them; False: it detects the instances itself (``uni6d``) (:func:`method_needs_detections`)."""
+        return method_needs_detections(self.method)
+
+    @property
+    def full_image(self) -> bool:
+        """The network reads the full image and pools the instance boxes from its features
+        (``uni6d``, or ``uni6dv2`` at ``model.denoising_level: feature``), not instance crops."""
+        return self.method == "uni6d" or self.model.denoising_level == "feature"
+
+    @property
+    def aux_targets(self) -> tuple[str, ...]:
+        """The auxiliary reconstruction targets the network is trained on: ``model.aux_targets``,
+        none for ``uni6d`` (no auxiliary head)."""
+        return () if self.method == "uni6d" else self.model.aux_targets
 
     def __post_init__(self) -> None:
         if self.method == "uni6d" and self.model.denoising_level != "image":

@@ -3,9 +3,8 @@
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from typing import Literal
 
-from .common import DataConfig, InputConfig, OptimConfig, TrainConfig
+from .common import Backbone, DataConfig, InputConfig, Norm, OptimConfig, TrainConfig
 from .core import check_ranges, ranged
 
 __all__ = ["SegModelConfig", "SegAugConfig", "SegConfig"]
@@ -36,8 +35,8 @@ class SegModelConfig:
         box_detections_per_img, box_score_thresh: inference output.
     """
 
-    backbone: Literal["resnet18", "resnet34", "resnet50", "mobilenet_v3_large"] = "resnet50"
-    norm: Literal["batch", "group", "frozen"] = "batch"
+    backbone: Backbone = "resnet50"
+    norm: Norm = "batch"
     pretrained: str = ""
     min_size: int = ranged(0, ge=0, note="0 = native resolution")
     max_size: int = ranged(1333, ge=1)

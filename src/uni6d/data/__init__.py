@@ -7,6 +7,8 @@
 - :func:`check_dataset` validates a folder; :func:`export_ground_truth` and
   :func:`~uni6d.data.coco.export_coco` export annotations; :class:`MixedDataset` mixes synthetic
   and real training frames by the share of real data.
+- :func:`select_frames` (:mod:`.subset`): the ``n`` frames of a split that ``--max-frames`` and
+  ``data.max_frames`` read.
 """
 
 from .base import DatasetError, DatasetInfo, FrameAnnotation, PoseDataset
@@ -18,6 +20,7 @@ from .detect import detect_format, open_dataset
 from .export import export_ground_truth
 from .linemod import LinemodDataset
 from .presets import PRESETS, preset_info
+from .subset import select_frames
 from .ycbv import YcbvDataset
 
 __all__ = [
@@ -37,4 +40,5 @@ __all__ = [
     "MixedDataset",
     "PRESETS",
     "preset_info",
+    "select_frames",
 ]

@@ -40,7 +40,7 @@ from uni6d.data.image_io import read_depth_m, read_mask, read_rgb
 from uni6d.data.presets import PRESETS, preset_info
 from uni6d.files import write_text_atomic
 from uni6d.geometry import is_rotation_matrix
-from uni6d.geometry.checks import check_intrinsics
+from uni6d.geometry.checks import check_integer, check_intrinsics
 from uni6d.models3d import ObjectModel, load_bop_models
 from uni6d.structures import Instance, RGBDFrame, box_from_bop_xywh
 
@@ -761,8 +761,7 @@ def bop_scene_gt_entry(obj_id: int, R: np.ndarray, t_m: np.ndarray) -> dict[str,
     Args:
         obj_id: BOP object id. R: (3, 3) model -> camera rotation. t_m: (3,) metres.
     """
-    if isinstance(obj_id, bool) or not isinstance(obj_id, (int, np.integer)):
-        raise TypeError(f"obj_id must be an int, got {type(obj_id).__name__}")
+    check_integer(obj_id, "obj_id")
     R = _check_rotation(R, "R", 1e-5)
     return {
         "cam_R_m2c": [float(v) for v in R.reshape(-1)],

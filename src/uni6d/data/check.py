@@ -30,6 +30,7 @@ from tqdm import tqdm
 
 from uni6d.data.base import DatasetError, PoseDataset
 from uni6d.data.detect import detect_format, open_dataset
+from uni6d.data.subset import select_frames
 from uni6d.geometry import is_rotation_matrix
 from uni6d.geometry.depth_units import DepthUnitError, check_depth_units
 
@@ -150,8 +151,7 @@ def check_dataset(
         report.problems.append(
             Problem("error", "empty-split", f"split {dataset.split!r} has no frames", file=report.path)
         )
-    if max_frames is not None and len(frame_ids) > max_frames:
-        frame_ids = [frame_ids[i] for i in np.linspace(0, len(frame_ids) - 1, max_frames).round().astype(int)]
+    frame_ids = select_frames(frame_ids, max_frames)
 
     try:
         model_ids = set(dataset.models())

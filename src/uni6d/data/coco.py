@@ -20,7 +20,6 @@ segmentation. With the tight boxes of :func:`~uni6d.structures.box_from_mask`
 from __future__ import annotations
 
 import math
-import numbers
 import os
 import re
 from pathlib import Path
@@ -31,6 +30,7 @@ from tqdm import tqdm
 from uni6d.data.base import PoseDataset
 from uni6d.data.image_io import write_png
 from uni6d.files import write_json_atomic
+from uni6d.geometry.checks import is_real
 from uni6d.structures import Instance, box_from_mask, encode_mask_rle
 
 __all__ = ["export_coco", "encode_mask_rle", "image_file_name"]
@@ -87,7 +87,7 @@ def export_coco(
         raise TypeError(f"out_json must be a path, got {type(out_json).__name__}")
     if image_root is not None and not isinstance(image_root, (str, os.PathLike)):
         raise TypeError(f"image_root must be a path or None, got {type(image_root).__name__}")
-    if isinstance(min_visib_fract, bool) or not isinstance(min_visib_fract, numbers.Real):
+    if not is_real(min_visib_fract):
         raise TypeError(f"min_visib_fract must be a number in [0, 1], got {type(min_visib_fract).__name__}")
     min_visib = float(min_visib_fract)
     if not 0.0 <= min_visib <= 1.0:  # also rejects NaN

@@ -24,13 +24,13 @@ from __future__ import annotations
 
 import dataclasses
 import math
-import numbers
 from collections.abc import Iterator, Sequence
 from pathlib import Path
 
 import numpy as np
 
 from uni6d.data.base import DatasetInfo, PoseDataset
+from uni6d.geometry.checks import check_choice, check_int, check_integer, is_real
 from uni6d.models3d import ObjectModel
 from uni6d.structures import RGBDFrame
 
@@ -54,8 +54,7 @@ def count_real_used(real_share: float, n_real: int) -> int:
         n_real: number of real frames, >= 0.
     """
     share = _check_share(real_share)
-    if isinstance(n_real, bool) or not isinstance(n_real, numbers.Integral) or n_real < 0:
-        raise ValueError(f"n_real must be an int >= 0, got {n_real!r}")
+    check_int(n_real, "n_real", 0)
     n_used = int(math.floor(share * n_real + 0.5))
     if share > 0.0 and n_real > 0:
         n_used = max(n_used, 1)
@@ -95,12 +94,8 @@ class MixedDataset(PoseDataset):
                 raise TypeError(f"synthetic[{k}] must be a PoseDataset, got {type(ds).__name__}")
         if real is not None and not isinstance(real, PoseDataset):
             raise TypeError(f"real must be a PoseDataset or None, got {type(real).__name__}")
-        if mode not in MODES:
-            raise ValueError(f"mode must be one of {MODES}, got {mode!r}")
-        if isinstance(seed, bool) or not isinstance(seed, numbers.Integral):
-            raise TypeError(f"seed must be an int, got {type(seed).__name__}")
-        if seed < 0:
-            raise ValueError(f"seed must be >= 0, got {seed}")
+        check_choice(mode, "mode", MODES)
+        check_integer(seed, "seed", 0)
         share = _check_share(real_share)
         if real is None and share != 0.0:
             raise ValueError(f"real_share must be 0 when real is None, got {real_share}")
@@ -283,7 +278,7 @@ class MixedDataset(PoseDataset):
 
 
 def _check_share(real_share: float) -> float:
-    if isinstance(real_share, bool) or not isinstance(real_share, numbers.Real):
+    if not is_real(real_share):
         raise TypeError(f"real_share must be a number in [0, 1], got {type(real_share).__name__}")
     share = float(real_share)
     if not 0.0 <= share <= 1.0:  # also rejects NaN

@@ -78,7 +78,7 @@ from uni6d.data.transforms import (
     jitter_mask,
 )
 from uni6d.geometry.camera import box_to_affine
-from uni6d.geometry.checks import check_intrinsics
+from uni6d.geometry.checks import check_intrinsics, is_int
 from uni6d.geometry.input_maps import GROUPS as INPUT_GROUPS
 from uni6d.geometry.input_maps import InputStack
 from uni6d.models3d import ObjectModel
@@ -119,7 +119,7 @@ _WINDOW_MARGIN = 2
 # --------------------------------------------------------------------------------------------
 def _check_int_tuple(values, name: str, *, odd: bool = False) -> tuple[int, ...]:
     values = (values,) if isinstance(values, (int, np.integer)) else tuple(values)
-    bad = [v for v in values if isinstance(v, (bool, np.bool_)) or not isinstance(v, (int, np.integer)) or v <= 0]
+    bad = [v for v in values if not is_int(v) or v <= 0]
     if not values or bad:
         raise ValueError(f"{name} must be a non-empty sequence of positive ints, got {values!r}")
     if odd and any(v % 2 == 0 for v in values):
@@ -183,7 +183,7 @@ class InstanceCropConfig:
             )
         unmasked = {}
         for obj_id, groups in self.unmasked_groups_by_obj.items():
-            if isinstance(obj_id, (bool, np.bool_)) or not isinstance(obj_id, (int, np.integer)):
+            if not is_int(obj_id):
                 raise TypeError(f"unmasked_groups_by_obj keys must be int obj_ids, got {obj_id!r}")
             unmasked[int(obj_id)] = _check_groups(groups, f"unmasked_groups_by_obj[{obj_id}]", INPUT_GROUPS)
         object.__setattr__(self, "unmasked_groups_by_obj", types.MappingProxyType(unmasked))

@@ -89,29 +89,29 @@ def instance_crop_config(cfg: PoseConfig, dataset_name: str = "") -> InstanceCro
     """The :class:`InstanceCropConfig` of a step-2 config.
 
     Image-level crops for Uni6Dv2 at ``denoising_level == "image"``; the full image (no crop, no
-    resize, no input mask) at feature level and for the Uni6D baseline. The Uni6D baseline has
-    no step 1 whose mask errors the jitter would imitate, so it trains on the GT masks as they are.
+    resize, no input mask) at feature level and for the Uni6D baseline (``cfg.full_image``). The
+    Uni6D baseline has no step 1 whose mask errors the jitter would imitate
+    (``cfg.needs_detections`` is False), so it trains on the GT masks as they are.
     LineMOD datasets (:data:`LINEMOD_DATASETS`) keep PE unmasked for cat, eggbox and glue.
     """
     i = cfg.instance
-    full_image = cfg.method == "uni6d" or cfg.model.denoising_level == "feature"
     return InstanceCropConfig(
         short_sides=i.short_sides,
         test_short_side=i.test_short_side,
         max_long=i.max_long,
         expand=i.expand,
         apply_mask=i.apply_mask,
-        crop=not full_image,
+        crop=not cfg.full_image,
         unmasked_groups_by_obj=LINEMOD_UNMASKED_GROUPS if dataset_name in LINEMOD_DATASETS else {},
-        mask_jitter_p=0.0 if cfg.method == "uni6d" else i.mask_jitter_p,
+        # the jitter imitates step 1's mask errors: a network without step 1 trains on the GT masks
+        mask_jitter_p=i.mask_jitter_p if cfg.needs_detections else 0.0,
         mask_jitter_kernels=i.mask_jitter_kernels,
     )
 
 
 def target_groups(cfg: PoseConfig) -> tuple[str, ...]:
     """The target groups a config's losses need (``build_target_batch`` names)."""
-    aux = () if cfg.method == "uni6d" else cfg.model.aux_targets
-    return tuple(aux) + (("abc",) if cfg.model.abc else ())
+    return tuple(cfg.aux_targets) + (("abc",) if cfg.model.abc else ())
 
 
 @dataclass

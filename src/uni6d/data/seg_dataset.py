@@ -52,6 +52,7 @@ from uni6d.config.seg import SegConfig
 from uni6d.data.base import PoseDataset
 from uni6d.data.compose import MixedDataset
 from uni6d.data.image_io import read_depth_m, read_rgb
+from uni6d.data.subset import select_frames
 from uni6d.data.transforms import (
     AffineCrop,
     Compose,
@@ -218,9 +219,7 @@ class SeededTrainingSet(Dataset):
         self.dataset = dataset
         self.seed = int(cfg.train.seed if seed is None else seed)
         self.epoch = 0
-        ids = list(dataset.frame_ids())
-        if cfg.data.max_frames > 0:
-            ids = ids[: cfg.data.max_frames]
+        ids = select_frames(dataset.frame_ids(), cfg.data.max_frames or None, "first")
         if not ids:
             raise ValueError(f"dataset {dataset!r} has no frames")
         self._ids = ids

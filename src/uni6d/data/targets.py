@@ -41,17 +41,20 @@ from pathlib import Path
 
 import numpy as np
 
+from uni6d.config.core import field_choices
+from uni6d.config.pose import PoseLossConfig
 from uni6d.files import atomic_write
 from uni6d.geometry import depth_normals
-from uni6d.geometry.checks import check_intrinsics
+from uni6d.geometry.checks import check_choice, check_intrinsics
 from uni6d.models3d import ObjectModel
 from uni6d.render import MeshRenderer
 from uni6d.structures import Instance, RGBDFrame
 
 __all__ = ["VISIB_MODES", "NORMAL_MODES", "InstanceTargets", "compute_targets", "TargetCache"]
 
-VISIB_MODES = ("render", "dataset")
-NORMAL_MODES = ("depth", "mesh")
+# The config type spells the choices (PoseLossConfig.visib_mode / .normals); these name them here.
+VISIB_MODES: tuple[str, ...] = field_choices(PoseLossConfig, "visib_mode")
+NORMAL_MODES: tuple[str, ...] = field_choices(PoseLossConfig, "normals")
 
 _LOG = logging.getLogger(__name__)
 
@@ -194,10 +197,8 @@ def _compute_crops(frame, models, renderer, visib_mode, normals, normal_max_dept
 
 
 def _check_modes(visib_mode: str, normals: str) -> None:
-    if visib_mode not in VISIB_MODES:
-        raise ValueError(f"visib_mode must be one of {VISIB_MODES}, got {visib_mode!r}")
-    if normals not in NORMAL_MODES:
-        raise ValueError(f"normals must be one of {NORMAL_MODES}, got {normals!r}")
+    check_choice(visib_mode, "visib_mode", VISIB_MODES)
+    check_choice(normals, "normals", NORMAL_MODES)
 
 
 def _unit(normals: np.ndarray) -> np.ndarray:

@@ -57,7 +57,17 @@ import cv2
 import numpy as np
 
 from uni6d.geometry.camera import crop_and_resize
-from uni6d.geometry.checks import check_depth_m
+from uni6d.geometry.checks import (
+    check_choice,
+    check_depth_m,
+    check_fraction,
+    check_int,
+    check_positive_int,
+    check_range,
+    check_rng,
+    check_size,
+    is_int,
+)
 from uni6d.structures import Instance, RGBDFrame, box_from_mask
 
 __all__ = [
@@ -96,35 +106,6 @@ _BACKGROUND_REGIONS = ("outside_masks", "missing_depth")
 # --------------------------------------------------------------------------------------------
 # checks
 # --------------------------------------------------------------------------------------------
-def _check_size(size, name: str) -> tuple[int, int]:
-    """``(width, height)`` of two positive ints, or a ValueError naming ``name``."""
-    try:
-        width, height = size
-    except (TypeError, ValueError):
-        raise ValueError(f"{name} must be (width, height), got {size!r}") from None
-    for value in (width, height):
-        if isinstance(value, (bool, np.bool_)) or not isinstance(value, (int, np.integer)) or value <= 0:
-            raise ValueError(f"{name} must be two positive ints (width, height), got {size!r}")
-    return int(width), int(height)
-
-
-def _check_rng(rng, name: str = "rng") -> np.random.Generator:
-    if not isinstance(rng, np.random.Generator):
-        raise TypeError(
-            f"{name} must be a numpy.random.Generator (np.random.default_rng(seed)), got {type(rng).__name__}"
-        )
-    return rng
-
-
-def _check_fraction(value, name: str, *, upper: float = 1.0) -> float:
-    """A float in [0, upper], or a ValueError naming ``name``."""
-    try:
-        value = float(value)
-    except (TypeError, ValueError):
-        raise TypeError(f"{name} must be a number in [0, {upper:g}], got {type(value).__name__}") from None
-    if not 0.0 <= value <= upper:
-        raise ValueError(f"{name} must lie in [0, {upper:g}], got {value:g}")
-    return value
 
 
 def _check_frame(frame, name: str = "frame") -> RGBDFrame:
@@ -136,27 +117,10 @@ def _check_frame(frame, name: str = "frame") -> RGBDFrame:
 def _check_sides(sides, name: str) -> tuple[int, ...]:
     """An int or a non-empty sequence of positive ints -> tuple."""
     values = (sides,) if isinstance(sides, (int, np.integer)) else tuple(sides)
-    bad = [s for s in values if isinstance(s, (bool, np.bool_)) or not isinstance(s, (int, np.integer)) or s <= 0]
+    bad = [s for s in values if not is_int(s) or s <= 0]
     if not values or bad:
         raise ValueError(f"{name} must be a positive int or a non-empty sequence of them, got {sides!r}")
     return tuple(int(s) for s in values)
-
-
-def _check_positive_int(value, name: str) -> int:
-    if isinstance(value, (bool, np.bool_)) or not isinstance(value, (int, np.integer)) or value <= 0:
-        raise ValueError(f"{name} must be a positive int, got {value!r}")
-    return int(value)
-
-
-def _check_range(pair, name: str, *, low: float = 0.0, high: float = math.inf) -> tuple[float, float]:
-    """``(lo, hi)`` with low <= lo <= hi <= high."""
-    try:
-        lo, hi = (float(x) for x in pair)
-    except (TypeError, ValueError):
-        raise ValueError(f"{name} must be a pair (lo, hi), got {pair!r}") from None
-    if not low <= lo <= hi <= high:
-        raise ValueError(f"{name} must satisfy {low:g} <= lo <= hi <= {high:g}, got {pair!r}")
-    return lo, hi
 
 
 def _instance_boxes(frame: RGBDFrame) -> list[np.ndarray]:
@@ -345,7 +309,7 @@ class AffineCrop(GeometricTransform):
                 f"box must be finite (x_min, y_min, x_max, y_max) with x_max > x_min, y_max > y_min, got {self.box!r}"
             )
         object.__setattr__(self, "box", tuple(float(x) for x in box))
-        object.__setattr__(self, "out_size", _check_size(self.out_size, "out_size"))
+        object.__setattr__(self, "out_size", check_size(self.out_size, "out_size"))
 
     @classmethod
     def crop(cls, box: Sequence[int]) -> "AffineCrop":
@@ -356,7 +320,7 @@ class AffineCrop(GeometricTransform):
     @classmethod
     def identity(cls, image_size: Sequence[int]) -> "AffineCrop":
         """The identity on an image of ``image_size = (width, height)``."""
-        width, height = _check_size(image_size, "image_size")
+        width, height = check_size(image_size, "image_size")
         return cls((0, 0, width, height), (width, height))
 
     @property
@@ -380,13 +344,13 @@ class Resize(GeometricTransform):
     out_size: tuple[int, int]
 
     def __post_init__(self) -> None:
-        object.__setattr__(self, "in_size", _check_size(self.in_size, "in_size"))
-        object.__setattr__(self, "out_size", _check_size(self.out_size, "out_size"))
+        object.__setattr__(self, "in_size", check_size(self.in_size, "in_size"))
+        object.__setattr__(self, "out_size", check_size(self.out_size, "out_size"))
 
     @classmethod
     def by_scale(cls, in_size: Sequence[int], scale: float) -> "Resize":
         """Resize by ``scale`` > 0; the output size is rounded, so the exact scale is ``out / in``."""
-        width, height = _check_size(in_size, "in_size")
+        width, height = check_size(in_size, "in_size")
         if not (isinstance(scale, (int, float, np.floating, np.integer)) and math.isfinite(scale) and scale > 0):
             raise ValueError(f"scale must be a finite number > 0, got {scale!r}")
         return cls((width, height), (max(1, round(width * scale)), max(1, round(height * scale))))
@@ -482,9 +446,9 @@ def random_multiscale(
         A :class:`Resize` of the frame.
     """
     _check_frame(frame)
-    _check_rng(rng)
+    check_rng(rng)
     sides = _check_sides(short_sides, "short_sides")
-    max_long = _check_positive_int(max_long, "max_long")
+    max_long = check_positive_int(max_long, "max_long")
     width, height = frame.width, frame.height
     short = sides[int(rng.integers(len(sides)))]
     scale = min(short / min(width, height), max_long / max(width, height))
@@ -508,8 +472,8 @@ def random_crop_keep_all(frame: RGBDFrame, rng: np.random.Generator, *, p: float
         An :class:`AffineCrop` with ``out_size`` = the crop's size.
     """
     _check_frame(frame)
-    _check_rng(rng)
-    p = _check_fraction(p, "p")
+    check_rng(rng)
+    p = check_fraction(p, "p")
     width, height = frame.width, frame.height
     boxes = _instance_boxes(frame)
     if rng.random() >= p or not boxes:
@@ -556,8 +520,8 @@ def instance_crop(
     """
     _check_frame(frame)
     if rng is not None:
-        _check_rng(rng)
-    if isinstance(instance_index, (bool, np.bool_)) or not isinstance(instance_index, (int, np.integer)):
+        check_rng(rng)
+    if not is_int(instance_index):
         raise TypeError(f"instance_index must be an int, got {type(instance_index).__name__}")
     n = len(frame.instances)
     if not 0 <= instance_index < n:
@@ -568,9 +532,9 @@ def instance_crop(
         raise TypeError(f"expand must be a number >= 0, got {type(expand).__name__}") from None
     if not (math.isfinite(expand) and expand >= 0):
         raise ValueError(f"expand must be a finite number >= 0, got {expand:g}")
-    jitter = _check_fraction(jitter, "jitter")
+    jitter = check_fraction(jitter, "jitter")
     sides = _check_sides(short_side, "short_side")
-    max_long = _check_positive_int(max_long, "max_long")
+    max_long = check_positive_int(max_long, "max_long")
     if rng is None and len(sides) > 1:
         raise ValueError(f"short_side must be one value when rng is None (test time: 224), got {sides}")
     box = frame.instances[instance_index].box
@@ -617,10 +581,10 @@ def random_background_crop(
     Returns:
         An :class:`AffineCrop` from the background to ``out_size``.
     """
-    bw, bh = _check_size(background_size, "background_size")
-    width, height = _check_size(out_size, "out_size")
-    _check_rng(rng)
-    min_scale = _check_fraction(min_scale, "min_scale")
+    bw, bh = check_size(background_size, "background_size")
+    width, height = check_size(out_size, "out_size")
+    check_rng(rng)
+    min_scale = check_fraction(min_scale, "min_scale")
     if min_scale == 0:
         raise ValueError("min_scale must lie in (0, 1], got 0")
     largest = min(bw / width, bh / height)  # background px per frame px of the largest crop
@@ -673,9 +637,8 @@ def replace_background(
                 f"background_depth_m must have the size of background_rgb {background_rgb.shape[:2]}, "
                 f"got {background_depth_m.shape}"
             )
-    if region not in _BACKGROUND_REGIONS:
-        raise ValueError(f"region must be one of {_BACKGROUND_REGIONS}, got {region!r}")
-    _check_rng(rng)
+    check_choice(region, "region", _BACKGROUND_REGIONS)
+    check_rng(rng)
 
     if region == "outside_masks":
         foreground = np.zeros((frame.height, frame.width), bool)
@@ -718,8 +681,8 @@ def jitter_mask(
     mask = np.asarray(mask)
     if mask.ndim != 2:
         raise ValueError(f"mask must have shape (H, W), got {mask.shape}")
-    _check_rng(rng)
-    p = _check_fraction(p, "p")
+    check_rng(rng)
+    p = check_fraction(p, "p")
     sizes = _check_sides(kernels, "kernels")
     if any(k % 2 == 0 for k in sizes):
         raise ValueError(f"kernels must be odd (a centred square), got {tuple(kernels)}")
@@ -756,11 +719,10 @@ def random_depth_holes(
         (H, W) float32 metres, the input with 0 at the holes (a new array).
     """
     depth_m = check_depth_m(depth_m)
-    _check_rng(rng)
-    if isinstance(max_blobs, (bool, np.bool_)) or not isinstance(max_blobs, (int, np.integer)) or max_blobs < 0:
-        raise ValueError(f"max_blobs must be an int >= 0, got {max_blobs!r}")
-    lo, hi = _check_range(blob_radius, "blob_radius", high=1.0)
-    speckle = _check_fraction(speckle, "speckle")
+    check_rng(rng)
+    check_int(max_blobs, "max_blobs", 0)
+    lo, hi = check_range(blob_radius, "blob_radius", high=1.0)
+    speckle = check_fraction(speckle, "speckle")
     height, width = depth_m.shape
     holes = np.zeros((height, width), np.uint8)
     for _ in range(int(rng.integers(0, max_blobs + 1))):
@@ -811,12 +773,12 @@ def photometric_noise(
         raise ValueError(f"rgb must have shape (H, W, 3), got {rgb.shape}")
     if rgb.dtype != np.uint8:
         raise TypeError(f"rgb must be uint8, got {rgb.dtype}")
-    _check_rng(rng)
-    hue = _check_fraction(hue, "hue", upper=0.5)
-    saturation = _check_fraction(saturation, "saturation")
-    value = _check_fraction(value, "value")
-    blur_p = _check_fraction(blur_p, "blur_p")
-    sigma_lo, sigma_hi = _check_range(blur_sigma, "blur_sigma")
+    check_rng(rng)
+    hue = check_fraction(hue, "hue", upper=0.5)
+    saturation = check_fraction(saturation, "saturation")
+    value = check_fraction(value, "value")
+    blur_p = check_fraction(blur_p, "blur_p")
+    sigma_lo, sigma_hi = check_range(blur_sigma, "blur_sigma")
     if sigma_lo <= 0:
         raise ValueError(f"blur_sigma must be > 0, got {blur_sigma!r}")
     try:

@@ -26,6 +26,9 @@ import torch.distributed as dist
 from torch import nn
 from torch.utils.data import Dataset, DistributedSampler
 
+from uni6d.config.common import TrainConfig
+from uni6d.config.core import field_choices
+
 __all__ = [
     "DistInfo",
     "init_distributed",
@@ -75,7 +78,7 @@ def _env_int(name: str, default: int) -> int:
 
 
 def _select_device(device: str, local_rank: int) -> torch.device:
-    if device not in ("auto", "cpu", "cuda"):
+    if device not in field_choices(TrainConfig, "device"):
         raise ValueError(f"device must be 'auto', 'cpu' or 'cuda', got {device!r}")
     if device == "cuda" and not torch.cuda.is_available():
         raise ValueError("device 'cuda' was requested but CUDA is not available; use device 'cpu' or 'auto'")

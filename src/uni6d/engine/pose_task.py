@@ -1,15 +1,17 @@
-"""Step 2 (and the Uni6D baseline) as a task of the engine: data, model, loss, checkpoints,
-inference on a frame and evaluation.
+"""Step 2 (and the Uni6D baseline) as a task of the engine: the training set, the loss's objects,
+the loss and the training run.
 
-``run_pose_training`` is what ``uni6d train --step pose`` runs; :func:`estimate_frame` is the
-inference of one frame that :class:`uni6d.PoseEstimator` and ``uni6d evaluate --step pose``
-(:mod:`uni6d.evaluation`) build on. A checkpoint's ``extra`` holds what inference needs besides the
-weights (method, object ids of the labels, input channels, crop settings), so a checkpoint alone
-rebuilds the network (:func:`load_pose_checkpoint`).
+``run_pose_training`` is what ``uni6d train --step pose`` runs (the run set-up both steps share is
+:mod:`uni6d.engine.run`). A checkpoint's ``extra`` holds what inference needs besides the weights
+(method, object ids of the labels, input channels, crop settings), so a checkpoint alone rebuilds
+the network (:func:`uni6d.inference.pose.load_pose_checkpoint`).
 
 Loss (Uni6Dv2 Eq. 5, :mod:`uni6d.losses`): ``λ0 L_rt + λ1 L_abc + λ2 L_depth`` with λ0 from the
-schedule of ``cfg.loss`` (0-based epochs; iterations in an iteration-based run). The Uni6D
-baseline optimises the Mask R-CNN losses plus ``λ0 L_rt + λ1 L_abc`` (no auxiliary head).
+schedule of ``cfg.loss`` (0-based epochs; iterations in an iteration-based run), plus the
+network's own losses: the Uni6D baseline adds its Mask R-CNN losses (it has no auxiliary head).
+:func:`pose_loss` is one path for both networks: each gives its outputs through the step-2
+protocol (:class:`uni6d.models.pose.protocol.PoseNetwork`), and the pose terms are computed from
+them the same way.
 
 Step 1 is not run while step 2 trains: step 2 learns from the GT boxes and masks with the mask
 noise of SPEC §2.4 (which stands in for step 1's errors), so a frozen step 1 is only needed at
@@ -20,6 +22,7 @@ step-2 variant.
 from __future__ import annotations
 
 import dataclasses
+import functools
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -29,18 +32,18 @@ import torch
 from torch import nn
 
 from uni6d._compat import moved_names
-from uni6d.config import PoseConfig, save_config, to_dict
+from uni6d.config import PoseConfig
 from uni6d.data.pose_dataset import PoseBatch, PoseTrainingSet, pose_collate
+from uni6d.engine import run as run_setup
 from uni6d.engine.checkpoint import object_records
-from uni6d.engine.distributed import init_distributed
-from uni6d.engine.seg_task import prepare_run, seg_training_frames
-from uni6d.engine.train import StepContext, TrainResult, train
+from uni6d.engine.distributed import unwrap_model
+from uni6d.engine.train import StepContext, TrainResult
 from uni6d.losses import abc_loss, depth_loss, lambda0_schedule, normals_valid, pad_symmetries, rt_loss, total_loss
-from uni6d.models.build import build_pose_model, build_uni6d_model
-from uni6d.models.pose.network import roi_masks
+from uni6d.models import build as model_build
+from uni6d.models.pose.output import PoseOutput
 from uni6d.models3d import ObjectModel, farthest_point_sampling, symmetry_transformations
 
-__all__ = ["PoseObjects", "pose_loss", "run_pose_training", "build_pose_network"]
+__all__ = ["PoseObjects", "pose_loss", "run_pose_training"]
 
 TASK = "pose"
 
@@ -126,7 +129,7 @@ def _aux_target(out_channels: Sequence[str], targets: Mapping[str, torch.Tensor]
     return torch.cat(maps, dim=1), torch.cat(valid, dim=1)
 
 
-def _pose_terms(out, batch: PoseBatch, objects: PoseObjects, cfg: PoseConfig) -> dict[str, torch.Tensor]:
+def _pose_terms(out: PoseOutput, batch: PoseBatch, objects: PoseObjects) -> dict[str, torch.Tensor]:
     k = batch.labels - 1
     t_pred = out.translation(batch.batch.centroids)
     terms = {
@@ -152,78 +155,47 @@ def _pose_terms(out, batch: PoseBatch, objects: PoseObjects, cfg: PoseConfig) ->
 def pose_loss(
     model: nn.Module, batch: PoseBatch, ctx: StepContext, *, cfg: PoseConfig, objects: PoseObjects
 ) -> dict[str, torch.Tensor]:
-    """The engine's loss function of step 2 (bind ``cfg`` and ``objects`` with functools.partial)."""
+    """The engine's loss function of step 2 (bind ``cfg`` and ``objects`` with functools.partial).
+
+    ``model`` is the network or its DDP wrapper; its outputs come from
+    :meth:`~uni6d.models.pose.protocol.PoseNetwork.training_outputs`. A batch without instances
+    gives the pose terms 0, attached to every trainable parameter (it still steps under DDP).
+    """
     lambdas = {"rt": _lambda0(cfg, ctx), "abc": cfg.loss.lambda_abc, "depth": cfg.loss.lambda_depth}
     objects = objects.to(ctx.device)
-    if cfg.method == "uni6d":
-        return _uni6d_loss(model, batch, cfg, objects, lambdas)
-    names = ["rt"] + (["abc"] if cfg.model.abc else []) + (["depth"] if cfg.model.aux_targets else [])
+    pose, own_losses = unwrap_model(model).training_outputs(batch, model)
     if len(batch) == 0:
         zero = _zero_loss(model)
-        return {"loss": zero, **{n: zero.detach() for n in names}}
-    if batch.images:  # feature level: full images, all boxes of a frame pooled from it
-        images = _pad_images(batch.images)
-        masks = roi_masks(batch.masks_full, batch.boxes, cfg.model.roi_size) if cfg.instance.apply_mask else None
-        out = model(images, batch.boxes, batch.labels, roi_masks=masks)
+        names = ["rt"] + (["abc"] if cfg.model.abc else []) + (["depth"] if cfg.aux_targets else [])
+        terms = {name: zero for name in names}
     else:
-        out = model(batch.batch.inputs, batch.boxes, batch.labels)
-    return total_loss(_pose_terms(out, batch, objects, cfg), lambdas)[1]
-
-
-def _uni6d_loss(model, batch: PoseBatch, cfg: PoseConfig, objects: PoseObjects, lambdas) -> dict[str, torch.Tensor]:
-    per_frame = torch.bincount(batch.frame_index, minlength=len(batch.images)).tolist()
-    labels = torch.split(batch.labels, per_frame)
-    targets = [{"boxes": b, "labels": lab, "masks": m} for b, lab, m in zip(batch.boxes, labels, batch.masks_full)]
-    det_losses, out = model(batch.images, targets)
-    det_total = sum(det_losses.values())
-    if len(batch) == 0:
-        terms = {"rt": _zero_loss(model)} | ({"abc": _zero_loss(model)} if cfg.model.abc else {})
-    else:
-        terms = _pose_terms(out, batch, objects, cfg)
+        terms = _pose_terms(pose, batch, objects)
     pose_total, logged = total_loss(terms, lambdas)
-    return {**logged, **{k: v.detach() for k, v in det_losses.items()}, "loss": det_total + pose_total}
-
-
-def _pad_images(images: Sequence[torch.Tensor]) -> torch.Tensor:
-    """(C, H_i, W_i) images -> (N, C, H, W), zero padded right / bottom (coordinates unchanged)."""
-    h = max(x.shape[-2] for x in images)
-    w = max(x.shape[-1] for x in images)
-    return torch.stack([nn.functional.pad(x, (0, w - x.shape[-1], 0, h - x.shape[-2])) for x in images])
+    own = {k: v.detach() for k, v in own_losses.items()}
+    return {**logged, **own, "loss": sum(own_losses.values()) + pose_total}
 
 
 # --------------------------------------------------------------------------------------------
 # training
 # --------------------------------------------------------------------------------------------
-def build_pose_network(cfg: PoseConfig, num_classes: int) -> nn.Module:
-    """The network of a step-2 config: a :class:`PoseNet` (uni6dv2) or a :class:`Uni6DNet`."""
-    if cfg.method == "uni6d":
-        return build_uni6d_model(cfg.detector, cfg.model, cfg.input, num_classes)
-    return build_pose_model(cfg.model, cfg.input, num_classes)
-
-
 def run_pose_training(
     cfg: PoseConfig, out_dir: str | Path, data_path: str | None = None, resume: bool = False, progress: bool = True
 ) -> TrainResult:
     """Train step 2 (or the Uni6D baseline, ``cfg.method``) into ``out_dir``.
 
     Args:
-        cfg: the step-2 config; ``data_path`` (or ``cfg.data.path``) names the dataset, and an
-            empty path generates the ``tiny`` synthetic frames into ``out_dir/data``.
+        cfg: the step-2 config; ``data_path`` (or ``cfg.data.path``) names the dataset (a
+            ValueError when neither does: :func:`uni6d.engine.run.prepare_run`).
         out_dir: run folder (``last.pth``, ``final.pth``, ``log.jsonl``, ``tb/``, ``config.yaml``).
         resume: continue the run in ``out_dir`` exactly.
     """
-    import functools
-
     out_dir = Path(out_dir)
-    cfg = prepare_run(cfg, out_dir, data_path)
-    frames = seg_training_frames(cfg, cfg.data.path)
+    cfg = run_setup.prepare_run(cfg, out_dir, data_path)
+    frames = run_setup.seg_training_frames(cfg, cfg.data.path)
     train_set = PoseTrainingSet(frames, cfg, train=True)
     symmetric = frames.info.symmetric() if frames.info.symmetric_ids else ()
     objects = PoseObjects.from_models(train_set.models, train_set.class_ids, cfg.loss.n_points, symmetric)
-    model = build_pose_network(cfg, len(train_set.class_ids))
-    if init_distributed(cfg.train.device).is_main:
-        out_dir.mkdir(parents=True, exist_ok=True)
-        save_config(cfg, out_dir / "config.yaml")
+    model = model_build.build_pose_network(cfg, len(train_set.class_ids))
     extra = {
         "task": TASK,
         "method": cfg.method,
@@ -238,32 +210,26 @@ def run_pose_training(
     loss_fn = functools.partial(pose_loss, cfg=cfg, objects=objects)
     # at image level the FPN rule pools every crop box from one or two levels, and a frame
     # without instances has no pose term: some parameters may get no gradient in a step
-    return train(
+    return run_setup.train_run(
+        cfg,
+        out_dir,
         model,
         train_set,
         pose_collate,
         loss_fn,
-        cfg.optim,
-        cfg.train,
-        out_dir,
-        to_dict(cfg),
-        extra_state=extra,
+        extra,
         resume=resume,
         progress=progress,
-        num_workers=cfg.data.num_workers,
         find_unused_parameters=True,
     )
 
 
-# --------------------------------------------------------------------------------------------
-# inference
-# --------------------------------------------------------------------------------------------
-
-
-# names that moved in 0.2 (issue 22); the old paths go in the next release
+# names that moved in 0.2 (issue 22); the old paths go in the next release (the network is built
+# as model_build.* above so that build_pose_network is not a module global here and still warns)
 __getattr__ = moved_names(
     __name__,
     {
+        "build_pose_network": "uni6d.models.build",
         "PoseCheckpoint": "uni6d.inference.pose",
         "recorded_seg_checkpoint": "uni6d.inference.pose",
         "load_pose_checkpoint": "uni6d.inference.pose",

@@ -18,6 +18,7 @@ import torch
 from torch import nn
 
 from uni6d.config.common import OptimConfig
+from uni6d.geometry.checks import is_int
 
 __all__ = ["build_optimizer", "build_scheduler", "lr_at", "schedule_iterations"]
 
@@ -34,7 +35,7 @@ def schedule_iterations(optim_cfg: OptimConfig, iters_per_epoch: int) -> tuple[i
         raise TypeError(f"optim_cfg must be an OptimConfig, got {type(optim_cfg).__name__}")
     if optim_cfg.max_iters > 0:
         return optim_cfg.max_iters, max(optim_cfg.warmup, 0), tuple(optim_cfg.milestones)
-    if isinstance(iters_per_epoch, bool) or not isinstance(iters_per_epoch, int) or iters_per_epoch < 1:
+    if not is_int(iters_per_epoch, numpy_ints=False) or iters_per_epoch < 1:
         raise ValueError(f"iters_per_epoch must be a positive integer in epoch mode, got {iters_per_epoch!r}")
     if optim_cfg.epochs < 1:
         raise ValueError(f"optim.epochs must be >= 1 when optim.max_iters is 0, got {optim_cfg.epochs}")
@@ -51,7 +52,7 @@ def lr_at(iteration: int, optim_cfg: OptimConfig, iters_per_epoch: int) -> float
     ``w(i) = warmup_factor + (1 - warmup_factor) * i / warmup_iters`` for ``i < warmup_iters``,
     else 1.
     """
-    if isinstance(iteration, bool) or not isinstance(iteration, int) or iteration < 0:
+    if not is_int(iteration, numpy_ints=False) or iteration < 0:
         raise ValueError(f"iteration must be a non-negative integer, got {iteration!r}")
     _, warmup, milestones = schedule_iterations(optim_cfg, iters_per_epoch)
     return optim_cfg.lr * _factor(iteration, warmup, optim_cfg.warmup_factor, milestones, optim_cfg.gamma)

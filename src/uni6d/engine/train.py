@@ -75,6 +75,7 @@ from torch.utils.data import DataLoader, Dataset, DistributedSampler, Sampler
 from uni6d.config.common import OptimConfig, TrainConfig
 from uni6d.config.core import to_dict
 from uni6d.files import write_text_atomic
+from uni6d.geometry.checks import check_int
 
 from .checkpoint import (
     CHECKPOINT_FORMAT,
@@ -96,7 +97,16 @@ from .distributed import (
 )
 from .schedule import build_optimizer, build_scheduler, schedule_iterations
 
-__all__ = ["StepContext", "TrainResult", "LossFn", "EvaluateFn", "train", "move_to_device", "read_log"]
+__all__ = [
+    "StepContext",
+    "TrainResult",
+    "LossFn",
+    "EvaluateFn",
+    "train",
+    "move_to_device",
+    "read_log",
+    "resolve_cpu_bf16",
+]
 
 CHECKPOINT_VERSION = 1
 _log = logging.getLogger(__name__)
@@ -278,11 +288,6 @@ def _check_callable(value: Any, name: str, optional: bool = False) -> None:
         raise TypeError(f"{name} must be callable, got {type(value).__name__}")
 
 
-def _check_int(value: Any, name: str, minimum: int) -> None:
-    if isinstance(value, bool) or not isinstance(value, int) or value < minimum:
-        raise ValueError(f"{name} must be an integer >= {minimum}, got {value!r}")
-
-
 def _check_args(
     model: Any,
     dataset: Any,
@@ -309,11 +314,14 @@ def _check_args(
         raise TypeError(f"optim_cfg must be an OptimConfig, got {type(optim_cfg).__name__}")
     if not isinstance(train_cfg, TrainConfig):
         raise TypeError(f"train_cfg must be a TrainConfig, got {type(train_cfg).__name__}")
-    _check_int(eval_every_epochs, "eval_every_epochs", 0)
-    _check_int(num_workers, "num_workers", 0)
-    _check_int(train_cfg.log_every, "train.log_every", 1)
-    _check_int(train_cfg.checkpoint_every, "train.checkpoint_every", 0)
-    _check_int(train_cfg.max_bad_steps, "train.max_bad_steps", 1)
+    for value, name, minimum in (
+        (eval_every_epochs, "eval_every_epochs", 0),
+        (num_workers, "num_workers", 0),
+        (train_cfg.log_every, "train.log_every", 1),
+        (train_cfg.checkpoint_every, "train.checkpoint_every", 0),
+        (train_cfg.max_bad_steps, "train.max_bad_steps", 1),
+    ):
+        check_int(value, name, minimum, noun="an integer", numpy_ints=False)
     if not isinstance(out_dir, (str, os.PathLike)):
         raise TypeError(f"out_dir must be a path, got {type(out_dir).__name__}")
     out = Path(out_dir)

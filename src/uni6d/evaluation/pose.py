@@ -14,7 +14,7 @@ Outputs in ``out_dir`` (each written atomically):
 - ``curves.png``: accuracy-threshold curves of ADD-S and ADD(S), pooled and per object.
 
 Every GT instance of a known object counts; a GT instance without an estimate of its object is
-missed (infinite error). Matching: :func:`uni6d.engine.pose_task.match_estimates`.
+missed (infinite error). Matching: :func:`uni6d.evaluation.oracle.match_estimates`.
 """
 
 from __future__ import annotations
@@ -24,20 +24,20 @@ import dataclasses
 import io
 from pathlib import Path
 
-import numpy as np
 import torch
 from tqdm import tqdm
 
-from uni6d.apps.benchmark import timing_spread
 from uni6d.config import to_dict
 from uni6d.data.base import PoseDataset
 from uni6d.data.bop import BopResult, bop_results_name, write_bop_results
 from uni6d.data.pose_dataset import open_target_cache
+from uni6d.data.subset import select_frames
 from uni6d.evaluation.oracle import ORACLE_MODES, gt_detections, match_estimates, oracle_depth
 from uni6d.files import atomic_write, write_json_atomic, write_text_atomic
 from uni6d.inference.estimator import PoseEstimator
 from uni6d.metrics.accuracy import accuracy_curve
 from uni6d.metrics.evaluator import PoseEvaluator
+from uni6d.metrics.timing import timing_spread
 
 __all__ = [
     "AUC_DATASETS",
@@ -130,7 +130,7 @@ def evaluate_split(
     Args:
         estimator: the pipeline (:class:`uni6d.PoseEstimator`).
         dataset: the evaluated split.
-        oracle: one of :data:`~uni6d.engine.pose_task.ORACLE_MODES` ("based on GT").
+        oracle: one of :data:`~uni6d.evaluation.oracle.ORACLE_MODES` ("based on GT").
         max_frames: N evenly spaced frames (0 = all).
         protocol: the symmetric-object list (``dataset.info`` key; default the dataset's own).
         method_name: METHOD of the BOP file name (no ``_``; default the estimator's method).
@@ -157,9 +157,7 @@ def evaluate_split(
 
         cache = open_target_cache(dataset, cache_root or "")
         renderer = PybulletRenderer()
-    frame_ids = dataset.frame_ids()
-    if max_frames and len(frame_ids) > max_frames:
-        frame_ids = [frame_ids[i] for i in np.linspace(0, len(frame_ids) - 1, max_frames).round().astype(int)]
+    frame_ids = select_frames(dataset.frame_ids(), max_frames or None)
     bop_rows: list[BopResult] = []
     timings: dict[str, list[float]] = {}
     instances = []
@@ -326,15 +324,15 @@ def evaluate_checkpoint(
     seg_path = seg_checkpoint or ""
     if seg_path and not Path(seg_path).is_file():
         raise ValueError(f"--seg-checkpoint {seg_path}: no such file")
-    if not seg_path and pose.method == "uni6dv2" and oracle == "none":
+    if not seg_path and pose.needs_detections and oracle == "none":
         seg_path = recorded_seg_checkpoint(pose, checkpoint, hint=" (or evaluate with --oracle masks)")
-    seg = load_seg_checkpoint(seg_path) if seg_path and pose.method == "uni6dv2" else None
+    seg = load_seg_checkpoint(seg_path) if seg_path and pose.needs_detections else None
     path = data_path or pose.cfg.data.path
     # the training data's val split; another dataset's own default split (keyframe for YCB-V)
     split = split or (pose.cfg.data.val_split if Path(path) == Path(pose.cfg.data.path) else None)
     kwargs = {"min_visib_fract": pose.cfg.data.min_visib_fract} if detect_format(path)[0] == "bop" else {}
     dataset = open_dataset(path, split=split, **kwargs)
-    if backend == "onnxruntime" and pose.method == "uni6d" and oracle != "none":
+    if backend == "onnxruntime" and not pose.needs_detections and oracle != "none":
         raise ValueError(
             "--backend onnxruntime runs the Uni6D network on its own detections: an --oracle needs --backend torch"
         )

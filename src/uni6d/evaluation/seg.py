@@ -5,13 +5,13 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
-import numpy as np
 import torch
 from tqdm import tqdm
 
 from uni6d.config import to_dict
 from uni6d.data.base import PoseDataset
 from uni6d.data.detect import detect_format, open_dataset
+from uni6d.data.subset import select_frames
 from uni6d.files import write_json_atomic, write_text_atomic
 from uni6d.inference.seg import SegCheckpoint, detect_frame, load_seg_checkpoint
 from uni6d.metrics.segmentation import SegEvaluator
@@ -28,9 +28,7 @@ def evaluate_seg(
 ) -> SegEvaluator:
     """COCO box/mask AP and matched-instance mIoU of the detector on a split."""
     evaluator = SegEvaluator(obj_ids=seg.class_ids, names=dict(dataset.info.obj_names))
-    ids = dataset.frame_ids()
-    if max_frames and len(ids) > max_frames:
-        ids = [ids[i] for i in np.linspace(0, len(ids) - 1, max_frames).round().astype(int)]
+    ids = select_frames(dataset.frame_ids(), max_frames or None)
     for frame_id in tqdm(ids, desc="evaluate seg", disable=not progress):
         frame = dataset.load_frame(frame_id)
         frame.instances = [i for i in frame.instances if i.obj_id in seg.class_ids]

@@ -6,6 +6,8 @@
 - :mod:`.depth_completion`: ip_basic ``fill_in_fast`` and the YCB-V ``fill_in_multiscale``.
 - :mod:`.normals`: the FFB6D / normalSpeed depth normals.
 - :mod:`.input_maps`: the RGB, D, UV, XY, NRM, PE input groups and their stacking.
+- :mod:`.checks`: the input checks of the whole package (not re-exported here: import them
+  from ``uni6d.geometry.checks``).
 
 ``camera`` and ``rotations`` accept numpy or torch (one torch implementation; numpy in -> numpy
 out, torch in -> torch out with autograd); the preprocessing modules are numpy. This package

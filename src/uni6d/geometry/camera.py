@@ -30,7 +30,15 @@ import cv2
 import numpy as np
 import torch
 
-from uni6d.geometry.checks import check_depth_m, check_intrinsics, check_last_dim, check_matrix_shape
+from uni6d.geometry.checks import (
+    check_depth_m,
+    check_intrinsics,
+    check_last_dim,
+    check_matrix_shape,
+    check_points,
+    check_positive_int,
+    check_size,
+)
 
 from .rotations import Array, _numpy_or_torch, _resolve_dtype
 
@@ -59,12 +67,6 @@ def _check_intrinsics_np(K, name: str = "K") -> None:
         check_intrinsics(k, name)
 
 
-def _check_points(x, size: int, name: str) -> None:
-    check_last_dim(x, size, name)
-    if x.ndim < 2:
-        raise ValueError(f"{name} must have shape (*, N, {size}), got {tuple(x.shape)}")
-
-
 def _check_box(box, name: str = "box") -> None:
     check_last_dim(box, 4, name)
     valid = torch.isfinite(box).all(-1) & (box[..., 2] > box[..., 0]) & (box[..., 3] > box[..., 1])
@@ -74,17 +76,6 @@ def _check_box(box, name: str = "box") -> None:
             f"{name} must be finite (x_min, y_min, x_max, y_max) with x_max > x_min and y_max > y_min, "
             f"got {bad[0].tolist()}" + (f" (and {len(bad) - 1} more)" if len(bad) > 1 else "")
         )
-
-
-def _check_out_size(out_size) -> tuple[int, int]:
-    try:
-        width, height = out_size
-    except (TypeError, ValueError):
-        raise ValueError(f"out_size must be (width, height), got {out_size!r}") from None
-    for value in (width, height):
-        if isinstance(value, (bool, np.bool_)) or not isinstance(value, (int, np.integer)) or value <= 0:
-            raise ValueError(f"out_size must be two positive ints (width, height), got {out_size!r}")
-    return int(width), int(height)
 
 
 # --------------------------------------------------------------------------------------
@@ -101,7 +92,7 @@ def project_points(points: Array, K: Array) -> Array:
     Returns:
         (*, N, 2) pixel coordinates (u, v).
     """
-    _check_points(points, 3, "points")
+    check_points(points, 3, "points")
     check_matrix_shape(K, 3, 3, "K")
     p = points @ K.transpose(-1, -2)
     return p[..., :2] / p[..., 2:3]
@@ -119,7 +110,7 @@ def transform_points(points: Array, R: Array, t: Array) -> Array:
     Returns:
         (*, N, 3) target frame, metres.
     """
-    _check_points(points, 3, "points")
+    check_points(points, 3, "points")
     check_matrix_shape(R, 3, 3, "R")
     check_last_dim(t, 3, "t")
     return points @ R.transpose(-1, -2) + t[..., None, :]
@@ -137,7 +128,7 @@ def backproject(uv: Array, depth: Array, K: Array) -> Array:
     Returns:
         (*, N, 3) camera frame, metres.
     """
-    _check_points(uv, 2, "uv")
+    check_points(uv, 2, "uv")
     check_matrix_shape(K, 3, 3, "K")
     if depth.ndim < 1 or depth.shape[-1] != uv.shape[-2]:
         raise ValueError(f"depth must have shape (*, N) with N = {uv.shape[-2]} (from uv), got {tuple(depth.shape)}")
@@ -179,8 +170,7 @@ def pixel_grid(height: int, width: int, *, dtype=np.int64, device: torch.device 
         (H, W, 2) ``grid[v, u] = (u, v)``.
     """
     for name, value in (("height", height), ("width", width)):
-        if isinstance(value, (bool, np.bool_)) or not isinstance(value, (int, np.integer)) or value <= 0:
-            raise ValueError(f"{name} must be a positive int, got {value!r}")
+        check_positive_int(value, name)
     as_torch, torch_dtype = _resolve_dtype(dtype)
     v, u = torch.meshgrid(
         torch.arange(int(height), dtype=torch_dtype, device=device),
@@ -204,7 +194,7 @@ def points_to_box(uv: Array) -> Array:
     Returns:
         (*, 4) ``(x_min, y_min, x_max, y_max)``, integer-valued floats.
     """
-    _check_points(uv, 2, "uv")
+    check_points(uv, 2, "uv")
     if uv.shape[-2] == 0:
         raise ValueError(f"uv must hold at least one point, got shape {tuple(uv.shape)}")
     pixel = torch.floor(uv + 0.5)  # the pixel whose centre is nearest, ties to the right
@@ -282,7 +272,7 @@ def box_to_affine(box: Array, out_size: Sequence[int]) -> Array:
         (*, 2, 3) affine from full-image to output pixels.
     """
     _check_box(box)
-    return _box_affine(box, _check_out_size(out_size))[..., :2, :]
+    return _box_affine(box, check_size(out_size, "out_size"))[..., :2, :]
 
 
 @_numpy_or_torch("K", "box", checks={"K": _check_intrinsics_np})
@@ -334,7 +324,7 @@ def crop_and_resize(
     box = np.asarray(box, dtype=np.float64)
     if box.shape != (4,):
         raise ValueError(f"box must have shape (4,) (x_min, y_min, x_max, y_max), got {box.shape}")
-    out_size = _check_out_size(out_size)
+    out_size = check_size(out_size, "out_size")
     M = box_to_affine(box, out_size)
     out = _warp(image, M, out_size, interpolation)
     return out, (None if K is None else _box_intrinsics(K, box, out_size))

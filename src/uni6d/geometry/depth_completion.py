@@ -31,16 +31,20 @@ All depth maps are (H, W) float32 metres with 0 = missing.
 
 from __future__ import annotations
 
+import typing
+from typing import Literal
+
 import cv2
 import numpy as np
 
-from uni6d.geometry.checks import check_depth_m
+from uni6d.geometry.checks import check_choice, check_depth_m
 
 __all__ = [
     "CROSS_KERNEL_3",
     "CROSS_KERNEL_5",
     "CROSS_KERNEL_7",
     "DIAMOND_KERNEL_5",
+    "FillMethod",
     "FILL_METHODS",
     "BLUR_TYPES",
     "fill_depth_fast",
@@ -76,7 +80,9 @@ _FULL_7 = _readonly(np.ones((7, 7), np.uint8))
 _FULL_9 = _readonly(np.ones((9, 9), np.uint8))
 _FULL_31 = _readonly(np.ones((31, 31), np.uint8))
 
-FILL_METHODS = ("multiscale", "fast", "none")
+FillMethod = Literal["multiscale", "fast", "none"]
+"""A depth-completion method: the type of ``InputSpec.fill`` (so of the config key ``input.fill``)."""
+FILL_METHODS: tuple[str, ...] = typing.get_args(FillMethod)
 BLUR_TYPES = ("bilateral", "gaussian", "none")
 
 # fill_in_fast was written for KITTI metres: 0.1 m separates valid from empty.
@@ -105,8 +111,7 @@ def _prepare(depth_m: np.ndarray, max_depth: float, blur_type: str) -> tuple[np.
         raise TypeError(f"max_depth must be a number in metres, got {type(max_depth).__name__}")
     if not np.isfinite(max_depth) or max_depth <= 0:
         raise ValueError(f"max_depth must be a positive finite depth in metres, got {max_depth!r}")
-    if blur_type not in BLUR_TYPES:
-        raise ValueError(f"blur_type must be one of {BLUR_TYPES}, got {blur_type!r}")
+    check_choice(blur_type, "blur_type", BLUR_TYPES)
     work = np.array(depth, dtype=np.float32, order="C", copy=True)
     _zero_non_finite(work)
     # float32 like ip_basic's arithmetic (a float64 max_depth would round differently).
@@ -302,14 +307,13 @@ def fill_depth_holes(depth_m: np.ndarray, method: str = "multiscale", **kwargs) 
     Returns:
         (H, W) float32 metres, 0 = missing; a new array.
     """
+    check_choice(method, "method", FILL_METHODS)
     if method == "multiscale":
         return fill_depth_multiscale(depth_m, **kwargs)
     if method == "fast":
         return fill_depth_fast(depth_m, **kwargs)
-    if method == "none":
-        if kwargs:
-            raise TypeError(f"method 'none' takes no options, got {sorted(kwargs)}")
-        depth = np.array(check_depth_m(depth_m, "depth_m"), dtype=np.float32, order="C", copy=True)
-        _zero_non_finite(depth)
-        return depth
-    raise ValueError(f"method must be one of {FILL_METHODS}, got {method!r}")
+    if kwargs:
+        raise TypeError(f"method 'none' takes no options, got {sorted(kwargs)}")
+    depth = np.array(check_depth_m(depth_m, "depth_m"), dtype=np.float32, order="C", copy=True)
+    _zero_non_finite(depth)
+    return depth

@@ -20,14 +20,14 @@ model or a crop can find a group without knowing the switches that built it.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import cv2
 import numpy as np
 
 from uni6d.geometry.checks import check_depth_m, check_intrinsics
 
-from .depth_completion import fill_depth_holes
+from .depth_completion import FillMethod, fill_depth_holes
 from .normals import depth_normals
 
 __all__ = [
@@ -54,7 +54,13 @@ _RGB_LUT = (
 
 @dataclass(frozen=True)
 class InputSpec:
-    """Which input groups to stack, and their constants.
+    """Which input groups to stack, their constants, and the depth completion before them.
+
+    The one description of the network input: the configs' ``input`` section
+    (:class:`uni6d.config.InputConfig`) is this type with the step-1 defaults (RGB-D). The
+    ``metadata`` of ``pe_levels`` and ``depth_divisor`` is the range the config checks, and
+    ``normal_max_depth_m`` is no config key (``saved: False``); :mod:`uni6d.config.core` reads
+    both as plain data, so this module imports nothing of the config.
 
     Attributes:
         rgb, depth, uv, xy, nrm, pe: group switches (SPEC §2.1).
@@ -62,6 +68,8 @@ class InputSpec:
         depth_divisor: metres that map to 1.0 in the depth channel (fixed per dataset, never
             per crop; e.g. 2.0 for YCB-V scenes within ~2 m).
         normal_max_depth_m: normals are 0 beyond this depth (SPEC §2.5 cut-off, 2 m).
+        fill: depth hole completion before the groups are computed, one of ``FILL_METHODS``
+            (:func:`preprocess_frame`; ``"none"`` is the LineMOD default).
     """
 
     rgb: bool = True
@@ -70,9 +78,10 @@ class InputSpec:
     xy: bool = True
     nrm: bool = True
     pe: bool = True
-    pe_levels: int = 4
-    depth_divisor: float = 2.0
-    normal_max_depth_m: float = 2.0
+    pe_levels: int = field(default=4, metadata={"range": {"ge": 1}})
+    depth_divisor: float = field(default=2.0, metadata={"range": {"gt": 0}})
+    normal_max_depth_m: float = field(default=2.0, metadata={"saved": False})
+    fill: FillMethod = "multiscale"
 
     def __post_init__(self) -> None:
         if self.pe and self.pe_levels < 1:
@@ -284,7 +293,7 @@ def preprocess_frame(
     depth_m: np.ndarray,
     K: np.ndarray,
     spec: InputSpec = InputSpec(),
-    fill: str = "multiscale",
+    fill: str | None = None,
 ) -> tuple[np.ndarray, InputStack]:
     """Hole-complete the depth, then build the input stack: the whole per-frame preprocessing.
 
@@ -293,10 +302,11 @@ def preprocess_frame(
         depth_m: (H, W) float32 metres, 0 = missing (raw sensor depth).
         K: (3, 3) intrinsics, pixels.
         spec: input groups.
-        fill: ``"multiscale"`` (YCB-V default), ``"fast"`` or ``"none"`` (LineMOD default).
+        fill: ``"multiscale"`` (YCB-V default), ``"fast"`` or ``"none"`` (LineMOD default);
+            None: ``spec.fill``.
 
     Returns:
         (filled depth (H, W) float32 metres, ``InputStack``).
     """
-    filled = fill_depth_holes(depth_m, method=fill)
+    filled = fill_depth_holes(depth_m, method=spec.fill if fill is None else fill)
     return filled, build_input_stack(rgb, filled, K, spec)

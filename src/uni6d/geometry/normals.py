@@ -36,12 +36,10 @@ centre whose normal is 0 unless a neighbour lies below the threshold in mm (then
 
 from __future__ import annotations
 
-import numbers
-
 import cv2
 import numpy as np
 
-from uni6d.geometry.checks import check_depth_m, check_intrinsics
+from uni6d.geometry.checks import check_depth_m, check_intrinsics, is_int, is_real
 
 __all__ = ["depth_normals", "depth_normals_mm", "depth_m_to_mm"]
 
@@ -294,7 +292,7 @@ def _fit_strip(
 
 def _metres_to_whole_mm(value: float, name: str) -> int:
     # The reference's thresholds are integer mm, so a metre threshold is rounded to the mm.
-    if isinstance(value, bool) or not isinstance(value, numbers.Real) or not value > 0:
+    if not is_real(value) or not value > 0:
         raise ValueError(f"{name} must be a positive number of metres, got {value!r}")
     if value > 20.0:
         raise ValueError(f"{name} looks like millimetres, not metres ({value:g}); divide by 1000")
@@ -313,7 +311,7 @@ def _offset(offset_px: int) -> int:
 
 
 def _positive_int(value: int, name: str) -> int:
-    if isinstance(value, bool) or not isinstance(value, numbers.Integral):
+    if not is_int(value):
         raise TypeError(f"{name} must be an integer, got {type(value).__name__} {value!r}")
     if value <= 0:
         raise ValueError(f"{name} must be a positive integer, got {value}")
@@ -321,7 +319,6 @@ def _positive_int(value: int, name: str) -> int:
 
 
 def _positive_float32(value: float, name: str) -> np.float32:
-    real = isinstance(value, numbers.Real) and not isinstance(value, bool)
-    if not (real and np.isfinite(value) and value > 0):
+    if not (is_real(value) and np.isfinite(value) and value > 0):
         raise ValueError(f"{name} must be a positive focal length in pixels, got {value!r}")
     return np.float32(value)

@@ -13,7 +13,8 @@ Conventions (``uni6d.conventions``, stated once here):
 Every function is written once in torch and accepts numpy too (``_numpy_or_torch``): numpy
 in -> computed in float64 -> numpy out with the dtype of the first numpy argument; torch in ->
 torch out on the same device and (promoted) float dtype, autograd intact. Leading batch
-dims ``*`` broadcast.
+dims ``*`` broadcast. The exception is :func:`project_to_so3`, numpy only: it serves analysis
+(chordal means, rotation readouts), where numpy's SVD gives the same numbers as before.
 """
 
 from __future__ import annotations
@@ -26,7 +27,7 @@ from typing import Callable, Mapping, Union
 import numpy as np
 import torch
 
-from uni6d.geometry.checks import check_last_dim, check_matrix_shape
+from uni6d.geometry.checks import as_float64_array, check_finite, check_last_dim, check_matrix_shape
 
 __all__ = [
     "matrix_to_quaternion",
@@ -38,6 +39,7 @@ __all__ = [
     "geodesic_angle",
     "random_rotations",
     "is_rotation_matrix",
+    "project_to_so3",
 ]
 
 Array = Union[np.ndarray, torch.Tensor]
@@ -425,3 +427,25 @@ def is_rotation_matrix(R: Array, atol: float = 1e-5) -> Array:
     orthogonal = ((R.transpose(-1, -2) @ R - eye).abs() <= atol).flatten(-2).all(-1)
     proper = (torch.linalg.det(R) - 1).abs() <= atol
     return orthogonal & proper
+
+
+def project_to_so3(M: np.ndarray) -> np.ndarray:
+    """The rotation nearest to each 3x3 matrix in the Frobenius norm (the chordal projection).
+
+    From the SVD ``M = U S V^T``: ``U diag(1, 1, det(U V^T)) V^T``, so the result is a proper
+    rotation (det +1) also where ``det M < 0``. The chordal mean of rotations is the projection
+    of their arithmetic mean. Numpy only.
+
+    Args:
+        M: (*, 3, 3) matrices (array-like, finite).
+
+    Returns:
+        (*, 3, 3) float64 rotation matrices.
+    """
+    M = as_float64_array(M, "M")
+    check_matrix_shape(M, 3, 3, "M")
+    check_finite(M, "M")
+    U, _, Vt = np.linalg.svd(M)
+    D = np.broadcast_to(np.eye(3), M.shape).copy()
+    D[..., 2, 2] = np.linalg.det(U @ Vt)
+    return U @ D @ Vt

@@ -63,7 +63,7 @@ class PoseEstimator:
     """Uni6Dv2 (step 1 + step 2) or the Uni6D baseline (one network) on single frames.
 
     Args:
-        pose: the loaded step-2 checkpoint (:func:`~uni6d.engine.pose_task.load_pose_checkpoint`).
+        pose: the loaded step-2 checkpoint (:func:`~uni6d.inference.pose.load_pose_checkpoint`).
         seg: the loaded step-1 checkpoint (Uni6Dv2); None for Uni6D, or for a Uni6Dv2 that is
             always given its detections (another detector's boxes and masks).
         device: where the networks run.
@@ -77,7 +77,7 @@ class PoseEstimator:
         models: obj_id -> :class:`~uni6d.models3d.ObjectModel` (the CAD models), for ``"icp"``.
         icp: the ICP settings.
         backend: ``"torch"`` or ``"onnxruntime"``: the networks exported to ONNX
-            (:func:`uni6d.export_onnx.onnx_checkpoints`; fp32, CPU) and run with onnxruntime.
+            (:func:`uni6d.inference.onnx.onnx_checkpoints`; fp32, CPU) and run with onnxruntime.
             Everything else (hole completion, crops, translation decoding, ICP) is the same
             code. Step 1 and the Uni6D network are exported for each new image size on its first
             frame (a few seconds); the Uni6D network runs on its own detections only.
@@ -106,7 +106,7 @@ class PoseEstimator:
         if not isinstance(pose, PoseCheckpoint):
             raise TypeError(f"pose must be a PoseCheckpoint (load_pose_checkpoint), got {type(pose).__name__}")
         self.flush_denormal = torch.set_flush_denormal(True)  # process-wide (module docstring)
-        if pose.method == "uni6d" and seg is not None:
+        if not pose.needs_detections and seg is not None:
             raise ValueError("the Uni6D baseline is one network: give no step-1 checkpoint")
         if precision not in PRECISIONS:
             raise ValueError(f"precision must be one of {PRECISIONS}, got {precision!r}")
@@ -219,7 +219,7 @@ class PoseEstimator:
             Denormal floats are flushed to zero from here on (module docstring).
         """
         torch.set_flush_denormal(True)  # in the calling thread, which may not be the one that built this
-        if detections is None and self.seg is None and self.method == "uni6dv2":
+        if detections is None and self.seg is None and self.pose.needs_detections:
             raise ValueError(
                 "this Uni6Dv2 estimator has no step-1 checkpoint: pass detections=..., or build it with "
                 "PoseEstimator.from_checkpoints(seg_checkpoint, pose_checkpoint)"

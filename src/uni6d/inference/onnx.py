@@ -18,14 +18,16 @@ Python path needs:
 
 :func:`export_pose_onnx` writes the graph (opset 18, onnxruntime CPU) and checks it against
 PyTorch on random crops; :class:`OnnxPoseNet` runs it with onnxruntime behind the call that
-:func:`uni6d.engine.pose_task.estimate_frame` makes of the PyTorch network.
+:func:`uni6d.inference.pose.estimate_frame` makes of the PyTorch network
+(:meth:`~uni6d.models.pose.protocol.PoseNetwork.estimate`).
 
 Step 1 and the Uni6D network (:class:`DetectorGraph`, :func:`export_detector_onnx`) keep their
 data-dependent NMS, so they go through the TorchScript-based exporter, one graph per image size
 (a camera's is fixed); :class:`OnnxDetectorModel` exports one for each size it is given.
 :func:`onnx_checkpoints` swaps the stand-ins into loaded checkpoints: the preprocessing, crops,
-translation decoding and everything after stay the estimator's own code, so only the networks
-differ between the backends.
+translation decoding (:meth:`~uni6d.models.pose.output.PoseOutput.translation` of the stand-ins'
+outputs) and everything after stay the estimator's own code, so only the networks differ between
+the backends.
 """
 
 from __future__ import annotations
@@ -33,12 +35,18 @@ from __future__ import annotations
 import contextlib
 import warnings
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 import torch
 import torch.nn.functional as F
 from torch import Tensor, nn
 from torchvision.ops import roi_align
+
+from uni6d.models.pose.output import PoseOutput
+
+if TYPE_CHECKING:
+    from uni6d.data.instance_inputs import InstanceBatch
 
 __all__ = [
     "PoseCropGraph",
@@ -214,8 +222,7 @@ class DetectorGraph(nn.Module):
         x = F.pad(x, (0, -(-w // d) * d - w, 0, -(-h // d) * d - h))
         images = ImageList(x, [(h, w)])
         pyramid = det.backbone(x)
-        proposals, _ = det.rpn(images, pyramid)
-        out = det.roi_heads(pyramid, proposals, images.image_sizes)[0][0]
+        out = det.heads(images, pyramid)[0][0]
         boxes, labels = out["boxes"], out["labels"]
         if not self.pose_heads:
             return boxes, labels, out["scores"], out["masks"]
@@ -353,29 +360,23 @@ class OnnxDetectorModel(_StandIn):
             out.append(d)
         return out
 
-    def pose_of_boxes(self, *args, **kwargs):
-        raise ValueError(
-            "the onnxruntime backend runs the Uni6D network on its own detections; "
-            "given detections (e.g. the GT oracle) need backend='torch'"
-        )
-
-
-class _OnnxPoseOutput:
-    """The part of :class:`~uni6d.models.pose.PoseOutput` the estimator reads."""
-
-    def __init__(self, R: Tensor, t_out: Tensor, translation_mode: str) -> None:
-        self.R, self.t_out, self.translation_mode = R, t_out, translation_mode
-
-    def translation(self, centroids: Tensor | None = None) -> Tensor:
-        from uni6d.models.pose.output import decode_translation
-
-        return decode_translation(self.translation_mode, self.t_out, centroids)
+    def estimate(self, image: Tensor, instances: InstanceBatch | None, labels: Tensor | None) -> PoseOutput:
+        """The Uni6D network's :meth:`~uni6d.models.pose.uni6d_net.Uni6DNet.estimate` on its own
+        detections (given ones are refused: the graph has no path for them)."""
+        if instances is not None:
+            raise ValueError(
+                "the onnxruntime backend runs the Uni6D network on its own detections; "
+                "given detections (e.g. the GT oracle) need backend='torch'"
+            )
+        (d,) = self.detect([image])
+        detected = {k: d[k] for k in ("labels", "scores", "boxes", "masks")}
+        return PoseOutput.from_rotation(d["R"], d["t_out"], self.translation_mode, **detected)
 
 
 class OnnxPoseModel(_StandIn):
     """Stands in for an image-level crop :class:`~uni6d.models.pose.PoseNet` in the estimator's
-    call ``net(crops, [box per crop], labels, with_aux=False)``: the exported graph
-    (:func:`export_pose_onnx`) run with onnxruntime."""
+    call :meth:`~uni6d.models.pose.PoseNet.estimate`: the exported graph (:func:`export_pose_onnx`)
+    run with onnxruntime on the instances' crops."""
 
     def __init__(self, net: nn.Module, path: str | Path, crop_side: int, threads: int = 0) -> None:
         path = Path(path)
@@ -384,10 +385,11 @@ class OnnxPoseModel(_StandIn):
         self.session = OnnxPoseNet(path, threads)
         self.translation_mode = net.translation_mode
 
-    def __call__(self, images: Tensor, boxes: list[Tensor], labels: Tensor, with_aux: bool = False) -> _OnnxPoseOutput:
-        stacked = torch.cat(list(boxes)).float().cpu().numpy()
-        R, t = self.session.run(images.float().cpu().numpy(), stacked, labels.cpu().numpy())
-        return _OnnxPoseOutput(torch.from_numpy(R), torch.from_numpy(t), self.translation_mode)
+    def estimate(self, image: Tensor, instances: InstanceBatch, labels: Tensor) -> PoseOutput:
+        """(R, raw t) of the crops ``instances.inputs`` with one box each (``image`` unread)."""
+        boxes = instances.boxes_crop.float().cpu().numpy()
+        R, t = self.session.run(instances.inputs.float().cpu().numpy(), boxes, labels.cpu().numpy())
+        return PoseOutput.from_rotation(torch.from_numpy(R), torch.from_numpy(t), self.translation_mode)
 
 
 def export_checkpoint_onnx(
@@ -412,7 +414,7 @@ def export_checkpoint_onnx(
         loaded = load_seg_checkpoint(checkpoint)
     elif task == "pose":
         loaded = load_pose_checkpoint(checkpoint)
-        task = "uni6d" if loaded.method == "uni6d" else "pose"
+        task = "pose" if loaded.needs_detections else "uni6d"  # the Uni6D network is a detector graph
     else:
         raise ValueError(f"{checkpoint} is not a uni6d step-1 or step-2 checkpoint (task {task!r})")
     if task in ("seg", "uni6d"):
@@ -464,7 +466,7 @@ def onnx_checkpoints(pose, seg=None, folder: str | Path | None = None, threads: 
 
     folder = Path(folder)
     folder.mkdir(parents=True, exist_ok=True)
-    if pose.method == "uni6d":
+    if not pose.needs_detections:  # the Uni6D network detects: a detector graph with pose outputs
         DetectorGraph(pose.model)  # raises early for a resizing detector
         pose = dataclasses.replace(pose, model=OnnxDetectorModel(pose.model, folder, "uni6d", threads))
     else:

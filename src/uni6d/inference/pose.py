@@ -1,6 +1,12 @@
 """Step 2 at inference: a step-2 checkpoint loaded (:func:`load_pose_checkpoint`) and the poses of
 one frame's instances (:func:`estimate_frame`), which :class:`uni6d.PoseEstimator` and
 ``uni6d evaluate --step pose`` build on.
+
+:func:`estimate_frame` calls every step-2 network the same way
+(:meth:`uni6d.models.pose.protocol.PoseNetwork.estimate`): on the frame's given detections
+(step 1's or an oracle's) when it has them, else on the network's own detections (the Uni6D
+baseline). The crops, the centroids and the translation decode are this module's, for every
+network and backend alike.
 """
 
 from __future__ import annotations
@@ -14,13 +20,16 @@ import numpy as np
 import torch
 from torch import nn
 
-from uni6d.config import PoseConfig, from_dict, to_dict
+from uni6d.config import PoseConfig
 from uni6d.data.instance_inputs import InstanceCropConfig, build_instance_batch
 from uni6d.data.pose_dataset import instance_crop_config
-from uni6d.engine.checkpoint import load_checkpoint, load_model_weights
-from uni6d.engine.pose_task import TASK, build_pose_network
+from uni6d.engine.checkpoint import load_model_weights, read_checkpoint_objects
+from uni6d.engine.pose_task import TASK
 from uni6d.geometry import InputStack, build_input_stack, fill_depth_holes
-from uni6d.models.pose.network import roi_masks
+from uni6d.inference.checkpoints import read_step_checkpoint
+from uni6d.inference.seg import to_detections
+from uni6d.models.build import build_pose_network
+from uni6d.models.pose.protocol import PoseNetwork
 from uni6d.structures import Detections, RGBDFrame
 
 __all__ = ["PoseCheckpoint", "load_pose_checkpoint", "FramePoses", "estimate_frame"]
@@ -28,9 +37,10 @@ __all__ = ["PoseCheckpoint", "load_pose_checkpoint", "FramePoses", "estimate_fra
 
 @dataclass(frozen=True)
 class PoseCheckpoint:
-    """A loaded step-2 network (eval mode), its config, the obj_id of each label and the object
-    summaries the file carries (``{obj_id: ObjectModel}`` point clouds for the overlays; empty
-    when it carries none: :func:`uni6d.engine.checkpoint.read_checkpoint_objects`)."""
+    """A loaded step-2 network (eval mode; a :class:`~uni6d.models.pose.protocol.PoseNetwork`),
+    its config, the obj_id of each label and the object summaries the file carries
+    (``{obj_id: ObjectModel}`` point clouds for the overlays; empty when it carries none:
+    :func:`uni6d.engine.checkpoint.read_checkpoint_objects`)."""
 
     model: nn.Module
     cfg: PoseConfig
@@ -40,7 +50,14 @@ class PoseCheckpoint:
 
     @property
     def method(self) -> str:
+        """The config's ``method`` (a name for logs and records)."""
         return self.cfg.method
+
+    @property
+    def needs_detections(self) -> bool:
+        """The network poses given detections (step 1's or an oracle's): Uni6Dv2; the Uni6D
+        baseline detects its instances itself (``PoseConfig.needs_detections``)."""
+        return self.cfg.needs_detections
 
 
 def recorded_seg_checkpoint(pose: PoseCheckpoint, checkpoint: str | Path, hint: str = "") -> str:
@@ -62,35 +79,16 @@ def load_pose_checkpoint(path: str | Path, device: str | torch.device = "cpu") -
     """Rebuild the network of a step-2 checkpoint (``weights_only`` loading) in eval mode.
 
     The config's ``seg_checkpoint`` and ``data.path``, when relative, are looked up beside the
-    checkpoint first (:func:`uni6d.engine.checkpoint.resolve_recorded_path`)."""
-    from uni6d.engine.checkpoint import read_checkpoint_objects, resolve_recorded_path
-
-    ckpt = load_checkpoint(path, map_location="cpu")
-    extra = ckpt.get("extra_state") or {}
-    if extra.get("task") != TASK:
-        raise ValueError(
-            f"{path} is not a step-2 (pose) checkpoint (task {extra.get('task')!r}); "
-            "a step-1 checkpoint goes to --seg-checkpoint"
-        )
-    if not isinstance(ckpt.get("config"), dict) or not isinstance(extra.get("class_ids"), list):
-        raise ValueError(f"{path} is not a complete uni6d step-2 checkpoint (no config or class ids)")
-    cfg = from_dict(PoseConfig, ckpt["config"])
-    resolved = {
-        "seg_checkpoint": resolve_recorded_path(path, cfg.seg_checkpoint),
-        "data": {**to_dict(cfg.data), "path": resolve_recorded_path(path, cfg.data.path)},
-        "model": {**to_dict(cfg.model), "pretrained": ""},
-        "detector": {**to_dict(cfg.detector), "pretrained": ""},
-    }
-    cfg = from_dict(PoseConfig, {**to_dict(cfg), **resolved})
-    class_ids = tuple(int(c) for c in extra["class_ids"])
-    model = build_pose_network(cfg, len(class_ids))
-    load_model_weights(model, ckpt["model"])
+    checkpoint first (:func:`uni6d.inference.checkpoints.read_step_checkpoint`)."""
+    read = read_step_checkpoint(path, TASK, PoseConfig, "; a step-1 checkpoint goes to --seg-checkpoint")
+    model = build_pose_network(read.cfg, len(read.class_ids))
+    load_model_weights(model, read.state["model"])
     return PoseCheckpoint(
         model=model.to(device).eval(),
-        cfg=cfg,
-        class_ids=class_ids,
-        crop_cfg=instance_crop_config(cfg, str(extra.get("dataset", ""))),
-        objects=read_checkpoint_objects(ckpt),
+        cfg=read.cfg,
+        class_ids=read.class_ids,
+        crop_cfg=instance_crop_config(read.cfg, str(read.extra.get("dataset", ""))),
+        objects=read_checkpoint_objects(read.state),
     )
 
 
@@ -160,8 +158,8 @@ def estimate_frame(
     Args:
         pose: the loaded step-2 checkpoint.
         frame: the frame (raw depth; it is hole-completed with the config's method).
-        detections: step-1 detections or :func:`gt_detections` (Uni6Dv2 needs them; for Uni6D
-            None runs its own detector, given ones are pooled as oracle boxes).
+        detections: step-1 detections or :func:`~uni6d.evaluation.oracle.gt_detections` (Uni6Dv2
+            needs them; for Uni6D None runs its own detector, given ones are pooled as oracle boxes).
         timings: when given, ms per stage are added to it: ``preprocess`` (hole completion and
             input stack), ``crop_mask`` (instance inputs), ``step2`` (the network; Uni6D with its
             own detector: ``network``, detection and pose in one).
@@ -169,60 +167,48 @@ def estimate_frame(
             (shared with step 1); None = complete it here.
     """
     cfg = pose.cfg
+    model: PoseNetwork = pose.model
     watch = _Stopwatch(timings, device)
     filled = fill_depth_holes(frame.depth_m, method=cfg.input.fill) if filled_depth_m is None else filled_depth_m
     frame = dataclasses.replace(frame, depth_m=filled)
     stack = build_input_stack(frame.rgb, filled, frame.K, cfg.input.spec())
     watch.lap("preprocess")
-    label_of = {obj_id: k + 1 for k, obj_id in enumerate(pose.class_ids)}
-    if cfg.method == "uni6d" and detections is None:
-        image = torch.from_numpy(stack.data).to(device)
-        out = pose.model.detect([image])[0]
-        watch.lap("network")
-        n = len(out["labels"])
-        if n == 0:
-            return _empty_poses()
-        masks = (out["masks"].float() > 0.5).cpu().numpy()
-        dets = Detections(
-            obj_ids=np.asarray(pose.class_ids)[out["labels"].cpu().numpy() - 1],
-            scores=out["scores"].float().cpu().numpy(),
-            boxes=out["boxes"].float().cpu().numpy(),
-            masks=masks,
-        )
-        R = out["R"].float().cpu().numpy()
-        t_out = out["t_out"].float()
-        if pose.model.translation_mode == "centroid_residual":
-            batch = build_instance_batch(
-                InputStack(stack.data[:1], stack.channels[:1]), frame, pose.crop_cfg, detections=dets
-            )
-            t_out = t_out + batch.centroids.to(t_out)  # every detection has a box: none is skipped
-        return FramePoses(dets.obj_ids, dets.scores, R, t_out.cpu().numpy(), dets.boxes, np.arange(n), masks=masks)
+    image = torch.from_numpy(stack.data)
+    # a full-image network's instance batch carries boxes, masks and centroids only: it is built
+    # from the first channel alone (no per-instance copies of the stack)
+    source = InputStack(stack.data[:1], stack.channels[:1]) if not pose.crop_cfg.crop else stack
     if detections is None:
-        raise ValueError("Uni6Dv2 needs detections: pass step-1 detections (detect_frame) or gt_detections(frame)")
+        if pose.needs_detections:
+            raise ValueError("Uni6Dv2 needs detections: pass step-1 detections (detect_frame) or gt_detections(frame)")
+        out = model.estimate(image, None, None)
+        watch.lap("network")
+        if len(out) == 0:
+            return _empty_poses()
+        dets = to_detections(
+            {"labels": out.labels, "scores": out.scores, "boxes": out.boxes, "masks": out.masks}, pose.class_ids
+        )
+        centroids = None
+        if out.needs_centroids:  # every detection has a box: none is skipped
+            centroids = build_instance_batch(source, frame, pose.crop_cfg, detections=dets).centroids.to(out.t_out)
+        return FramePoses(
+            obj_ids=dets.obj_ids,
+            scores=dets.scores,
+            R=out.R.float().cpu().numpy(),
+            t=out.translation(centroids).float().cpu().numpy(),
+            boxes=dets.boxes,
+            det_index=np.arange(len(out)),
+            masks=dets.masks,
+        )
+    label_of = {obj_id: k + 1 for k, obj_id in enumerate(pose.class_ids)}
     keep = np.array([int(o) in label_of for o in detections.obj_ids], bool)
-    dets = detections.select(keep)
     kept_index = np.flatnonzero(keep)
-    full_image = not pose.crop_cfg.crop
-    source = InputStack(stack.data[:1], stack.channels[:1]) if full_image else stack
-    batch = build_instance_batch(source, frame, pose.crop_cfg, detections=dets)
+    batch = build_instance_batch(source, frame, pose.crop_cfg, detections=detections.select(keep))
     if len(batch) == 0:
         return _empty_poses()
     labels = torch.tensor([label_of[int(o)] for o in batch.obj_ids], dtype=torch.int64, device=device)
     batch = batch.to(device)
     watch.lap("crop_mask")
-    if cfg.method == "uni6d":
-        out = pose.model.pose_of_boxes(
-            [torch.from_numpy(stack.data).to(device)], [batch.boxes_crop], labels, with_aux=False
-        )
-    elif full_image:
-        masks = (
-            roi_masks([batch.masks_crop], [batch.boxes_crop], cfg.model.roi_size) if cfg.instance.apply_mask else None
-        )
-        out = pose.model(
-            torch.from_numpy(stack.data)[None].to(device), [batch.boxes_crop], labels, roi_masks=masks, with_aux=False
-        )
-    else:
-        out = pose.model(batch.inputs, [batch.boxes_crop[i : i + 1] for i in range(len(batch))], labels, with_aux=False)
+    out = model.estimate(image, batch, labels)
     t = out.translation(batch.centroids)
     watch.lap("step2")
     idx = batch.indices.cpu().numpy()

@@ -10,10 +10,11 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from uni6d.config import SegConfig, from_dict, to_dict
+from uni6d.config import SegConfig
 from uni6d.data.seg_dataset import frame_to_input
-from uni6d.engine.checkpoint import load_checkpoint, load_model_weights
+from uni6d.engine.checkpoint import load_model_weights
 from uni6d.engine.seg_task import TASK
+from uni6d.inference.checkpoints import read_step_checkpoint
 from uni6d.models.build import build_seg_model
 from uni6d.models.segmentation.maskrcnn import RGBDMaskRCNN
 from uni6d.structures import Detections
@@ -32,28 +33,12 @@ class SegCheckpoint:
 
 def load_seg_checkpoint(path: str | Path, device: str | torch.device = "cpu") -> SegCheckpoint:
     """Rebuild the detector of a step-1 checkpoint (``weights_only`` loading) in eval mode
-    (a relative ``data.path`` is looked up beside the checkpoint first, as for step 2)."""
-    from uni6d.engine.checkpoint import resolve_recorded_path
-
-    ckpt = load_checkpoint(path, map_location="cpu")
-    extra = ckpt.get("extra_state") or {}
-    if extra.get("task") != TASK:
-        raise ValueError(f"{path} is not a step-1 (seg) checkpoint (task {extra.get('task')!r})")
-    if not isinstance(ckpt.get("config"), dict) or not isinstance(extra.get("class_ids"), list):
-        raise ValueError(f"{path} is not a complete uni6d step-1 checkpoint (no config or class ids)")
-    cfg = from_dict(SegConfig, ckpt["config"])
-    cfg = from_dict(
-        SegConfig,
-        {
-            **to_dict(cfg),
-            "model": {**to_dict(cfg.model), "pretrained": ""},
-            "data": {**to_dict(cfg.data), "path": resolve_recorded_path(path, cfg.data.path)},
-        },
-    )
-    class_ids = tuple(int(c) for c in extra["class_ids"])
-    model = build_seg_model(cfg, num_classes=len(class_ids))
-    load_model_weights(model, ckpt["model"])
-    return SegCheckpoint(model=model.to(device).eval(), cfg=cfg, class_ids=class_ids)
+    (a relative ``data.path`` is looked up beside the checkpoint first, as for step 2:
+    :func:`uni6d.inference.checkpoints.read_step_checkpoint`)."""
+    read = read_step_checkpoint(path, TASK, SegConfig)
+    model = build_seg_model(read.cfg, num_classes=len(read.class_ids))
+    load_model_weights(model, read.state["model"])
+    return SegCheckpoint(model=model.to(device).eval(), cfg=read.cfg, class_ids=read.class_ids)
 
 
 def to_detections(

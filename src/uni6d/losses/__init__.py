@@ -11,6 +11,7 @@ from uni6d.losses.pose import (
     LAMBDA0_MAIN_TEXT,
     LAMBDA0_SUPPLEMENT,
     abc_loss,
+    closest_symmetric_gt,
     depth_loss,
     lambda0_schedule,
     normals_valid,

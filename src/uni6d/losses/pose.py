@@ -35,12 +35,14 @@ import numpy as np
 import torch
 
 from uni6d._compat import moved_names
+from uni6d.geometry.checks import check_choice, check_integer, check_shape, check_tensor, is_int
 
 __all__ = [
     "LAMBDA0_SUPPLEMENT",
     "LAMBDA0_MAIN_TEXT",
     "rt_loss",
     "pad_symmetries",
+    "closest_symmetric_gt",
     "abc_loss",
     "depth_loss",
     "normals_valid",
@@ -64,30 +66,6 @@ SymmetrySet = Union[torch.Tensor, np.ndarray, Sequence, None]
 # Caps the temporaries of the (no-grad) searches over symmetries and nearest points:
 # B * chunk * N * 3 elements per step (~32 MB in float64).
 _MAX_CHUNK_ELEMENTS = 1 << 22
-
-
-# --------------------------------------------------------------------------------------
-# checks (private)
-# --------------------------------------------------------------------------------------
-def _check_tensor(x, name: str, floating: bool = True) -> torch.Tensor:
-    if not isinstance(x, torch.Tensor):
-        raise TypeError(f"{name} must be a torch.Tensor, got {type(x).__name__} — wrap it with torch.as_tensor")
-    if floating and not x.is_floating_point():
-        raise TypeError(f"{name} must be a floating tensor, got {x.dtype}")
-    return x
-
-
-def _check_shape(x: torch.Tensor, expected: tuple, name: str, unit: str = "") -> None:
-    """``expected`` holds ints and None (any size)."""
-    ok = x.ndim == len(expected) and all(e is None or s == e for s, e in zip(x.shape, expected))
-    if not ok:
-        want = "(" + ", ".join("*" if e is None else str(e) for e in expected) + ")"
-        raise ValueError(f"{name} must have shape {want}{unit}, got {tuple(x.shape)}")
-
-
-def _check_reduction(reduction: str) -> None:
-    if reduction not in REDUCTIONS:
-        raise ValueError(f"reduction must be one of {REDUCTIONS}, got {reduction!r}")
 
 
 def _compute_dtype(*tensors: torch.Tensor) -> torch.dtype:
@@ -218,10 +196,10 @@ def _batched_symmetries(sym_R, sym_t, B: int, dtype, device) -> tuple[torch.Tens
         raise ValueError(f"sym_R must have shape (S, 3, 3) or ({B}, S, 3, 3), got {tuple(R_s.shape)}")
     shared = R_s.ndim == 3
     if shared:
-        _check_shape(R_s, (None, 3, 3), "sym_R")
+        check_shape(R_s, (None, 3, 3), "sym_R")
         R_s = R_s.expand(B, -1, -1, -1)
     else:
-        _check_shape(R_s, (B, None, 3, 3), "sym_R")
+        check_shape(R_s, (B, None, 3, 3), "sym_R")
     if R_s.shape[1] == 0:
         raise ValueError("sym_R must list at least one transformation (S >= 1); pass None for 'no symmetry'")
     S = R_s.shape[1]
@@ -230,10 +208,10 @@ def _batched_symmetries(sym_R, sym_t, B: int, dtype, device) -> tuple[torch.Tens
     else:
         t_s = _as_sym_tensor(sym_t, "sym_t", dtype, device)
         if shared:
-            _check_shape(t_s, (S, 3), "sym_t", " metres (one t per sym_R entry)")
+            check_shape(t_s, (S, 3), "sym_t", " metres (one t per sym_R entry)")
             t_s = t_s.expand(B, -1, -1)
         else:
-            _check_shape(t_s, (B, S, 3), "sym_t", " metres (one t per sym_R entry)")
+            check_shape(t_s, (B, S, 3), "sym_t", " metres (one t per sym_R entry)")
     return R_s, t_s
 
 
@@ -301,6 +279,50 @@ def _closest_symmetric_gt(points, R_pred, t_pred, R_gt, t_gt, R_s, t_s):
     rows = torch.arange(B, device=points.device)
     R_sel, t_sel = R_s[rows, best], t_s[rows, best]
     return R_gt @ R_sel, (R_gt @ t_sel[..., None]).squeeze(-1) + t_gt
+
+
+def closest_symmetric_gt(
+    points: torch.Tensor,
+    R_pred: torch.Tensor,
+    t_pred: torch.Tensor,
+    R_gt: torch.Tensor,
+    t_gt: torch.Tensor,
+    sym_R: SymmetrySet = None,
+    sym_t: SymmetrySet = None,
+    *,
+    per_item_sets: bool = True,
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """The GT pose that :func:`rt_loss` compares a prediction with: of the symmetric equivalents
+    ``(R* R_s, R* t_s + T*)`` of each item's GT pose, the one nearest to its prediction.
+
+    Args:
+        points, R_pred, t_pred, R_gt, t_gt, sym_R, sym_t: as for :func:`rt_loss` (batched, B items).
+        per_item_sets: True (what L_rt does on the CPU) searches each item's own set only;
+            False searches every padded row (the GPU's way; the minimum is the same, the cost is
+            not: ``benchmarks/speed/rt_loss_speed.py``).
+
+    Returns:
+        (R (B, 3, 3), t (B, 3)) in the dtype L_rt computes in; the gradient flows to the GT side
+        only through the chosen equivalent. Without symmetries (None, or one identity), the GT.
+    """
+    B = R_pred.shape[0]
+    dtype = _compute_dtype(points, R_pred, t_pred, R_gt, t_gt)
+    device = R_pred.device
+    with _no_autocast(device):
+        pts = points.to(dtype)
+        pts = pts.expand(B, -1, -1) if pts.ndim == 2 else pts
+        R_pred, t_pred, R_gt, t_gt = (x.to(dtype) for x in (R_pred, t_pred, R_gt, t_gt))
+        syms = _batched_symmetries(sym_R, sym_t, B, dtype, device)
+        if syms is None:
+            return R_gt, t_gt
+        R_s, t_s = syms
+        if per_item_sets:
+            return _closest_symmetric_gt(pts, R_pred, t_pred, R_gt, t_gt, R_s, t_s)
+        with torch.no_grad():
+            best = _argmin_symmetry(pts, R_pred, t_pred, R_gt, t_gt, R_s, t_s)
+        rows = torch.arange(B, device=device)
+        R_sel, t_sel = R_s[rows, best], t_s[rows, best]
+        return R_gt @ R_sel, (R_gt @ t_sel[..., None]).squeeze(-1) + t_gt
 
 
 def _nearest_point_distances(points, R_pred, t_pred, R_gt, t_gt) -> torch.Tensor:
@@ -372,23 +394,23 @@ def rt_loss(
         Metres: a scalar, or (B,) for ``reduction="none"``.
     """
     for name, x in (("points", points), ("R_pred", R_pred), ("t_pred", t_pred), ("R_gt", R_gt), ("t_gt", t_gt)):
-        _check_tensor(x, name)
-    _check_shape(R_pred, (None, 3, 3), "R_pred")
+        check_tensor(x, name)
+    check_shape(R_pred, (None, 3, 3), "R_pred")
     B = R_pred.shape[0]
-    _check_shape(R_gt, (B, 3, 3), "R_gt")
-    _check_shape(t_pred, (B, 3), "t_pred", " metres")
-    _check_shape(t_gt, (B, 3), "t_gt", " metres")
+    check_shape(R_gt, (B, 3, 3), "R_gt")
+    check_shape(t_pred, (B, 3), "t_pred", " metres")
+    check_shape(t_gt, (B, 3), "t_gt", " metres")
     if points.ndim == 2:
-        _check_shape(points, (None, 3), "points", " metres")
+        check_shape(points, (None, 3), "points", " metres")
     else:
-        _check_shape(points, (B, None, 3), "points", " metres")
+        check_shape(points, (B, None, 3), "points", " metres")
     if points.shape[-2] == 0:
         raise ValueError("points must hold at least one model point, got N = 0")
-    _check_reduction(reduction)
+    check_choice(reduction, "reduction", REDUCTIONS)
     if isinstance(use_nearest, torch.Tensor):
         if use_nearest.dtype != torch.bool:
             raise TypeError(f"use_nearest must be a bool or a bool tensor, got a {use_nearest.dtype} tensor")
-        _check_shape(use_nearest, (B,), "use_nearest")
+        check_shape(use_nearest, (B,), "use_nearest")
     elif not isinstance(use_nearest, (bool, np.bool_)):
         raise TypeError(f"use_nearest must be a bool or a (B,) bool tensor, got {type(use_nearest).__name__}")
 
@@ -470,12 +492,12 @@ def _masked_l1_per_channel(pred, target, weight):
 
 
 def _check_maps(pred, target, name_pred: str, name_target: str, channels: int | None):
-    _check_tensor(pred, name_pred)
-    _check_tensor(target, name_target)
+    check_tensor(pred, name_pred)
+    check_tensor(target, name_target)
     if channels is None:
-        _check_shape(pred, (None, None, None, None), name_pred)
+        check_shape(pred, (None, None, None, None), name_pred)
     else:
-        _check_shape(pred, (None, channels, None, None), name_pred)
+        check_shape(pred, (None, channels, None, None), name_pred)
     if pred.shape != target.shape:
         raise ValueError(
             f"{name_target} must have the shape of {name_pred} {tuple(pred.shape)}, got {tuple(target.shape)}"
@@ -502,7 +524,7 @@ def abc_loss(pred: torch.Tensor, target: torch.Tensor, mask: torch.Tensor, reduc
         A scalar, or (B,) for ``reduction="none"``; units of the inputs.
     """
     _check_maps(pred, target, "pred", "target", 3)
-    _check_reduction(reduction)
+    check_choice(reduction, "reduction", REDUCTIONS)
     B, _, h, w = pred.shape
     weight = _as_weight(mask, "mask", B, None, (h, w))
     dtype = _compute_dtype(pred, target)
@@ -521,8 +543,8 @@ def normals_valid(normals: torch.Tensor) -> torch.Tensor:
         (B, 3, h, w) bool, the same for the three channels — a ``valid`` block for
         :func:`depth_loss`.
     """
-    _check_tensor(normals, "normals")
-    _check_shape(normals, (None, 3, None, None), "normals")
+    check_tensor(normals, "normals")
+    check_shape(normals, (None, 3, None, None), "normals")
     return (normals != 0).any(dim=1, keepdim=True).expand_as(normals)
 
 
@@ -556,7 +578,7 @@ def depth_loss(
         A scalar, or (B,) for ``reduction="none"``.
     """
     _check_maps(pred, target, "pred", "target", None)
-    _check_reduction(reduction)
+    check_choice(reduction, "reduction", REDUCTIONS)
     B, K, h, w = pred.shape
     if K == 0:
         raise ValueError("pred must have at least one channel (K >= 1)")
@@ -618,16 +640,13 @@ def lambda0_schedule(
     Returns:
         λ0 as a float.
     """
-    if isinstance(epoch, bool) or not isinstance(epoch, (int, np.integer)):
-        raise TypeError(f"epoch must be an int (0-based), got {type(epoch).__name__}")
-    if epoch < 0:
-        raise ValueError(f"epoch must be >= 0 (0-based), got {epoch}")
+    check_integer(epoch, "epoch", 0, unit=" (0-based)")
     if isinstance(milestones, (str, bytes)) or not isinstance(milestones, Sequence):
         raise TypeError(f"milestones must be a sequence of ints, got {type(milestones).__name__}")
     if isinstance(values, (str, bytes)) or not isinstance(values, Sequence):
         raise TypeError(f"values must be a sequence of numbers, got {type(values).__name__}")
     ms = list(milestones)
-    if any(isinstance(m, bool) or not isinstance(m, (int, np.integer)) or m < 0 for m in ms):
+    if any(not is_int(m) or m < 0 for m in ms):
         raise ValueError(f"milestones must be non-negative ints, got {ms}")
     if any(b <= a for a, b in zip(ms, ms[1:])):
         raise ValueError(f"milestones must be strictly increasing, got {ms}")

@@ -16,6 +16,8 @@ from __future__ import annotations
 
 import numpy as np
 
+from uni6d.geometry.checks import check_integer
+
 __all__ = ["auc", "auc_exact", "accuracy_within", "accuracy_curve"]
 
 
@@ -146,10 +148,7 @@ def accuracy_curve(distances, max_distance: float = 0.1, num_thresholds: int = 1
     """
     d = _check_distances(distances)
     max_distance = _check_max_distance(max_distance)
-    if isinstance(num_thresholds, bool) or not isinstance(num_thresholds, (int, np.integer)):
-        raise TypeError(f"num_thresholds must be an int, got {type(num_thresholds).__name__}")
-    if num_thresholds < 2:
-        raise ValueError(f"num_thresholds must be >= 2, got {num_thresholds}")
+    check_integer(num_thresholds, "num_thresholds", 2)
     thresholds = np.linspace(0.0, max_distance, int(num_thresholds))
     counts = np.searchsorted(np.sort(d), thresholds, side="right")
     return thresholds, counts / d.size

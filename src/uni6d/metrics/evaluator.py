@@ -16,8 +16,9 @@ from collections.abc import Hashable, Iterable, Mapping
 
 import numpy as np
 
+from uni6d.geometry.checks import check_integer, check_point_set
 from uni6d.metrics.accuracy import accuracy_within, auc
-from uni6d.metrics.pose_errors import _check_points, add, add_s
+from uni6d.metrics.pose_errors import add, add_s
 
 __all__ = ["PoseEvaluator"]
 
@@ -25,9 +26,7 @@ _ERROR_NAMES = ("add", "add_s", "add_or_add_s")
 
 
 def _as_obj_id(obj_id, name: str = "obj_id") -> int:
-    if isinstance(obj_id, bool) or not isinstance(obj_id, (int, np.integer)):
-        raise TypeError(f"{name} must be an int, got {type(obj_id).__name__} {obj_id!r}")
-    return int(obj_id)
+    return check_integer(obj_id, name, show_value=True)
 
 
 class PoseEvaluator:
@@ -63,7 +62,7 @@ class PoseEvaluator:
         for oid, pts in model_points.items():
             oid = _as_obj_id(oid, "model_points key")
             try:
-                self._points[oid] = _check_points(pts)
+                self._points[oid] = check_point_set(pts, "points")
             except (ValueError, TypeError) as exc:
                 raise type(exc)(f"model_points[{oid}]: {exc}") from exc
         ids = sorted(self._points)

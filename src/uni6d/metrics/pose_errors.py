@@ -28,7 +28,8 @@ import numpy as np
 from scipy.spatial import cKDTree
 
 from uni6d.geometry.checks import as_float64_array as _as_float_array
-from uni6d.geometry.checks import check_intrinsics, check_point_set
+from uni6d.geometry.checks import check_finite, check_intrinsics, check_point_set
+from uni6d.geometry.rotations import geodesic_angle, project_to_so3
 
 __all__ = [
     "add",
@@ -49,17 +50,9 @@ _MAX_CHUNK_ELEMENTS = 1 << 20
 
 
 # ----------------------------------------------------------------------------- checks
-def _check_finite(arr: np.ndarray, name: str, hint: str = "") -> None:
-    if not np.all(np.isfinite(arr)):
-        n_bad = int(np.sum(~np.isfinite(arr)))
-        raise ValueError(f"{name} must be finite, got {n_bad} non-finite value(s){hint}")
 
 
 _POSE_HINT = " — record a missed detection as an infinite error (PoseEvaluator.add_miss), not a NaN pose"
-
-
-def _check_points(points) -> np.ndarray:
-    return check_point_set(points, "points")
 
 
 def _check_poses(R_est, t_est, R_gt, t_gt):
@@ -93,14 +86,14 @@ def _check_poses(R_est, t_est, R_gt, t_gt):
     else:
         R_est, R_gt, t_est, t_gt = R_est[None], R_gt[None], t_est[None], t_gt[None]
     for name, arr in (("R_est", R_est), ("t_est", t_est), ("R_gt", R_gt), ("t_gt", t_gt)):
-        _check_finite(arr, name, _POSE_HINT)
+        check_finite(arr, name, _POSE_HINT)
     return R_est, t_est, R_gt, t_gt, batched
 
 
 def _check_K(K, batch: int, batched: bool) -> np.ndarray:
     """Returns K as (B, 3, 3) float64."""
     K_arr = _as_float_array(K, "K")
-    _check_finite(K_arr, "K")
+    check_finite(K_arr, "K")
     if K_arr.shape == (3, 3):
         return np.broadcast_to(check_intrinsics(K_arr, "K"), (batch, 3, 3))
     if batched and K_arr.shape == (batch, 3, 3):
@@ -149,8 +142,8 @@ def stack_symmetries(syms) -> tuple[np.ndarray, np.ndarray]:
         raise ValueError(f"syms R must have shape (S, 3, 3) with S >= 1, got {R_s.shape}")
     if t_s.shape != (R_s.shape[0], 3):
         raise ValueError(f"syms t must have shape ({R_s.shape[0]}, 3) in metres, got {t_s.shape}")
-    _check_finite(R_s, "syms R")
-    _check_finite(t_s, "syms t")
+    check_finite(R_s, "syms R")
+    check_finite(t_s, "syms t")
     return R_s, t_s
 
 
@@ -202,7 +195,7 @@ def add(points, R_est, t_est, R_gt, t_gt):
     Returns:
         Metres: a float for one pose, an ndarray (B,) for a batch.
     """
-    pts = _check_points(points)
+    pts = check_point_set(points, "points")
     R_est, t_est, R_gt, t_gt, batched = _check_poses(R_est, t_est, R_gt, t_gt)
     diff = _transform(pts, R_est, t_est) - _transform(pts, R_gt, t_gt)
     return _finish(np.linalg.norm(diff, axis=-1).mean(axis=-1), batched)
@@ -224,7 +217,7 @@ def add_s(points, R_est, t_est, R_gt, t_gt):
     Returns:
         Metres: a float for one pose, an ndarray (B,) for a batch.
     """
-    pts = _check_points(points)
+    pts = check_point_set(points, "points")
     R_est, t_est, R_gt, t_gt, batched = _check_poses(R_est, t_est, R_gt, t_gt)
     pts_est = _transform(pts, R_est, t_est)
     pts_gt = _transform(pts, R_gt, t_gt)
@@ -259,8 +252,8 @@ def _check_rotation_pair(R_est, R_gt):
             raise ValueError(f"{name} must have shape (3, 3) or (B, 3, 3), got {R.shape}")
     if R_est.shape != R_gt.shape:
         raise ValueError(f"R_est and R_gt must have the same shape, got {R_est.shape} and {R_gt.shape}")
-    _check_finite(R_est, "R_est", _POSE_HINT)
-    _check_finite(R_gt, "R_gt", _POSE_HINT)
+    check_finite(R_est, "R_est", _POSE_HINT)
+    check_finite(R_gt, "R_gt", _POSE_HINT)
     return R_est, R_gt
 
 
@@ -303,8 +296,8 @@ def translation_error(t_est, t_gt):
             raise ValueError(f"{name} must have shape (3,) or (B, 3) in metres, got {t.shape}{hint}")
     if t_est.shape != t_gt.shape:
         raise ValueError(f"t_est and t_gt must have the same shape, got {t_est.shape} and {t_gt.shape}")
-    _check_finite(t_est, "t_est", _POSE_HINT)
-    _check_finite(t_gt, "t_gt", _POSE_HINT)
+    check_finite(t_est, "t_est", _POSE_HINT)
+    check_finite(t_gt, "t_gt", _POSE_HINT)
     err = np.linalg.norm(t_est - t_gt, axis=-1)
     return np.asarray(err, dtype=np.float64) if t_est.ndim == 2 else float(err)
 
@@ -326,7 +319,7 @@ def mssd(points, R_est, t_est, R_gt, t_gt, syms=None):
     Returns:
         Metres: a float for one pose, an ndarray (B,) for a batch.
     """
-    pts = _check_points(points)
+    pts = check_point_set(points, "points")
     R_est, t_est, R_gt, t_gt, batched = _check_poses(R_est, t_est, R_gt, t_gt)
     R_s, t_s = stack_symmetries(syms)
     out = np.empty(R_est.shape[0])
@@ -356,7 +349,7 @@ def mspd(points, R_est, t_est, R_gt, t_gt, K, syms=None):
     Returns:
         Pixels: a float for one pose, an ndarray (B,) for a batch.
     """
-    pts = _check_points(points)
+    pts = check_point_set(points, "points")
     R_est, t_est, R_gt, t_gt, batched = _check_poses(R_est, t_est, R_gt, t_gt)
     Ks = _check_K(K, R_est.shape[0], batched)
     R_s, t_s = stack_symmetries(syms)
@@ -386,7 +379,7 @@ def proj(points, R_est, t_est, R_gt, t_gt, K):
     Returns:
         Pixels: a float for one pose, an ndarray (B,) for a batch.
     """
-    pts = _check_points(points)
+    pts = check_point_set(points, "points")
     R_est, t_est, R_gt, t_gt, batched = _check_poses(R_est, t_est, R_gt, t_gt)
     Ks = _check_K(K, R_est.shape[0], batched)
     uv_est = _project(_transform(pts, R_est, t_est), Ks)
@@ -402,14 +395,9 @@ def rotation_spread(rotations: dict[int, list]) -> dict[int, float]:
     gets the same rotation (a collapsed RT head), the test set's own spread (``gt_rotations``)
     when the rotations are right.
     """
-    import numpy as np
-
-    from uni6d.geometry.rotations import geodesic_angle
-
     spread = {}
     for obj_id, Rs in sorted(rotations.items()):
         Rs = np.asarray(Rs, float).reshape(-1, 3, 3)
-        U, _, Vt = np.linalg.svd(Rs.mean(0))
-        mean = U @ np.diag([1.0, 1.0, np.linalg.det(U @ Vt)]) @ Vt
+        mean = project_to_so3(Rs.mean(0))
         spread[int(obj_id)] = float(np.degrees(np.median(geodesic_angle(np.broadcast_to(mean, Rs.shape), Rs))))
     return spread

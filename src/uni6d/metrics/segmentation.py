@@ -39,6 +39,7 @@ from pycocotools.coco import COCO
 from pycocotools.cocoeval import COCOeval
 from scipy.optimize import linear_sum_assignment
 
+from uni6d.geometry.checks import check_choice, check_integer
 from uni6d.structures import Detections, FrameAnnotation, RGBDFrame, box_from_mask, encode_mask_rle
 
 __all__ = ["mask_iou_matrix", "match_instances", "SegEvaluator"]
@@ -48,9 +49,7 @@ _AP_KEYS = ("box_ap", "box_ap50", "box_ap75", "mask_ap", "mask_ap50", "mask_ap75
 
 
 def _as_obj_id(value, name: str) -> int:
-    if isinstance(value, bool) or not isinstance(value, (int, np.integer)):
-        raise TypeError(f"{name} must be an int, got {type(value).__name__} {value!r}")
-    return int(value)
+    return check_integer(value, name, show_value=True)
 
 
 def _as_mask_stack(masks, name: str) -> np.ndarray:
@@ -115,8 +114,7 @@ def match_instances(
         gt_to_det: (N,) int64 index of the matched detection, -1 when unmatched.
         gt_iou: (N,) float64 IoU fraction of the match, 0 when unmatched.
     """
-    if method not in _MATCHING:
-        raise ValueError(f"method must be one of {_MATCHING}, got {method!r}")
+    check_choice(method, "method", _MATCHING)
     iou = np.asarray(iou, dtype=np.float64)
     if iou.ndim != 2:
         raise ValueError(f"iou must have shape (N, M), got {iou.shape}")
@@ -194,8 +192,7 @@ class SegEvaluator:
         names: Mapping[int, str] | None = None,
         matching: str = "hungarian",
     ) -> None:
-        if matching not in _MATCHING:
-            raise ValueError(f"matching must be one of {_MATCHING}, got {matching!r}")
+        check_choice(matching, "matching", _MATCHING)
         self.matching = matching
         self._allowed = None if obj_ids is None else {_as_obj_id(o, "obj_ids entry") for o in obj_ids}
         if names is not None and not isinstance(names, Mapping):

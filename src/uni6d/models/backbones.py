@@ -22,6 +22,7 @@ from torchvision.models import MobileNetV3, ResNet
 from torchvision.models.detection.backbone_utils import BackboneWithFPN
 from torchvision.ops import FrozenBatchNorm2d
 
+from uni6d.config.common import NORMS
 from uni6d.config.pose import PoseModelConfig
 from uni6d.config.seg import SegModelConfig
 
@@ -375,9 +376,6 @@ def load_pretrained_state(
         skipped=tuple(skipped),
         missing=tuple(k for k in target if k not in used),
     )
-
-
-NORMS = ("batch", "group", "frozen")
 
 
 def norm_layer(norm: str, *, eps: float | None = None) -> Callable[[int], nn.Module]:

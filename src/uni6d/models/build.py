@@ -1,10 +1,11 @@
-"""The one place a config becomes modules (STYLE: composition).
+"""The one place a config becomes modules (STYLE: composition), and the one place a step-2
+config's ``method`` chooses the network (:func:`build_pose_network`).
 
-Sections: shared parts (normalisation layers, local pretrained weights), step 1
-(:func:`build_seg_model`, SPEC §2.2), step 2 (:func:`build_pose_model`, SPEC §2.3), the Uni6D
-baseline (:func:`build_uni6d_model`, SPEC §2.6). The model
-classes themselves never read files; the one file this module reads is the local ``.pth`` a
-config names as ``pretrained``.
+Sections: shared parts, step 1 (:func:`build_seg_model`, SPEC §2.2), step 2
+(:func:`build_pose_model`, SPEC §2.3), the Uni6D baseline (:func:`build_uni6d_model`, SPEC §2.6),
+the step-2 network of a config. The backbones, their normalisation layers and the loading of local
+pretrained weights are :mod:`uni6d.models.backbones`. The model classes themselves never read
+files; the one file this module reads is the local ``.pth`` a config names as ``pretrained``.
 """
 
 from __future__ import annotations
@@ -15,8 +16,8 @@ from collections.abc import Sequence
 from torch import nn
 
 from uni6d._compat import moved_names
-from uni6d.config.common import InputConfig
-from uni6d.config.pose import PoseModelConfig
+from uni6d.config.common import BACKBONES, InputConfig
+from uni6d.config.pose import PoseConfig, PoseModelConfig
 from uni6d.config.seg import SegConfig, SegModelConfig
 from uni6d.geometry.input_maps import InputSpec
 from uni6d.models.backbones import _backbone, load_pretrained
@@ -33,11 +34,18 @@ from uni6d.models.segmentation.maskrcnn import (
 from .pose.network import ChannelNormalisation, MultiLevelRoIAlign, PoseNet, pose_channel_normalisation
 from .pose.uni6d_net import Uni6DNet
 
-__all__ = ["SEG_BACKBONES", "SEG_GROUPS", "build_seg_model", "build_pose_model", "build_uni6d_model"]
+__all__ = [
+    "SEG_BACKBONES",
+    "SEG_GROUPS",
+    "build_seg_model",
+    "build_pose_model",
+    "build_uni6d_model",
+    "build_pose_network",
+]
 
 logger = logging.getLogger(__name__)
 
-SEG_BACKBONES = ("resnet18", "resnet34", "resnet50", "mobilenet_v3_large")
+SEG_BACKBONES = BACKBONES  # the config types spell the choice
 SEG_GROUPS = ("rgb", "depth", "uv")  # the input groups the step-1 detector takes (SPEC §2.2)
 
 
@@ -64,6 +72,23 @@ def _check_num_classes(num_classes: object) -> int:
     if isinstance(num_classes, bool) or not isinstance(num_classes, int) or num_classes < 1:
         raise ValueError(f"num_classes must be an int >= 1 (object classes, labels 1..K), got {num_classes!r}")
     return num_classes
+
+
+def _roi_pool(p: PoseModelConfig) -> MultiLevelRoIAlign:
+    """The aligned RoIAlign the pose heads read (both step-2 networks)."""
+    return MultiLevelRoIAlign(output_size=p.roi_size, sampling_ratio=2, canonical_scale=p.roi_canonical_scale)
+
+
+def _rt_head(p: PoseModelConfig, width: int, k: int) -> RTHead:
+    """The class-specific rotation + translation head of ``k`` classes on ``width``-channel RoI features."""
+    return RTHead(
+        width, k, p.roi_size, conv_channels=p.rt_conv_channels, fc_channels=p.rt_fc_channels, norm=p.rt_head_norm
+    )
+
+
+def _abc_head(p: PoseModelConfig, width: int, num_classes: int) -> AbcHead | None:
+    """The abc head on ``width``-channel RoI features, or None when ``p.abc`` is off."""
+    return AbcHead(width, num_classes, p.abc_head_layers, p.abc_head_channels) if p.abc else None
 
 
 # --------------------------------------------------------------------------------------------
@@ -139,7 +164,11 @@ def build_seg_model(cfg: SegConfig, num_classes: int) -> RGBDMaskRCNN:
 # step 2: the pose network
 # --------------------------------------------------------------------------------------------
 def build_pose_model(
-    model_cfg: PoseModelConfig, input_spec_or_channels: InputSpec | InputConfig | Sequence[str], num_classes: int
+    model_cfg: PoseModelConfig,
+    input_spec_or_channels: InputSpec | InputConfig | Sequence[str],
+    num_classes: int,
+    *,
+    mask_rois: bool = False,
 ) -> PoseNet:
     """The step-2 network of a config (SPEC §2.3), with ``model_cfg.pretrained`` loaded into the
     backbone.
@@ -154,6 +183,8 @@ def build_pose_model(
         input_spec_or_channels: the input channels: an ``InputSpec``, an ``InputConfig`` or the
             channel names themselves (``InputSpec.channels``).
         num_classes: K object classes (labels 1..K).
+        mask_rois: at feature level, mask the RoI features with the instances' masks
+            (``instance.apply_mask``; :class:`PoseNet`'s ``mask_rois``).
 
     Returns:
         A :class:`PoseNet` in training mode.
@@ -177,21 +208,16 @@ def build_pose_model(
     model = PoseNet(
         normalise=ChannelNormalisation(mean, std),
         backbone=backbone,
-        roi_pool=MultiLevelRoIAlign(output_size=m.roi_size, sampling_ratio=2, canonical_scale=m.roi_canonical_scale),
+        roi_pool=_roi_pool(m),
         denoiser=denoiser,
-        rt_head=RTHead(
-            width,
-            num_classes,
-            m.roi_size,
-            conv_channels=m.rt_conv_channels,
-            fc_channels=m.rt_fc_channels,
-            norm=m.rt_head_norm,
-        ),
+        # built in this order (rt, aux, abc): the seeded initial weights of every config stay the same
+        rt_head=_rt_head(m, width, num_classes),
         aux_head=AuxReconstructionHead(width, m.aux_targets) if m.aux_targets else None,
-        abc_head=AbcHead(width, num_classes, m.abc_head_layers, m.abc_head_channels) if m.abc else None,
+        abc_head=_abc_head(m, width, num_classes),
         channels=channels,
         translation_mode=m.translation,
         denoising_level=m.denoising_level,
+        mask_rois=mask_rois,
     )
     if m.pretrained:
         load_pretrained(model.backbone, m.pretrained, channels)
@@ -239,21 +265,35 @@ def build_uni6d_model(
     if detector_cfg.backbone not in SEG_BACKBONES:
         raise ValueError(f"detector_cfg.backbone must be one of {SEG_BACKBONES}, got {detector_cfg.backbone!r}")
     detector = _detector(detector_cfg, channels, pose_channel_normalisation(channels), num_classes)
-    p, width = pose_cfg, detector_cfg.fpn_channels
+    width = detector_cfg.fpn_channels
     return Uni6DNet(
         detector=detector,
-        roi_pool=MultiLevelRoIAlign(output_size=p.roi_size, sampling_ratio=2, canonical_scale=p.roi_canonical_scale),
-        rt_head=RTHead(
-            width,
-            num_classes,
-            p.roi_size,
-            conv_channels=p.rt_conv_channels,
-            fc_channels=p.rt_fc_channels,
-            norm=p.rt_head_norm,
-        ),
-        abc_head=AbcHead(width, num_classes, p.abc_head_layers, p.abc_head_channels) if p.abc else None,
-        translation_mode=p.translation,
+        roi_pool=_roi_pool(pose_cfg),
+        rt_head=_rt_head(pose_cfg, width, num_classes),
+        abc_head=_abc_head(pose_cfg, width, num_classes),
+        translation_mode=pose_cfg.translation,
     )
+
+
+# --------------------------------------------------------------------------------------------
+# the step-2 network of a config
+# --------------------------------------------------------------------------------------------
+def build_pose_network(cfg: PoseConfig, num_classes: int) -> PoseNet | Uni6DNet:
+    """The step-2 network of a config: a :class:`PoseNet` (``method: uni6dv2``) or a
+    :class:`Uni6DNet` (``method: uni6d``). Both implement
+    :class:`~uni6d.models.pose.protocol.PoseNetwork`, so no caller asks which one it got.
+
+    Args:
+        cfg: the step-2 config (its ``input``, ``model``; ``detector`` for Uni6D;
+            ``instance.apply_mask`` for a feature-level PoseNet).
+        num_classes: K object classes (labels 1..K).
+
+    Returns:
+        The network in training mode.
+    """
+    if cfg.method == "uni6d":
+        return build_uni6d_model(cfg.detector, cfg.model, cfg.input, num_classes)
+    return build_pose_model(cfg.model, cfg.input, num_classes, mask_rois=cfg.instance.apply_mask)
 
 
 # names that moved in 0.2 (issue 22); the old paths go in the next release

@@ -44,7 +44,7 @@ from dataclasses import dataclass, field
 import cv2
 import numpy as np
 
-from uni6d.geometry.checks import check_intrinsics, check_point_set
+from uni6d.geometry.checks import check_int, check_integer, check_intrinsics, check_point_set, check_positive_int
 from uni6d.render import Light, RenderObject, RenderOutput
 
 __all__ = ["NEAR_M", "FAR_M", "PybulletRenderer"]
@@ -118,8 +118,7 @@ class PybulletRenderer:
     ) -> None:
         if not (math.isfinite(near_m) and math.isfinite(far_m) and 0 < near_m < far_m):
             raise ValueError(f"need 0 < near_m < far_m (metres), got near_m={near_m!r}, far_m={far_m!r}")
-        if isinstance(max_inline_vertices, bool) or not isinstance(max_inline_vertices, int) or max_inline_vertices < 3:
-            raise ValueError(f"max_inline_vertices must be an int >= 3, got {max_inline_vertices!r}")
+        check_int(max_inline_vertices, "max_inline_vertices", 3, numpy_ints=False)
         import pybullet  # imported here: it prints its build time on import
 
         self._p = pybullet
@@ -202,9 +201,7 @@ class PybulletRenderer:
             double_sided: also render back faces (for meshes with inconsistent winding).
         """
         cid = self._cid()
-        if isinstance(mesh_id, bool) or not isinstance(mesh_id, (int, np.integer)):
-            raise TypeError(f"mesh_id must be an int, got {type(mesh_id).__name__}")
-        mesh_id = int(mesh_id)
+        mesh_id = check_integer(mesh_id, "mesh_id")
         if mesh_id in self._meshes:
             raise ValueError(f"mesh_id {mesh_id} is already registered; use a new id for a different mesh")
         vertices = check_point_set(vertices, "vertices")
@@ -390,8 +387,7 @@ class PybulletRenderer:
             if not isinstance(obj, Sequence) or len(obj) != 3:
                 raise ValueError(f"objects[{i}] must be (mesh_id, R_m2c (3, 3), t_m2c (3,)), got {obj!r}")
             mesh_id, R, t = obj
-            if isinstance(mesh_id, bool) or not isinstance(mesh_id, (int, np.integer)):
-                raise TypeError(f"objects[{i}] mesh_id must be an int, got {type(mesh_id).__name__}")
+            check_integer(mesh_id, f"objects[{i}] mesh_id")
             if int(mesh_id) not in self._meshes:
                 raise KeyError(
                     f"objects[{i}]: mesh_id {int(mesh_id)} is not registered (known: {list(self.mesh_ids)}); call add_mesh first"
@@ -521,10 +517,7 @@ class PybulletRenderer:
 # --------------------------------------------------------------------------------------
 def _check_camera(K, width, height) -> tuple[np.ndarray, int, int]:
     K = check_intrinsics(K, "K")
-    for name, value in (("width", width), ("height", height)):
-        if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value <= 0:
-            raise ValueError(f"{name} must be a positive int (pixels), got {value!r}")
-    return K, int(width), int(height)
+    return K, check_positive_int(width, "width", " (pixels)"), check_positive_int(height, "height", " (pixels)")
 
 
 def _check_faces(faces, n_vertices: int) -> np.ndarray:

@@ -47,6 +47,7 @@ from typing import Any
 import numpy as np
 
 from uni6d.files import write_text_atomic
+from uni6d.geometry.checks import check_choice, is_int
 from uni6d.synth.noise import (
     PhotometricNoiseConfig,
     SensorNoiseConfig,
@@ -78,10 +79,6 @@ _CONFIG_FORMAT = "uni6d-synth/1"
 _TMP_PREFIX = ".tmp-"
 _SPLIT_NAME = re.compile(r"^[a-z][a-z0-9_]*$")
 _MAX_SCENE_ID = 999_999  # six digits
-
-
-def _is_int(value: Any) -> bool:
-    return isinstance(value, (int, np.integer)) and not isinstance(value, (bool, np.bool_))
 
 
 # --------------------------------------------------------------------------------------
@@ -121,7 +118,7 @@ class SplitConfig:
             raise ValueError(f"SplitConfig.domain must be one of {DOMAINS}, got {self.domain!r}")
         for name, lo in (("n_scenes", 0), ("views_per_scene", 1), ("first_scene_id", 0)):
             value = getattr(self, name)
-            if not (_is_int(value) and lo <= value <= _MAX_SCENE_ID):
+            if not (is_int(value) and lo <= value <= _MAX_SCENE_ID):
                 raise ValueError(f"SplitConfig.{name} must be an int in [{lo}, {_MAX_SCENE_ID}], got {value!r}")
         if self.first_scene_id + self.n_scenes - 1 > _MAX_SCENE_ID:
             raise ValueError(f"SplitConfig {self.name!r}: scene ids must stay below {_MAX_SCENE_ID + 1} (six digits)")
@@ -174,7 +171,7 @@ class SynthConfig:
     targets_min_visib_fract: float = 0.1
 
     def __post_init__(self) -> None:
-        if not (_is_int(self.seed) and 0 <= self.seed < 2**63):
+        if not (is_int(self.seed) and 0 <= self.seed < 2**63):
             raise ValueError(f"SynthConfig.seed must be an int in [0, 2^63), got {self.seed!r}")
         for name, cls in (
             ("camera", CameraConfig),
@@ -236,8 +233,7 @@ def synth_preset(name: str, seed: int | None = None) -> SynthConfig:
       200 ``train_real`` and 100 ``test`` frames, no ``test_far``; the full ``uni6d demo``
       generates it in about a minute.
     """
-    if name not in SYNTH_PRESETS:
-        raise ValueError(f"preset must be one of {SYNTH_PRESETS}, got {name!r}")
+    check_choice(name, "preset", SYNTH_PRESETS)
     near = ViewConfig(distance_m=(0.45, 0.85))
     far = ViewConfig(distance_m=(0.95, 1.25))
     if name == "tiny":
@@ -576,9 +572,9 @@ def generate_dataset(
     start = time.perf_counter()
     if not isinstance(config, SynthConfig):
         raise TypeError(f"config must be a SynthConfig (see synth_preset), got {type(config).__name__}")
-    if not (_is_int(workers) and workers >= 1):
+    if not (is_int(workers) and workers >= 1):
         raise ValueError(f"workers must be an int >= 1, got {workers!r}")
-    if max_new_scenes is not None and not (_is_int(max_new_scenes) and max_new_scenes >= 0):
+    if max_new_scenes is not None and not (is_int(max_new_scenes) and max_new_scenes >= 0):
         raise ValueError(f"max_new_scenes must be None or an int >= 0, got {max_new_scenes!r}")
     objects = default_object_set() if objects is None else list(objects)
     for k, obj in enumerate(objects):

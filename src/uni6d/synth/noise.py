@@ -67,13 +67,12 @@ Conventions: OpenCV camera frame, metres, pixel centres at integer (u, v), depth
 from __future__ import annotations
 
 import math
-import numbers
 from dataclasses import dataclass
 
 import cv2
 import numpy as np
 
-from uni6d.geometry.checks import check_depth_m, check_intrinsics
+from uni6d.geometry.checks import check_depth_m, check_intrinsics, check_rng, is_int, is_real
 
 __all__ = [
     "SensorNoiseConfig",
@@ -94,14 +93,6 @@ _QUANTISATIONS = ("mm", "disparity", "none")
 # --------------------------------------------------------------------------------------
 def _field_error(owner: str, name: str, expected: str, value) -> ValueError:
     return ValueError(f"{owner}.{name} must be {expected}, got {value!r}")
-
-
-def _is_number(value) -> bool:
-    return isinstance(value, numbers.Real) and not isinstance(value, (bool, np.bool_))
-
-
-def _is_int(value) -> bool:
-    return isinstance(value, numbers.Integral) and not isinstance(value, (bool, np.bool_))
 
 
 @dataclass(frozen=True)
@@ -165,33 +156,29 @@ class SensorNoiseConfig:
         own = "SensorNoiseConfig"
         for name in ("axial_a_m", "axial_b_per_m", "axial_angle_coeff", "lateral_sigma_px", "lateral_angle_coeff_px"):
             value = getattr(self, name)
-            if not (_is_number(value) and math.isfinite(value) and value >= 0):
+            if not (is_real(value) and math.isfinite(value) and value >= 0):
                 raise _field_error(own, name, "a finite number >= 0", value)
-        if not (_is_number(self.axial_z0_m) and math.isfinite(self.axial_z0_m)):
+        if not (is_real(self.axial_z0_m) and math.isfinite(self.axial_z0_m)):
             raise _field_error(own, "axial_z0_m", "a finite number (metres)", self.axial_z0_m)
         if not isinstance(self.use_incidence_angle, (bool, np.bool_)):
             raise _field_error(own, "use_incidence_angle", "a bool", self.use_incidence_angle)
         for name in ("axial_angle_from_rad", "max_incidence_rad", "edge_angle_rad", "grazing_angle_rad"):
             value = getattr(self, name)
-            if not (_is_number(value) and 0 < value < math.pi / 2):
+            if not (is_real(value) and 0 < value < math.pi / 2):
                 raise _field_error(own, name, "an angle in radians in (0, pi/2)", value)
         for name in ("edge_dropout_prob", "grazing_dropout_prob", "speckle_prob"):
             value = getattr(self, name)
-            if not (_is_number(value) and 0 <= value <= 1):
+            if not (is_real(value) and 0 <= value <= 1):
                 raise _field_error(own, name, "a probability in [0, 1]", value)
         for name in ("lateral_band_px", "edge_dropout_band_px"):
             value = getattr(self, name)
-            if not (_is_int(value) and 0 <= value <= 64):
+            if not (is_int(value) and 0 <= value <= 64):
                 raise _field_error(own, name, "an int in [0, 64] (pixels)", value)
         count = _pair(self.hole_count)
-        if count is None or not all(_is_int(c) for c in count) or not 0 <= count[0] <= count[1]:
+        if count is None or not all(is_int(c) for c in count) or not 0 <= count[0] <= count[1]:
             raise _field_error(own, "hole_count", "two ints (lo, hi) with 0 <= lo <= hi", self.hole_count)
         radius = _pair(self.hole_radius_px)
-        if (
-            radius is None
-            or not all(_is_number(r) and math.isfinite(r) for r in radius)
-            or not 0 < radius[0] <= radius[1]
-        ):
+        if radius is None or not all(is_real(r) and math.isfinite(r) for r in radius) or not 0 < radius[0] <= radius[1]:
             raise _field_error(
                 own, "hole_radius_px", "two numbers (lo, hi) with 0 < lo <= hi (pixels)", self.hole_radius_px
             )
@@ -202,11 +189,11 @@ class SensorNoiseConfig:
             raise _field_error(own, "quantisation", f"one of {_QUANTISATIONS}", self.quantisation)
         for name in ("quantisation_step_m", "disparity_baseline_m", "disparity_step_px"):
             value = getattr(self, name)
-            if not (_is_number(value) and math.isfinite(value) and value > 0):
+            if not (is_real(value) and math.isfinite(value) and value > 0):
                 raise _field_error(own, name, "a finite number > 0", value)
-        if not (_is_number(self.min_depth_m) and math.isfinite(self.min_depth_m) and self.min_depth_m >= 0):
+        if not (is_real(self.min_depth_m) and math.isfinite(self.min_depth_m) and self.min_depth_m >= 0):
             raise _field_error(own, "min_depth_m", "a finite number >= 0 (metres)", self.min_depth_m)
-        if not (_is_number(self.max_depth_m) and self.max_depth_m > self.min_depth_m):
+        if not (is_real(self.max_depth_m) and self.max_depth_m > self.min_depth_m):
             raise _field_error(
                 own, "max_depth_m", f"a number > min_depth_m = {self.min_depth_m!r} (metres)", self.max_depth_m
             )
@@ -272,11 +259,11 @@ class PhotometricNoiseConfig:
         own = "PhotometricNoiseConfig"
         for name in ("read_noise_sigma", "shot_noise_gain", "channel_gain_sigma", "defocus_sigma_px"):
             value = getattr(self, name)
-            if not (_is_number(value) and math.isfinite(value) and value >= 0):
+            if not (is_real(value) and math.isfinite(value) and value >= 0):
                 raise _field_error(own, name, "a finite number >= 0", value)
-        if not (_is_int(self.motion_blur_px) and 0 <= self.motion_blur_px <= 255):
+        if not (is_int(self.motion_blur_px) and 0 <= self.motion_blur_px <= 255):
             raise _field_error(own, "motion_blur_px", "an int in [0, 255] (pixels)", self.motion_blur_px)
-        if self.jpeg_quality is not None and not (_is_int(self.jpeg_quality) and 1 <= self.jpeg_quality <= 100):
+        if self.jpeg_quality is not None and not (is_int(self.jpeg_quality) and 1 <= self.jpeg_quality <= 100):
             raise _field_error(own, "jpeg_quality", "None or an int in [1, 100]", self.jpeg_quality)
 
     @classmethod
@@ -290,9 +277,6 @@ class PhotometricNoiseConfig:
 # --------------------------------------------------------------------------------------
 # checks
 # --------------------------------------------------------------------------------------
-def _check_rng(rng) -> None:
-    if not isinstance(rng, np.random.Generator):
-        raise TypeError(f"rng must be a numpy.random.Generator (np.random.default_rng(seed)), got {type(rng).__name__}")
 
 
 def _check_config(config, cls) -> None:
@@ -541,7 +525,7 @@ def apply_depth_noise(
     """
     depth_m = check_depth_m(depth_m)
     K = check_intrinsics(K)
-    _check_rng(rng)
+    check_rng(rng)
     _check_config(config, SensorNoiseConfig)
     if normals is not None:
         normals = _check_normals(normals, depth_m.shape)
@@ -693,7 +677,7 @@ def apply_photometric_noise(
         raise ValueError(f"rgb must have shape (H, W, 3), got {rgb.shape}")
     if rgb.dtype != np.uint8:
         raise TypeError(f"rgb must be uint8 (0-255), got {rgb.dtype}")
-    _check_rng(rng)
+    check_rng(rng)
     _check_config(config, PhotometricNoiseConfig)
     cfg = config
     image = rgb.astype(np.float32)
@@ -769,7 +753,7 @@ def depth_noise_stats(clean_m: np.ndarray, noisy_m: np.ndarray, bins: int | np.n
     clean = clean_m.astype(np.float64).ravel()
     noisy = noisy_m.astype(np.float64).ravel()
     clean_ok = np.isfinite(clean) & (clean > 0)
-    if _is_int(bins):
+    if is_int(bins):
         if bins < 1:
             raise ValueError(f"bins must be >= 1 or a sequence of edges, got {bins}")
         if not clean_ok.any():

@@ -35,7 +35,8 @@ import numpy as np
 
 from uni6d.conventions import M_PER_MM, MM_PER_M
 from uni6d.files import atomic_write
-from uni6d.models3d import MESH_UNITS, ObjectModel, load_mesh
+from uni6d.geometry.checks import check_int
+from uni6d.models3d import ObjectModel, load_mesh, mesh_unit_scale, scale_symmetries
 
 __all__ = [
     "SynthObject",
@@ -107,8 +108,7 @@ class SynthObject:
     def __post_init__(self) -> None:
         if not isinstance(self.model, ObjectModel):
             raise TypeError(f"model must be a uni6d.models3d.ObjectModel, got {type(self.model).__name__}")
-        if isinstance(self.obj_id, bool) or not isinstance(self.obj_id, (int, np.integer)) or self.obj_id < 1:
-            raise ValueError(f"obj_id must be an int >= 1, got {self.obj_id!r}")
+        check_int(self.obj_id, "obj_id", 1)
         if int(self.obj_id) != self.model.obj_id:
             raise ValueError(f"obj_id {self.obj_id} differs from model.obj_id {self.model.obj_id}")
         if not isinstance(self.name, str) or not self.name:
@@ -320,12 +320,11 @@ def load_object_folder(
     Returns:
         One :class:`SynthObject` per mesh file, metres.
     """
-    scale = _unit_scale(unit)
+    scale = mesh_unit_scale(unit, " (the files' length unit)")
     if not isinstance(recentre, bool):
         raise TypeError(f"recentre must be a bool, got {type(recentre).__name__}")
     density = _check_density(density_kg_m3)
-    if isinstance(n_points, bool) or not isinstance(n_points, (int, np.integer)) or n_points < 1:
-        raise ValueError(f"n_points must be an int >= 1, got {n_points!r}")
+    check_int(n_points, "n_points", 1)
     folder = Path(folder)
     if not folder.is_dir():
         raise FileNotFoundError(f"object folder not found: {folder}")
@@ -351,15 +350,9 @@ def load_object_folder(
             colors = _uniform(len(vertices), _PALETTE[(obj_id - 1) % len(_PALETTE)])
         if _is_closed(vertices, faces) and _signed_volume(vertices, faces) < 0:
             faces = faces[:, ::-1].copy()
-        sym = sym_by_stem.get(path.stem, {})
-        disc = [
-            _discrete_to_m(T, scale, f"{path.stem} symmetries_discrete[{k}]")
-            for k, T in enumerate(sym.get("symmetries_discrete", []))
-        ]
-        cont = [
-            _continuous_to_m(s, scale, f"{path.stem} symmetries_continuous[{k}]")
-            for k, s in enumerate(sym.get("symmetries_continuous", []))
-        ]
+        sym = scale_symmetries(sym_by_stem.get(path.stem, {}), scale, path.stem)
+        disc = [np.array(T, dtype=np.float64).reshape(4, 4) for T in sym.get("symmetries_discrete", [])]
+        cont = [{"axis": s["axis"], "offset": np.asarray(s["offset"])} for s in sym.get("symmetries_continuous", [])]
         if recentre:
             centre = _bbox_centre(vertices)
             vertices = vertices - centre
@@ -399,25 +392,6 @@ def _check_symmetry_entries(raw: Any, stems: Sequence[str], where: str) -> dict[
                 raise ValueError(f"{where}[{stem!r}] {key} must be a list, got {type(entry[key]).__name__}")
         out[stem] = dict(entry)
     return out
-
-
-def _discrete_to_m(T: Any, scale: float, where: str) -> np.ndarray:
-    try:
-        T = np.array(T, dtype=np.float64).reshape(4, 4)
-    except (TypeError, ValueError):
-        raise ValueError(f"{where} must be 16 numbers (a row-major 4x4 [R|t]), got {T!r}") from None
-    T[:3, 3] *= scale
-    return T
-
-
-def _continuous_to_m(sym: Any, scale: float, where: str) -> dict[str, Any]:
-    if not isinstance(sym, Mapping) or "axis" not in sym:
-        raise ValueError(f"{where} must be an object with 'axis' and 'offset', got {sym!r}")
-    try:
-        offset = np.asarray(sym.get("offset", (0.0, 0.0, 0.0)), dtype=np.float64) * scale
-    except (TypeError, ValueError):
-        raise ValueError(f"{where} offset must be 3 numbers, got {sym.get('offset')!r}") from None
-    return {"axis": sym["axis"], "offset": offset}
 
 
 def _shift_symmetries(
@@ -779,14 +753,6 @@ def _join(parts: Sequence[tuple[np.ndarray, np.ndarray, tuple[int, int, int]]]) 
 # --------------------------------------------------------------------------------------------
 # Input checks
 # --------------------------------------------------------------------------------------------
-def _unit_scale(unit: Any) -> float:
-    if not isinstance(unit, str):
-        raise TypeError(f"unit must be a str, one of {sorted(MESH_UNITS)}, got {type(unit).__name__}")
-    if unit not in MESH_UNITS:
-        raise ValueError(f"unit must be one of {sorted(MESH_UNITS)} (the files' length unit), got {unit!r}")
-    return MESH_UNITS[unit]
-
-
 def _check_density(density: Any) -> float:
     if isinstance(density, bool) or not isinstance(density, (int, float, np.integer, np.floating)):
         raise TypeError(f"density_kg_m3 must be a number, got {type(density).__name__}")

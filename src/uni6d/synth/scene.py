@@ -28,13 +28,13 @@ the world is ``x_world = R_m2w @ x_model + t_m2w``. Cameras: OpenCV, ``x_cam = R
 from __future__ import annotations
 
 import math
-import numbers
 from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
 
 from uni6d.geometry import matrix_to_quaternion, quaternion_to_matrix, random_rotations
+from uni6d.geometry.checks import check_rng, is_int, is_real
 from uni6d.render import Light, PybulletRenderer
 from uni6d.synth.objects import SynthObject
 
@@ -86,19 +86,6 @@ def _error(owner: str, name: str, expected: str, value) -> ValueError:
     return ValueError(f"{owner}.{name} must be {expected}, got {value!r}")
 
 
-def _is_number(value) -> bool:
-    return isinstance(value, numbers.Real) and not isinstance(value, (bool, np.bool_))
-
-
-def _is_int(value) -> bool:
-    return isinstance(value, numbers.Integral) and not isinstance(value, (bool, np.bool_))
-
-
-def _check_rng(rng) -> None:
-    if not isinstance(rng, np.random.Generator):
-        raise TypeError(f"rng must be a numpy.random.Generator (np.random.default_rng(seed)), got {type(rng).__name__}")
-
-
 def _range(owner: str, name: str, value, lo: float, hi: float = math.inf, integer: bool = False) -> tuple:
     """Validate a (min, max) pair within [lo, hi]; returns it as a tuple (YAML/JSON give lists)."""
     kind = "ints" if integer else "numbers"
@@ -106,14 +93,14 @@ def _range(owner: str, name: str, value, lo: float, hi: float = math.inf, intege
         a, b = value
     except (TypeError, ValueError):
         raise _error(owner, name, f"two {kind} (min, max) in [{lo}, {hi}]", value) from None
-    check = _is_int if integer else _is_number
+    check = is_int if integer else is_real
     if not (check(a) and check(b) and lo <= a <= b <= hi):
         raise _error(owner, name, f"two {kind} (min, max) with {lo} <= min <= max <= {hi}", value)
     return (int(a), int(b)) if integer else (float(a), float(b))
 
 
 def _number(owner: str, name: str, value, lo: float, hi: float = math.inf, open_lo: bool = False) -> None:
-    ok = _is_number(value) and math.isfinite(value) and (value > lo if open_lo else value >= lo) and value <= hi
+    ok = is_real(value) and math.isfinite(value) and (value > lo if open_lo else value >= lo) and value <= hi
     if not ok:
         bound = f"> {lo}" if open_lo else f">= {lo}"
         raise _error(owner, name, f"a finite number {bound}" + (f" and <= {hi}" if hi < math.inf else ""), value)
@@ -139,7 +126,7 @@ class CameraConfig:
     def __post_init__(self) -> None:
         for name in ("width", "height"):
             value = getattr(self, name)
-            if not (_is_int(value) and 8 <= value <= 8192):
+            if not (is_int(value) and 8 <= value <= 8192):
                 raise _error("CameraConfig", name, "an int in [8, 8192] (pixels)", value)
         for name in ("fx", "fy"):
             _number("CameraConfig", name, getattr(self, name), 0.0, open_lo=True)
@@ -246,7 +233,7 @@ class SceneConfig:
         _number(own, "support_size_m", self.support_size_m, 0.0, 20.0, open_lo=True)
         for name, hi in (("support_cells", 512), ("support_variants", 1024), ("distractor_variants", 1024)):
             value = getattr(self, name)
-            if not (_is_int(value) and 1 <= value <= hi):
+            if not (is_int(value) and 1 <= value <= hi):
                 raise _error(own, name, f"an int in [1, {hi}]", value)
         object.__setattr__(
             self, "distractor_size_m", _range(own, "distractor_size_m", self.distractor_size_m, 1e-3, 2.0)
@@ -257,7 +244,7 @@ class SceneConfig:
         _number(own, "time_step_s", self.time_step_s, 0.0, 0.1, open_lo=True)
         for name in ("min_steps", "max_steps"):
             value = getattr(self, name)
-            if not (_is_int(value) and value >= 0):
+            if not (is_int(value) and value >= 0):
                 raise _error(own, name, "an int >= 0", value)
         if self.max_steps < self.min_steps:
             raise _error(own, "max_steps", f"an int >= min_steps = {self.min_steps}", self.max_steps)
@@ -450,7 +437,7 @@ class SceneAssets:
         ids = [int(o.obj_id) for o in objects]
         if len(set(ids)) != len(ids):
             raise ValueError(f"objects must have distinct obj_ids, got {ids}")
-        if not _is_int(seed):
+        if not is_int(seed):
             raise TypeError(f"seed must be an int, got {type(seed).__name__}")
         self.config = config
         self.objects: dict[int, _Asset] = {
@@ -556,7 +543,7 @@ class SceneSimulator:
         Returns:
             The settled :class:`SceneLayout`, world frame.
         """
-        _check_rng(rng)
+        check_rng(rng)
         if self._client < 0:
             raise RuntimeError("this SceneSimulator is closed")
         p, cid, cfg, assets = self._p, self._client, self.assets.config, self.assets
@@ -717,7 +704,7 @@ def sample_view(rng: np.random.Generator, centre_m: np.ndarray, view: ViewConfig
     Returns:
         R_w2c (3, 3) float64, t_w2c (3,) float64 metres.
     """
-    _check_rng(rng)
+    check_rng(rng)
     if not isinstance(view, ViewConfig):
         raise TypeError(f"view must be a ViewConfig, got {type(view).__name__}")
     distance = float(rng.uniform(*view.distance_m))
@@ -733,7 +720,7 @@ def sample_view(rng: np.random.Generator, centre_m: np.ndarray, view: ViewConfig
 
 def sample_light(rng: np.random.Generator, config: LightConfig) -> Light:
     """A random :class:`uni6d.render.Light` (see :class:`LightConfig`)."""
-    _check_rng(rng)
+    check_rng(rng)
     if not isinstance(config, LightConfig):
         raise TypeError(f"config must be a LightConfig, got {type(config).__name__}")
     angle = float(rng.uniform(0.0, config.max_angle_rad))
@@ -795,7 +782,7 @@ def render_view(
     """
     if not isinstance(layout, SceneLayout):
         raise TypeError(f"layout must be a SceneLayout, got {type(layout).__name__}")
-    _check_rng(rng)
+    check_rng(rng)
     R_w2c = np.asarray(R_w2c, dtype=np.float64)
     t_w2c = np.asarray(t_w2c, dtype=np.float64).reshape(-1)
     if R_w2c.shape != (3, 3) or t_w2c.shape != (3,):

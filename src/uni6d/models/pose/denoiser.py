@@ -7,8 +7,8 @@ from __future__ import annotations
 from torch import Tensor, nn
 from torchvision.ops.misc import Conv2dNormActivation
 
+from uni6d.geometry.checks import check_int
 from uni6d.models.backbones import group_norm
-from uni6d.models.pose.heads import _check_int
 
 __all__ = ["ResidualBlock", "DepthDenoiser"]
 
@@ -23,7 +23,7 @@ class ResidualBlock(nn.Module):
 
     def __init__(self, channels: int) -> None:
         super().__init__()
-        _check_int(channels, "channels", 1)
+        check_int(channels, "channels", 1, numpy_ints=False)
         # no bias: the GroupNorm that follows has its own shift
         self.body = Conv2dNormActivation(channels, channels, 3, norm_layer=group_norm, activation_layer=None)
         self.relu = nn.ReLU(inplace=True)
@@ -48,9 +48,9 @@ class DepthDenoiser(nn.Module):
 
     def __init__(self, in_channels: int, num_blocks: int = 2, channels: int | None = None) -> None:
         super().__init__()
-        _check_int(in_channels, "in_channels", 1)
-        _check_int(num_blocks, "num_blocks", 1)
-        channels = in_channels if channels is None else _check_int(channels, "channels", 1)
+        check_int(in_channels, "in_channels", 1, numpy_ints=False)
+        check_int(num_blocks, "num_blocks", 1, numpy_ints=False)
+        channels = in_channels if channels is None else check_int(channels, "channels", 1, numpy_ints=False)
         self.project = (
             nn.Identity()
             if channels == in_channels

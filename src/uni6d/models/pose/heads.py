@@ -31,6 +31,7 @@ from torchvision.models.detection.mask_rcnn import MaskRCNNHeads, MaskRCNNPredic
 from torchvision.ops.misc import Conv2dNormActivation
 
 from uni6d._compat import moved_names
+from uni6d.geometry.checks import check_int
 from uni6d.models.backbones import group_norm
 
 __all__ = ["AUX_TARGET_CHANNELS", "aux_channel_names", "AuxReconstructionHead", "AbcHead", "RTHead"]
@@ -39,12 +40,6 @@ AUX_TARGET_CHANNELS: dict[str, tuple[str, ...]] = {"depth": ("d",), "xy": ("x", 
 """The auxiliary reconstruction targets (SPEC §2.3, the groups of ``build_target_batch``) and
 their output channels, in the head's canonical order: D (m), X, Y (m, camera frame), the unit
 normal (camera frame)."""
-
-
-def _check_int(value: object, name: str, low: int) -> int:
-    if isinstance(value, bool) or not isinstance(value, int) or value < low:
-        raise ValueError(f"{name} must be an int >= {low}, got {value!r}")
-    return value
 
 
 def aux_channel_names(targets: Sequence[str]) -> tuple[str, ...]:
@@ -103,7 +98,7 @@ class AuxReconstructionHead(nn.Module):
 
     def __init__(self, in_channels: int, targets: Sequence[str]) -> None:
         super().__init__()
-        _check_int(in_channels, "in_channels", 1)
+        check_int(in_channels, "in_channels", 1, numpy_ints=False)
         channels = aux_channel_names(targets)
         if not channels:
             raise ValueError("targets must name at least one aux target (no head when the subset is empty)")
@@ -138,10 +133,10 @@ class AbcHead(nn.Module):
 
     def __init__(self, in_channels: int, num_classes: int, num_layers: int = 4, channels: int = 256) -> None:
         super().__init__()
-        _check_int(in_channels, "in_channels", 1)
-        self.num_classes = _check_int(num_classes, "num_classes", 1)
-        _check_int(num_layers, "num_layers", 0)
-        _check_int(channels, "channels", 1)
+        check_int(in_channels, "in_channels", 1, numpy_ints=False)
+        self.num_classes = check_int(num_classes, "num_classes", 1, numpy_ints=False)
+        check_int(num_layers, "num_layers", 0, numpy_ints=False)
+        check_int(channels, "channels", 1, numpy_ints=False)
         layers = (channels,) * num_layers
         self.convs = MaskRCNNHeads(in_channels, layers, 1)
         self.predictor = MaskRCNNPredictor(layers[-1] if layers else in_channels, channels, 3 * num_classes)
@@ -190,11 +185,11 @@ class RTHead(nn.Module):
         norm: bool = False,
     ) -> None:
         super().__init__()
-        _check_int(in_channels, "in_channels", 1)
-        self.num_classes = _check_int(num_classes, "num_classes", 1)
-        _check_int(roi_size, "roi_size", 1)
-        _check_int(conv_channels, "conv_channels", 1)
-        _check_int(fc_channels, "fc_channels", 1)
+        check_int(in_channels, "in_channels", 1, numpy_ints=False)
+        self.num_classes = check_int(num_classes, "num_classes", 1, numpy_ints=False)
+        check_int(roi_size, "roi_size", 1, numpy_ints=False)
+        check_int(conv_channels, "conv_channels", 1, numpy_ints=False)
+        check_int(fc_channels, "fc_channels", 1, numpy_ints=False)
         side = -(-(-(-roi_size // 2)) // 2)  # ceil(ceil(s / 2) / 2)
         conv_norm = group_norm if norm else None
         self.convs = nn.Sequential(
@@ -217,7 +212,7 @@ class RTHead(nn.Module):
         """(R, W, s, s) features and (R,) int64 labels 1..K -> ``rot6d`` (R, 6) and ``t_out``
         (R, 3) of each RoI's class, in the predictor's dtype (float32) also under autocast;
         ``t_out`` is metres, camera frame, absolute or a centroid residual
-        (:func:`uni6d.losses.decode_translation`)."""
+        (:func:`uni6d.models.pose.output.decode_translation`)."""
         if x.ndim != 4 or tuple(x.shape[-2:]) != (self.roi_size, self.roi_size):
             raise ValueError(f"x must be (R, W, {self.roi_size}, {self.roi_size}) RoI features, got {tuple(x.shape)}")
         labels = _check_labels(labels, x.shape[0], self.num_classes)

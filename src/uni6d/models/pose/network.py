@@ -28,7 +28,12 @@ Translation
     ``PoseOutput.t_out`` is the raw head output, metres, camera frame: the translation itself
     (``translation_mode = "absolute"``, paper-faithful) or its residual to the centroid of the
     crop's masked valid XYZ (``"centroid_residual"`` [ours], ``InstanceBatch.centroids``).
-    :func:`uni6d.losses.decode_translation` (or :meth:`PoseOutput.translation`) decodes it.
+    :meth:`PoseOutput.translation` (:func:`uni6d.models.pose.output.decode_translation`) decodes it.
+
+The step-2 protocol (:mod:`uni6d.models.pose.protocol`)
+    :meth:`PoseNet.training_outputs` runs ``forward`` on a training batch (crops, or full images
+    with the RoI masks at feature level) and :meth:`PoseNet.estimate` on one frame's instances;
+    PoseNet has no losses of its own and needs the instances' detections (step 1's or given).
 
 Input normalisation (:func:`pose_channel_normalisation`), ``x' = (x - mean) / std`` per channel,
 the constants stored as buffers; inputs come in natural units (``InputStack`` values):
@@ -49,18 +54,23 @@ from __future__ import annotations
 
 import math
 import re
-from collections.abc import Mapping, Sequence
-from typing import Any
+from collections.abc import Callable, Mapping, Sequence
+from typing import TYPE_CHECKING, Any
 
 import torch
 from torch import Tensor, nn
 from torchvision.ops import roi_align
 from torchvision.ops.poolers import LevelMapper
 
+from uni6d.config.pose import DENOISING_LEVELS  # the config type spells the choice
+from uni6d.models.backbones import FPN_LEVELS
+from uni6d.models.pose.heads import AbcHead, AuxReconstructionHead, RTHead
 from uni6d.models.pose.output import TRANSLATION_MODES, PoseOutput
+from uni6d.models.segmentation.maskrcnn import channel_normalisation
 
-from ..segmentation.maskrcnn import FPN_LEVELS, channel_normalisation
-from .heads import AbcHead, AuxReconstructionHead, RTHead
+if TYPE_CHECKING:
+    from uni6d.data.instance_inputs import InstanceBatch
+    from uni6d.data.pose_dataset import PoseBatch
 
 __all__ = [
     "DENOISING_LEVELS",
@@ -71,10 +81,10 @@ __all__ = [
     "PoseNet",
     "roi_masks",
     "check_boxes_and_labels",
+    "check_pose_parts",
     "check_extra_state",
 ]
 
-DENOISING_LEVELS = ("image", "feature")
 XY_STD_M = 0.5  # camera-frame X, Y: objects lie within about half a metre of the optical axis
 _PE_CHANNEL = re.compile(r"^pe_(sin|cos)\d+_(u|v)$")
 _STEP1_CHANNELS = ("r", "g", "b", "d", "u", "v")
@@ -284,11 +294,16 @@ def roi_masks(masks: Sequence[Tensor], boxes: Sequence[Tensor], output_size: int
     return torch.cat(out)
 
 
-# --------------------------------------------------------------------------------------------
-# output
-# --------------------------------------------------------------------------------------------
+def _pad_images(images: Sequence[Tensor]) -> Tensor:
+    """(C, H_i, W_i) images -> (N, C, H, W), zero padded right / bottom (coordinates unchanged)."""
+    h = max(x.shape[-2] for x in images)
+    w = max(x.shape[-1] for x in images)
+    return torch.stack([nn.functional.pad(x, (0, w - x.shape[-1], 0, h - x.shape[-2])) for x in images])
 
 
+# --------------------------------------------------------------------------------------------
+# checks shared by both step-2 networks (one message each)
+# --------------------------------------------------------------------------------------------
 def check_boxes_and_labels(
     boxes: Sequence[Tensor], labels: Tensor, n_images: int, num_classes: int, *, one_per_image: bool = False
 ) -> None:
@@ -329,6 +344,18 @@ def check_boxes_and_labels(
         raise ValueError(f"boxes must have x_max > x_min and y_max > y_min, got {all_boxes.tolist()}")
 
 
+def check_pose_parts(roi_pool: MultiLevelRoIAlign, rt_head: RTHead, translation_mode: str) -> None:
+    """Refuse pose parts that do not fit together: RoIs of another size than the RT head reads,
+    or an unknown translation mode."""
+    if rt_head.roi_size != roi_pool.output_size:
+        raise ValueError(
+            f"rt_head expects {rt_head.roi_size}x{rt_head.roi_size} RoIs, roi_pool gives "
+            f"{roi_pool.output_size}x{roi_pool.output_size}"
+        )
+    if translation_mode not in TRANSLATION_MODES:
+        raise ValueError(f"translation_mode must be one of {TRANSLATION_MODES}, got {translation_mode!r}")
+
+
 def check_extra_state(network: str, state: Any, mine: Mapping[str, Any], keys: Sequence[str]) -> None:
     """Refuse a state dict whose extra state (channels, classes, ...) differs from the model's."""
     if not isinstance(state, Mapping) or "channels" not in state:
@@ -361,6 +388,10 @@ class PoseNet(nn.Module):
         translation_mode: what ``rt_head``'s translation means (``TRANSLATION_MODES``).
         denoising_level: ``"image"`` (one box per image: instance crops) or ``"feature"`` (any
             number of boxes per full image); see the module docstring.
+        mask_rois: feature level only: multiply the pooled RoI features by each instance's
+            RoI-aligned mask (:func:`roi_masks`; ``instance.apply_mask``) in
+            :meth:`training_outputs` and :meth:`estimate`. Image-level crops are masked already.
+            Not saved with the weights (a config choice, like the crops).
     """
 
     def __init__(
@@ -375,6 +406,7 @@ class PoseNet(nn.Module):
         channels: Sequence[str],
         translation_mode: str = "absolute",
         denoising_level: str = "image",
+        mask_rois: bool = False,
     ) -> None:
         super().__init__()
         channels = tuple(channels)
@@ -384,13 +416,7 @@ class PoseNet(nn.Module):
             )
         if abc_head is not None and abc_head.num_classes != rt_head.num_classes:
             raise ValueError(f"abc_head has {abc_head.num_classes} classes, rt_head {rt_head.num_classes}")
-        if rt_head.roi_size != roi_pool.output_size:
-            raise ValueError(
-                f"rt_head expects {rt_head.roi_size}x{rt_head.roi_size} RoIs, roi_pool gives "
-                f"{roi_pool.output_size}x{roi_pool.output_size}"
-            )
-        if translation_mode not in TRANSLATION_MODES:
-            raise ValueError(f"translation_mode must be one of {TRANSLATION_MODES}, got {translation_mode!r}")
+        check_pose_parts(roi_pool, rt_head, translation_mode)
         if denoising_level not in DENOISING_LEVELS:
             raise ValueError(f"denoising_level must be one of {DENOISING_LEVELS}, got {denoising_level!r}")
         self.normalise = normalise
@@ -403,6 +429,7 @@ class PoseNet(nn.Module):
         self.channels = channels
         self.translation_mode = translation_mode
         self.denoising_level = denoising_level
+        self.mask_rois = bool(mask_rois)
 
     @property
     def in_channels(self) -> int:
@@ -483,6 +510,61 @@ class PoseNet(nn.Module):
         check_boxes_and_labels(
             boxes, labels, images.shape[0], self.num_classes, one_per_image=self.denoising_level == "image"
         )
+
+    # ---------------------------------------------------------------- the step-2 protocol
+    def training_outputs(
+        self, batch: PoseBatch, forward: Callable[..., PoseOutput] | None = None
+    ) -> tuple[PoseOutput | None, dict[str, Tensor]]:
+        """The poses of a training batch's instances (:class:`~uni6d.models.pose.protocol.PoseNetwork`).
+
+        Args:
+            batch: collated training samples (:func:`uni6d.data.pose_collate`): image level, one
+                crop per instance (``batch.batch.inputs``, a box each); feature level, the full
+                images (``batch.images``) with all their instance boxes and masks.
+            forward: what runs :meth:`forward`: this network (default) or the DDP wrapper
+                around it, through which the gradients synchronise.
+
+        Returns:
+            ``(pose, {})``: a :class:`PoseOutput` of the batch's instances with the aux and abc
+            maps (None when the batch holds none: nothing runs), and no losses of its own.
+        """
+        if len(batch) == 0:
+            return None, {}
+        run = self if forward is None else forward
+        if self.denoising_level == "feature":
+            s = self.roi_pool.output_size
+            masks = roi_masks(batch.masks_full, batch.boxes, s) if self.mask_rois else None
+            return run(_pad_images(batch.images), batch.boxes, batch.labels, roi_masks=masks), {}
+        return run(batch.batch.inputs, batch.boxes, batch.labels), {}
+
+    @torch.no_grad()
+    def estimate(self, image: Tensor, instances: InstanceBatch | None, labels: Tensor | None) -> PoseOutput:
+        """The poses of one frame's detected instances, without the aux and abc heads.
+
+        Args:
+            image: (C, H, W) float the frame's full input stack, natural units (read at feature
+                level; moved to this network's device).
+            instances: the frame's instances (:func:`uni6d.data.build_instance_batch` of its
+                detections), on this network's device: image level, their crops; feature level,
+                their boxes and masks in the full image.
+            labels: (B,) int64 classes 1..K of the instances.
+
+        Returns:
+            A :class:`PoseOutput` of the B instances (raw ``t_out``: decode with
+            ``PoseOutput.translation(instances.centroids)``).
+        """
+        if instances is None or labels is None:
+            raise ValueError(
+                "PoseNet.estimate needs the frame's instances and their labels: Uni6Dv2 poses the instances "
+                "that step 1 (or a given set of detections) found"
+            )
+        if self.denoising_level == "feature":
+            s = self.roi_pool.output_size
+            masks = roi_masks([instances.masks_crop], [instances.boxes_crop], s) if self.mask_rois else None
+            full = image.to(self.normalise.mean.device)[None]
+            return self(full, [instances.boxes_crop], labels, roi_masks=masks, with_aux=False)
+        boxes = [instances.boxes_crop[i : i + 1] for i in range(len(instances))]
+        return self(instances.inputs, boxes, labels, with_aux=False)
 
     # ---------------------------------------------------------------- state
     def get_extra_state(self) -> dict[str, Any]:

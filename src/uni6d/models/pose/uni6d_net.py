@@ -9,13 +9,12 @@ Uni6Dv2's two noise-elimination steps add. :class:`Uni6DNet` is composed of an a
 plus the pose parts of step 2 (:class:`MultiLevelRoIAlign`, :class:`RTHead`, :class:`AbcHead`);
 :func:`uni6d.models.build_uni6d_model` builds it from a detector and a pose config::
 
-    x, targets = detector.transform(images, targets)   # normalise all C channels, resize / pad
-    P = detector.backbone(x)                           # ResNet + FPN over ALL C channels, once
-    proposals = detector.rpn(x, P, targets)            # Mask R-CNN: RPN ...
-    detections = detector.roi_heads(P, proposals)      # ... box, class and mask heads
-    f = roi_pool(P, boxes)                             # RoIAlign 14x14 on P2..P5 (no denoiser)
-    rot6d, t_out = rt_head(f, labels)                  # class-specific 6D rotation + translation
-    abc = abc_head(f, labels)                          # model-frame (a, b, c) at 28x28 (training loss)
+    x, targets, P = detector.features(images, targets)   # normalise all C channels, resize / pad;
+                                                         # ResNet + FPN over ALL C channels, once
+    detections, losses = detector.heads(x, P, targets)   # Mask R-CNN: RPN, box, class and mask heads
+    f = roi_pool(P, boxes)                               # RoIAlign 14x14 on P2..P5 (no denoiser)
+    rot6d, t_out = rt_head(f, labels)                    # class-specific 6D rotation + translation
+    abc = abc_head(f, labels)                            # model-frame (a, b, c) at 28x28 (training loss)
 
 Which boxes the pose heads read
     Training (:meth:`Uni6DNet.losses`): the ground-truth instance boxes and labels [ours]. The
@@ -35,23 +34,37 @@ Coordinates
 Translation
     ``t_out`` is metres, camera frame: t itself (``"absolute"``, Uni6D's) or its residual to the
     centroid of the instance's masked valid XYZ (``"centroid_residual"`` [ours]; the caller
-    computes the centroid, :func:`uni6d.losses.masked_centroid`).
+    computes the centroid, :func:`uni6d.models.pose.output.masked_centroid`).
+
+The step-2 protocol (:mod:`uni6d.models.pose.protocol`)
+    :meth:`Uni6DNet.training_outputs` gives the poses of a batch's GT instances and, as the
+    network's own losses, the Mask R-CNN losses; :meth:`Uni6DNet.estimate` poses a frame's own
+    detections (no instances given) or given boxes (an oracle).
 """
 
 from __future__ import annotations
 
-from collections.abc import Mapping, Sequence
-from typing import Any
+import dataclasses
+from collections.abc import Callable, Mapping, Sequence
+from typing import TYPE_CHECKING, Any
 
 import torch
 from torch import Tensor, nn
 from torchvision.models.detection.transform import resize_boxes
 
-from uni6d.models.pose.network import MultiLevelRoIAlign, check_boxes_and_labels, check_extra_state
-from uni6d.models.pose.output import TRANSLATION_MODES, PoseOutput
+from uni6d.models.pose.heads import AbcHead, RTHead
+from uni6d.models.pose.network import (
+    MultiLevelRoIAlign,
+    check_boxes_and_labels,
+    check_extra_state,
+    check_pose_parts,
+)
+from uni6d.models.pose.output import PoseOutput
+from uni6d.models.segmentation.maskrcnn import RGBDMaskRCNN, require_mode
 
-from ..segmentation.maskrcnn import RGBDMaskRCNN
-from .heads import AbcHead, RTHead
+if TYPE_CHECKING:
+    from uni6d.data.instance_inputs import InstanceBatch
+    from uni6d.data.pose_dataset import PoseBatch
 
 __all__ = ["Uni6DNet"]
 
@@ -106,13 +119,7 @@ class Uni6DNet(nn.Module):
                 raise ValueError(
                     f"{name} takes {_in_channels(head)}-channel RoI features, the detector's FPN gives {width}"
                 )
-        if rt_head.roi_size != roi_pool.output_size:
-            raise ValueError(
-                f"rt_head expects {rt_head.roi_size}x{rt_head.roi_size} RoIs, roi_pool gives "
-                f"{roi_pool.output_size}x{roi_pool.output_size}"
-            )
-        if translation_mode not in TRANSLATION_MODES:
-            raise ValueError(f"translation_mode must be one of {TRANSLATION_MODES}, got {translation_mode!r}")
+        check_pose_parts(roi_pool, rt_head, translation_mode)
         self.detector = detector
         self.roi_pool = roi_pool
         self.rt_head = rt_head
@@ -163,24 +170,13 @@ class Uni6DNet(nn.Module):
             GT instances, image 0's first, each image's in its order (``pose.abc`` is None
             without an abc head); the pose losses (``uni6d.losses``) are computed by the caller.
         """
-        if not self.training:
-            raise RuntimeError(
-                "Uni6DNet.losses needs training mode (the RPN and RoI heads sample proposals only there): call "
-                "model.train() first, or model.detect(...) / model.pose_of_boxes(...) for inference"
-            )
+        require_mode(self, True, "Uni6DNet.losses", "model.detect(...) / model.pose_of_boxes(...)")
         det = self.detector
-        det._check_images(images)  # the detector's own input checks (same inputs, same messages)
-        if not isinstance(targets, (list, tuple)) or len(targets) != len(images):
-            got = len(targets) if isinstance(targets, (list, tuple)) else type(targets).__name__
-            raise ValueError(f"targets must be a list of {len(images)} dicts (one per image), got {got}")
-        targets = [det._check_target(t, img, i) for i, (img, t) in enumerate(zip(images, targets))]
-        image_list, targets = det.transform(list(images), targets)  # boxes and masks resized with the image
-        pyramid = det.backbone(image_list.tensors)
-        proposals, rpn_losses = det.rpn(image_list, pyramid, targets)
-        _, head_losses = det.roi_heads(pyramid, proposals, image_list.image_sizes, targets)
+        # boxes and masks are resized with the image
+        image_list, targets, pyramid = det.features(images, targets, require_targets=True)
+        _, detector_losses = det.heads(image_list, pyramid, targets)
         labels = torch.cat([t["labels"] for t in targets])
-        pose = self._pose_heads(pyramid, [t["boxes"] for t in targets], labels)
-        return {**rpn_losses, **head_losses}, pose
+        return detector_losses, self._pose_heads(pyramid, [t["boxes"] for t in targets], labels)
 
     def forward(self, images: list[Tensor], targets: list[dict[str, Tensor]]) -> tuple[dict[str, Tensor], PoseOutput]:
         """Same as :meth:`losses`; ``forward`` exists so ``DistributedDataParallel(model)(images,
@@ -204,10 +200,9 @@ class Uni6DNet(nn.Module):
             training mode (wrap in ``torch.no_grad()`` for inference).
         """
         det = self.detector
-        det._check_images(images)
+        det.check_images(images)  # before the boxes, whose check counts the images
         check_boxes_and_labels(boxes, labels, len(images), self.num_classes)
-        image_list, _ = det.transform(list(images))
-        pyramid = det.backbone(image_list.tensors)
+        image_list, _, pyramid = det.features(images)
         scaled = [
             b.to(image_list.tensors.dtype)
             if size == tuple(img.shape[-2:])
@@ -234,25 +229,77 @@ class Uni6DNet(nn.Module):
             ``rot6d`` (N, 6), ``R`` (N, 3, 3) model-to-camera, ``t_out`` (N, 3) metres, camera
             frame (``translation_mode``).
         """
-        if self.training:
-            raise RuntimeError("Uni6DNet.detect needs eval mode: call model.eval() first")
+        require_mode(self, False, "Uni6DNet.detect")
+        return [
+            {"boxes": p.boxes, "labels": p.labels, "scores": p.scores, "masks": p.masks}
+            | {"rot6d": p.rot6d, "R": p.R, "t_out": p.t_out}
+            for p in self._detect(images)
+        ]
+
+    # ---------------------------------------------------------------- the step-2 protocol
+    def training_outputs(
+        self, batch: PoseBatch, forward: Callable[..., tuple[dict[str, Tensor], PoseOutput]] | None = None
+    ) -> tuple[PoseOutput, dict[str, Tensor]]:
+        """The poses of a training batch's GT instances and the Mask R-CNN losses
+        (:class:`~uni6d.models.pose.protocol.PoseNetwork`).
+
+        Args:
+            batch: collated full-image training samples (:func:`uni6d.data.pose_collate`): per
+                frame its input stack, instance boxes and masks (any number, 0 included).
+            forward: what runs :meth:`forward`: this network (default) or the DDP wrapper
+                around it, through which the gradients synchronise.
+
+        Returns:
+            ``(pose, detector_losses)``: a :class:`PoseOutput` of the batch's instances (see
+            :meth:`losses`) and the scalar Mask R-CNN losses of ``LOSS_KEYS``.
+        """
+        run = self if forward is None else forward
+        per_frame = torch.bincount(batch.frame_index, minlength=len(batch.images)).tolist()
+        labels = torch.split(batch.labels, per_frame)
+        targets = [{"boxes": b, "labels": lab, "masks": m} for b, lab, m in zip(batch.boxes, labels, batch.masks_full)]
+        detector_losses, pose = run(batch.images, targets)
+        return pose, detector_losses
+
+    @torch.no_grad()
+    def estimate(self, image: Tensor, instances: InstanceBatch | None, labels: Tensor | None) -> PoseOutput:
+        """The poses of one frame's instances: its own detections, or given boxes (eval mode).
+
+        Args:
+            image: (C, H, W) float the frame's full input stack, natural units (moved to this
+                network's device).
+            instances: None (detect the instances, one backbone pass), or the frame's given
+                instances (:func:`uni6d.data.build_instance_batch`, full image): their boxes
+                are pooled from the pyramid (an oracle, e.g. the GT boxes).
+            labels: (B,) int64 classes 1..K of ``instances`` (None without them).
+
+        Returns:
+            A :class:`PoseOutput` (raw ``t_out``; no abc maps) of the given instances, or of the
+            detections with their ``labels``, ``scores``, ``boxes`` and ``masks`` in the frame's
+            pixels.
+        """
+        image = image.to(self.detector.transform.image_mean.device)
+        if instances is None:
+            require_mode(self, False, "Uni6DNet.estimate")
+            (pose,) = self._detect([image])
+            return pose
+        return self.pose_of_boxes([image], [instances.boxes_crop], labels, with_aux=False)
+
+    # ---------------------------------------------------------------- parts
+    def _detect(self, images: list[Tensor]) -> list[PoseOutput]:
+        """Per image the poses of its detections, which they carry (in the input's pixels)."""
         det = self.detector
-        det._check_images(images)
-        original_sizes = [(int(img.shape[-2]), int(img.shape[-1])) for img in images]
-        image_list, _ = det.transform(list(images))
-        pyramid = det.backbone(image_list.tensors)
-        proposals, _ = det.rpn(image_list, pyramid)
-        detections, _ = det.roi_heads(pyramid, proposals, image_list.image_sizes)
+        image_list, _, pyramid = det.features(images)
+        detections, _ = det.heads(image_list, pyramid)
         # pool before postprocess: its boxes are still in the transformed (pyramid) coordinates
         labels = torch.cat([d["labels"] for d in detections])
         pose = self._pose_heads(pyramid, [d["boxes"] for d in detections], labels, with_aux=False)
-        out = det.transform.postprocess(detections, image_list.image_sizes, original_sizes)
-        counts = [int(d["boxes"].shape[0]) for d in detections]
-        for d, rot6d, R, t_out in zip(out, pose.rot6d.split(counts), pose.R.split(counts), pose.t_out.split(counts)):
-            d.update(rot6d=rot6d, R=R, t_out=t_out)
-        return out
+        found = det.postprocess(detections, image_list, images)
+        per_image = pose.split([int(d["boxes"].shape[0]) for d in detections])
+        return [
+            dataclasses.replace(p, labels=d["labels"], scores=d["scores"], boxes=d["boxes"], masks=d["masks"])
+            for p, d in zip(per_image, found)
+        ]
 
-    # ---------------------------------------------------------------- parts
     def _pose_heads(
         self, pyramid: Mapping[str, Tensor], boxes: Sequence[Tensor], labels: Tensor, with_aux: bool = True
     ) -> PoseOutput:

@@ -8,7 +8,9 @@ heads) like ``torchvision.models.detection.GeneralizedRCNN``, with two differenc
 - Two methods instead of a return type that changes with the mode: :meth:`RGBDMaskRCNN.losses`
   (training mode, the standard Mask R-CNN losses) and :meth:`RGBDMaskRCNN.detect` (eval mode,
   per-image detections). ``forward`` is ``losses``, so ``DistributedDataParallel`` (which
-  synchronises gradients of what ``forward`` computes) wraps the training path.
+  synchronises gradients of what ``forward`` computes) wraps the training path. Both are
+  :meth:`RGBDMaskRCNN.features` (checks, transform, backbone) then :meth:`RGBDMaskRCNN.heads`
+  (RPN, RoI heads), the two public halves that the Uni6D baseline shares with its pose heads.
 - The transform normalises C channels with constants stored as buffers (they travel in the
   state dict) and, with ``min_size = 0``, keeps the native resolution (no resize to 800 px):
   boxes and masks come back in the input's own pixel coordinates.
@@ -65,6 +67,7 @@ __all__ = [
     "RGBDTransform",
     "RGBDMaskRCNN",
     "decode_in_fp32",
+    "require_mode",
 ]
 
 # mean and std of the uniform distribution on [0, 1]: the depth (m / depth_divisor) and plain UV
@@ -98,11 +101,6 @@ def channel_normalisation(channels: Sequence[str]) -> tuple[tuple[float, ...], t
             f"rgb, depth and uv only), got {tuple(channels)}"
         )
     return tuple(_CHANNEL_STATS[c][0] for c in channels), tuple(_CHANNEL_STATS[c][1] for c in channels)
-
-
-# --------------------------------------------------------------------------------------------
-# backbone parts
-# --------------------------------------------------------------------------------------------
 
 
 # --------------------------------------------------------------------------------------------
@@ -358,6 +356,19 @@ def decode_in_fp32(rpn: RegionProposalNetwork, roi_heads: RoIHeads) -> None:
 # --------------------------------------------------------------------------------------------
 # the model
 # --------------------------------------------------------------------------------------------
+def require_mode(model: nn.Module, training: bool, call: str, inference: str = "model.detect(...)") -> None:
+    """RuntimeError naming ``call`` unless ``model`` is in training mode (``training``) or in eval
+    mode: torchvision's RPN and RoI heads sample proposals and compute losses only in training
+    mode, and return detections only in eval mode. ``inference`` names the calls to use instead."""
+    if training and not model.training:
+        raise RuntimeError(
+            f"{call} needs training mode (the RPN and RoI heads sample proposals only there): call model.train() "
+            f"first, or {inference} for inference"
+        )
+    if not training and model.training:
+        raise RuntimeError(f"{call} needs eval mode: call model.eval() first")
+
+
 class RGBDMaskRCNN(nn.Module):
     """Mask R-CNN over C-channel RGB-D(-UV) images, from built parts (SPEC §2.2).
 
@@ -391,12 +402,12 @@ class RGBDMaskRCNN(nn.Module):
             )
         if not roi_heads.has_mask():
             raise ValueError("roi_heads must have mask_roi_pool, mask_head and mask_predictor (a Mask R-CNN)")
-        decode_in_fp32(rpn, roi_heads)
         self.transform = transform
         self.backbone = backbone
         self.rpn = rpn
         self.roi_heads = roi_heads
         self.channels = channels
+        decode_in_fp32(self.rpn, self.roi_heads)
 
     @property
     def in_channels(self) -> int:
@@ -407,6 +418,57 @@ class RGBDMaskRCNN(nn.Module):
     def num_classes(self) -> int:
         """K object classes; labels are 1..K (0 = background)."""
         return int(self.roi_heads.box_predictor.cls_score.out_features) - 1
+
+    # ---------------------------------------------------------------- the two halves
+    def features(
+        self,
+        images: list[Tensor],
+        targets: list[dict[str, Tensor]] | None = None,
+        *,
+        require_targets: bool = False,
+    ) -> tuple[ImageList, list[dict[str, Tensor]] | None, dict[str, Tensor]]:
+        """The checked images (and targets) transformed, and their FPN pyramid: one backbone pass.
+
+        Args:
+            images: B tensors (C, H_i, W_i) float, natural units (module docstring).
+            targets: None, or B dicts (:meth:`losses`), checked against the images.
+            require_targets: refuse ``targets=None`` (the training calls).
+
+        Returns:
+            ``(image_list, targets, pyramid)``: the normalised, resized and padded batch with
+            each image's size after the resize; the targets with their boxes and masks resized
+            alike (None without targets); the backbone's maps ``"0".."3", "pool"``.
+        """
+        self.check_images(images)
+        if targets is not None or require_targets:
+            if not isinstance(targets, (list, tuple)) or len(targets) != len(images):
+                got = len(targets) if isinstance(targets, (list, tuple)) else type(targets).__name__
+                raise ValueError(f"targets must be a list of {len(images)} dicts (one per image), got {got}")
+            targets = [self._check_target(t, img, i) for i, (img, t) in enumerate(zip(images, targets))]
+        image_list, targets = self.transform(list(images), targets)
+        return image_list, targets, self.backbone(image_list.tensors)
+
+    def heads(
+        self, image_list: ImageList, pyramid: Mapping[str, Tensor], targets: list[dict[str, Tensor]] | None = None
+    ) -> tuple[list[dict[str, Tensor]], dict[str, Tensor]]:
+        """The RPN and the RoI heads on what :meth:`features` returned.
+
+        Returns:
+            ``(detections, losses)``: eval mode, per image ``boxes``, ``labels``, ``scores`` and
+            28x28 ``masks`` probabilities in the transformed image's pixels
+            (:meth:`postprocess` maps them back), and no losses; training mode (``targets``
+            required), no detections and the losses of ``LOSS_KEYS``.
+        """
+        proposals, rpn_losses = self.rpn(image_list, pyramid, targets)
+        detections, head_losses = self.roi_heads(pyramid, proposals, image_list.image_sizes, targets)
+        return detections, {**rpn_losses, **head_losses}
+
+    def postprocess(
+        self, detections: list[dict[str, Tensor]], image_list: ImageList, images: list[Tensor]
+    ) -> list[dict[str, Tensor]]:
+        """:meth:`heads`' detections in each input image's own pixels, masks pasted to (N, H_i, W_i)."""
+        original_sizes = [(int(img.shape[-2]), int(img.shape[-1])) for img in images]
+        return self.transform.postprocess(detections, image_list.image_sizes, original_sizes)
 
     # ---------------------------------------------------------------- training
     def losses(self, images: list[Tensor], targets: list[dict[str, Tensor]]) -> dict[str, Tensor]:
@@ -421,21 +483,9 @@ class RGBDMaskRCNN(nn.Module):
             ``{"loss_objectness", "loss_rpn_box_reg", "loss_classifier", "loss_box_reg",
             "loss_mask"}``: scalar tensors; their sum is the training loss.
         """
-        if not self.training:
-            raise RuntimeError(
-                "RGBDMaskRCNN.losses needs training mode (the RPN and RoI heads sample proposals only "
-                "there): call model.train() first, or model.detect(...) for inference"
-            )
-        self._check_images(images)
-        if not isinstance(targets, (list, tuple)) or len(targets) != len(images):
-            got = len(targets) if isinstance(targets, (list, tuple)) else type(targets).__name__
-            raise ValueError(f"targets must be a list of {len(images)} dicts (one per image), got {got}")
-        targets = [self._check_target(t, img, i) for i, (img, t) in enumerate(zip(images, targets))]
-        image_list, targets = self.transform(list(images), targets)
-        features = self.backbone(image_list.tensors)
-        proposals, rpn_losses = self.rpn(image_list, features, targets)
-        _, head_losses = self.roi_heads(features, proposals, image_list.image_sizes, targets)
-        return {**rpn_losses, **head_losses}
+        require_mode(self, True, "RGBDMaskRCNN.losses")
+        image_list, targets, pyramid = self.features(images, targets, require_targets=True)
+        return self.heads(image_list, pyramid, targets)[1]
 
     def forward(self, images: list[Tensor], targets: list[dict[str, Tensor]]) -> dict[str, Tensor]:
         """Same as :meth:`losses`; ``forward`` exists so ``DistributedDataParallel(model)(images,
@@ -456,18 +506,14 @@ class RGBDMaskRCNN(nn.Module):
             mask probabilities (threshold 0.5 for a binary mask); sorted by score, at most
             ``box_detections_per_img``. float32 under autocast too (module docstring).
         """
-        if self.training:
-            raise RuntimeError("RGBDMaskRCNN.detect needs eval mode: call model.eval() first")
-        self._check_images(images)
-        original_sizes = [(int(img.shape[-2]), int(img.shape[-1])) for img in images]
-        image_list, _ = self.transform(list(images))
-        features = self.backbone(image_list.tensors)
-        proposals, _ = self.rpn(image_list, features)
-        detections, _ = self.roi_heads(features, proposals, image_list.image_sizes)
-        return self.transform.postprocess(detections, image_list.image_sizes, original_sizes)
+        require_mode(self, False, "RGBDMaskRCNN.detect")
+        image_list, _, pyramid = self.features(images)
+        detections, _ = self.heads(image_list, pyramid)
+        return self.postprocess(detections, image_list, images)
 
     # ---------------------------------------------------------------- checks
-    def _check_images(self, images: list[Tensor]) -> None:
+    def check_images(self, images: list[Tensor]) -> None:
+        """ValueError / TypeError unless ``images`` is a non-empty list of (C, H, W) float tensors."""
         if not isinstance(images, (list, tuple)) or not images:
             raise ValueError(f"images must be a non-empty list of (C, H, W) tensors, got {type(images).__name__}")
         for i, img in enumerate(images):
@@ -517,20 +563,9 @@ class RGBDMaskRCNN(nn.Module):
             )
 
 
-# --------------------------------------------------------------------------------------------
-# pretrained weights
-# --------------------------------------------------------------------------------------------
-
-
 # names that moved in 0.2 (issue 22); the old paths go in the next release
-__getattr__ = moved_names(
-    __name__,
-    {
-        "group_norm": "uni6d.models.backbones",
-        "adapt_first_conv": "uni6d.models.backbones",
-        "resnet_fpn": "uni6d.models.backbones",
-        "mobilenet_fpn": "uni6d.models.backbones",
-        "PretrainedReport": "uni6d.models.backbones",
-        "load_pretrained_state": "uni6d.models.backbones",
-    },
+MOVED_NAMES = dict.fromkeys(
+    ("group_norm", "adapt_first_conv", "resnet_fpn", "mobilenet_fpn", "PretrainedReport", "load_pretrained_state"),
+    "uni6d.models.backbones",
 )
+__getattr__ = moved_names(__name__, MOVED_NAMES)
