@@ -142,7 +142,7 @@ def masked_centroid(xyz: torch.Tensor, mask: torch.Tensor) -> tuple[torch.Tensor
 
 def _as_mask(mask: Any, B: int, hw: tuple[int, int]) -> torch.Tensor:
     """(B, h, w) or (B, 1, h, w) bool / integer / float (nonzero = in) -> (B, 1, h, w) bool."""
-    # the wording of the losses' mask and weight checks (uni6d.losses.pose), which take the same maps
+    # the wording of the losses' mask and weight checks (uni6d.losses.common), which take the same maps
     if not isinstance(mask, torch.Tensor):
         raise TypeError(f"mask must be a torch.Tensor, got {type(mask).__name__}")
     if mask.is_complex():

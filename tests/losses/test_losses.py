@@ -1,4 +1,4 @@
-"""uni6d.losses.pose: hand values, the numpy metrics as oracles, symmetries, gradcheck, errors."""
+"""uni6d.losses (rt, abc, depth, total): hand values, the numpy metrics as oracles, symmetries, gradcheck, errors."""
 
 from __future__ import annotations
 
@@ -191,7 +191,7 @@ class TestRtLoss:
     def test_padded_search_stops_at_each_items_set(self):
         """On the CPU a padded batch is searched per item's own set (plus one identity): its loss
         and gradient are those of the search over every row."""
-        from uni6d.losses.pose import _argmin_symmetry, _symmetry_lengths
+        from uni6d.losses.rt import _argmin_symmetry, _symmetry_lengths
 
         (p_box, R_box, t_box), (p_cyl, R_cyl, t_cyl) = box(), cylinder()
         pts = torch.stack([p_box, p_box, p_cyl])
