@@ -23,7 +23,8 @@ demo: install
 test: install
 	$(PY) -m pytest --durations=15
 
-# the formatter and the import sorter (ruff, configured in pyproject.toml) in check mode; CI runs it
+# the formatter, the import sorter and pyflakes (ruff, configured in pyproject.toml) in check mode;
+# CI runs it
 LINTED := src tests benchmarks
 lint: install
 	$(VENV)/bin/ruff format --check $(LINTED)

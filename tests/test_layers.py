@@ -54,16 +54,6 @@ def _module_name(path: Path) -> tuple[str, bool]:
     return ".".join(parts[:-1] if is_package else parts), is_package
 
 
-def _is_stub(tree: ast.Module) -> bool:
-    """An old path kept by ``uni6d._compat``: the module calls ``alias_module(...)`` at top level."""
-    return any(
-        isinstance(node, ast.Expr)
-        and isinstance(node.value, ast.Call)
-        and getattr(node.value.func, "id", None) == "alias_module"
-        for node in tree.body
-    )
-
-
 def arrows(source: str, module: str, is_package: bool = False, path: str = "", known=frozenset()) -> list[Arrow]:
     """The ``uni6d`` imports of one module's source. ``from a.b import c`` reaches ``a.b.c`` when
     that is one of the ``known`` modules (a submodule), else ``a.b``."""
@@ -119,8 +109,8 @@ def _sources() -> list[tuple[Path, str, bool, ast.Module]]:
 
 
 def _checked() -> list[tuple[Path, str, bool]]:
-    """The modules the layer order applies to: all but the package ``__init__``s and the stubs."""
-    return [(p, m, pkg) for p, m, pkg, tree in _sources() if not pkg and not _is_stub(tree)]
+    """The modules the layer order applies to: all but the package ``__init__``s."""
+    return [(p, m, pkg) for p, m, pkg, _ in _sources() if not pkg]
 
 
 def test_every_module_imports_only_its_own_or_lower_layers():
@@ -141,10 +131,13 @@ def test_every_module_is_in_a_layer():
     assert not missing, f"modules of uni6d in no layer of LAYERS (tests/test_layers.py): {missing}"
 
 
-def test_the_stubs_and_packages_are_what_is_exempt():
-    stubs = sorted(m for _, m, pkg, tree in _sources() if not pkg and _is_stub(tree))
-    assert "uni6d.cli" in stubs and "uni6d.estimator" in stubs  # old paths kept by uni6d._compat
-    assert not any(m.startswith(("uni6d.engine.", "uni6d.models.")) for m in stubs)
+def test_the_old_module_paths_have_no_files():
+    # uni6d._compat aliases them at import time: no stub file stands in the layout
+    from uni6d._compat import MOVED_MODULES
+
+    files = {m for _, m, _, _ in _sources()}
+    assert "uni6d.cli" in MOVED_MODULES and not set(MOVED_MODULES) & files
+    assert set(MOVED_MODULES.values()) <= files
 
 
 @pytest.mark.parametrize(

@@ -4,9 +4,12 @@ Conventions (metres, OpenCV camera, ``x_cam = R_m2c @ x_model + t_m2c``, quatern
 are stated once in :mod:`uni6d.conventions`.
 """
 
+from ._compat import install_module_aliases
 from .structures import Detections, Instance, PoseEstimate, RGBDFrame
 
-__version__ = "0.1.0"
+install_module_aliases()  # the module paths of 0.1 (uni6d.cli, uni6d.estimator, ...), for one release
+
+__version__ = "0.2.0"
 
 __all__ = ["__version__", "RGBDFrame", "Instance", "Detections", "PoseEstimate", "PoseEstimator"]
 

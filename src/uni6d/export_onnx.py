@@ -1,5 +1,0 @@
-"""Deprecated: :mod:`uni6d.inference.onnx` (this path is removed in the next release)."""
-
-from uni6d._compat import alias_module
-
-alias_module(__name__, "uni6d.inference.onnx")
