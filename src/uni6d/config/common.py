@@ -30,8 +30,10 @@ class DataConfig:
     """Where the frames come from.
 
     Attributes:
-        path: dataset folder (any format :func:`uni6d.data.open_dataset` reads); ``""`` means
-            the preset's own generated frames (the ``tiny`` presets synthesise them).
+        path: dataset folder (any format :func:`uni6d.data.open_dataset` reads); ``""``: ``uni6d
+            train`` generates the ``tiny`` frames into the run folder
+            (:func:`uni6d.apps.demo.generate_tiny_data`); the engine itself trains only on a
+            dataset it is given.
         train_split: the main (synthetic) training split, e.g. ``train_pbr``.
         real_split: a split of sensor / real frames mixed in by ``real_share`` ("" = none).
         real_share: fraction of ``real_split`` frames used (paper Table 9: 0, 0.01, 0.1, 1).

@@ -1,8 +1,12 @@
-"""The training engine shared by both steps: loop, schedule, checkpoints, torchrun/DDP.
+"""The training engine shared by both steps, and training only: loop, schedule, checkpoints,
+torchrun/DDP.
 
-A step plugs in a model, a dataset, a ``collate_fn`` and ``loss_fn(model, batch, ctx)``; see
-:mod:`uni6d.engine.train` for the contract and :mod:`uni6d.engine.checkpoint` for what a
-checkpoint holds.
+- :mod:`.train`: the loop (``loss_fn(model, batch, ctx)``, the contract), :mod:`.schedule`,
+  :mod:`.checkpoint` (what a checkpoint holds), :mod:`.distributed` (torchrun / DDP).
+- :mod:`.run`: the run set-up both steps share (seeds, threads, the training frames).
+- :mod:`.seg_task` (step 1) and :mod:`.pose_task` (step 2 and Uni6D): what each step plugs in.
+
+Loading a checkpoint for inference is :mod:`uni6d.inference`; evaluating is :mod:`uni6d.evaluation`.
 """
 
 # ``uni6d.engine.train`` is the function once it is imported here; each module's own __all__
