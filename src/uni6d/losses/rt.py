@@ -209,6 +209,17 @@ def _closest_symmetric_gt(points, R_pred, t_pred, R_gt, t_gt, R_s, t_s):
     return R_gt @ R_sel, (R_gt @ t_sel[..., None]).squeeze(-1) + t_gt
 
 
+def _in_compute_dtype(points, R_pred, t_pred, R_gt, t_gt, sym_R, sym_t):
+    """The inputs of L_rt in its compute dtype (call under ``_no_autocast``): points (B, N, 3),
+    the four pose tensors, and the batched symmetries (``_batched_symmetries``; None = identity)."""
+    B = R_pred.shape[0]
+    dtype = _compute_dtype(points, R_pred, t_pred, R_gt, t_gt)
+    pts = points.to(dtype)
+    pts = pts.expand(B, -1, -1) if pts.ndim == 2 else pts
+    R_pred, t_pred, R_gt, t_gt = (x.to(dtype) for x in (R_pred, t_pred, R_gt, t_gt))
+    return pts, R_pred, t_pred, R_gt, t_gt, _batched_symmetries(sym_R, sym_t, B, dtype, R_pred.device)
+
+
 def closest_symmetric_gt(
     points: torch.Tensor,
     R_pred: torch.Tensor,
@@ -234,13 +245,9 @@ def closest_symmetric_gt(
         only through the chosen equivalent. Without symmetries (None, or one identity), the GT.
     """
     B = R_pred.shape[0]
-    dtype = _compute_dtype(points, R_pred, t_pred, R_gt, t_gt)
     device = R_pred.device
     with _no_autocast(device):
-        pts = points.to(dtype)
-        pts = pts.expand(B, -1, -1) if pts.ndim == 2 else pts
-        R_pred, t_pred, R_gt, t_gt = (x.to(dtype) for x in (R_pred, t_pred, R_gt, t_gt))
-        syms = _batched_symmetries(sym_R, sym_t, B, dtype, device)
+        pts, R_pred, t_pred, R_gt, t_gt, syms = _in_compute_dtype(points, R_pred, t_pred, R_gt, t_gt, sym_R, sym_t)
         if syms is None:
             return R_gt, t_gt
         R_s, t_s = syms
@@ -342,13 +349,9 @@ def rt_loss(
     elif not isinstance(use_nearest, (bool, np.bool_)):
         raise TypeError(f"use_nearest must be a bool or a (B,) bool tensor, got {type(use_nearest).__name__}")
 
-    dtype = _compute_dtype(points, R_pred, t_pred, R_gt, t_gt)
     device = R_pred.device
     with _no_autocast(device):
-        pts = points.to(dtype)
-        pts = pts.expand(B, -1, -1) if pts.ndim == 2 else pts
-        R_pred, t_pred, R_gt, t_gt = (x.to(dtype) for x in (R_pred, t_pred, R_gt, t_gt))
-        syms = _batched_symmetries(sym_R, sym_t, B, dtype, device)
+        pts, R_pred, t_pred, R_gt, t_gt, syms = _in_compute_dtype(points, R_pred, t_pred, R_gt, t_gt, sym_R, sym_t)
 
         # Which branches are needed: static for a bool; for a CPU flag tensor, reading it
         # costs no device sync; a device flag tensor computes both and selects.
