@@ -73,6 +73,7 @@ def draw_poses(
     names: Mapping[int, str] | None = None,
     max_points: int = 300,
     min_side: int = 480,
+    title: str = "",
 ) -> np.ndarray:
     """The RGB image with every estimate drawn on it (module docstring).
 
@@ -85,6 +86,8 @@ def draw_poses(
         max_points: model points drawn per object (evenly strided).
         min_side: smaller images are upscaled by an integer factor (at most 4) until their short
             side reaches this, so that labels and lines stay legible; 0 = never.
+        title: written at the top left when given (e.g. ``"uni6dv2 + depth fit"``, so that
+            post-processed poses never pass for the method's own).
 
     Returns:
         (s H, s W, 3) uint8, a new image (s = 1 unless upscaled).
@@ -132,4 +135,8 @@ def draw_poses(
             y = max(y - 4, 10)
             cv2.putText(out, text, (x, y), cv2.FONT_HERSHEY_SIMPLEX, 0.4 * thick, (0, 0, 0), thick + 2, cv2.LINE_AA)
             cv2.putText(out, text, (x, y), cv2.FONT_HERSHEY_SIMPLEX, 0.4 * thick, colour, thick, cv2.LINE_AA)
+    if title:
+        at = (6 * thick, 16 * thick)
+        cv2.putText(out, title, at, cv2.FONT_HERSHEY_SIMPLEX, 0.5 * thick, (0, 0, 0), thick + 2, cv2.LINE_AA)
+        cv2.putText(out, title, at, cv2.FONT_HERSHEY_SIMPLEX, 0.5 * thick, (255, 255, 255), thick, cv2.LINE_AA)
     return out

@@ -10,13 +10,13 @@
                 [--seg-checkpoint FILE] [--set k=v ...] [--resume]
     uni6d evaluate --step seg --checkpoint FILE --out DIR [--data PATH] [--split S] [--max-frames N]
     uni6d evaluate --step pose --checkpoint FILE --out DIR [--seg-checkpoint FILE] [--oracle none|masks|depth]
-                [--refine none|icp] [--data PATH] [--split S] [--max-frames N]
-    uni6d predict --checkpoint FILE [--seg-checkpoint FILE] --out DIR
+                [--refine none|icp|fit] [--data PATH] [--split S] [--max-frames N]
+    uni6d predict --checkpoint FILE [--seg-checkpoint FILE] --out DIR [--refine none|icp|fit]
                   (--data PATH [--split S] [--max-frames N] | --rgb F|DIR --depth F|DIR --camera JSON)
     uni6d benchmark --checkpoint FILE [--seg-checkpoint FILE] [--uni6d-checkpoint FILE] --data PATH
                     [--split S] [--frames N] [--size H W] [--device D] [--precision P] [--write FILE.md]
     uni6d live --checkpoint FILE [--seg-checkpoint FILE] (--realsense [SERIAL] | --bag FILE | --data PATH
-               | --rgb DIR --depth DIR --camera JSON) [--out DIR] [--show] [--max-frames N]
+               | --rgb DIR --depth DIR --camera JSON) [--out DIR] [--show] [--max-frames N] [--refine none|icp|fit]
     uni6d export --checkpoint FILE --out FILE [--format pth|onnx] [--half]
     uni6d synth [--preset {tiny,demo,lite}] --out DIR [--models DIR --unit mm] [--workers N] [--seed S]
 
@@ -120,9 +120,11 @@ def build_parser() -> argparse.ArgumentParser:
     evaluate.add_argument("--min-score", type=float, default=0.3, help="pose: detections scored below are dropped")
     evaluate.add_argument(
         "--refine",
-        choices=("none", "icp"),
+        choices=("none", "icp", "fit"),
         default="none",
-        help="pose: post-refine with point-to-plane ICP on the masked depth (default none: the method)",
+        help="pose: post-processing on the masked depth, labelled as its own row: icp = point-to-plane ICP from "
+        "the network's pose, fit = the depth fit [ours] (a training-free rotation search, then ICP) "
+        "(default none: the method)",
     )
     evaluate.add_argument("--precision", choices=("fp32", "bf16", "fp16"), default="fp32", help="pose: default fp32")
     evaluate.add_argument(
@@ -165,6 +167,14 @@ def build_parser() -> argparse.ArgumentParser:
         "--min-score", type=float, default=0.3, help="detections scored below are dropped (default 0.3)"
     )
     predict.add_argument("--no-overlays", action="store_true", help="write only predictions.json")
+    predict.add_argument(
+        "--refine",
+        choices=("none", "icp", "fit"),
+        default="none",
+        help="post-processing on the masked depth, labelled as such: icp = point-to-plane ICP from the network's "
+        "pose, fit = the depth fit [ours] (a training-free rotation search, then ICP); needs the CAD models "
+        "(--models, else --data's, else the training dataset's) (default none: the method)",
+    )
 
     bench = sub.add_parser("benchmark", help="speed per stage (SPEC §5) of Uni6Dv2 and the Uni6D baseline in one run")
     bench.add_argument("--checkpoint", help="a step-2 checkpoint (Uni6Dv2, or a Uni6D one)")
@@ -232,6 +242,14 @@ def build_parser() -> argparse.ArgumentParser:
         help="run the networks with PyTorch (default) or exported to ONNX with onnxruntime (CPU, fp32)",
     )
     live.add_argument("--min-score", type=float, default=0.3, help="detections scored below are dropped (default 0.3)")
+    live.add_argument(
+        "--refine",
+        choices=("none", "icp", "fit"),
+        default="none",
+        help="post-processing on the masked depth, labelled as such: icp = point-to-plane ICP from the network's "
+        "pose, fit = the depth fit [ours] (a training-free rotation search, then ICP); needs the CAD models "
+        "(--models, else --data's, else the training dataset's) (default none: the method)",
+    )
 
     synth = sub.add_parser(
         "synth", help="generate the synthetic RGB-D benchmark (BOP format; resumes an interrupted run)"
@@ -408,7 +426,12 @@ def _run_train(args: argparse.Namespace) -> int:
             from uni6d.apps.demo import generate_tiny_data
 
             data = generate_tiny_data(out, cfg.train.seed, cfg.train.device)
-        result = run(cfg, args.out, data_path=data, resume=args.resume, progress=sys.stderr.isatty())
+        extra = {}
+        if args.step == "pose":  # rendered training crops get the synthetic benchmark's sensor noise
+            from uni6d.apps.demo import render_depth_noise
+
+            extra["depth_noise"] = render_depth_noise(cfg)
+        result = run(cfg, args.out, data_path=data, resume=args.resume, progress=sys.stderr.isatty(), **extra)
     except (ValueError, TypeError, OSError):
         if created and os.environ.get("RANK", "0") == "0" and not (out / "last.pth").exists():
             shutil.rmtree(created[0], ignore_errors=True)  # a refused run leaves no half-made folder
@@ -502,15 +525,37 @@ def _load_estimator(
         seg_path = recorded_seg_checkpoint(pose, path)
     if seg_only_for_uni6dv2 and not pose.needs_detections:
         seg_path = None
+    refine = getattr(args, "refine", "none")  # predict and live have --refine, the benchmark times the method
     estimator = PoseEstimator.from_checkpoints(
         seg_path,
         path,
         device=args.device,
         precision=args.precision,
         min_score=args.min_score,
+        refine=refine,
+        models=None if refine == "none" else _refine_models(args, pose),
         backend=backend or args.backend,
     )
     return estimator, pose
+
+
+def _refine_models(args: argparse.Namespace, pose) -> dict:
+    """The CAD models --refine needs: --models, else the --data dataset's, else the training
+    dataset's, else the point clouds the checkpoint carries."""
+    from uni6d.data.detect import open_dataset
+    from uni6d.models3d import load_bop_models
+
+    if args.models:
+        return load_bop_models(args.models)
+    for data, split in ((args.data, args.split), (pose.cfg.data.path, pose.cfg.data.train_split)):
+        if data and Path(data).exists():
+            try:
+                return open_dataset(data, split=split).models()
+            except (ValueError, OSError):
+                pass
+    if pose.objects:
+        return dict(pose.objects)
+    raise ValueError(f"--refine {args.refine} needs the object models: pass --models DIR (a BOP models folder)")
 
 
 def _check_checkpoint_flags(args: argparse.Namespace) -> None:
@@ -597,7 +642,7 @@ def _run_predict(args: argparse.Namespace) -> int:
     )
     n = sum(len(f["poses"]) for f in record["frames"])
     print(
-        f"{record['n_frames']} frames, {n} poses ({estimator.method}, {args.precision}); wrote "
+        f"{record['n_frames']} frames, {n} poses ({record['method_label']}, {args.precision}); wrote "
         f"{args.out}/predictions.json" + ("" if args.no_overlays else f" and {args.out}/overlays/")
     )
     return 0
@@ -605,6 +650,7 @@ def _run_predict(args: argparse.Namespace) -> int:
 
 def _run_live(args: argparse.Namespace) -> int:
     from uni6d.apps.streams import RealSenseStream, run_stream
+    from uni6d.evaluation.pose import method_label
 
     sources = [args.realsense is not None, args.bag is not None, args.data is not None, args.rgb is not None]
     if sum(sources) != 1 or (args.rgb is not None and (args.depth is None or args.camera is None)):
@@ -631,7 +677,7 @@ def _run_live(args: argparse.Namespace) -> int:
     except ImportError as exc:  # pyrealsense2 (an optional dependency) is missing
         raise ValueError(str(exc)) from exc
     print(
-        f"live ({estimator.method}, {args.precision}, {estimator.device}, {args.backend}): {stats.summary()}"
+        f"live ({method_label(estimator)}, {args.precision}, {estimator.device}, {args.backend}): {stats.summary()}"
         + (f"; overlays in {args.out}/overlays/" if args.out else "")
     )
     return 0 if stats.frames else 1

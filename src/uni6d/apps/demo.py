@@ -27,14 +27,20 @@ Two modes (:data:`DEMO_MODES`):
 
 from __future__ import annotations
 
+import functools
 import json
 import os
 import time
 from dataclasses import dataclass
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import cv2
 import numpy as np
+
+if TYPE_CHECKING:
+    from uni6d.config import PoseConfig
+    from uni6d.data.render_source import DepthNoise
 
 __all__ = [
     "DEMO_MODES",
@@ -82,6 +88,18 @@ def generate_tiny_data(out_dir: str | Path, seed: int, device: str = "auto") -> 
         generate_dataset(root, synth_preset("tiny", seed=seed), workers=1, progress=False)
     barrier()
     return str(root)
+
+
+def render_depth_noise(cfg: PoseConfig) -> DepthNoise | None:
+    """The sensor noise of step 2's rendered training crops: the synthetic benchmark's model
+    (:func:`uni6d.synth.noise.apply_depth_noise`, default :class:`~uni6d.synth.noise.SensorNoiseConfig`);
+    None when the config renders no crop (``render.share`` 0) or wants them clean
+    (``render.sensor_noise`` false). A picklable function, for the DataLoader's workers."""
+    if cfg.render.share <= 0 or not cfg.render.sensor_noise:
+        return None
+    from uni6d.synth.noise import SensorNoiseConfig, apply_depth_noise
+
+    return functools.partial(apply_depth_noise, config=SensorNoiseConfig())
 
 
 def overlay_grid(paths: list[Path], out: Path, columns: int = 3) -> Path:
@@ -225,7 +243,16 @@ def run_pipeline_demo(
             timed(name, run_seg_training, cfg, ckpt.parent, data_path=str(data), resume=resume, progress=progress)
         else:
             cfg = load_config(PoseConfig, "pose", demo.pose_preset, [f"seg_checkpoint={seg_ckpt.resolve()}", *lean])
-            timed(name, run_pose_training, cfg, ckpt.parent, data_path=str(data), resume=resume, progress=progress)
+            timed(
+                name,
+                run_pose_training,
+                cfg,
+                ckpt.parent,
+                data_path=str(data),
+                resume=resume,
+                progress=progress,
+                depth_noise=render_depth_noise(cfg),
+            )
         _prune_run(ckpt.parent, export=True)
     if source == "trained":
         for ckpt in (seg_ckpt, pose_ckpt):  # also what an earlier run (or version) of the demo left

@@ -30,6 +30,7 @@ import numpy as np
 from tqdm import tqdm
 
 from uni6d.data.image_io import read_depth_m, read_rgb, write_png
+from uni6d.evaluation.pose import method_label
 from uni6d.files import missing_folders, write_json_atomic
 from uni6d.geometry.checks import check_intrinsics
 from uni6d.models3d import ObjectModel
@@ -170,6 +171,8 @@ def predict_frames(
     staging = Path(tempfile.mkdtemp(prefix=".predict-", suffix=".tmp", dir=out_dir))
     try:
         records = []
+        # post-processed poses are labelled as such on every picture (never passed for the method's)
+        title = method_label(estimator) if getattr(estimator, "refine", "none") != "none" else ""
         for k, frame in enumerate(tqdm(frames, total=total, desc="predict", disable=not progress)):
             frame_id = frame.frame_id or f"{k:06d}"
             estimates = estimator.predict(frame.rgb, frame.depth_m, frame.K)
@@ -202,10 +205,12 @@ def predict_frames(
                 }
             )
             if overlays:
-                picture = draw_poses(frame.rgb, frame.K, estimates, models or {}, names)
+                picture = draw_poses(frame.rgb, frame.K, estimates, models or {}, names, title=title)
                 write_png(staging / f"{frame_file_name(frame_id)}.png", picture)
         record = {
             "method": estimator.method,
+            "refine": getattr(estimator, "refine", "none"),
+            "method_label": method_label(estimator),
             "precision": estimator.precision,
             "device": str(estimator.device),
             "min_score": estimator.min_score,

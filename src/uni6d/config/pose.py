@@ -13,6 +13,7 @@ Every ablation of the paper's tables is a config value, not a code edit:
 | translation | ``model.translation: absolute`` / ``centroid_residual`` | [ours] |
 | input groups | ``input.rgb / depth / uv / xy / nrm / pe`` | Table 8 |
 | real data share | ``data.real_share`` | Table 9 |
+| rendered crops | ``render.share`` (0 = scene crops only) | [ours], issue 23 |
 | oracle boxes / masks / depth | ``uni6d evaluate --step pose --oracle masks|depth`` (test time) | Table 5 "based on GT" |
 """
 
@@ -37,6 +38,8 @@ __all__ = [
     "PoseInstanceConfig",
     "PoseAugConfig",
     "PoseLossConfig",
+    "RENDER_BACKGROUNDS",
+    "RenderSourceConfig",
     "PoseConfig",
 ]
 
@@ -221,6 +224,53 @@ class PoseLossConfig:
             )
 
 
+RenderBackground = Literal["scene", "procedural"]
+RENDER_BACKGROUNDS: tuple[str, ...] = typing.get_args(RenderBackground)
+"""Backgrounds of rendered crops: a random training frame (its RGB-D and camera), or a random
+colour gradient in front of a random tilted plane (camera of the dataset's first frame)."""
+
+
+@dataclass(frozen=True)
+class RenderSourceConfig:
+    """Fresh step-2 training crops rendered from the CAD models on the fly
+    (:class:`uni6d.data.render_source.RenderedCropSource`; [ours], issue 23).
+
+    Attributes:
+        share: fraction of the training samples that are rendered crops (one instance each)
+            instead of scene frames; 0 = scene crops only (the samples of before).
+        tabletop_p: probability of a tabletop rotation (upright, random yaw, tilt up to
+            ``tilt_deg``, seen from an elevation in ``elevation_deg``) instead of a uniform one.
+        tilt_deg: largest tilt of a tabletop rotation from upright (model +z up).
+        elevation_deg: (min, max) camera elevation above the support plane (the scenes' views).
+        distance_m: (min, max) camera distance of the object's origin, metres (``lite`` scenes).
+        occluder_p: probability of another object in front of part of the instance.
+        min_visib_fract: an occluder hiding more than this leaves the instance unoccluded.
+        background: ``"scene"`` (a random training frame) or ``"procedural"``.
+        sensor_noise: apply the sensor depth noise model (``uni6d.synth.noise``) to the crop.
+    """
+
+    share: float = ranged(0.0, ge=0, le=1)
+    tabletop_p: float = ranged(0.5, ge=0, le=1)
+    tilt_deg: float = ranged(10.0, ge=0, le=90)
+    elevation_deg: tuple[float, ...] = ranged((25.0, 80.0), ge=0, le=89)
+    distance_m: tuple[float, ...] = ranged((0.45, 0.85), ge=0.1)
+    occluder_p: float = ranged(0.5, ge=0, le=1)
+    min_visib_fract: float = ranged(0.3, ge=0, le=1)
+    background: RenderBackground = "scene"
+    sensor_noise: bool = True
+
+    def __post_init__(self) -> None:
+        check_ranges(self)
+        for name in ("elevation_deg", "distance_m"):
+            lo_hi = tuple(getattr(self, name))
+            if len(lo_hi) != 2 or lo_hi[0] > lo_hi[1]:
+                raise ValueError(f"{name} must be (min, max) with min <= max, got {list(lo_hi)}")
+        if self.background not in RENDER_BACKGROUNDS:
+            raise ValueError(f"background must be one of {RENDER_BACKGROUNDS}, got {self.background!r}")
+        if not isinstance(self.sensor_noise, bool):
+            raise ValueError(f"sensor_noise must be a bool, got {self.sensor_noise!r}")
+
+
 def _all_groups() -> InputConfig:
     return InputConfig(rgb=True, depth=True, uv=True, xy=True, nrm=True, pe=True)
 
@@ -239,6 +289,7 @@ class PoseConfig:
             roi_canonical_scale, rt_*, abc*, translation) are used.
         detector: the Mask R-CNN of the ``uni6d`` baseline (its backbone is the one network's);
             unused by ``uni6dv2``, whose detector is step 1.
+        render: the share and settings of rendered training crops (0 = none).
     """
 
     name: str = "pose"
@@ -251,6 +302,7 @@ class PoseConfig:
     instance: PoseInstanceConfig = field(default_factory=PoseInstanceConfig)
     aug: PoseAugConfig = field(default_factory=PoseAugConfig)
     loss: PoseLossConfig = field(default_factory=PoseLossConfig)
+    render: RenderSourceConfig = field(default_factory=RenderSourceConfig)
     optim: OptimConfig = field(default_factory=OptimConfig)
     train: TrainConfig = field(default_factory=TrainConfig)
 

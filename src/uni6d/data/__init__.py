@@ -9,6 +9,8 @@
   and real training frames by the share of real data.
 - :func:`select_frames` (:mod:`.subset`): the ``n`` frames of a split that ``--max-frames`` and
   ``data.max_frames`` read.
+- :class:`~uni6d.data.render_source.RenderedCropSource` (:mod:`.render_source`): fresh step-2
+  training crops rendered from the CAD models, mixed in by ``render.share`` (issue 23).
 """
 
 from .base import DatasetError, DatasetInfo, FrameAnnotation, PoseDataset

@@ -27,8 +27,17 @@ Randomness: every draw of item ``index`` comes from ``np.random.default_rng((see
 index))`` (as :class:`~uni6d.data.seg_dataset.SegTrainingSet`), so a sample depends on (seed,
 epoch, index) only; call :meth:`PoseTrainingSet.set_epoch` before each epoch (the engine does).
 
-The renderer of the target cache is opened lazily in the process that first needs it (each
-DataLoader worker has its own pybullet client).
+Rendered crops (``cfg.render.share`` > 0, train time only): item ``index`` is, with
+probability ``share`` (a draw of its own generator ``(seed, epoch, index, 1)``, so the sample's
+draws above are those of a scene item), a fresh single-instance frame of
+:class:`~uni6d.data.render_source.RenderedCropSource` instead of frame ``index``, seeded by
+``(seed, epoch, index)`` like any item; it goes through steps 4-6 above (its background is its
+own, so step 3 is skipped) and gives the same :class:`PoseSample` (``frame_id``
+``"render/<epoch>/<index>"``, B = 1). With ``share = 0`` no draw is made: the samples are
+those of before. The epoch's length stays the number of frames.
+
+The renderers (the target cache's, the render source's) are opened lazily in the process that
+first needs them (each DataLoader worker has its own pybullet clients).
 """
 
 from __future__ import annotations
@@ -53,8 +62,9 @@ from uni6d.data.instance_inputs import (
     build_target_batch,
     concat_instance_batches,
 )
+from uni6d.data.render_source import DepthNoise, RenderedCropSource
 from uni6d.data.seg_dataset import SeededTrainingSet
-from uni6d.data.targets import TargetCache
+from uni6d.data.targets import InstanceTargets, TargetCache
 from uni6d.geometry import InputStack, build_input_stack, fill_depth_holes
 from uni6d.structures import RGBDFrame
 
@@ -197,6 +207,9 @@ class PoseTrainingSet(SeededTrainingSet):
         seed: the augmentation seed (default ``cfg.train.seed``).
         cache_root: folder of the target caches (default ``cfg.loss.target_cache``, or each
             source dataset's ``<root>/targets_cache``; :func:`open_target_cache`).
+        depth_noise: the sensor depth model of the rendered crops (``cfg.render``; needed when
+            ``share`` > 0 with ``sensor_noise``), e.g. ``functools.partial(
+            uni6d.synth.noise.apply_depth_noise, config=SensorNoiseConfig())``.
 
     ``ds[i]`` is a :class:`PoseSample` (module docstring); frames without a usable instance
     give B = 0 (the loss then contributes 0).
@@ -211,6 +224,7 @@ class PoseTrainingSet(SeededTrainingSet):
         train: bool = True,
         seed: int | None = None,
         cache_root: str | Path | None = None,
+        depth_noise: DepthNoise | None = None,
     ) -> None:
         if not isinstance(dataset, PoseDataset):
             raise TypeError(f"dataset must be a PoseDataset, got {type(dataset).__name__}")
@@ -238,6 +252,20 @@ class PoseTrainingSet(SeededTrainingSet):
         self.cache_root = str(cfg.loss.target_cache if cache_root is None else cache_root)
         self._caches: dict[int, TargetCache] = {}  # id(source dataset) -> its cache
         self._renderer = None
+        self.render_share = float(cfg.render.share) if self.train else 0.0
+        self.render_source = None
+        if self.render_share > 0:
+            self.render_source = RenderedCropSource(
+                self.models,
+                class_ids,
+                cfg.render,
+                dataset,
+                background_ids=self._ids,
+                depth_noise=depth_noise,
+                normals=cfg.loss.normals,
+                window_expand=cfg.instance.expand,
+                window_margin_px=max(cfg.instance.mask_jitter_kernels, default=0),
+            )
 
     # ---------------------------------------------------------------- dataset protocol
     def __getitem__(self, index: int) -> PoseSample:
@@ -253,15 +281,25 @@ class PoseTrainingSet(SeededTrainingSet):
         if self._renderer is not None:
             self._renderer.close()
             self._renderer = None
+        if self.render_source is not None:
+            self.render_source.close()
 
     # ---------------------------------------------------------------- the sample
     def label_of(self, obj_id: int) -> int:
         """The class label 1..K of ``obj_id``."""
         return self._label_of[int(obj_id)]
 
+    def is_rendered(self, index: int) -> bool:
+        """Whether item ``index`` of this epoch is a rendered crop (module docstring)."""
+        if self.render_share <= 0:
+            return False
+        return bool(np.random.default_rng((self.seed, self.epoch, int(index), 1)).random() < self.render_share)
+
     def prepare(self, index: int) -> PoseSample:
-        """The sample of frame ``index`` (module docstring)."""
+        """The sample of item ``index``: frame ``index``, or a rendered crop (module docstring)."""
         frame_id = self._check_index(index)
+        if self.is_rendered(index):
+            return self._rendered(index)
         frame = self.dataset.load_frame(frame_id)
         keep = [k for k, inst in enumerate(frame.instances) if self._usable(inst)]
         all_targets = self._targets(frame_id, frame) if keep else []
@@ -269,6 +307,18 @@ class PoseTrainingSet(SeededTrainingSet):
         frame = dataclasses.replace(frame, instances=[frame.instances[k] for k in keep])
         if self.train:
             frame = self.augment_frame(frame_id, frame, rng)
+        return self._sample(frame_id, frame, [all_targets[k] for k in keep], rng)
+
+    def _rendered(self, index: int) -> PoseSample:
+        rng = self.rng(index)
+        frame_id = f"render/{self.epoch}/{int(index)}"
+        view = self.render_source.view(rng, frame_id)
+        if not view.frame.instances[0].mask_visib.any():  # nothing of it in view: B = 0, like an empty frame
+            return self._sample(frame_id, dataclasses.replace(view.frame, instances=[]), [], rng)
+        return self._sample(frame_id, view.frame, [view.targets], rng)
+
+    def _sample(self, frame_id: str, frame: RGBDFrame, instance_targets: list[InstanceTargets], rng) -> PoseSample:
+        """Steps 4-6 of the module docstring: ``frame`` holds the kept instances, ``instance_targets`` theirs."""
         filled = fill_depth_holes(frame.depth_m, method=self.cfg.input.fill)  # also what the centroids read
         frame = dataclasses.replace(frame, depth_m=filled)
         stack = build_input_stack(frame.rgb, filled, frame.K, self.spec)
@@ -277,7 +327,7 @@ class PoseTrainingSet(SeededTrainingSet):
         source = InputStack(data=stack.data[:1], channels=stack.channels[:1]) if self.full_image else stack
         batch = build_instance_batch(source, frame, self.crop_cfg, rng if self.train else None, self.train)
         targets = build_target_batch(
-            [all_targets[k] for k in keep], batch, out_size=self.out_size, groups=self.groups, models=self.models
+            instance_targets, batch, out_size=self.out_size, groups=self.groups, models=self.models
         )
         instances = [frame.instances[int(i)] for i in batch.indices]
         n = len(instances)

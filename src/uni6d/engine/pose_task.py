@@ -34,6 +34,7 @@ from torch import nn
 from uni6d._compat import moved_names
 from uni6d.config import PoseConfig
 from uni6d.data.pose_dataset import PoseBatch, PoseTrainingSet, pose_collate
+from uni6d.data.render_source import DepthNoise
 from uni6d.engine import run as run_setup
 from uni6d.engine.checkpoint import object_records
 from uni6d.engine.distributed import unwrap_model
@@ -179,7 +180,12 @@ def pose_loss(
 # training
 # --------------------------------------------------------------------------------------------
 def run_pose_training(
-    cfg: PoseConfig, out_dir: str | Path, data_path: str | None = None, resume: bool = False, progress: bool = True
+    cfg: PoseConfig,
+    out_dir: str | Path,
+    data_path: str | None = None,
+    resume: bool = False,
+    progress: bool = True,
+    depth_noise: DepthNoise | None = None,
 ) -> TrainResult:
     """Train step 2 (or the Uni6D baseline, ``cfg.method``) into ``out_dir``.
 
@@ -188,11 +194,14 @@ def run_pose_training(
             ValueError when neither does: :func:`uni6d.engine.run.prepare_run`).
         out_dir: run folder (``last.pth``, ``final.pth``, ``log.jsonl``, ``tb/``, ``config.yaml``).
         resume: continue the run in ``out_dir`` exactly.
+        depth_noise: the sensor noise of the rendered training crops (``render.share > 0`` with
+            ``render.sensor_noise``; :func:`uni6d.apps.demo.render_depth_noise` gives the synthetic
+            benchmark's): the engine imports no data generator, so the caller passes it.
     """
     out_dir = Path(out_dir)
     cfg = run_setup.prepare_run(cfg, out_dir, data_path)
     frames = run_setup.seg_training_frames(cfg, cfg.data.path)
-    train_set = PoseTrainingSet(frames, cfg, train=True)
+    train_set = PoseTrainingSet(frames, cfg, train=True, depth_noise=depth_noise)
     symmetric = frames.info.symmetric() if frames.info.symmetric_ids else ()
     objects = PoseObjects.from_models(train_set.models, train_set.class_ids, cfg.loss.n_points, symmetric)
     model = model_build.build_pose_network(cfg, len(train_set.class_ids))

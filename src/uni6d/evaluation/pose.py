@@ -42,6 +42,8 @@ from uni6d.metrics.timing import timing_spread
 __all__ = [
     "AUC_DATASETS",
     "ACC_DATASETS",
+    "REFINE_LABELS",
+    "method_label",
     "auc_table",
     "acc_table",
     "evaluate_split",
@@ -51,6 +53,13 @@ __all__ = [
 
 AUC_DATASETS = ("ycbv", "ycbv_orig")
 ACC_DATASETS = ("lm", "lmo", "linemod")
+# how a post-processed run is named: its own row, never the method's
+REFINE_LABELS = {"none": "", "icp": " + ICP", "fit": " + depth fit"}
+
+
+def method_label(estimator: PoseEstimator) -> str:
+    """The run's name in tables, plots and ``results.json``: ``uni6dv2``, ``uni6dv2 + depth fit``, ..."""
+    return estimator.method + REFINE_LABELS.get(getattr(estimator, "refine", "none"), "")
 
 
 def _name(row: dict) -> str:
@@ -133,7 +142,8 @@ def evaluate_split(
         oracle: one of :data:`~uni6d.evaluation.oracle.ORACLE_MODES` ("based on GT").
         max_frames: N evenly spaced frames (0 = all).
         protocol: the symmetric-object list (``dataset.info`` key; default the dataset's own).
-        method_name: METHOD of the BOP file name (no ``_``; default the estimator's method).
+        method_name: METHOD of the BOP file name (no ``_``; default the estimator's method, with
+            ``+icp`` / ``+fit`` for a post-processed run).
         extra_record: more plain data for ``results.json`` (e.g. the checkpoints).
 
     Returns:
@@ -223,8 +233,9 @@ def evaluate_split(
         "masks": "GT boxes and masks",
         "depth": "GT boxes, masks and the noiseless depth D*",
     }[oracle]
+    label = method_label(estimator)
     head = (
-        f"# {estimator.method} on {name} [{dataset.split}]\n\nInputs: {inputs}. {len(frame_ids)} frames, "
+        f"# {label} on {name} [{dataset.split}]\n\nInputs: {inputs}. {len(frame_ids)} frames, "
         f"{len(instances)} GT instances, {evaluator.pooled()['n_missed']} missed (infinite error). Symmetric "
         f"objects ({protocol or dataset.info.default_protocol} list) in bold; percent.\n\n"
     )
@@ -263,15 +274,19 @@ def evaluate_split(
             ]
         )
     write_text_atomic(out_dir / "tables.csv", table.getvalue())
-    method = (method_name or estimator.method).replace("_", "")
+    refine = getattr(estimator, "refine", "none")
+    # a post-processed run gets its own BOP method name (uni6dv2+fit), so its file never replaces the method's
+    method = (method_name or estimator.method + ("" if refine == "none" else f"+{refine}")).replace("_", "")
     # BOP names: no "_" anywhere, no "-" in DATASET (e.g. test_far -> testfar)
     bop_file = out_dir / bop_results_name(
         method, name.replace("-", "").replace("_", ""), dataset.split.replace("_", "").replace("-", "")
     )
     write_bop_results(bop_file, bop_rows)
-    plot_curves(evaluator, out_dir / "curves.png", title=f"{estimator.method} on {name} [{dataset.split}], {inputs}")
+    plot_curves(evaluator, out_dir / "curves.png", title=f"{label} on {name} [{dataset.split}], {inputs}")
     record = {
         "method": estimator.method,
+        "method_label": label,
+        "refine": refine,
         "dataset": name,
         "split": dataset.split,
         "oracle": oracle,

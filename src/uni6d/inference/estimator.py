@@ -7,7 +7,8 @@
 Uni6Dv2 needs its two checkpoints (step 1, step 2); the Uni6D baseline is one network and one
 checkpoint (``PoseEstimator.from_checkpoints(None, "runs/uni6d/final.pth")``). Poses come straight
 from the network, batched over the frame's instances, with no post-processing (SPEC §2.3) unless
-``refine="icp"`` asks for it.
+``refine="icp"`` (ICP from the network's pose) or ``refine="fit"`` (the depth fit [ours] of
+:mod:`uni6d.inference.depth_fit`: a training-free rotation search, then ICP) asks for it.
 
 Precision: ``"fp32"`` (the numerical reference), ``"bf16"`` (CPU autocast, with channels_last:
 several times faster on CPUs with AVX-512 / AMX) or ``"fp16"`` (CUDA autocast). Under autocast the
@@ -37,6 +38,7 @@ import torch
 
 from uni6d.geometry import fill_depth_holes
 from uni6d.geometry.checks import check_intrinsics
+from uni6d.inference.depth_fit import DepthFitConfig, FitModel, fit_pose_depth
 from uni6d.inference.pose import PoseCheckpoint, estimate_frame, load_pose_checkpoint
 from uni6d.inference.seg import SegCheckpoint, detect_frame, load_seg_checkpoint
 from uni6d.models3d import ObjectModel
@@ -46,7 +48,7 @@ from uni6d.structures import Detections, PoseEstimate, RGBDFrame, uint8_conversi
 __all__ = ["BACKENDS", "PRECISIONS", "REFINEMENTS", "PoseEstimator"]
 
 PRECISIONS = ("fp32", "bf16", "fp16")
-REFINEMENTS = ("none", "icp")
+REFINEMENTS = ("none", "icp", "fit")
 BACKENDS = ("torch", "onnxruntime")
 
 
@@ -71,11 +73,15 @@ class PoseEstimator:
         min_score: step-1 detections scored below this are dropped before step 2 (the detector
             keeps everything above its own 0.05; a pose per low-score box costs time and adds
             false positives). Given ``detections`` are used as they are.
-        refine: ``"none"`` (the method: no post-processing) or ``"icp"``: point-to-plane ICP of
-            each object model on its mask's depth points (:mod:`uni6d.refine`), timed as
-            ``refine``; needs ``models``.
-        models: obj_id -> :class:`~uni6d.models3d.ObjectModel` (the CAD models), for ``"icp"``.
-        icp: the ICP settings.
+        refine: ``"none"`` (the method: no post-processing), ``"icp"``: point-to-plane ICP of
+            each object model on its mask's depth points (:mod:`uni6d.refine`), or ``"fit"``:
+            the depth fit [ours], a search over SO(3) against the model's distance field and
+            the free space of the depth, then ICP (:mod:`uni6d.inference.depth_fit`); both are
+            timed as ``refine`` and need ``models``.
+        models: obj_id -> :class:`~uni6d.models3d.ObjectModel` (the CAD models), for ``"icp"``
+            and ``"fit"``.
+        icp: the ICP settings (``"icp"``).
+        fit: the depth-fit settings (``"fit"``).
         backend: ``"torch"`` or ``"onnxruntime"``: the networks exported to ONNX
             (:func:`uni6d.inference.onnx.onnx_checkpoints`; fp32, CPU) and run with onnxruntime.
             Everything else (hole completion, crops, translation decoding, ICP) is the same
@@ -102,6 +108,7 @@ class PoseEstimator:
         icp: IcpConfig | None = None,
         backend: str = "torch",
         onnx_dir: str | Path | None = None,
+        fit: DepthFitConfig | None = None,
     ) -> None:
         if not isinstance(pose, PoseCheckpoint):
             raise TypeError(f"pose must be a PoseCheckpoint (load_pose_checkpoint), got {type(pose).__name__}")
@@ -123,11 +130,15 @@ class PoseEstimator:
             raise ValueError(f"refine must be one of {REFINEMENTS}, got {refine!r}")
         self.refine = refine
         self.icp = icp or IcpConfig()
+        self.fit = fit or DepthFitConfig()
         self._surfaces: dict[int, ModelSurface] = {}
-        if refine == "icp":
+        self._fit_models: dict[int, FitModel] = {}
+        if refine != "none":
             missing = [o for o in pose.class_ids if models is None or o not in models]
             if missing:
-                raise ValueError(f"refine='icp' needs the object models (models=...): none given for obj_ids {missing}")
+                raise ValueError(
+                    f"refine={refine!r} needs the object models (models=...): none given for obj_ids {missing}"
+                )
             self._models = {o: models[o] for o in pose.class_ids}
         if backend not in BACKENDS:
             raise ValueError(f"backend must be one of {BACKENDS}, got {backend!r}")
@@ -215,7 +226,7 @@ class PoseEstimator:
             One :class:`~uni6d.structures.PoseEstimate` per detection: obj_id, R_m2c, t_m2c
             (metres), score, box, mask, and ``timings_ms`` of the frame (``preprocess``,
             ``step1``, ``crop_mask``, ``step2``, ``total``; Uni6D: ``preprocess``, ``network``,
-            ``total``; plus ``refine`` with ICP), the same dict for every estimate of the frame.
+            ``total``; plus ``refine`` with ICP or the depth fit), the same dict for every estimate of the frame.
             Denormal floats are flushed to zero from here on (module docstring).
         """
         torch.set_flush_denormal(True)  # in the calling thread, which may not be the one that built this
@@ -252,7 +263,7 @@ class PoseEstimator:
             else:
                 mask = None if detections is None else detections.masks[int(poses.det_index[row])]
             R, t = poses.R[row], poses.t[row]
-            if self.refine == "icp" and mask is not None:
+            if self.refine != "none" and mask is not None:
                 R, t = self._refine(int(poses.obj_ids[row]), R, t, frame, mask)
             out.append(
                 PoseEstimate(
@@ -271,6 +282,12 @@ class PoseEstimator:
         return out
 
     def _refine(self, obj_id: int, R: np.ndarray, t: np.ndarray, frame: RGBDFrame, mask: np.ndarray):
+        if self.refine == "fit":
+            if obj_id not in self._fit_models:  # distance field and grid built once per object
+                self._fit_models[obj_id] = FitModel(self._models[obj_id], self.fit)
+            observed = observed_points(frame.depth_m, mask, frame.K)  # the raw depth, as for ICP
+            result = fit_pose_depth(observed, frame.depth_m, frame.K, R, t, self._fit_models[obj_id])
+            return result.R, result.t
         if obj_id not in self._surfaces:  # sampled and indexed once per object
             self._surfaces[obj_id] = ModelSurface(self._models[obj_id])
         observed = observed_points(frame.depth_m, mask, frame.K)  # the raw depth: completed holes are guesses
