@@ -28,7 +28,12 @@ import numpy as np
 
 from uni6d.geometry.rotations import project_to_so3
 
-__all__ = ["IcpConfig", "IcpResult", "ModelSurface", "refine_pose_icp", "observed_points"]
+__all__ = ["REFINEMENTS", "IcpConfig", "IcpResult", "ModelSurface", "refine_pose_icp", "observed_points"]
+
+REFINEMENTS = ("none", "icp", "fit")
+"""The post-processing choices of :class:`uni6d.PoseEstimator` and ``--refine``: none (the
+method), point-to-plane ICP from the network's pose (here), or the depth fit [ours]
+(:mod:`uni6d.inference.depth_fit`). Light to import: the CLI reads it to build its flags."""
 
 
 @dataclass(frozen=True)

@@ -35,6 +35,21 @@ from pathlib import Path
 __all__ = ["main", "build_parser"]
 
 
+def _add_refine_flag(parser: argparse.ArgumentParser, prefix: str = "", needs_models: bool = False) -> None:
+    """``--refine``, the post-processing choices of :data:`uni6d.refine.REFINEMENTS`."""
+    from uni6d.refine import REFINEMENTS
+
+    models = "; needs the CAD models (--models, else --data's, else the training dataset's)" if needs_models else ""
+    parser.add_argument(
+        "--refine",
+        choices=REFINEMENTS,
+        default="none",
+        help=f"{prefix}post-processing on the masked depth, labelled as its own row: icp = point-to-plane ICP from "
+        f"the network's pose, fit = the depth fit [ours] (a training-free rotation search, then ICP){models} "
+        "(default none: the method)",
+    )
+
+
 def build_parser() -> argparse.ArgumentParser:
     """The argument parser of the `uni6d` command (one sub-parser per sub-command)."""
     parser = argparse.ArgumentParser(prog="uni6d", description="RGB-D 6D object pose estimation (Uni6Dv2, Uni6D).")
@@ -118,14 +133,7 @@ def build_parser() -> argparse.ArgumentParser:
     )
     evaluate.add_argument("--device", default="cpu", help="pose: cpu, cuda or auto (default cpu)")
     evaluate.add_argument("--min-score", type=float, default=0.3, help="pose: detections scored below are dropped")
-    evaluate.add_argument(
-        "--refine",
-        choices=("none", "icp", "fit"),
-        default="none",
-        help="pose: post-processing on the masked depth, labelled as its own row: icp = point-to-plane ICP from "
-        "the network's pose, fit = the depth fit [ours] (a training-free rotation search, then ICP) "
-        "(default none: the method)",
-    )
+    _add_refine_flag(evaluate, prefix="pose: ")
     evaluate.add_argument("--precision", choices=("fp32", "bf16", "fp16"), default="fp32", help="pose: default fp32")
     evaluate.add_argument(
         "--backend",
@@ -167,14 +175,7 @@ def build_parser() -> argparse.ArgumentParser:
         "--min-score", type=float, default=0.3, help="detections scored below are dropped (default 0.3)"
     )
     predict.add_argument("--no-overlays", action="store_true", help="write only predictions.json")
-    predict.add_argument(
-        "--refine",
-        choices=("none", "icp", "fit"),
-        default="none",
-        help="post-processing on the masked depth, labelled as such: icp = point-to-plane ICP from the network's "
-        "pose, fit = the depth fit [ours] (a training-free rotation search, then ICP); needs the CAD models "
-        "(--models, else --data's, else the training dataset's) (default none: the method)",
-    )
+    _add_refine_flag(predict, needs_models=True)
 
     bench = sub.add_parser("benchmark", help="speed per stage (SPEC §5) of Uni6Dv2 and the Uni6D baseline in one run")
     bench.add_argument("--checkpoint", help="a step-2 checkpoint (Uni6Dv2, or a Uni6D one)")
@@ -242,14 +243,7 @@ def build_parser() -> argparse.ArgumentParser:
         help="run the networks with PyTorch (default) or exported to ONNX with onnxruntime (CPU, fp32)",
     )
     live.add_argument("--min-score", type=float, default=0.3, help="detections scored below are dropped (default 0.3)")
-    live.add_argument(
-        "--refine",
-        choices=("none", "icp", "fit"),
-        default="none",
-        help="post-processing on the masked depth, labelled as such: icp = point-to-plane ICP from the network's "
-        "pose, fit = the depth fit [ours] (a training-free rotation search, then ICP); needs the CAD models "
-        "(--models, else --data's, else the training dataset's) (default none: the method)",
-    )
+    _add_refine_flag(live, needs_models=True)
 
     synth = sub.add_parser(
         "synth", help="generate the synthetic RGB-D benchmark (BOP format; resumes an interrupted run)"

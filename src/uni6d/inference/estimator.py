@@ -42,13 +42,12 @@ from uni6d.inference.depth_fit import DepthFitConfig, FitModel, fit_pose_depth
 from uni6d.inference.pose import PoseCheckpoint, estimate_frame, load_pose_checkpoint
 from uni6d.inference.seg import SegCheckpoint, detect_frame, load_seg_checkpoint
 from uni6d.models3d import ObjectModel
-from uni6d.refine import IcpConfig, ModelSurface, observed_points, refine_pose_icp
+from uni6d.refine import REFINEMENTS, IcpConfig, ModelSurface, observed_points, refine_pose_icp
 from uni6d.structures import Detections, PoseEstimate, RGBDFrame, uint8_conversion_hint
 
 __all__ = ["BACKENDS", "PRECISIONS", "REFINEMENTS", "PoseEstimator"]
 
 PRECISIONS = ("fp32", "bf16", "fp16")
-REFINEMENTS = ("none", "icp", "fit")
 BACKENDS = ("torch", "onnxruntime")
 
 
