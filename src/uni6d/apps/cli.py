@@ -502,12 +502,17 @@ def _recorded_data(checkpoint: str) -> str:
 
 
 def _load_estimator(
-    args: argparse.Namespace, path: str | None = None, seg_only_for_uni6dv2: bool = False, backend: str | None = None
+    args: argparse.Namespace,
+    path: str | None = None,
+    seg_only_for_uni6dv2: bool = False,
+    backend: str | None = None,
+    data_models: dict | None = None,
 ):
     """The estimator of ``path`` (default --checkpoint) with --seg-checkpoint, else the step-1
     checkpoint recorded at training (predict, live, benchmark); returns it and the step-2 checkpoint.
     A Uni6D checkpoint given --seg-checkpoint is an error, unless ``seg_only_for_uni6dv2`` (the
-    benchmark times a Uni6Dv2 and a Uni6D checkpoint with one --seg-checkpoint)."""
+    benchmark times a Uni6Dv2 and a Uni6D checkpoint with one --seg-checkpoint). ``data_models``:
+    the --data dataset's models when the caller has already read them with its frames."""
     from uni6d.inference.estimator import PoseEstimator
     from uni6d.inference.pose import load_pose_checkpoint, recorded_seg_checkpoint
 
@@ -527,20 +532,23 @@ def _load_estimator(
         precision=args.precision,
         min_score=args.min_score,
         refine=refine,
-        models=None if refine == "none" else _refine_models(args, pose),
+        models=None if refine == "none" else _refine_models(args, pose, data_models),
         backend=backend or args.backend,
     )
     return estimator, pose
 
 
-def _refine_models(args: argparse.Namespace, pose) -> dict:
-    """The CAD models --refine needs: --models, else the --data dataset's, else the training
-    dataset's, else the point clouds the checkpoint carries."""
+def _refine_models(args: argparse.Namespace, pose, data_models: dict | None = None) -> dict:
+    """The CAD models --refine needs: --models, else the --data dataset's (``data_models`` when
+    already read, so the dataset is not opened twice), else the training dataset's, else the
+    point clouds the checkpoint carries."""
     from uni6d.data.detect import open_dataset
     from uni6d.models3d import load_bop_models
 
     if args.models:
         return load_bop_models(args.models)
+    if data_models:
+        return data_models
     for data, split in ((args.data, args.split), (pose.cfg.data.path, pose.cfg.data.train_split)):
         if data and Path(data).exists():
             try:
@@ -621,7 +629,7 @@ def _run_predict(args: argparse.Namespace) -> int:
         raise ValueError(f"--models {args.models}: no such folder")
     _check_checkpoint_flags(args)
     frames, total, models, names = _frames_of(args, check=True)  # the inputs first, then the networks
-    estimator, pose = _load_estimator(args)
+    estimator, pose = _load_estimator(args, data_models=models)
     if not args.no_overlays:
         models, names = _overlay_models(args, args.checkpoint, pose, models, names)
     record = predict_frames(
