@@ -206,3 +206,32 @@ def test_evaluate_without_data_says_the_checkpoint_records_none(tmp_path, capsys
         f"uni6d evaluate: error: {moved}: its config's data.path '/gone/data' does not exist; pass --data\n"
     )
     assert not (tmp_path / "e").exists()
+
+
+def test_rotation_from_parses_on_its_commands_and_abc_needs_an_abc_head(tmp_path, capsys):
+    from uni6d.apps.cli import build_parser
+    from uni6d.engine.checkpoint import load_checkpoint, save_checkpoint
+    from uni6d.inference.estimator import ROTATION_SOURCES
+
+    parser = build_parser()
+    common = {"evaluate": ["--step", "pose", "--out", "o"], "predict": ["--out", "o"], "live": ["--out", "o"]}
+    for command, rest in common.items():
+        args = parser.parse_args([command, "--checkpoint", "c.pth", *rest, "--rotation-from", "abc"])
+        assert args.rotation_from == "abc"
+        assert parser.parse_args([command, "--checkpoint", "c.pth", *rest]).rotation_from == "rt"
+    assert ROTATION_SOURCES == ("rt", "abc")  # the flag's choices
+    # a network trained without its abc head: the published weights with the head taken out
+    state = load_checkpoint(WEIGHTS / "uni6dv2_lite.pth")
+    state["config"]["model"]["abc"] = False
+    state["model"] = {k: v for k, v in state["model"].items() if not k.startswith("abc_head.")}
+    no_abc = save_checkpoint(tmp_path / "no_abc.pth", state)
+    files = _frames(tmp_path / "in", [((48, 64), (48, 64))])
+    seg = ["--seg-checkpoint", str(WEIGHTS / "seg_lite.pth")]
+    out = tmp_path / "pred"
+    cmd = ["predict", "--checkpoint", str(no_abc), *seg, *files, "--out", str(out), "--rotation-from", "abc"]
+    assert main(cmd) == 2
+    assert capsys.readouterr().err == (
+        f"uni6d predict: error: --rotation-from abc needs a network with an abc head; {no_abc} (uni6dv2) has "
+        "none (trained with model.abc: false): use --rotation-from rt\n"
+    )
+    assert not out.exists()

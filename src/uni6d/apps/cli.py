@@ -8,15 +8,17 @@
     uni6d train --step seg --config PRESET_OR_YAML --out DIR [--data PATH] [--set k=v ...] [--resume]
     uni6d train --step pose [--method uni6dv2|uni6d] --config PRESET_OR_YAML --out DIR [--data PATH]
                 [--seg-checkpoint FILE] [--set k=v ...] [--resume]
+    uni6d train --step xyz --config PRESET_OR_YAML --out DIR [--data PATH] [--set k=v ...] [--resume]
     uni6d evaluate --step seg --checkpoint FILE --out DIR [--data PATH] [--split S] [--max-frames N]
     uni6d evaluate --step pose --checkpoint FILE --out DIR [--seg-checkpoint FILE] [--oracle none|masks|depth]
-                [--refine none|icp|fit] [--data PATH] [--split S] [--max-frames N]
-    uni6d predict --checkpoint FILE [--seg-checkpoint FILE] --out DIR [--refine none|icp|fit]
+                [--refine none|icp|fit] [--rotation-from rt|abc] [--data PATH] [--split S] [--max-frames N]
+    uni6d predict --checkpoint FILE [--seg-checkpoint FILE] --out DIR [--refine none|icp|fit] [--rotation-from rt|abc]
                   (--data PATH [--split S] [--max-frames N] | --rgb F|DIR --depth F|DIR --camera JSON)
     uni6d benchmark --checkpoint FILE [--seg-checkpoint FILE] [--uni6d-checkpoint FILE] --data PATH
                     [--split S] [--frames N] [--size H W] [--device D] [--precision P] [--write FILE.md]
     uni6d live --checkpoint FILE [--seg-checkpoint FILE] (--realsense [SERIAL] | --bag FILE | --data PATH
                | --rgb DIR --depth DIR --camera JSON) [--out DIR] [--show] [--max-frames N] [--refine none|icp|fit]
+               [--rotation-from rt|abc]
     uni6d export --checkpoint FILE --out FILE [--format pth|onnx] [--half]
     uni6d synth [--preset {tiny,demo,lite}] --out DIR [--models DIR --unit mm] [--workers N] [--seed S]
 
@@ -47,6 +49,21 @@ def _add_refine_flag(parser: argparse.ArgumentParser, prefix: str = "", needs_mo
         help=f"{prefix}post-processing on the masked depth, labelled as its own row: icp = point-to-plane ICP from "
         f"the network's pose, fit = the depth fit [ours] (a training-free rotation search, then ICP){models} "
         "(default none: the method)",
+    )
+
+
+def _add_rotation_from_flag(parser: argparse.ArgumentParser, prefix: str = "") -> None:
+    """``--rotation-from``, the pose sources of :data:`uni6d.inference.abc_fit.ROTATION_SOURCES`."""
+    from uni6d.inference.abc_fit import ROTATION_SOURCES
+
+    parser.add_argument(
+        "--rotation-from",
+        choices=ROTATION_SOURCES,
+        default="rt",
+        help=f"{prefix}where the pose comes from: rt = the network's own pose (default: the method), abc = "
+        "post-processing [ours], the rotation of a RANSAC rigid fit of the abc head's map to the masked depth "
+        "(the translation stays the network's), labelled as its own row; needs a network trained with its abc "
+        "head; runs before --refine",
     )
 
 
@@ -98,8 +115,18 @@ def build_parser() -> argparse.ArgumentParser:
     coco.add_argument("--full-masks", action="store_true", help="segment full silhouettes, not visible masks")
     coco.add_argument("--min-visib-fract", type=float, default=0.0, help="skip instances less visible than this")
 
-    train = sub.add_parser("train", help="train step 1 (seg) or step 2 (pose); runs under torchrun for DDP")
-    train.add_argument("--step", choices=("seg", "pose"), required=True, help="which step to train")
+    train = sub.add_parser(
+        "train",
+        help="train step 1 (seg), step 2 (pose) or step 2's XYZ rotation branch on rendered views (xyz); "
+        "runs under torchrun for DDP",
+    )
+    train.add_argument(
+        "--step",
+        choices=("seg", "pose", "xyz"),
+        required=True,
+        help="which step to train (xyz: pre-train the XYZ rotation branch of a pose config with "
+        "model.rotation: xyz_branch, e.g. --config lite_xyz; then --step pose --set model.xyz_init=OUT/final.pth)",
+    )
     train.add_argument(
         "--method",
         choices=("uni6dv2", "uni6d"),
@@ -134,6 +161,7 @@ def build_parser() -> argparse.ArgumentParser:
     evaluate.add_argument("--device", default="cpu", help="pose: cpu, cuda or auto (default cpu)")
     evaluate.add_argument("--min-score", type=float, default=0.3, help="pose: detections scored below are dropped")
     _add_refine_flag(evaluate, prefix="pose: ")
+    _add_rotation_from_flag(evaluate, prefix="pose: ")
     evaluate.add_argument("--precision", choices=("fp32", "bf16", "fp16"), default="fp32", help="pose: default fp32")
     evaluate.add_argument(
         "--backend",
@@ -176,6 +204,7 @@ def build_parser() -> argparse.ArgumentParser:
     )
     predict.add_argument("--no-overlays", action="store_true", help="write only predictions.json")
     _add_refine_flag(predict, needs_models=True)
+    _add_rotation_from_flag(predict)
 
     bench = sub.add_parser("benchmark", help="speed per stage (SPEC §5) of Uni6Dv2 and the Uni6D baseline in one run")
     bench.add_argument("--checkpoint", help="a step-2 checkpoint (Uni6Dv2, or a Uni6D one)")
@@ -244,6 +273,7 @@ def build_parser() -> argparse.ArgumentParser:
     )
     live.add_argument("--min-score", type=float, default=0.3, help="detections scored below are dropped (default 0.3)")
     _add_refine_flag(live, needs_models=True)
+    _add_rotation_from_flag(live)
 
     synth = sub.add_parser(
         "synth", help="generate the synthetic RGB-D benchmark (BOP format; resumes an interrupted run)"
@@ -397,6 +427,18 @@ def _run_train(args: argparse.Namespace) -> int:
         if args.method or args.seg_checkpoint:
             raise ValueError("--method and --seg-checkpoint belong to --step pose")
         cfg = _load_config(SegConfig, "seg", args, list(args.overrides))
+    elif args.step == "xyz":
+        from uni6d.engine.xyz_task import run_xyz_training as run
+
+        if args.method or args.seg_checkpoint:
+            raise ValueError("--method and --seg-checkpoint belong to --step pose")
+        cfg = _load_config(PoseConfig, "pose", args, list(args.overrides))
+        if cfg.model.rotation != "xyz_branch":
+            raise ValueError(
+                f"--step xyz trains the XYZ rotation branch, but --config {args.config} has model.rotation "
+                f"{cfg.model.rotation!r}: use a config with model.rotation: xyz_branch (e.g. lite_xyz) or "
+                "--set model.rotation=xyz_branch"
+            )
     else:
         from uni6d.engine.pose_task import run_pose_training as run
 
@@ -421,7 +463,7 @@ def _run_train(args: argparse.Namespace) -> int:
 
             data = generate_tiny_data(out, cfg.train.seed, cfg.train.device)
         extra = {}
-        if args.step == "pose":  # rendered training crops get the synthetic benchmark's sensor noise
+        if args.step in ("pose", "xyz"):  # rendered training views get the synthetic benchmark's sensor noise
             from uni6d.apps.demo import render_depth_noise
 
             extra["depth_noise"] = render_depth_noise(cfg)
@@ -463,6 +505,7 @@ def _run_evaluate(args: argparse.Namespace) -> int:
             precision=args.precision,
             min_score=args.min_score,
             refine=args.refine,
+            rotation_from=args.rotation_from,
             backend=args.backend,
             progress=sys.stderr.isatty(),
         )
@@ -471,6 +514,8 @@ def _run_evaluate(args: argparse.Namespace) -> int:
         return 0
     if args.seg_checkpoint or args.oracle != "none":
         raise ValueError("--seg-checkpoint and --oracle belong to --step pose")
+    if args.rotation_from != "rt":
+        raise ValueError("--rotation-from belongs to --step pose")
     record = evaluate_seg_checkpoint(
         args.checkpoint,
         args.out,
@@ -519,12 +564,17 @@ def _load_estimator(
     path = path or args.checkpoint
     _check_checkpoint_flags(args)
     pose = load_pose_checkpoint(path)
+    _check_rotation_from(args, pose, path)
     seg_path = args.seg_checkpoint
     if not seg_path and pose.needs_detections:
         seg_path = recorded_seg_checkpoint(pose, path)
     if seg_only_for_uni6dv2 and not pose.needs_detections:
         seg_path = None
-    refine = getattr(args, "refine", "none")  # predict and live have --refine, the benchmark times the method
+    # predict and live have --refine and --rotation-from, the benchmark times the method
+    refine = getattr(args, "refine", "none")
+    rotation_from = getattr(args, "rotation_from", "rt")
+    # the abc fit decodes its map with the boxes the checkpoint records, else with the models'
+    needs_models = refine != "none" or (rotation_from != "rt" and any(o not in pose.objects for o in pose.class_ids))
     estimator = PoseEstimator.from_checkpoints(
         seg_path,
         path,
@@ -532,16 +582,26 @@ def _load_estimator(
         precision=args.precision,
         min_score=args.min_score,
         refine=refine,
-        models=None if refine == "none" else _refine_models(args, pose, data_models),
+        models=_refine_models(args, pose, data_models) if needs_models else None,
         backend=backend or args.backend,
+        rotation_from=rotation_from,
     )
     return estimator, pose
 
 
+def _check_rotation_from(args: argparse.Namespace, pose, checkpoint: str) -> None:
+    """--rotation-from abc on a network without an abc head: refused before anything else loads."""
+    if getattr(args, "rotation_from", "rt") == "abc" and getattr(pose.model, "abc_head", None) is None:
+        raise ValueError(
+            f"--rotation-from abc needs a network with an abc head; {checkpoint} ({pose.method}) has none "
+            "(trained with model.abc: false): use --rotation-from rt"
+        )
+
+
 def _refine_models(args: argparse.Namespace, pose, data_models: dict | None = None) -> dict:
-    """The CAD models --refine needs: --models, else the --data dataset's (``data_models`` when
-    already read, so the dataset is not opened twice), else the training dataset's, else the
-    point clouds the checkpoint carries."""
+    """The CAD models --refine (and --rotation-from abc) need: --models, else the --data dataset's
+    (``data_models`` when already read, so the dataset is not opened twice), else the training
+    dataset's, else the point clouds the checkpoint carries."""
     from uni6d.data.detect import open_dataset
     from uni6d.models3d import load_bop_models
 
@@ -557,7 +617,8 @@ def _refine_models(args: argparse.Namespace, pose, data_models: dict | None = No
                 pass
     if pose.objects:
         return dict(pose.objects)
-    raise ValueError(f"--refine {args.refine} needs the object models: pass --models DIR (a BOP models folder)")
+    flag = f"--refine {args.refine}" if getattr(args, "refine", "none") != "none" else "--rotation-from abc"
+    raise ValueError(f"{flag} needs the object models: pass --models DIR (a BOP models folder)")
 
 
 def _check_checkpoint_flags(args: argparse.Namespace) -> None:

@@ -30,7 +30,7 @@ import numpy as np
 from tqdm import tqdm
 
 from uni6d.data.image_io import read_depth_m, read_rgb, write_png
-from uni6d.evaluation.pose import method_label
+from uni6d.evaluation.pose import is_post_processed, method_label
 from uni6d.files import missing_folders, write_json_atomic
 from uni6d.geometry.checks import check_intrinsics
 from uni6d.models3d import ObjectModel
@@ -172,7 +172,7 @@ def predict_frames(
     try:
         records = []
         # post-processed poses are labelled as such on every picture (never passed for the method's)
-        title = method_label(estimator) if getattr(estimator, "refine", "none") != "none" else ""
+        title = method_label(estimator) if is_post_processed(estimator) else ""
         for k, frame in enumerate(tqdm(frames, total=total, desc="predict", disable=not progress)):
             frame_id = frame.frame_id or f"{k:06d}"
             estimates = estimator.predict(frame.rgb, frame.depth_m, frame.K)
@@ -210,6 +210,7 @@ def predict_frames(
         record = {
             "method": estimator.method,
             "refine": getattr(estimator, "refine", "none"),
+            "rotation_from": getattr(estimator, "rotation_from", "rt"),
             "method_label": method_label(estimator),
             "precision": estimator.precision,
             "device": str(estimator.device),

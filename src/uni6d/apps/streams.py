@@ -197,7 +197,7 @@ def run_stream(
 
     from uni6d.apps.predict import frame_file_name
     from uni6d.data.image_io import write_png
-    from uni6d.evaluation.pose import method_label
+    from uni6d.evaluation.pose import is_post_processed, method_label
     from uni6d.viz import draw_poses
 
     stats = StreamStats()
@@ -223,7 +223,7 @@ def run_stream(
         depth_stats = getattr(frame, "depth_stats", None)
         stats.depth_out_of_range_px += depth_stats.n_out_of_range if depth_stats is not None else 0
         if out is not None or show:
-            title = method_label(estimator) if getattr(estimator, "refine", "none") != "none" else ""
+            title = method_label(estimator) if is_post_processed(estimator) else ""
             picture = draw_poses(frame.rgb, frame.K, estimates, models or {}, names, title=title)
             if out is not None:
                 name = frame_file_name(frame.frame_id) if frame.frame_id else f"{stats.frames:06d}"

@@ -40,6 +40,8 @@ __all__ = [
     "PoseLossConfig",
     "RENDER_BACKGROUNDS",
     "RenderSourceConfig",
+    "ROTATION_SOURCES",
+    "XYZPretrainConfig",
     "PoseConfig",
 ]
 
@@ -66,7 +68,11 @@ DenoisingLevel = Literal["image", "feature"]
 DENOISING_LEVELS: tuple[str, ...] = typing.get_args(DenoisingLevel)
 """Where the step-2 network removes the instance-outside noise: image-level crops, or RoIAlign on
 the full image's features (the Table-6 ablation)."""
+RotationSource = Literal["rt_head", "xyz_branch"]
+ROTATION_SOURCES: tuple[str, ...] = typing.get_args(RotationSource)
+"""Where step 2's rotation comes from: the paper's RT head, or the XYZ rotation branch [ours]."""
 _CHOICES = {
+    "rotation": ROTATION_SOURCES,
     "backbone": BACKBONES,
     "norm": NORMS,
     "translation": TRANSLATION_MODES,
@@ -106,6 +112,14 @@ class PoseModelConfig:
         abc_head_layers, abc_head_channels: its 3x3 conv stack (mask-head shaped).
         denoising_level: ``"image"`` (crop + mask the inputs, one box per crop; Uni6Dv2) or
             ``"feature"`` (full image, RoIAlign crops the features; the Table-6 ablation).
+        rotation: where the rotation comes from: ``"rt_head"`` (the paper's RT head, from the RoI
+            features) or ``"xyz_branch"`` [ours, issue 23] (a small CNN on the crop's centred,
+            masked XYZ, :class:`uni6d.models.pose.xyz_branch.XYZRotationBranch`; the RT head
+            keeps the translation). Image level only.
+        xyz_size, xyz_channels, xyz_fc_channels, xyz_scale_m: the branch's pooled side, conv
+            stage widths, FC width and the metres that map to 1 in its centred points.
+        xyz_init: a checkpoint of ``uni6d train --step xyz`` (the branch pre-trained on fresh
+            rendered views) to start the branch from; ``""`` = random weights.
     """
 
     backbone: Backbone = "resnet50"
@@ -127,6 +141,12 @@ class PoseModelConfig:
     abc_head_layers: int = ranged(4, ge=0)
     abc_head_channels: int = ranged(256, ge=1)
     denoising_level: DenoisingLevel = "image"
+    rotation: RotationSource = "rt_head"
+    xyz_size: int = ranged(64, ge=4)
+    xyz_channels: tuple[int, ...] = ranged((32, 64, 128, 256), ge=1)
+    xyz_fc_channels: int = ranged(256, ge=1)
+    xyz_scale_m: float = ranged(0.1, gt=0)
+    xyz_init: str = ""
 
     def __post_init__(self) -> None:
         for name, choices in _CHOICES.items():
@@ -271,6 +291,41 @@ class RenderSourceConfig:
             raise ValueError(f"sensor_noise must be a bool, got {self.sensor_noise!r}")
 
 
+@dataclass(frozen=True)
+class XYZPretrainConfig:
+    """Pre-training of the XYZ rotation branch on fresh rendered views (``uni6d train --step
+    xyz``; :mod:`uni6d.engine.xyz_task`; [ours], issue 23). The views' draws are the ``render``
+    section's (rotations, distances, occluders, sensor noise), their crops the ``instance``
+    section's (``short_sides``, ``max_long``, ``expand``, mask jitter) and their depth filling and
+    divisor the ``input`` section's.
+
+    Attributes:
+        max_iters: optimiser steps (AdamW, a linear warm-up, then step decay at ``milestones``).
+        batch_size: views per step.
+        lr, weight_decay, warmup, milestones, gamma: the schedule.
+        views_per_epoch: fresh views per epoch; the held-out views are scored at each epoch's end
+            (the learning curve in ``log.jsonl``).
+        eval_views: the held-out views (a fixed seed, drawn like the training views).
+        num_workers: data-loader processes rendering the views.
+    """
+
+    max_iters: int = ranged(20000, ge=1)
+    batch_size: int = ranged(64, ge=1)
+    lr: float = ranged(1e-3, gt=0)
+    weight_decay: float = ranged(1e-4, ge=0)
+    warmup: int = ranged(200, ge=0)
+    milestones: tuple[int, ...] = ranged((), ge=0)
+    gamma: float = ranged(0.1, gt=0)
+    views_per_epoch: int = ranged(25600, ge=1)
+    eval_views: int = ranged(700, ge=1)
+    num_workers: int = ranged(1, ge=0)
+
+    def __post_init__(self) -> None:
+        check_ranges(self)
+        if list(self.milestones) != sorted(self.milestones):
+            raise ValueError(f"milestones must be increasing, got {list(self.milestones)}")
+
+
 def _all_groups() -> InputConfig:
     return InputConfig(rgb=True, depth=True, uv=True, xy=True, nrm=True, pe=True)
 
@@ -290,6 +345,7 @@ class PoseConfig:
         detector: the Mask R-CNN of the ``uni6d`` baseline (its backbone is the one network's);
             unused by ``uni6dv2``, whose detector is step 1.
         render: the share and settings of rendered training crops (0 = none).
+        xyz_pretrain: the XYZ rotation branch's pre-training (``model.rotation: xyz_branch``).
     """
 
     name: str = "pose"
@@ -303,6 +359,7 @@ class PoseConfig:
     aug: PoseAugConfig = field(default_factory=PoseAugConfig)
     loss: PoseLossConfig = field(default_factory=PoseLossConfig)
     render: RenderSourceConfig = field(default_factory=RenderSourceConfig)
+    xyz_pretrain: XYZPretrainConfig = field(default_factory=XYZPretrainConfig)
     optim: OptimConfig = field(default_factory=OptimConfig)
     train: TrainConfig = field(default_factory=TrainConfig)
 
@@ -332,4 +389,13 @@ class PoseConfig:
             raise ValueError(
                 "model.denoising_level applies to uni6dv2 only (uni6d is feature level by design); "
                 "leave it at 'image' for method uni6d"
+            )
+        if self.model.rotation == "xyz_branch" and (self.method != "uni6dv2" or self.model.denoising_level != "image"):
+            raise ValueError(
+                "model.rotation: xyz_branch reads the masked instance crops of image-level uni6dv2; "
+                f"this config has method {self.method!r}, denoising_level {self.model.denoising_level!r}"
+            )
+        if self.model.rotation == "xyz_branch" and not (self.input.depth and self.input.xy):
+            raise ValueError(
+                "model.rotation: xyz_branch reads the d, x, y input channels: switch on input.depth and input.xy"
             )

@@ -379,6 +379,7 @@ def read_checkpoint_objects(path_or_checkpoint: str | os.PathLike | Mapping[str,
 _TRAINING_PATHS = (
     ("data", "path"),
     ("model", "pretrained"),
+    ("model", "xyz_init"),
     ("detector", "pretrained"),
     ("aug", "background_dir"),
     ("loss", "target_cache"),

@@ -43,7 +43,10 @@ __all__ = [
     "AUC_DATASETS",
     "ACC_DATASETS",
     "REFINE_LABELS",
+    "ROTATION_LABELS",
     "method_label",
+    "bop_method_name",
+    "is_post_processed",
     "auc_table",
     "acc_table",
     "evaluate_split",
@@ -55,11 +58,32 @@ AUC_DATASETS = ("ycbv", "ycbv_orig")
 ACC_DATASETS = ("lm", "lmo", "linemod")
 # how a post-processed run is named: its own row, never the method's
 REFINE_LABELS = {"none": "", "icp": " + ICP", "fit": " + depth fit"}
+ROTATION_LABELS = {"rt": "", "abc": " + abc fit"}
+
+
+def is_post_processed(estimator: PoseEstimator) -> bool:
+    """Whether anything after the network changes its poses (``refine`` or ``rotation_from``):
+    such a run is labelled as its own, on every table, file and picture."""
+    return getattr(estimator, "refine", "none") != "none" or getattr(estimator, "rotation_from", "rt") != "rt"
 
 
 def method_label(estimator: PoseEstimator) -> str:
-    """The run's name in tables, plots and ``results.json``: ``uni6dv2``, ``uni6dv2 + depth fit``, ..."""
-    return estimator.method + REFINE_LABELS.get(getattr(estimator, "refine", "none"), "")
+    """The run's name in tables, plots, overlays and ``results.json``: ``uni6dv2``,
+    ``uni6dv2 + depth fit``, ``uni6dv2 + abc fit``, ``uni6dv2 + abc fit + ICP``, ..."""
+    return (
+        estimator.method
+        + ROTATION_LABELS.get(getattr(estimator, "rotation_from", "rt"), "")
+        + REFINE_LABELS.get(getattr(estimator, "refine", "none"), "")
+    )
+
+
+def bop_method_name(estimator: PoseEstimator) -> str:
+    """METHOD of the run's BOP results file: ``uni6dv2``, ``uni6dv2+fit``, ``uni6dv2+abc+icp``, ...
+    (no ``_``: BOP splits the name at it), so a post-processed run's file never replaces the method's."""
+    refine = getattr(estimator, "refine", "none")
+    rotation = getattr(estimator, "rotation_from", "rt")
+    name = estimator.method + ("" if rotation == "rt" else f"+{rotation}") + ("" if refine == "none" else f"+{refine}")
+    return name.replace("_", "")
 
 
 def _name(row: dict) -> str:
@@ -142,8 +166,8 @@ def evaluate_split(
         oracle: one of :data:`~uni6d.evaluation.oracle.ORACLE_MODES` ("based on GT").
         max_frames: N evenly spaced frames (0 = all).
         protocol: the symmetric-object list (``dataset.info`` key; default the dataset's own).
-        method_name: METHOD of the BOP file name (no ``_``; default the estimator's method, with
-            ``+icp`` / ``+fit`` for a post-processed run).
+        method_name: METHOD of the BOP file name (no ``_``; default :func:`bop_method_name`: the
+            estimator's method, with ``+abc`` / ``+icp`` / ``+fit`` for a post-processed run).
         extra_record: more plain data for ``results.json`` (e.g. the checkpoints).
 
     Returns:
@@ -168,6 +192,7 @@ def evaluate_split(
         cache = open_target_cache(dataset, cache_root or "")
         renderer = PybulletRenderer()
     frame_ids = select_frames(dataset.frame_ids(), max_frames or None)
+    counts_before = dict(getattr(estimator, "abc_fit_counts", {}))
     bop_rows: list[BopResult] = []
     timings: dict[str, list[float]] = {}
     instances = []
@@ -275,8 +300,9 @@ def evaluate_split(
         )
     write_text_atomic(out_dir / "tables.csv", table.getvalue())
     refine = getattr(estimator, "refine", "none")
+    rotation_from = getattr(estimator, "rotation_from", "rt")
     # a post-processed run gets its own BOP method name (uni6dv2+fit), so its file never replaces the method's
-    method = (method_name or estimator.method + ("" if refine == "none" else f"+{refine}")).replace("_", "")
+    method = (method_name or bop_method_name(estimator)).replace("_", "")
     # BOP names: no "_" anywhere, no "-" in DATASET (e.g. test_far -> testfar)
     bop_file = out_dir / bop_results_name(
         method, name.replace("-", "").replace("_", ""), dataset.split.replace("_", "").replace("-", "")
@@ -287,6 +313,7 @@ def evaluate_split(
         "method": estimator.method,
         "method_label": label,
         "refine": refine,
+        "rotation_from": rotation_from,
         "dataset": name,
         "split": dataset.split,
         "oracle": oracle,
@@ -303,10 +330,18 @@ def evaluate_split(
         "bop_results": bop_file.name,
         "pose_config": to_dict(estimator.pose.cfg),
         **(extra_record or {}),
+        # how often the abc fit kept the network's pose (too few cells with depth, or inliers)
+        **({"abc_fit": _abc_fit_counts(estimator, counts_before)} if rotation_from == "abc" else {}),
         "instances": instances,
     }
     write_json_atomic(out_dir / "results.json", record)
     return record
+
+
+def _abc_fit_counts(estimator: PoseEstimator, before: dict) -> dict:
+    """The abc fit's ``fitted`` / ``kept_rt`` instance counts of this evaluation."""
+    now = getattr(estimator, "abc_fit_counts", {})
+    return {k: int(v) - int(before.get(k, 0)) for k, v in now.items()}
 
 
 def evaluate_checkpoint(
@@ -323,6 +358,7 @@ def evaluate_checkpoint(
     refine: str = "none",
     progress: bool = True,
     backend: str = "torch",
+    rotation_from: str = "rt",
 ) -> dict:
     """``uni6d evaluate --step pose``: load the checkpoints, open the split, :func:`evaluate_split`.
 
@@ -358,8 +394,9 @@ def evaluate_checkpoint(
         precision=precision,
         min_score=min_score,
         refine=refine,
-        models=dataset.models() if refine != "none" else None,
+        models=dataset.models() if refine != "none" or rotation_from != "rt" else None,
         backend=backend,
+        rotation_from=rotation_from,
     )
     extra = {
         "checkpoint": str(checkpoint),
@@ -368,6 +405,7 @@ def evaluate_checkpoint(
         "max_frames": max_frames,
         "min_score": min_score,
         "refine": refine,
+        "rotation_from": rotation_from,
         "backend": backend,
     }
     return evaluate_split(

@@ -43,11 +43,13 @@ class StepCheckpoint(Generic[C]):
 
 
 def _inference_config(config: dict[str, Any], path: str | os.PathLike) -> dict[str, Any]:
-    """``config`` (plain data) with its recorded paths resolved beside ``path`` and no pretrained paths."""
+    """``config`` (plain data) with its recorded paths resolved beside ``path`` and no pretrained paths (nor ``model.xyz_init``)."""
     out = {
         key: {**value, "pretrained": ""} if isinstance(value, dict) and "pretrained" in value else value
         for key, value in config.items()
     }
+    if isinstance(out.get("model"), dict) and "xyz_init" in out["model"]:
+        out["model"] = {**out["model"], "xyz_init": ""}  # the weights hold the trained branch
     out["data"] = {**config["data"], "path": resolve_recorded_path(path, config["data"]["path"])}
     if "seg_checkpoint" in config:
         out["seg_checkpoint"] = resolve_recorded_path(path, config["seg_checkpoint"])

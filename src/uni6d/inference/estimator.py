@@ -8,7 +8,10 @@ Uni6Dv2 needs its two checkpoints (step 1, step 2); the Uni6D baseline is one ne
 checkpoint (``PoseEstimator.from_checkpoints(None, "runs/uni6d/final.pth")``). Poses come straight
 from the network, batched over the frame's instances, with no post-processing (SPEC §2.3) unless
 ``refine="icp"`` (ICP from the network's pose) or ``refine="fit"`` (the depth fit [ours] of
-:mod:`uni6d.inference.depth_fit`: a training-free rotation search, then ICP) asks for it.
+:mod:`uni6d.inference.depth_fit`: a training-free rotation search, then ICP) asks for it, or
+``rotation_from="abc"`` (the abc fit [ours] of :mod:`uni6d.inference.abc_fit`: the rotation of
+a RANSAC rigid fit of the abc head's map to the depth, instead of the network's), which composes
+with ``refine`` (the abc fit first).
 
 Precision: ``"fp32"`` (the numerical reference), ``"bf16"`` (CPU autocast, with channels_last:
 several times faster on CPUs with AVX-512 / AMX) or ``"fp16"`` (CUDA autocast). Under autocast the
@@ -38,6 +41,7 @@ import torch
 
 from uni6d.geometry import fill_depth_holes
 from uni6d.geometry.checks import check_intrinsics
+from uni6d.inference.abc_fit import ROTATION_SOURCES, AbcFitConfig, fit_pose_abc
 from uni6d.inference.depth_fit import DepthFitConfig, FitModel, fit_pose_depth
 from uni6d.inference.pose import PoseCheckpoint, estimate_frame, load_pose_checkpoint
 from uni6d.inference.seg import SegCheckpoint, detect_frame, load_seg_checkpoint
@@ -45,7 +49,7 @@ from uni6d.models3d import ObjectModel
 from uni6d.refine import REFINEMENTS, IcpConfig, ModelSurface, observed_points, refine_pose_icp
 from uni6d.structures import Detections, PoseEstimate, RGBDFrame, uint8_conversion_hint
 
-__all__ = ["BACKENDS", "PRECISIONS", "REFINEMENTS", "PoseEstimator"]
+__all__ = ["BACKENDS", "PRECISIONS", "REFINEMENTS", "ROTATION_SOURCES", "PoseEstimator"]
 
 PRECISIONS = ("fp32", "bf16", "fp16")
 BACKENDS = ("torch", "onnxruntime")
@@ -81,6 +85,17 @@ class PoseEstimator:
             and ``"fit"``.
         icp: the ICP settings (``"icp"``).
         fit: the depth-fit settings (``"fit"``).
+        rotation_from: ``"rt"`` (the method: the network's own pose) or ``"abc"``: the abc fit
+            [ours] (:mod:`uni6d.inference.abc_fit`), a weighted RANSAC rigid fit of the abc
+            head's map to the mask's depth points, whose rotation replaces the network's (the
+            translation stays the network's: the module docstring says why); then ``refine``
+            if asked. Needs a network with an abc head (``model.abc: true``) and the
+            torch backend; its map is decoded with the model boxes the checkpoint records
+            (``pose.objects``), else with ``models``'. The abc head runs inside ``step2``, the
+            fit is timed as ``abc_fit``. Where the fit is not accepted (too few cells with
+            depth, or too few inliers) the network's pose is kept, and counted in
+            :attr:`abc_fit_counts`.
+        abc_fit: the abc-fit settings (``rotation_from="abc"``).
         backend: ``"torch"`` or ``"onnxruntime"``: the networks exported to ONNX
             (:func:`uni6d.inference.onnx.onnx_checkpoints`; fp32, CPU) and run with onnxruntime.
             Everything else (hole completion, crops, translation decoding, ICP) is the same
@@ -93,6 +108,9 @@ class PoseEstimator:
 
     Attributes:
         flush_denormal: whether this CPU flushes denormals (``torch.set_flush_denormal``).
+        abc_fit_counts: ``{"fitted": n, "kept_rt": n}``, instances whose pose came from the abc
+            fit and instances where it kept the network's pose, since the estimator was built
+            (``rotation_from="abc"``; both 0 otherwise).
     """
 
     def __init__(
@@ -108,6 +126,8 @@ class PoseEstimator:
         backend: str = "torch",
         onnx_dir: str | Path | None = None,
         fit: DepthFitConfig | None = None,
+        rotation_from: str = "rt",
+        abc_fit: AbcFitConfig | None = None,
     ) -> None:
         if not isinstance(pose, PoseCheckpoint):
             raise TypeError(f"pose must be a PoseCheckpoint (load_pose_checkpoint), got {type(pose).__name__}")
@@ -142,6 +162,11 @@ class PoseEstimator:
         if backend not in BACKENDS:
             raise ValueError(f"backend must be one of {BACKENDS}, got {backend!r}")
         self.backend = backend
+        self.rotation_from = self._check_rotation_from(rotation_from, pose, backend, models)
+        self.abc_fit = abc_fit or AbcFitConfig()
+        if not isinstance(self.abc_fit, AbcFitConfig):
+            raise TypeError(f"abc_fit must be an AbcFitConfig, got {type(abc_fit).__name__}")
+        self.abc_fit_counts = {"fitted": 0, "kept_rt": 0}
         if backend == "onnxruntime":
             if self.device.type != "cpu" or precision != "fp32":
                 raise ValueError("backend 'onnxruntime' runs fp32 on the CPU: use device='cpu', precision='fp32'")
@@ -172,6 +197,7 @@ class PoseEstimator:
         models: Mapping[int, ObjectModel] | None = None,
         backend: str = "torch",
         onnx_dir: str | Path | None = None,
+        rotation_from: str = "rt",
     ) -> "PoseEstimator":
         """Load the checkpoints written by ``uni6d train`` (``seg_checkpoint`` None for Uni6D)."""
         torch.set_flush_denormal(True)  # before torch starts its worker threads (module docstring)
@@ -190,7 +216,49 @@ class PoseEstimator:
             models=models,
             backend=backend,
             onnx_dir=onnx_dir,
+            rotation_from=rotation_from,
         )
+
+    def _check_rotation_from(
+        self, rotation_from: str, pose: PoseCheckpoint, backend: str, models: Mapping[int, ObjectModel] | None
+    ) -> str:
+        """``rotation_from`` checked; for ``"abc"`` the models that decode each object's map are set."""
+        if rotation_from not in ROTATION_SOURCES:
+            raise ValueError(f"rotation_from must be one of {ROTATION_SOURCES}, got {rotation_from!r}")
+        if rotation_from == "rt":
+            return rotation_from
+        if getattr(pose.model, "abc_head", None) is None:
+            raise ValueError(
+                f"rotation_from='abc' needs a network with an abc head; this {pose.method} checkpoint has none "
+                "(trained with model.abc: false): use rotation_from='rt'"
+            )
+        if backend != "torch":
+            raise ValueError(
+                f"rotation_from='abc' needs backend 'torch' (the exported ONNX graph returns R and t only), got {backend!r}"
+            )
+        # the boxes the abc targets were normalised with: the checkpoint's summaries, else the given models
+        found = {o: pose.objects.get(o) or (models or {}).get(o) for o in pose.class_ids}
+        missing = [o for o, m in found.items() if m is None]
+        if missing:
+            raise ValueError(
+                f"rotation_from='abc' needs the object models (models=...) to decode the abc map: the checkpoint "
+                f"carries none and none were given for obj_ids {missing}"
+            )
+        self._abc_models = found
+        return rotation_from
+
+    def _abc_hook(self, captured: list[torch.Tensor]):
+        """Run the abc head wherever the network runs its RT head (the same RoI features and
+        labels, the same rows), appending its (R, 3, 2s, 2s) maps to ``captured``; returns the
+        hook's handle (``.remove()``). The step-2 networks skip the abc head at inference
+        (``with_aux=False``); reading it this way costs the head alone, not a second pass."""
+        network = self.pose.model
+
+        def run_abc_head(module, args, output) -> None:
+            features, labels = args[0], args[1]
+            captured.append(network.abc_head(features, labels).float())
+
+        return network.rt_head.register_forward_hook(run_abc_head)
 
     @property
     def method(self) -> str:
@@ -225,7 +293,8 @@ class PoseEstimator:
             One :class:`~uni6d.structures.PoseEstimate` per detection: obj_id, R_m2c, t_m2c
             (metres), score, box, mask, and ``timings_ms`` of the frame (``preprocess``,
             ``step1``, ``crop_mask``, ``step2``, ``total``; Uni6D: ``preprocess``, ``network``,
-            ``total``; plus ``refine`` with ICP or the depth fit), the same dict for every estimate of the frame.
+            ``total``; plus ``abc_fit`` with ``rotation_from="abc"`` and ``refine`` with ICP or the
+            depth fit), the same dict for every estimate of the frame.
             Denormal floats are flushed to zero from here on (module docstring).
         """
         torch.set_flush_denormal(True)  # in the calling thread, which may not be the one that built this
@@ -251,19 +320,40 @@ class PoseEstimator:
                 if self.device.type == "cuda":
                     torch.cuda.synchronize()
                 timings["step1"] = (time.perf_counter() - t0) * 1e3
-            poses = estimate_frame(self.pose, frame, detections, self.device, timings=timings, filled_depth_m=filled)
+            captured: list[torch.Tensor] = []
+            hook = self._abc_hook(captured) if self.rotation_from == "abc" else None
+            try:
+                poses = estimate_frame(
+                    self.pose, frame, detections, self.device, timings=timings, filled_depth_m=filled
+                )
+            finally:
+                if hook is not None:
+                    hook.remove()
+            abc = None
+            if hook is not None:  # one map per row of poses, in its order
+                abc = torch.cat(captured).cpu().numpy() if captured else np.zeros((0, 3, 1, 1), np.float32)
+                if len(abc) != len(poses.scores):
+                    raise RuntimeError(f"the abc head ran on {len(abc)} RoIs, the network posed {len(poses.scores)}")
             if detections is None:  # Uni6D with its own detector
-                poses = poses.select(poses.scores >= self.min_score)
+                keep = poses.scores >= self.min_score
+                poses = poses.select(keep)
+                abc = None if abc is None else abc[keep]
         out = []
-        t0 = time.perf_counter()
+        abc_ms = refine_ms = 0.0
         for row in np.argsort(-poses.scores, kind="stable"):
             if poses.masks is not None:  # Uni6D's own detections
                 mask = poses.masks[row]
             else:
                 mask = None if detections is None else detections.masks[int(poses.det_index[row])]
             R, t = poses.R[row], poses.t[row]
+            if abc is not None and mask is not None:
+                t0 = time.perf_counter()
+                R, t = self._fit_abc(int(poses.obj_ids[row]), abc[row], poses.boxes[row], R, t, frame, mask)
+                abc_ms += (time.perf_counter() - t0) * 1e3
             if self.refine != "none" and mask is not None:
+                t0 = time.perf_counter()
                 R, t = self._refine(int(poses.obj_ids[row]), R, t, frame, mask)
+                refine_ms += (time.perf_counter() - t0) * 1e3
             out.append(
                 PoseEstimate(
                     obj_id=int(poses.obj_ids[row]),
@@ -275,10 +365,20 @@ class PoseEstimator:
                     timings_ms=timings,
                 )
             )
+        if self.rotation_from == "abc":
+            timings["abc_fit"] = abc_ms
         if self.refine != "none":
-            timings["refine"] = (time.perf_counter() - t0) * 1e3
+            timings["refine"] = refine_ms
         timings["total"] = (time.perf_counter() - start) * 1e3
         return out
+
+    def _fit_abc(
+        self, obj_id: int, abc: np.ndarray, box: np.ndarray, R: np.ndarray, t: np.ndarray, frame: RGBDFrame, mask
+    ) -> tuple[np.ndarray, np.ndarray]:
+        # the raw depth, as for ICP: completed holes are guesses
+        result = fit_pose_abc(abc, box, frame.depth_m, mask, frame.K, self._abc_models[obj_id], R, t, self.abc_fit)
+        self.abc_fit_counts["fitted" if result.accepted else "kept_rt"] += 1
+        return result.R, t  # the network's translation (abc_fit module docstring)
 
     def _refine(self, obj_id: int, R: np.ndarray, t: np.ndarray, frame: RGBDFrame, mask: np.ndarray):
         if self.refine == "fit":

@@ -83,7 +83,12 @@ class PoseCropGraph(nn.Module):
         features = net.denoiser(self.pool(pyramid, boxes))
         head = net.rt_head
         out = _class_slice(head.predictor(head.fcs(head.convs(features))), labels, head.num_classes)
-        return _gram_schmidt(out[:, :6]), out[:, 6:]
+        rot6d = out[:, :6]
+        branch = getattr(net, "xyz_branch", None)
+        if branch is not None:  # model.rotation: xyz_branch, the rotation from the crops' XYZ
+            flat = branch.rot(branch.fc(branch.convs(branch.geometry(images, boxes))))
+            rot6d = _class_slice(flat, labels, branch.num_classes)
+        return _gram_schmidt(rot6d), out[:, 6:]
 
 
 def _pool_levels(rp: nn.Module, pyramid: dict[str, Tensor], boxes: Tensor, image_index: Tensor) -> Tensor:

@@ -12,7 +12,9 @@ from __future__ import annotations
 
 import logging
 from collections.abc import Sequence
+from pathlib import Path
 
+import torch
 from torch import nn
 
 from uni6d._compat import moved_names
@@ -33,6 +35,7 @@ from uni6d.models.segmentation.maskrcnn import (
 
 from .pose.network import ChannelNormalisation, MultiLevelRoIAlign, PoseNet, pose_channel_normalisation
 from .pose.uni6d_net import Uni6DNet
+from .pose.xyz_branch import XYZRotationBranch
 
 __all__ = [
     "SEG_BACKBONES",
@@ -41,6 +44,8 @@ __all__ = [
     "build_pose_model",
     "build_uni6d_model",
     "build_pose_network",
+    "build_xyz_branch",
+    "load_xyz_branch",
 ]
 
 logger = logging.getLogger(__name__)
@@ -218,10 +223,70 @@ def build_pose_model(
         translation_mode=m.translation,
         denoising_level=m.denoising_level,
         mask_rois=mask_rois,
+        # built last: the seeded initial weights of the other parts stay those of before
+        xyz_branch=build_xyz_branch(m, channels, _depth_divisor(input_spec_or_channels), num_classes)
+        if m.rotation == "xyz_branch"
+        else None,
     )
     if m.pretrained:
         load_pretrained(model.backbone, m.pretrained, channels)
+    if model.xyz_branch is not None and m.xyz_init:
+        load_xyz_branch(model.xyz_branch, m.xyz_init)
     return model
+
+
+def _depth_divisor(input_spec_or_channels) -> float:
+    if isinstance(input_spec_or_channels, InputSpec):
+        return float(input_spec_or_channels.depth_divisor)
+    return float(InputSpec().depth_divisor)
+
+
+def build_xyz_branch(
+    model_cfg: PoseModelConfig, channels: Sequence[str], depth_divisor: float, num_classes: int
+) -> XYZRotationBranch:
+    """The XYZ rotation branch of a config (``model.xyz_*``; [ours], issue 23).
+
+    Args:
+        model_cfg: the step-2 model config.
+        channels: the input channel names the branch is given (must hold ``d, x, y``).
+        depth_divisor: metres per unit of the ``d`` channel (``input.depth_divisor``).
+        num_classes: K object classes.
+    """
+    m = model_cfg
+    return XYZRotationBranch(
+        num_classes,
+        channels,
+        depth_divisor,
+        size=m.xyz_size,
+        channels=m.xyz_channels,
+        fc_channels=m.xyz_fc_channels,
+        scale_m=m.xyz_scale_m,
+    )
+
+
+def load_xyz_branch(branch: XYZRotationBranch, path: str | Path) -> None:
+    """Load the branch weights of a ``uni6d train --step xyz`` checkpoint into ``branch``.
+
+    Raises:
+        ValueError: the file is no such checkpoint, or its branch has another shape.
+    """
+    path = Path(path)
+    if not path.is_file():
+        raise ValueError(f"model.xyz_init: no checkpoint at {path} (expected the final.pth of uni6d train --step xyz)")
+    try:
+        ckpt = torch.load(path, map_location="cpu", weights_only=True)
+    except Exception as e:  # noqa: BLE001 - any unreadable file is one error line
+        raise ValueError(f"model.xyz_init: {path} is not a readable checkpoint ({type(e).__name__})") from None
+    if (
+        not isinstance(ckpt, dict)
+        or not isinstance(ckpt.get("extra_state"), dict)
+        or ckpt["extra_state"].get("task") != "xyz"
+    ):
+        raise ValueError(f"model.xyz_init: {path} is not a checkpoint of uni6d train --step xyz")
+    try:
+        branch.load_state_dict(ckpt["model"])
+    except RuntimeError as e:
+        raise ValueError(f"model.xyz_init: {path} holds a branch of another shape ({str(e).splitlines()[0]})") from None
 
 
 # --------------------------------------------------------------------------------------------

@@ -8,6 +8,7 @@ them from a :class:`~uni6d.config.pose.PoseModelConfig`) and its ``forward`` fol
     f = roi_pool(P, boxes)                   # RoIAlign 14x14 over each instance box
     f = denoiser(f)                          # depth denoising module (nn.Identity when off)
     rot6d, t_out = rt_head(f, labels)        # class-specific 6D rotation + translation
+    rot6d = xyz_branch(x_crop, boxes, labels)  # [ours] model.rotation: xyz_branch only
     aux = aux_head(f)                        # noiseless D, X, Y, NRM at 28x28 (training loss)
     abc = abc_head(f, labels)                # model-frame (a, b, c) at 28x28 (training loss)
 
@@ -66,6 +67,7 @@ from uni6d.config.pose import DENOISING_LEVELS  # the config type spells the cho
 from uni6d.models.backbones import FPN_LEVELS
 from uni6d.models.pose.heads import AbcHead, AuxReconstructionHead, RTHead
 from uni6d.models.pose.output import TRANSLATION_MODES, PoseOutput
+from uni6d.models.pose.xyz_branch import XYZRotationBranch
 from uni6d.models.segmentation.maskrcnn import channel_normalisation
 
 if TYPE_CHECKING:
@@ -392,6 +394,9 @@ class PoseNet(nn.Module):
             RoI-aligned mask (:func:`roi_masks`; ``instance.apply_mask``) in
             :meth:`training_outputs` and :meth:`estimate`. Image-level crops are masked already.
             Not saved with the weights (a config choice, like the crops).
+        xyz_branch: [ours] the rotation from the crops' centred XYZ
+            (:class:`~uni6d.models.pose.xyz_branch.XYZRotationBranch`, image level only): it
+            replaces the RT head's rotation, the RT head keeps the translation. None: the RT head's.
     """
 
     def __init__(
@@ -407,6 +412,7 @@ class PoseNet(nn.Module):
         translation_mode: str = "absolute",
         denoising_level: str = "image",
         mask_rois: bool = False,
+        xyz_branch: XYZRotationBranch | None = None,
     ) -> None:
         super().__init__()
         channels = tuple(channels)
@@ -419,6 +425,11 @@ class PoseNet(nn.Module):
         check_pose_parts(roi_pool, rt_head, translation_mode)
         if denoising_level not in DENOISING_LEVELS:
             raise ValueError(f"denoising_level must be one of {DENOISING_LEVELS}, got {denoising_level!r}")
+        if xyz_branch is not None:
+            if denoising_level != "image":
+                raise ValueError("xyz_branch reads masked instance crops: it needs denoising_level='image'")
+            if xyz_branch.num_classes != rt_head.num_classes:
+                raise ValueError(f"xyz_branch has {xyz_branch.num_classes} classes, rt_head {rt_head.num_classes}")
         self.normalise = normalise
         self.backbone = backbone
         self.roi_pool = roi_pool
@@ -430,6 +441,12 @@ class PoseNet(nn.Module):
         self.translation_mode = translation_mode
         self.denoising_level = denoising_level
         self.mask_rois = bool(mask_rois)
+        self.xyz_branch = xyz_branch
+
+    @property
+    def rotation_source(self) -> str:
+        """``"rt_head"`` or ``"xyz_branch"`` (``model.rotation``)."""
+        return "rt_head" if self.xyz_branch is None else "xyz_branch"
 
     @property
     def in_channels(self) -> int:
@@ -484,6 +501,8 @@ class PoseNet(nn.Module):
             pooled = pooled * roi_masks.to(pooled.dtype)
         features = self.denoiser(pooled)
         rot6d, t_out = self.rt_head(features, labels)
+        if self.xyz_branch is not None:
+            rot6d = self.xyz_branch(images, torch.cat(list(boxes)), labels)
         return PoseOutput.from_heads(
             rot6d,
             t_out,
@@ -576,9 +595,13 @@ class PoseNet(nn.Module):
             "aux_channels": list(self.aux_channels),
             "translation_mode": self.translation_mode,
             "denoising_level": self.denoising_level,
+            "rotation_source": self.rotation_source,
         }
 
     def set_extra_state(self, state: Any) -> None:
         check_extra_state(
-            "PoseNet", state, self.get_extra_state(), ("channels", "num_classes", "aux_channels", "translation_mode")
+            "PoseNet",
+            state,
+            self.get_extra_state(),
+            ("channels", "num_classes", "aux_channels", "translation_mode", "rotation_source"),
         )

@@ -1,0 +1,247 @@
+"""How many views until rotation is learned: the learning curve of issue 23 (Deliver 2).
+
+Scores rotation on held-out **scene** crops (the ``lite`` test / test_far frames, GT boxes and
+masks, the test-time crop of step 2: what the network meets in the pipeline, not the renders it
+trained on) for
+
+- every periodic checkpoint of ``uni6d train --step xyz`` runs (``--xyz RUN ...``): the XYZ
+  rotation branch alone, against the views it has seen (iteration x batch);
+- step-2 checkpoints (``--pose NAME=CKPT ...``): their rotation (the RT head's, or the branch's
+  when the network has one) as single points at the crops they saw (``--pose-views``).
+
+Per object: the median and p90 of the symmetry-aware rotation error (degrees: the smallest angle
+to any symmetric equivalent of the GT rotation, continuous symmetries discretised as L_rt does),
+and the stage-A curve of the run's own held-out renders (its ``log.jsonl`` "eval" records) beside
+it. Writes ``OUT.json``, ``OUT.md`` and ``OUT.png``::
+
+    python benchmarks/study/rotation_curve.py --data /tmp/lite --splits test test_far --frames 40 \\
+        --xyz /tmp/rot/xyz_lite --pose "lite PoseNet (RT head)=weights/uni6dv2_lite.pth" \\
+        --pose-views 43000 --out docs/images/rotation_curve
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import re
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from uni6d.config import PoseConfig, from_dict
+from uni6d.data.detect import open_dataset
+from uni6d.data.instance_inputs import build_instance_batch
+from uni6d.data.pose_dataset import instance_crop_config
+from uni6d.data.subset import select_frames
+from uni6d.engine.checkpoint import load_checkpoint
+from uni6d.engine.pose_task import PoseObjects
+from uni6d.engine.xyz_task import symmetric_rotation_error_deg, xyz_curve
+from uni6d.geometry import InputSpec, preprocess_frame
+from uni6d.geometry.rotations import rotation_6d_to_matrix
+from uni6d.inference.pose import load_pose_checkpoint
+from uni6d.models.build import build_xyz_branch
+from uni6d.models.pose.xyz_branch import XYZ_CHANNELS
+
+_ITER = re.compile(r"iter_(\d+)\.pth$")
+
+
+def scene_crops(data: str, splits: list[str], frames: int, cfg: PoseConfig, spec: InputSpec) -> dict:
+    """The test-time crops (GT boxes and masks) of ``frames`` evenly spread frames per split."""
+    inputs, boxes, obj_ids, R_gt = [], [], [], []
+    crop_cfg = None
+    for split in splits:
+        ds = open_dataset(data, split=split)
+        crop_cfg = crop_cfg or instance_crop_config(cfg, ds.info.name)
+        for frame_id in select_frames(ds.frame_ids(), frames):
+            frame = ds.load_frame(frame_id)
+            shown = [i for i in frame.instances if i.mask_visib is not None and i.mask_visib.any()]
+            filled, stack = preprocess_frame(frame.rgb, frame.depth_m, frame.K, spec)
+            frame = dataclasses.replace(frame, instances=shown, depth_m=filled)
+            batch = build_instance_batch(stack, frame, crop_cfg, None, False)
+            for b in range(len(batch)):
+                inputs.append(batch.inputs[b])
+                boxes.append(batch.boxes_crop[b])
+                inst = frame.instances[int(batch.indices[b])]
+                obj_ids.append(inst.obj_id)
+                R_gt.append(inst.R_m2c)
+    h = max(x.shape[1] for x in inputs)
+    w = max(x.shape[2] for x in inputs)
+    padded = torch.zeros((len(inputs), inputs[0].shape[0], h, w))
+    for i, x in enumerate(inputs):
+        padded[i, :, : x.shape[1], : x.shape[2]] = x
+    return {
+        "inputs": padded,
+        "channels": tuple(batch.channels),
+        "boxes": torch.stack(boxes),
+        "obj_ids": np.array(obj_ids),
+        "R_gt": np.array(R_gt, np.float64),
+    }
+
+
+def errors_by_object(R_est: np.ndarray, crops: dict, objects: PoseObjects, class_ids, names) -> dict:
+    labels = np.array([class_ids.index(c) for c in crops["obj_ids"]])
+    err = symmetric_rotation_error_deg(R_est.astype(np.float64), crops["R_gt"], objects.sym_R[labels].numpy())
+    out = {}
+    for k, c in enumerate(class_ids):
+        sel = labels == k
+        if sel.any():
+            out[names[c]] = {
+                "median": float(np.median(err[sel])),
+                "p90": float(np.percentile(err[sel], 90)),
+                "under_10": float((err[sel] < 10).mean()),
+                "n": int(sel.sum()),
+            }
+    return out
+
+
+@torch.no_grad()
+def branch_rotations(branch, crops: dict, class_ids) -> np.ndarray:
+    idx = [crops["channels"].index(c) for c in XYZ_CHANNELS]
+    labels = torch.tensor([class_ids.index(c) + 1 for c in crops["obj_ids"]])
+    out = []
+    for s in range(0, len(labels), 128):
+        x = crops["inputs"][s : s + 128][:, idx]
+        out.append(rotation_6d_to_matrix(branch(x, crops["boxes"][s : s + 128], labels[s : s + 128]).float()))
+    return torch.cat(out).numpy()
+
+
+@torch.no_grad()
+def pose_rotations(pose, crops: dict) -> np.ndarray:
+    model = pose.model
+    labels = torch.tensor([pose.class_ids.index(c) + 1 for c in crops["obj_ids"]])
+    out = []
+    for s in range(0, len(labels), 32):
+        x = crops["inputs"][s : s + 32]
+        boxes = [b[None] for b in crops["boxes"][s : s + 32]]
+        out.append(model(x, boxes, labels[s : s + 32], with_aux=False).R.float())
+    return torch.cat(out).numpy()
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--data", required=True)
+    ap.add_argument("--splits", nargs="+", default=["test", "test_far"])
+    ap.add_argument("--frames", type=int, default=40, help="frames per split (evenly spread)")
+    ap.add_argument("--xyz", nargs="*", default=[], help="runs of uni6d train --step xyz")
+    ap.add_argument("--pose", nargs="*", default=[], help="NAME=CKPT step-2 checkpoints (one point each)")
+    ap.add_argument("--pose-views", type=float, default=43000, help="the crops the --pose networks saw")
+    ap.add_argument("--every", type=int, default=1, help="score every n-th checkpoint of a run")
+    ap.add_argument("--out", required=True, help="output path without suffix")
+    args = ap.parse_args(argv)
+    t0 = time.time()
+    # the lite crop settings; the step-2 configs of the runs share them
+    first_cfg = None
+    for run in args.xyz:
+        first_cfg = from_dict(PoseConfig, load_checkpoint(sorted(Path(run).glob("iter_*.pth"))[0])["config"])
+        break
+    poses = []
+    for spec_arg in args.pose:
+        name, _, path = spec_arg.partition("=")
+        poses.append((name, load_pose_checkpoint(path)))
+        first_cfg = first_cfg or poses[-1][1].cfg
+    if first_cfg is None:
+        ap.error("give at least one --xyz run or --pose checkpoint")
+    ds = open_dataset(args.data, split=args.splits[0])
+    models = ds.models()
+    class_ids = list(ds.info.obj_ids)
+    names = {c: ds.info.obj_names.get(c, str(c)) for c in class_ids}
+    symmetric = ds.info.symmetric() if ds.info.symmetric_ids else ()
+    objects = PoseObjects.from_models(models, class_ids, 100, symmetric)
+    full_spec = (poses[0][1].cfg if poses else first_cfg).input.spec()
+    crops = scene_crops(args.data, args.splits, args.frames, first_cfg, full_spec)
+    print(f"{len(crops['obj_ids'])} crops from {args.splits} in {time.time() - t0:.0f} s", file=sys.stderr)
+
+    result: dict = {"data": args.data, "splits": args.splits, "frames_per_split": args.frames, "runs": {}, "points": {}}
+    for run in args.xyz:
+        ckpts = sorted(Path(run).glob("iter_*.pth"), key=lambda p: int(_ITER.search(p.name).group(1)))[:: args.every]
+        curve = []
+        for path in ckpts:
+            ckpt = load_checkpoint(path)
+            cfg = from_dict(PoseConfig, ckpt["config"])
+            branch = build_xyz_branch(cfg.model, XYZ_CHANNELS, cfg.input.depth_divisor, len(class_ids)).eval()
+            branch.load_state_dict(ckpt["model"])
+            views = int(ckpt["iteration"]) * cfg.xyz_pretrain.batch_size
+            per = errors_by_object(branch_rotations(branch, crops, class_ids), crops, objects, class_ids, names)
+            curve.append({"views": views, "objects": per})
+            print(
+                f"{run} {views:>8d} views: " + ", ".join(f"{n} {v['median']:.1f}" for n, v in per.items()),
+                file=sys.stderr,
+            )
+        renders = [
+            {
+                "views": r["metrics"]["views_seen"],
+                **{k: v for k, v in r["metrics"].items() if k.startswith("re_median/")},
+            }
+            for r in xyz_curve(run)
+        ]
+        result["runs"][str(run)] = {"scene": curve, "renders": renders}
+    for name, pose in poses:
+        per = errors_by_object(pose_rotations(pose, crops), crops, objects, class_ids, names)
+        result["points"][name] = {"views": args.pose_views, "objects": per}
+    out = Path(args.out)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    out.with_suffix(".json").write_text(json.dumps(result, indent=1))
+    _plot(result, names, symmetric, out.with_suffix(".png"))
+    out.with_suffix(".md").write_text(_markdown(result, names, symmetric))
+    print(out.with_suffix(".md").read_text())
+    return 0
+
+
+def _plot(result: dict, names: dict, symmetric, path: Path) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    objs = [n for c, n in names.items()]
+    fig, ax = plt.subplots(1, 1, figsize=(8, 5))
+    colors = plt.cm.tab10(np.arange(len(objs)))
+    for run, data in result["runs"].items():
+        for color, n in zip(colors, objs):
+            xs = [p["views"] for p in data["scene"] if n in p["objects"]]
+            ys = [p["objects"][n]["median"] for p in data["scene"] if n in p["objects"]]
+            label = n + (" (sym.)" if [c for c, m in names.items() if m == n][0] in symmetric else "")
+            ax.plot(xs, ys, "-o", color=color, ms=3, label=label)
+    for name, p in result["points"].items():
+        for color, n in zip(colors, objs):
+            if n in p["objects"]:
+                ax.plot([p["views"]], [p["objects"][n]["median"]], "x", color=color, ms=9)
+        ax.annotate(name, (p["views"], 150), fontsize=8)
+    ax.axhline(10, color="grey", lw=0.8, ls="--")
+    ax.set_xscale("log")
+    ax.set_ylim(0, 180)
+    ax.set_xlabel("training views seen")
+    ax.set_ylabel("median rotation error on held-out scene crops (deg)")
+    ax.set_title("Rotation learning curve: XYZ branch (lines) vs step-2 checkpoints (x)")
+    ax.legend(fontsize=8, ncol=2)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def _markdown(result: dict, names: dict, symmetric) -> str:
+    objs = list(names.values())
+    head = (
+        "| network | views seen | "
+        + " | ".join(f"**{n}**" if c in symmetric else n for c, n in names.items())
+        + " |\n|---|---:|"
+        + "---:|" * len(objs)
+        + "\n"
+    )
+    rows = []
+    for run, data in result["runs"].items():
+        for p in data["scene"]:
+            cells = [f"{p['objects'][n]['median']:.1f}" if n in p["objects"] else "" for n in objs]
+            rows.append(f"| XYZ branch ({Path(run).name}) | {p['views']} | " + " | ".join(cells) + " |")
+    for name, p in result["points"].items():
+        cells = [f"{p['objects'][n]['median']:.1f}" if n in p["objects"] else "" for n in objs]
+        rows.append(f"| {name} | {int(p['views'])} | " + " | ".join(cells) + " |")
+    return head + "\n".join(rows) + "\n"
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,341 @@
+"""Fresh rotation views at crop resolution, for the XYZ rotation branch ([ours], issue 23).
+
+A small CNN on an object's centred XYZ learns rotation from ~5x10^5 fresh views (issue 23);
+:class:`~uni6d.data.render_source.RenderedCropSource` makes full step-2 samples (every input
+group and target, ~25 a second on 2 cores), too slow for that count. This source renders only
+what :class:`~uni6d.models.pose.xyz_branch.XYZRotationBranch` reads, straight into the instance
+crop: the depth of the object (and of an occluder, and of a background plane) through the crop's
+own camera, at the crop's size (tens of pixels a side, not the full frame). Per view
+(:meth:`RotationViewSource.view`), every draw from the ``rng`` given:
+
+1. the object (a class drawn uniformly) and its rotation, uniform over SO(3) or, with
+   ``tabletop_p``, from the scenes' tabletop distribution
+   (:func:`~uni6d.data.render_source.tabletop_rotations`);
+2. its place in the dataset's camera: the model box's centre at a depth uniform in
+   ``distance_m``, on the ray of a pixel that keeps the bounding sphere inside the image;
+3. the instance crop of :func:`~uni6d.data.transforms.instance_crop`'s rule: the tight box of the
+   projected model points grown by ``expand``, placed at random with the box whole, the short
+   side resized to one of ``short_sides`` (long side <= ``max_long``); the crop's camera is
+   ``AffineCrop.apply_intrinsics(K)``, so a render through it equals the full-frame render
+   cropped and resized (up to resampling);
+4. with ``occluder_p``, another object in front of part of it (dropped when it leaves less than
+   ``min_visib_fract`` visible), and a tilted plane 5-40 cm behind it;
+5. one depth render of the objects together and one of the instance alone (its full mask);
+6. the sensor noise (``depth_noise``, e.g. :func:`uni6d.synth.noise.apply_depth_noise`) on the
+   crop with the crop's K: the crop's pixels are 0.5-2x the sensor's, so the noise's pixel
+   scale is that much off (a stated approximation);
+7. the visible mask (the z-test), jittered as step 2's masks are
+   (:func:`~uni6d.data.transforms.jitter_mask`), its tight box, the hole filling of the step-2
+   input (``fill``), and the ``d, x, y`` channels of :func:`uni6d.geometry.build_input_stack`
+   (depth / ``depth_divisor``, camera-frame X, Y through the crop's K), 0 off the mask.
+
+Why the source takes the noise model as an argument: ``data`` sits below ``synth`` in the
+import layers; the caller passes :func:`uni6d.synth.noise.apply_depth_noise` in.
+
+Conventions: OpenCV camera frame, metres, boxes ``(x_min, y_min, x_max, y_max)`` in the crop's
+pixels with x_max exclusive (:func:`uni6d.structures.box_from_mask`).
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
+
+import numpy as np
+import torch
+
+from uni6d.data.render_source import DepthNoise, tabletop_rotations, uniform_rotations
+from uni6d.data.transforms import AffineCrop, jitter_mask
+from uni6d.geometry import fill_depth_holes, xy_map
+from uni6d.geometry.checks import check_intrinsics
+from uni6d.models3d import ObjectModel
+from uni6d.structures import box_from_mask
+
+__all__ = ["RotationViewConfig", "RotationView", "RotationViewSource", "RotationViewSet", "rotation_collate"]
+
+_MIN_OCCLUDER_DEPTH_M = 0.15
+_PROJECTED_POINTS = 256  # model points projected for the crop box
+
+
+@dataclass(frozen=True)
+class RotationViewConfig:
+    """The draws of a rotation view (module docstring); the defaults are the ``lite`` scenes'.
+
+    Attributes:
+        tabletop_p, tilt_deg, elevation_deg: the tabletop rotations' share and ranges
+            (:func:`~uni6d.data.render_source.tabletop_rotations`).
+        distance_m: (min, max) depth of the model box's centre, metres.
+        occluder_p, min_visib_fract: the occluder's probability and the least visible fraction.
+        short_sides, max_long, expand: the instance crop (step 2's ``instance`` section).
+        mask_jitter_p, mask_jitter_kernels: step 2's mask noise.
+        fill: the input's hole filling (``input.fill``).
+        depth_divisor: metres per unit of the ``d`` channel (``input.depth_divisor``).
+    """
+
+    tabletop_p: float = 0.5
+    tilt_deg: float = 10.0
+    elevation_deg: tuple[float, float] = (25.0, 80.0)
+    distance_m: tuple[float, float] = (0.45, 0.85)
+    occluder_p: float = 0.5
+    min_visib_fract: float = 0.3
+    short_sides: tuple[int, ...] = (64,)
+    max_long: int = 96
+    expand: float = 0.3
+    mask_jitter_p: float = 0.75
+    mask_jitter_kernels: tuple[int, ...] = (3, 5, 7)
+    fill: str = "multiscale"
+    depth_divisor: float = 2.0
+
+
+@dataclass
+class RotationView:
+    """One rendered view (:meth:`RotationViewSource.view`).
+
+    Attributes:
+        images: (3, h, w) float32 the ``d, x, y`` channels of the crop, 0 off the (jittered) mask.
+        box: (4,) float32 the tight box of the jittered mask, crop pixels.
+        obj_id: the object; R_m2c: (3, 3) float64 its rotation; t_m2c: (3,) float64 metres.
+        K_crop: (3, 3) float64 the crop's intrinsics.
+        visib_fract: visible / full mask pixels of the instance.
+    """
+
+    images: np.ndarray
+    box: np.ndarray
+    obj_id: int
+    R_m2c: np.ndarray
+    t_m2c: np.ndarray
+    K_crop: np.ndarray
+    visib_fract: float
+
+
+class RotationViewSource:
+    """Fresh crop-resolution depth views of the objects (module docstring).
+
+    Args:
+        models: {obj_id: ObjectModel} with faces, model frame in metres.
+        obj_ids: the classes drawn (uniformly); occluders are drawn from them too.
+        K, width, height: the dataset's camera (the placement and the crop's scale come from it).
+        cfg: the draws.
+        depth_noise: the sensor model ``(depth_m, K, rng) -> depth_m``, or None for clean depth.
+
+    The renderer opens lazily in the process that first renders (each DataLoader worker has its
+    own); the source pickles without it.
+    """
+
+    def __init__(
+        self,
+        models: Mapping[int, ObjectModel],
+        obj_ids: Sequence[int],
+        K: np.ndarray,
+        width: int,
+        height: int,
+        cfg: RotationViewConfig = RotationViewConfig(),
+        depth_noise: DepthNoise | None = None,
+    ) -> None:
+        obj_ids = tuple(int(c) for c in obj_ids)
+        if not obj_ids:
+            raise ValueError("obj_ids must name at least one object")
+        for obj_id in obj_ids:
+            model = models.get(obj_id)
+            if model is None or model.faces is None:
+                raise ValueError(
+                    f"obj_id {obj_id} needs a model with faces to be rendered; models has {sorted(models)}"
+                )
+        if not isinstance(cfg, RotationViewConfig):
+            raise TypeError(f"cfg must be a RotationViewConfig, got {type(cfg).__name__}")
+        if depth_noise is not None and not callable(depth_noise):
+            raise TypeError(
+                f"depth_noise must be callable (depth_m, K, rng) -> depth_m, got {type(depth_noise).__name__}"
+            )
+        self.models = {c: models[c] for c in obj_ids}
+        self.obj_ids = obj_ids
+        self.K = check_intrinsics(K).astype(np.float64)
+        self.width, self.height = int(width), int(height)
+        self.cfg = cfg
+        self.depth_noise = depth_noise
+        rng = np.random.default_rng(0)
+        self._points = {
+            c: m.vertices[rng.choice(len(m.vertices), min(_PROJECTED_POINTS, len(m.vertices)), replace=False)]
+            for c, m in self.models.items()
+        }
+        self._renderer = None
+
+    def __getstate__(self) -> dict:
+        state = dict(self.__dict__)
+        state["_renderer"] = None  # a pybullet client does not cross processes
+        return state
+
+    def close(self) -> None:
+        """Close the renderer (it reopens on the next view)."""
+        if self._renderer is not None:
+            self._renderer.close()
+            self._renderer = None
+
+    def _render_engine(self):
+        if self._renderer is None:
+            from uni6d.render import PybulletRenderer
+
+            self._renderer = PybulletRenderer()
+            for obj_id, model in self.models.items():
+                self._renderer.add_mesh(obj_id, model.vertices, model.faces)
+        return self._renderer
+
+    # ---------------------------------------------------------------- draws
+    def _rotation(self, rng: np.random.Generator) -> np.ndarray:
+        c = self.cfg
+        if rng.random() < c.tabletop_p:
+            elevation = (math.radians(c.elevation_deg[0]), math.radians(c.elevation_deg[1]))
+            return tabletop_rotations(1, rng, math.radians(c.tilt_deg), elevation)[0]
+        return uniform_rotations(1, rng)[0]
+
+    def _centre_ray(self, z: float, uv: np.ndarray) -> np.ndarray:
+        return z * np.linalg.solve(self.K, np.array([uv[0], uv[1], 1.0]))
+
+    def _crop(self, box: np.ndarray, rng: np.random.Generator) -> AffineCrop:
+        """The instance crop of ``box`` (full-image pixels): grown by ``expand``, placed at random
+        with the box whole, short side one of ``short_sides``, long side <= ``max_long``."""
+        c = self.cfg
+        w, h = box[2] - box[0], box[3] - box[1]
+        cw, ch = w * (1.0 + c.expand), h * (1.0 + c.expand)
+        x0 = box[0] - rng.uniform(0.0, cw - w)
+        y0 = box[1] - rng.uniform(0.0, ch - h)
+        short = c.short_sides[int(rng.integers(len(c.short_sides)))]
+        scale = short / min(cw, ch)
+        scale = min(scale, c.max_long / max(cw, ch))
+        out = (max(int(round(cw * scale)), 1), max(int(round(ch * scale)), 1))
+        return AffineCrop(box=(x0, y0, x0 + cw, y0 + ch), out_size=out)
+
+    def view(self, rng: np.random.Generator) -> RotationView:
+        """One view (module docstring)."""
+        c = self.cfg
+        renderer = self._render_engine()
+        obj_id = self.obj_ids[int(rng.integers(len(self.obj_ids)))]
+        model = self.models[obj_id]
+        R = self._rotation(rng)
+        z = float(rng.uniform(*c.distance_m))
+        radius_px = 0.5 * model.diameter * self.K[0, 0] / z
+        u = rng.uniform(radius_px, self.width - radius_px) if 2 * radius_px < self.width else 0.5 * self.width
+        v = rng.uniform(radius_px, self.height - radius_px) if 2 * radius_px < self.height else 0.5 * self.height
+        centre_m = model.bbox_min + 0.5 * model.bbox_size
+        t = self._centre_ray(z, np.array([u, v])) - R @ centre_m
+        cam = self._points[obj_id] @ R.T + t
+        uv = cam[:, :2] / cam[:, 2:] * np.array([self.K[0, 0], self.K[1, 1]]) + self.K[:2, 2]
+        box = np.array([uv[:, 0].min(), uv[:, 1].min(), uv[:, 0].max() + 1.0, uv[:, 1].max() + 1.0])
+        crop = self._crop(box, rng)
+        K_crop = crop.apply_intrinsics(self.K)
+        w, h = crop.out_size
+
+        objects = [(obj_id, R, t)]
+        if rng.random() < c.occluder_p:
+            other_id = self.obj_ids[int(rng.integers(len(self.obj_ids)))]
+            other = self.models[other_id]
+            z_o = z - 0.5 * (model.diameter + other.diameter) - rng.uniform(0.0, 0.1)
+            if z_o >= _MIN_OCCLUDER_DEPTH_M:
+                reach = rng.uniform(0.3, 1.0) * 0.5 * (model.diameter / z + other.diameter / z_o) * self.K[0, 0]
+                angle = rng.uniform(0.0, 2.0 * math.pi)
+                R_o = uniform_rotations(1, rng)[0]
+                point = self._centre_ray(z_o, np.array([u, v]) + reach * np.array([math.cos(angle), math.sin(angle)]))
+                objects.append((other_id, R_o, point - R_o @ (other.bbox_min + 0.5 * other.bbox_size)))
+        (alone,) = renderer.render_each(K_crop, w, h, objects[:1])
+        full = alone.instance >= 0
+        out = renderer.render(K_crop, w, h, objects) if len(objects) > 1 else alone
+        visible = out.instance == 0
+        if len(objects) > 1 and visible.sum() < c.min_visib_fract * max(int(full.sum()), 1):
+            out, visible = alone, full  # the occluder hid too much: the view without it
+        depth = _background_plane(rng, K_crop, w, h, z + rng.uniform(0.05, 0.4))
+        drawn = out.instance >= 0
+        depth[drawn] = out.depth_m[drawn]
+        if self.depth_noise is not None:
+            depth = self.depth_noise(depth, K_crop, rng)
+        mask = visible & (depth > 0)
+        if mask.any():
+            jittered = jitter_mask(mask, rng, p=c.mask_jitter_p, kernels=c.mask_jitter_kernels)
+            mask = jittered if jittered.any() else mask
+        filled = fill_depth_holes(depth, method=c.fill)
+        images = np.zeros((3, h, w), np.float32)
+        images[0] = filled / np.float32(c.depth_divisor)
+        images[1:] = xy_map(filled, K_crop)
+        images *= mask[None]
+        n_full = int(full.sum())
+        return RotationView(
+            images=images,
+            box=np.asarray(box_from_mask(mask), np.float32),
+            obj_id=obj_id,
+            R_m2c=R,
+            t_m2c=t,
+            K_crop=K_crop,
+            visib_fract=min(float(visible.sum()) / n_full, 1.0) if n_full else 0.0,
+        )
+
+
+def _background_plane(rng: np.random.Generator, K: np.ndarray, width: int, height: int, depth_m: float) -> np.ndarray:
+    """(H, W) float32 a random plane through (0, 0, ``depth_m``) tilted up to ~27 degrees."""
+    u = (np.arange(width, dtype=np.float32)[None, :] - K[0, 2]) / K[0, 0]
+    v = (np.arange(height, dtype=np.float32)[:, None] - K[1, 2]) / K[1, 1]
+    a, b = rng.uniform(-0.5, 0.5, 2)
+    return (np.float32(depth_m) / np.clip(1.0 - a * u - b * v, 0.5, None)).astype(np.float32)
+
+
+class RotationViewSet(torch.utils.data.Dataset):
+    """A map-style set of ``length`` fresh views per epoch: item i of epoch e is rendered from
+    ``default_rng((seed, e, i))``, so a run gives the same views whatever the worker count.
+
+    Args:
+        source: the view source.
+        class_ids: obj_ids of labels 1..K in order.
+        length: views per epoch.
+        seed: the views' seed.
+        fixed: the same views every epoch (a held-out set).
+    """
+
+    def __init__(
+        self, source: RotationViewSource, class_ids: Sequence[int], length: int, seed: int = 0, *, fixed: bool = False
+    ) -> None:
+        if isinstance(length, bool) or not isinstance(length, int) or length < 1:
+            raise ValueError(f"length must be an int >= 1, got {length!r}")
+        self.source = source
+        self.class_ids = tuple(int(c) for c in class_ids)
+        self._label_of = {c: k + 1 for k, c in enumerate(self.class_ids)}
+        missing = [c for c in source.obj_ids if c not in self._label_of]
+        if missing:
+            raise ValueError(f"class_ids {self.class_ids} lack the source's obj_ids {missing}")
+        self.length = length
+        self.seed = int(seed)
+        self.fixed = bool(fixed)
+        self.epoch = 0
+
+    def __len__(self) -> int:
+        return self.length
+
+    def set_epoch(self, epoch: int) -> None:
+        self.epoch = int(epoch)
+
+    def __getitem__(self, index: int) -> dict:
+        if not 0 <= int(index) < self.length:
+            raise IndexError(f"index {index} out of range for {self.length} views")
+        rng = np.random.default_rng((self.seed, 0 if self.fixed else self.epoch, int(index)))
+        v = self.source.view(rng)
+        return {
+            "images": torch.from_numpy(v.images),
+            "box": torch.from_numpy(v.box),
+            "label": self._label_of[v.obj_id],
+            "R": torch.as_tensor(v.R_m2c, dtype=torch.float32),
+            "t": torch.as_tensor(v.t_m2c, dtype=torch.float32),
+        }
+
+
+def rotation_collate(samples: Sequence[dict]) -> dict:
+    """Stack views of different crop sizes: images zero padded right / bottom (boxes unchanged)."""
+    h = max(s["images"].shape[1] for s in samples)
+    w = max(s["images"].shape[2] for s in samples)
+    images = torch.zeros((len(samples), 3, h, w))
+    for i, s in enumerate(samples):
+        images[i, :, : s["images"].shape[1], : s["images"].shape[2]] = s["images"]
+    return {
+        "images": images,
+        "boxes": torch.stack([s["box"] for s in samples]),
+        "labels": torch.tensor([s["label"] for s in samples], dtype=torch.int64),
+        "R": torch.stack([s["R"] for s in samples]),
+        "t": torch.stack([s["t"] for s in samples]),
+    }

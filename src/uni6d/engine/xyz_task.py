@@ -1,0 +1,291 @@
+"""The XYZ rotation branch's pre-training as a task of the engine ([ours], issue 23).
+
+``uni6d train --step xyz --config CONFIG --data DATA --out RUN`` trains
+:class:`~uni6d.models.pose.xyz_branch.XYZRotationBranch` alone on fresh rendered views
+(:class:`~uni6d.data.rotation_views.RotationViewSource`, crop resolution: ~100+ views a second
+per core); ``model.xyz_init: RUN/final.pth`` then starts step 2's branch from it (``uni6d train
+--step pose``). The data set gives only the objects and the camera: every view is new.
+
+Loss: the rotation part of L_rt, normalised by the object's diameter,
+``min_s 1/m sum_x ||R x - R* R_s x|| / diameter`` over the symmetries of the model (SPEC §2.4;
+:func:`uni6d.losses.rt_loss` with both translations 0 and the points in diameters), so every
+object weighs alike and the value reads as a fraction of its size.
+
+The learning curve: at every epoch's end (``xyz_pretrain.views_per_epoch`` views) the branch
+scores a fixed set of ``eval_views`` held-out views (another seed) and ``log.jsonl`` gets an
+"eval" record per object: the median and p90 symmetry-aware rotation error (degrees; the smallest
+angle to any symmetric equivalent of the GT, continuous symmetries discretised), and the share of
+views whose rotation-only ADD(S) is under 0.1 of the diameter. :func:`xyz_curve` reads them back.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import functools
+from collections.abc import Mapping, Sequence
+from pathlib import Path
+
+import numpy as np
+import torch
+from torch import nn
+
+from uni6d.config import OptimConfig, PoseConfig, save_config, to_dict
+from uni6d.data.render_source import DepthNoise
+from uni6d.data.rotation_views import RotationViewConfig, RotationViewSet, RotationViewSource, rotation_collate
+from uni6d.engine import run as run_setup
+from uni6d.engine.distributed import init_distributed
+from uni6d.engine.pose_task import PoseObjects
+from uni6d.engine.train import StepContext, TrainResult, read_log, train
+from uni6d.geometry.rotations import rotation_6d_to_matrix
+from uni6d.losses import rt_loss
+from uni6d.models.build import build_xyz_branch
+from uni6d.models.pose.xyz_branch import XYZ_CHANNELS, XYZRotationBranch
+
+__all__ = [
+    "TASK",
+    "view_config",
+    "xyz_loss",
+    "symmetric_rotation_error_deg",
+    "run_xyz_training",
+    "xyz_curve",
+    "attach_xyz_branch",
+]
+
+TASK = "xyz"
+_EVAL_SEED_OFFSET = 7919  # the held-out views' seed: seed + this
+
+
+def view_config(cfg: PoseConfig) -> RotationViewConfig:
+    """The rotation views of a step-2 config: ``render`` draws, ``instance`` crops, ``input`` filling."""
+    r, i = cfg.render, cfg.instance
+    return RotationViewConfig(
+        tabletop_p=r.tabletop_p,
+        tilt_deg=r.tilt_deg,
+        elevation_deg=tuple(r.elevation_deg),
+        distance_m=tuple(r.distance_m),
+        occluder_p=r.occluder_p,
+        min_visib_fract=r.min_visib_fract,
+        short_sides=tuple(i.short_sides),
+        max_long=i.max_long,
+        expand=i.expand,
+        mask_jitter_p=i.mask_jitter_p,
+        mask_jitter_kernels=tuple(i.mask_jitter_kernels),
+        fill=cfg.input.fill,
+        depth_divisor=cfg.input.depth_divisor,
+    )
+
+
+def _objects_in_diameters(objects: PoseObjects, diameters: torch.Tensor) -> PoseObjects:
+    d = diameters.reshape(-1, 1, 1)
+    return dataclasses.replace(objects, points=objects.points / d, sym_t=objects.sym_t / d)
+
+
+def xyz_loss(model: nn.Module, batch: Mapping, ctx: StepContext, objects: PoseObjects) -> dict[str, torch.Tensor]:
+    """The rotation-only L_rt in diameters (module docstring); ``objects`` in diameters too."""
+    rot6d = model(batch["images"], batch["boxes"], batch["labels"])  # the DDP wrapper under torchrun
+    k = batch["labels"] - 1
+    R = rotation_6d_to_matrix(rot6d.float())
+    zero = torch.zeros((len(k), 3), device=R.device)
+    loss = rt_loss(
+        objects.points[k], R, zero, batch["R"], zero, objects.sym_R[k], objects.sym_t[k] * 0.0, objects.use_nearest[k]
+    )
+    return {"loss": loss}
+
+
+def symmetric_rotation_error_deg(R_est: np.ndarray, R_gt: np.ndarray, sym_R: np.ndarray) -> np.ndarray:
+    """(B,) degrees: the angle from each ``R_est`` to the nearest ``R_gt @ R_s`` over the (B, S, 3, 3)
+    symmetry rotations ``sym_R`` (identity-padded)."""
+    R_eq = R_gt[:, None] @ sym_R  # (B, S, 3, 3)
+    cos = (np.einsum("bij,bsij->bs", R_est, R_eq) - 1.0) / 2.0
+    return np.degrees(np.arccos(np.clip(cos, -1.0, 1.0))).min(axis=1)
+
+
+def _evaluate(model: nn.Module, ctx: StepContext, views: list[dict], objects: PoseObjects, names: Sequence[str]):
+    device = next(model.parameters()).device
+    R_est, R_gt, labels, close = [], [], [], []
+    for start in range(0, len(views), 64):
+        batch = rotation_collate(views[start : start + 64])
+        rot6d = model(batch["images"].to(device), batch["boxes"].to(device), batch["labels"].to(device))
+        R = rotation_6d_to_matrix(rot6d.float()).cpu()
+        k = batch["labels"] - 1
+        zero = torch.zeros((len(k), 3))
+        per = rt_loss(
+            objects.points[k],
+            R,
+            zero,
+            batch["R"],
+            zero,
+            objects.sym_R[k],
+            objects.sym_t[k] * 0.0,
+            objects.use_nearest[k],
+            reduction="none",
+        )
+        R_est.append(R.numpy())
+        R_gt.append(batch["R"].numpy())
+        labels.append(batch["labels"].numpy())
+        close.append((per < 0.1).numpy())
+    R_est, R_gt, labels, close = map(np.concatenate, (R_est, R_gt, labels, close))
+    err = symmetric_rotation_error_deg(
+        R_est.astype(np.float64), R_gt.astype(np.float64), objects.sym_R[labels - 1].numpy()
+    )
+    out: dict[str, float] = {}
+    for k, name in enumerate(names, start=1):
+        sel = labels == k
+        if sel.any():
+            out[f"re_median/{name}"] = float(np.median(err[sel]))
+            out[f"re_p90/{name}"] = float(np.percentile(err[sel], 90))
+            out[f"add01/{name}"] = float(close[sel].mean())
+    out["re_median/all"] = float(np.median(err))
+    out["add01/all"] = float(close.mean())
+    return out
+
+
+def run_xyz_training(
+    cfg: PoseConfig,
+    out_dir: str | Path,
+    data_path: str | None = None,
+    resume: bool = False,
+    progress: bool = True,
+    depth_noise: DepthNoise | None = None,
+) -> TrainResult:
+    """Pre-train the XYZ rotation branch of ``cfg`` into ``out_dir`` (module docstring).
+
+    Args:
+        cfg: a step-2 config (its ``model.xyz_*``, ``xyz_pretrain``, ``render``, ``instance``,
+            ``input`` and ``train`` sections); ``data_path`` (or ``cfg.data.path``) names the
+            dataset whose models and camera the views use.
+        out_dir: run folder (``last.pth``, ``final.pth``, ``log.jsonl``, ``config.yaml``).
+        resume: continue the run in ``out_dir``.
+        depth_noise: the sensor model of the views (``render.sensor_noise``), e.g.
+            :func:`uni6d.apps.demo.render_depth_noise`; None = clean depth.
+    """
+    out_dir = Path(out_dir)
+    cfg = run_setup.prepare_run(cfg, out_dir, data_path)
+    frames = run_setup.seg_training_frames(cfg, cfg.data.path)
+    models = frames.models()
+    class_ids = tuple(int(c) for c in (cfg.data.obj_ids or frames.info.obj_ids))
+    first = frames.load_frame(frames.frame_ids()[0])
+    source = RotationViewSource(
+        models,
+        class_ids,
+        first.K,
+        first.width,
+        first.height,
+        view_config(cfg),
+        depth_noise=depth_noise if cfg.render.sensor_noise else None,
+    )
+    p = cfg.xyz_pretrain
+    train_set = RotationViewSet(source, class_ids, p.views_per_epoch, seed=cfg.train.seed)
+    held_out = RotationViewSet(source, class_ids, p.eval_views, seed=cfg.train.seed + _EVAL_SEED_OFFSET, fixed=True)
+    views = [held_out[i] for i in range(len(held_out))]
+    symmetric = frames.info.symmetric() if frames.info.symmetric_ids else ()
+    objects = PoseObjects.from_models(models, class_ids, cfg.loss.n_points, symmetric)
+    diameters = torch.tensor([models[c].diameter for c in class_ids], dtype=torch.float32)
+    objects = _objects_in_diameters(objects, diameters)
+    names = [frames.info.obj_names.get(c) or models[c].name for c in class_ids]
+    torch.manual_seed(cfg.train.seed)
+    model: XYZRotationBranch = build_xyz_branch(cfg.model, XYZ_CHANNELS, cfg.input.depth_divisor, len(class_ids))
+    epochs = -(-p.max_iters * p.batch_size // p.views_per_epoch)
+    optim = OptimConfig(
+        optimizer="adamw",
+        lr=p.lr,
+        weight_decay=p.weight_decay,
+        batch_size=p.batch_size,
+        epochs=max(epochs, 1),
+        max_iters=p.max_iters,
+        warmup=p.warmup,
+        milestones=tuple(p.milestones),
+        gamma=p.gamma,
+        grad_clip_norm=10.0,
+    )
+    run_cfg = dataclasses.replace(cfg, optim=optim)
+    extra = {
+        "task": TASK,
+        "class_ids": list(class_ids),
+        "channels": list(XYZ_CHANNELS),
+        "dataset": frames.info.name,
+        "names": names,
+    }
+
+    def evaluate(model: nn.Module, ctx: StepContext) -> dict[str, float]:
+        out = _evaluate(model, ctx, views, objects, names)
+        out["views_seen"] = float(ctx.iteration * p.batch_size)
+        return out
+
+    if init_distributed(cfg.train.device).is_main:
+        out_dir.mkdir(parents=True, exist_ok=True)
+        save_config(run_cfg, out_dir / "config.yaml")
+    return train(
+        model,
+        train_set,
+        rotation_collate,
+        functools.partial(xyz_loss, objects=objects),
+        optim,
+        cfg.train,
+        out_dir,
+        to_dict(run_cfg),
+        extra_state=extra,
+        resume=resume,
+        progress=progress,
+        evaluate_fn=evaluate,
+        eval_every_epochs=1,
+        num_workers=p.num_workers,
+    )
+
+
+def xyz_curve(run_dir: str | Path) -> list[dict]:
+    """The learning curve of a ``--step xyz`` run: its "eval" records of ``log.jsonl``, each with
+    ``views_seen`` and the per-object ``re_median/<name>``, ``re_p90/<name>``, ``add01/<name>``."""
+    return read_log(Path(run_dir) / "log.jsonl", "eval")
+
+
+def attach_xyz_branch(pose_checkpoint: str | Path, xyz_checkpoint: str | Path, dst: str | Path) -> Path:
+    """A step-2 checkpoint whose rotation is a pre-trained XYZ branch's: ``pose_checkpoint``'s
+    network (its RT head keeps the translation) with ``xyz_checkpoint``'s branch, no further
+    training; written to ``dst`` (``model.rotation: xyz_branch``, the branch's ``model.xyz_*``
+    sizes, ``exported.xyz_branch_from`` naming the branch's run). Fine-tuning the whole network
+    from it is ``uni6d train --step pose --set model.xyz_init=XYZ_CHECKPOINT``.
+
+    Raises:
+        ValueError: either file is not of its step, the step-2 network is not an image-level
+            Uni6Dv2 one, or the two disagree on the classes or the depth divisor.
+    """
+    from uni6d.engine.checkpoint import load_checkpoint  # noqa: PLC0415 (kept local: a tool, not the loop)
+
+    pose = load_checkpoint(pose_checkpoint)
+    xyz = load_checkpoint(xyz_checkpoint)
+    if (pose.get("extra_state") or {}).get("task") != "pose":
+        raise ValueError(f"{pose_checkpoint} is not a step-2 checkpoint (uni6d train --step pose)")
+    if (xyz.get("extra_state") or {}).get("task") != TASK:
+        raise ValueError(f"{xyz_checkpoint} is not a checkpoint of uni6d train --step xyz")
+    if list(pose["extra_state"]["class_ids"]) != list(xyz["extra_state"]["class_ids"]):
+        raise ValueError(
+            f"the two checkpoints have other classes: {pose['extra_state']['class_ids']} (pose) vs "
+            f"{xyz['extra_state']['class_ids']} (xyz)"
+        )
+    model = dict(pose["config"]["model"])
+    if pose["config"].get("method") != "uni6dv2" or model.get("denoising_level", "image") != "image":
+        raise ValueError(f"{pose_checkpoint}: the XYZ branch joins image-level uni6dv2 networks only")
+    divisors = (pose["config"]["input"]["depth_divisor"], xyz["config"]["input"]["depth_divisor"])
+    if divisors[0] != divisors[1]:
+        raise ValueError(
+            f"the two checkpoints read depth with other divisors: {divisors[0]} (pose) vs {divisors[1]} (xyz)"
+        )
+    model.update({k: v for k, v in xyz["config"]["model"].items() if k.startswith("xyz_")})
+    model.update(rotation="xyz_branch", xyz_init="")
+    state = {k: v for k, v in pose["model"].items() if not k.startswith("xyz_branch.")}
+    dtype = next(v.dtype for v in state.values() if isinstance(v, torch.Tensor) and v.is_floating_point())
+    state.update({f"xyz_branch.{k}": v.to(dtype) if v.is_floating_point() else v for k, v in xyz["model"].items()})
+    extra = dict(state.get("_extra_state") or {})
+    if extra:
+        state["_extra_state"] = {**extra, "rotation_source": "xyz_branch"}
+    out = dict(pose)
+    out.update(config={**pose["config"], "model": model}, model=state)
+    out["exported"] = {
+        **(pose.get("exported") or {}),
+        "xyz_branch_from": f"{Path(xyz_checkpoint).parent.name}/{Path(xyz_checkpoint).name}",
+    }
+    dst = Path(dst)
+    dst.parent.mkdir(parents=True, exist_ok=True)
+    torch.save(out, dst)
+    return dst

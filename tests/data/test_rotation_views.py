@@ -1,0 +1,101 @@
+"""Crop-resolution rotation views (uni6d.data.rotation_views) for the XYZ rotation branch."""
+
+from __future__ import annotations
+
+import functools
+
+import numpy as np
+import pytest
+import torch
+import trimesh
+from scipy.spatial import cKDTree
+
+from uni6d.data import open_dataset
+from uni6d.data.rotation_views import RotationViewConfig, RotationViewSet, RotationViewSource, rotation_collate
+from uni6d.synth.noise import SensorNoiseConfig, apply_depth_noise
+
+CLEAN = RotationViewConfig(occluder_p=0.0, mask_jitter_p=0.0, fill="none")
+
+
+def _source(tiny_data, cfg=CLEAN, noise=None) -> RotationViewSource:
+    frames = open_dataset(tiny_data, split="train_pbr")
+    first = frames.load_frame(frames.frame_ids()[0])
+    models = frames.models()
+    return RotationViewSource(models, sorted(models), first.K, first.width, first.height, cfg, depth_noise=noise)
+
+
+def test_view_points_lie_on_the_model_surface_at_the_gt_pose(tiny_data):
+    # the crop's X, Y (through K_crop) and Z = d * divisor, mapped into the model frame with the
+    # GT pose, must land on the model: a wrong crop camera or a wrong pose moves them off it
+    source = _source(tiny_data)
+    rng = np.random.default_rng(3)
+    for _ in range(6):
+        v = source.view(rng)
+        mask = v.images[0] > 0
+        assert mask.sum() > 50
+        z = v.images[0][mask] * CLEAN.depth_divisor
+        pts = np.stack([v.images[1][mask], v.images[2][mask], z], 1)
+        model_pts = (pts - v.t_m2c) @ v.R_m2c  # R^T (p - t), row vectors
+        model = source.models[v.obj_id]
+        # a dense surface sample (~0.5 mm apart) stands in for the surface
+        surface = cKDTree(trimesh.Trimesh(model.vertices, model.faces, process=False).sample(60000, seed=0))
+        dist = surface.query(model_pts)[0]
+        assert np.median(dist) < 0.001, (v.obj_id, np.median(dist))  # metres
+        # the same points through a rotation 20 degrees off (about x) are far off the surface
+        wrong = (pts - v.t_m2c) @ (v.R_m2c @ _rot_x(0.35))
+        assert np.median(surface.query(wrong)[0]) > 0.003
+
+
+def _rot_x(a: float) -> np.ndarray:
+    c, s = np.cos(a), np.sin(a)
+    return np.array([[1.0, 0.0, 0.0], [0.0, c, -s], [0.0, s, c]])
+
+
+def test_crop_has_the_short_side_and_holds_the_box(tiny_data):
+    cfg = RotationViewConfig(short_sides=(48, 64), max_long=80, occluder_p=0.0, mask_jitter_p=0.0)
+    source = _source(tiny_data, cfg)
+    rng = np.random.default_rng(0)
+    for _ in range(8):
+        v = source.view(rng)
+        _, h, w = v.images.shape
+        assert min(h, w) in (48, 64) or max(h, w) == 80
+        assert max(h, w) <= 80
+        x0, y0, x1, y1 = v.box
+        assert 0 <= x0 < x1 <= w and 0 <= y0 < y1 <= h
+        # the object fills about 1 / (1 + expand) of the crop's sides (the expanded box)
+        assert 0.6 < max((x1 - x0) / w, (y1 - y0) / h) <= 1.0
+
+
+def test_views_are_seeded_by_epoch_and_index_and_the_held_out_set_is_fixed(tiny_data):
+    source = _source(
+        tiny_data, RotationViewConfig(), noise=functools.partial(apply_depth_noise, config=SensorNoiseConfig())
+    )
+    views = RotationViewSet(source, sorted(source.models), 4, seed=1)
+    a = views[2]
+    assert torch.equal(views[2]["images"], a["images"])
+    views.set_epoch(1)
+    assert not torch.equal(views[2]["R"], a["R"])
+    fixed = RotationViewSet(source, sorted(source.models), 4, seed=1, fixed=True)
+    b = fixed[2]
+    fixed.set_epoch(5)
+    assert torch.equal(fixed[2]["R"], b["R"])
+    batch = rotation_collate([views[i] for i in range(4)])
+    assert batch["images"].shape[:2] == (4, 3) and batch["labels"].dtype == torch.int64
+    assert torch.allclose(batch["R"] @ batch["R"].transpose(1, 2), torch.eye(3).expand(4, 3, 3), atol=1e-5)
+
+
+def test_bad_arguments_are_refused(tiny_data):
+    frames = open_dataset(tiny_data, split="train_pbr")
+    models = frames.models()
+    K = np.array([[300.0, 0, 160], [0, 300.0, 120], [0, 0, 1]])
+    with pytest.raises(ValueError, match="obj_ids must name"):
+        RotationViewSource(models, [], K, 320, 240)
+    with pytest.raises(ValueError, match="obj_id 99"):
+        RotationViewSource(models, [99], K, 320, 240)
+    with pytest.raises(TypeError, match="depth_noise must be callable"):
+        RotationViewSource(models, sorted(models), K, 320, 240, depth_noise=3)
+    source = RotationViewSource(models, sorted(models), K, 320, 240)
+    with pytest.raises(ValueError, match="length must be"):
+        RotationViewSet(source, sorted(models), 0)
+    with pytest.raises(ValueError, match="lack the source's obj_ids"):
+        RotationViewSet(source, sorted(models)[:1], 3)

@@ -1,0 +1,137 @@
+"""The XYZ rotation branch's pre-training (uni6d.engine.xyz_task)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+
+from uni6d.config import PoseConfig, apply_overrides, load_config, to_dict
+from uni6d.engine.checkpoint import load_checkpoint
+from uni6d.engine.xyz_task import run_xyz_training, symmetric_rotation_error_deg, xyz_curve
+
+SMALL_XYZ = [
+    "model.rotation=xyz_branch",
+    "model.xyz_size=16",
+    "model.xyz_channels=[8,16]",
+    "model.xyz_fc_channels=32",
+    "xyz_pretrain.max_iters=6",
+    "xyz_pretrain.batch_size=8",
+    "xyz_pretrain.views_per_epoch=24",
+    "xyz_pretrain.eval_views=14",
+    "xyz_pretrain.warmup=2",
+    "xyz_pretrain.num_workers=0",
+    "render.sensor_noise=false",
+    "instance.short_sides=[32]",
+    "instance.max_long=48",
+    "train.checkpoint_every=3",
+    "train.device=cpu",
+    "loss.n_points=50",
+]
+
+
+def _cfg(tiny_data, *extra) -> PoseConfig:
+    data = to_dict(load_config(PoseConfig, "pose", "tiny"))
+    data["data"]["path"] = str(tiny_data)
+    return apply_overrides(PoseConfig, data, SMALL_XYZ + list(extra))
+
+
+def test_symmetric_rotation_error_takes_the_nearest_equivalent():
+    a = np.radians(10.0)
+    Rz = np.array([[np.cos(a), -np.sin(a), 0], [np.sin(a), np.cos(a), 0], [0, 0, 1.0]])
+    flip = np.diag([-1.0, -1.0, 1.0])  # 180 degrees about z
+    syms = np.stack([np.eye(3), flip])[None]
+    R_gt = np.eye(3)[None]
+    assert symmetric_rotation_error_deg(Rz[None], R_gt, syms)[0] == pytest.approx(10.0, abs=1e-6)
+    assert symmetric_rotation_error_deg((flip @ Rz)[None], R_gt, syms)[0] == pytest.approx(10.0, abs=1e-6)
+    assert symmetric_rotation_error_deg((flip @ Rz)[None], R_gt, np.eye(3)[None, None])[0] == pytest.approx(
+        170.0, abs=1e-6
+    )
+
+
+def test_a_run_writes_the_curve_and_a_branch_checkpoint_and_resumes(tiny_data, tmp_path):
+    cfg = _cfg(tiny_data)
+    run_xyz_training(cfg, tmp_path / "run", progress=False)
+    curve = xyz_curve(tmp_path / "run")
+    assert [r["metrics"]["views_seen"] for r in curve] == [24.0, 48.0]
+    names = [k.split("/", 1)[1] for k in curve[-1]["metrics"] if k.startswith("re_median/") and k != "re_median/all"]
+    assert names and all(0.0 <= curve[-1]["metrics"][f"re_median/{n}"] <= 180.0 for n in names)
+    ckpt = load_checkpoint(tmp_path / "run" / "final.pth")
+    assert ckpt["extra_state"]["task"] == "xyz" and "rot.weight" in ckpt["model"]
+    # resuming a finished run with more iterations continues from its last checkpoint
+    cfg2 = _cfg(tiny_data, "xyz_pretrain.max_iters=9")
+    run_xyz_training(cfg2, tmp_path / "run", resume=True, progress=False)
+    assert load_checkpoint(tmp_path / "run" / "final.pth")["iteration"] == 9
+
+
+def test_the_branch_learns_the_rotations_of_fixed_views(tiny_data):
+    # judge learning, not wiring: 80 steps on 16 fixed views must fit their rotations
+    from uni6d.data import open_dataset
+    from uni6d.data.rotation_views import RotationViewSet, RotationViewSource, rotation_collate
+    from uni6d.engine.xyz_task import view_config
+    from uni6d.geometry.rotations import rotation_6d_to_matrix
+    from uni6d.models.build import build_xyz_branch
+    from uni6d.models.pose.xyz_branch import XYZ_CHANNELS
+
+    cfg = _cfg(tiny_data, "render.occluder_p=0")
+    frames = open_dataset(tiny_data, split="train_pbr")
+    first = frames.load_frame(frames.frame_ids()[0])
+    models = frames.models()
+    ids = [2]  # the duck: no symmetry, so every view has one rotation
+    source = RotationViewSource(models, ids, first.K, first.width, first.height, view_config(cfg))
+    views = RotationViewSet(source, ids, 16, seed=0, fixed=True)
+    batch = rotation_collate([views[i] for i in range(16)])
+    torch.manual_seed(0)
+    branch = build_xyz_branch(cfg.model, XYZ_CHANNELS, cfg.input.depth_divisor, 1)
+    opt = torch.optim.AdamW(branch.parameters(), lr=3e-3)
+
+    def error() -> float:
+        with torch.no_grad():
+            R = rotation_6d_to_matrix(branch(batch["images"], batch["boxes"], batch["labels"]))
+        cos = ((R.transpose(1, 2) @ batch["R"]).diagonal(dim1=1, dim2=2).sum(-1) - 1) / 2
+        return float(torch.rad2deg(torch.arccos(cos.clamp(-1, 1))).median())
+
+    before = error()
+    for _ in range(80):
+        R = rotation_6d_to_matrix(branch(batch["images"], batch["boxes"], batch["labels"]))
+        loss = (R - batch["R"]).abs().mean()
+        opt.zero_grad()
+        loss.backward()
+        opt.step()
+    after = error()
+    assert before > 60.0 and after < 0.3 * before, (before, after)
+
+
+def test_attach_xyz_branch_gives_a_step2_checkpoint_whose_rotation_is_the_branch(tiny_data, tiny_runs, tmp_path):
+    from uni6d.engine.xyz_task import attach_xyz_branch
+    from uni6d.inference.pose import load_pose_checkpoint
+
+    cfg = _cfg(tiny_data, "xyz_pretrain.max_iters=3", "xyz_pretrain.views_per_epoch=24")
+    run_xyz_training(cfg, tmp_path / "xyz", progress=False)
+    dst = attach_xyz_branch(tiny_runs["uni6dv2"] / "final.pth", tmp_path / "xyz" / "final.pth", tmp_path / "v2_xyz.pth")
+    pose = load_pose_checkpoint(dst)
+    assert pose.model.rotation_source == "xyz_branch" and pose.cfg.model.rotation == "xyz_branch"
+    branch = load_checkpoint(tmp_path / "xyz" / "final.pth")["model"]
+    for k, v in branch.items():
+        assert torch.equal(pose.model.xyz_branch.state_dict()[k], v)
+    # the rest of the network is the step-2 checkpoint's
+    plain = load_pose_checkpoint(tiny_runs["uni6dv2"] / "final.pth")
+    assert torch.equal(pose.model.rt_head.fcs[1].weight, plain.model.rt_head.fcs[1].weight)
+    with pytest.raises(ValueError, match="not a checkpoint of uni6d train --step xyz"):
+        attach_xyz_branch(tiny_runs["uni6dv2"] / "final.pth", tiny_runs["uni6dv2"] / "final.pth", tmp_path / "x.pth")
+    with pytest.raises(ValueError, match="image-level uni6dv2"):
+        attach_xyz_branch(tiny_runs["uni6d"] / "final.pth", tmp_path / "xyz" / "final.pth", tmp_path / "x.pth")
+
+
+def test_cli_trains_the_branch_and_refuses_a_config_without_it(tiny_data, tmp_path, capsys):
+    from uni6d.apps.cli import main
+
+    sets = [a for o in SMALL_XYZ if not o.startswith("train.device") for a in ("--set", o)]
+    args = ["train", "--step", "xyz", "--config", "tiny", "--data", str(tiny_data)]
+    assert main([*args, *sets, "--out", str(tmp_path / "run")]) == 0
+    assert "checkpoint:" in capsys.readouterr().out
+    assert load_checkpoint(tmp_path / "run" / "final.pth")["extra_state"]["task"] == "xyz"
+    code = main([*args, "--out", str(tmp_path / "plain")])
+    err = capsys.readouterr().err
+    assert code != 0 and "model.rotation: xyz_branch" in err and "Traceback" not in err
+    assert not (tmp_path / "plain").exists()
