@@ -2,8 +2,10 @@
 the demo's modes, flags and errors."""
 
 import json
+import math
 
 import cv2
+import numpy as np
 import pytest
 
 from uni6d.apps.cli import main
@@ -50,11 +52,57 @@ def test_quick_demo_trains_evaluates_and_draws(tmp_path, capsys):
     assert f"{record['pooled']['add_s_auc']:.1f}" in (out / "report" / "summary.md").read_text()
     grid = cv2.imread(str(out / "report" / "overlays_grid.png"))
     assert grid.shape[0] >= 480 and grid.shape[1] >= 3 * 640  # 320x240 frames drawn at 2x, 3 per row
+    # the depth fit: its own labelled run beside the network's, never in place of it
+    fit_record = json.loads((out / "report" / "depth_fit" / "results.json").read_text())
+    assert fit_record["method_label"] == "uni6dv2 + depth fit" and fit_record["refine"] == "fit"
+    assert record["method_label"] == "uni6dv2" and record["refine"] == "none"
+    assert (out / "report" / "depth_fit" / "tables.md").read_text().startswith("# uni6dv2 + depth fit on")
+    runs = summary["runs"]
+    assert (runs["network"]["label"], runs["network"]["refine"]) == ("uni6dv2", "none")
+    assert (runs["depth_fit"]["label"], runs["depth_fit"]["refine"]) == ("uni6dv2 + depth fit", "fit")
+    assert runs["network"]["pooled"] == record["pooled"] and runs["depth_fit"]["pooled"] == fit_record["pooled"]
+    assert summary["seconds"]["evaluate_pose_depth_fit"] > 0 and summary["seconds"]["overlays_depth_fit"] > 0
+    assert 0 < runs["depth_fit"]["fit_seconds"] < summary["seconds"]["evaluate_pose_depth_fit"]
+    assert runs["depth_fit"]["fit_ms_per_instance"] > 0
+    finite = []
+    for run, rec in ((runs["network"], record), (runs["depth_fit"], fit_record)):
+        # one row per test object, with the evaluation's own numbers beside the rotation errors
+        assert [r["obj_id"] for r in run["per_object"]] == [r["obj_id"] for r in rec["per_object"]]
+        for row, ev in zip(run["per_object"], rec["per_object"]):
+            for key in ("n_instances", "n_missed", "symmetric", "add_s_auc", "add_or_add_s_auc", "add_or_add_s_acc"):
+                assert row[key] == ev[key], key
+            plain, sym = row["median_rotation_error_deg"], row["median_rotation_error_sym_deg"]
+            if row["n_missed"] == row["n_instances"]:  # nothing matched: no median
+                assert plain is None and sym is None
+                continue
+            assert math.isfinite(plain) and 0.0 <= sym <= plain <= 180.0
+            if not row["symmetric"]:
+                assert sym == plain  # no symmetric equivalent but the identity
+            finite.append((run["label"], row["name"], plain, sym))
+    assert any(label == "uni6dv2 + depth fit" for label, *_ in finite), finite
+    # the same detections in both runs: the fit changes poses, never which instance is missed
+    assert [r["n_missed"] for r in runs["network"]["per_object"]] == [
+        r["n_missed"] for r in runs["depth_fit"]["per_object"]
+    ]
+    # printed: both runs' labels and, per object, the rotation error the printed table says it shows
+    assert "uni6dv2 + depth fit (post-processing, its own run)" in printed and "RE deg" in printed
+    for label, name, plain, sym in finite:
+        row = next(r for r in runs["network" if label == "uni6dv2" else "depth_fit"]["per_object"] if r["name"] == name)
+        shown = f"{sym if row['symmetric'] else plain:.1f}"
+        line = next(ln for ln in printed.splitlines() if ln.split() and ln.split()[0] == name + "*" * row["symmetric"])
+        column = line.split("|")[1 if label == "uni6dv2" else 2]  # object N miss | network | depth fit
+        assert column.split()[0] == shown, (shown, line)
+    text = (out / "report" / "summary.md").read_text()
+    assert "![overlays with the depth fit](overlays_grid_depth_fit.png)" in text and "RE mod sym" in text
+    assert "overlays_grid_depth_fit.png" in printed
+    fit_grid = cv2.imread(str(out / "report" / "overlays_grid_depth_fit.png"))
+    assert fit_grid.shape == grid.shape and not np.array_equal(fit_grid, grid)  # the same frames, other poses
     # a second run with --skip-train reuses the trained steps and the report agrees
     assert main(["demo", "--quick", "--skip-train", "--out", str(out)]) == 0
     assert "(reused)" in capsys.readouterr().out
     again = json.loads((out / "report" / "summary.json").read_text())
     assert again["pooled"] == record["pooled"] and again["seconds"]["train_seg"] is None
+    assert again["runs"]["depth_fit"]["per_object"] == runs["depth_fit"]["per_object"]  # deterministic
     # and --checkpoints evaluates named weights into another folder (the data is generated there)
     other = tmp_path / "other"
     assert (
@@ -135,6 +183,29 @@ def test_skip_train_on_a_fresh_folder_takes_the_published_weights(tmp_path, monk
     )
 
 
+def _run(label: str, refine: str, re_deg: float, re_sym_deg: float) -> dict:
+    row = {"n_instances": 4, "n_missed": 1, "add_s_auc": 50.0, "add_or_add_s_auc": 40.0, "add_or_add_s_acc": 25.0}
+    rows = [
+        {"obj_id": 3, "name": "mug", "symmetric": False, **row, "median_rotation_error_deg": re_deg},
+        {"obj_id": 6, "name": "ring", "symmetric": True, **row, "median_rotation_error_deg": 150.0},
+        {"obj_id": 2, "name": "duck", "symmetric": False, **row, "n_missed": 4, "median_rotation_error_deg": None},
+    ]
+    rows[0]["median_rotation_error_sym_deg"] = re_deg
+    rows[1]["median_rotation_error_sym_deg"] = re_sym_deg
+    rows[2]["median_rotation_error_sym_deg"] = None
+    pooled = {
+        "add_s_auc": 83.0 if refine == "none" else 91.5,
+        "add_or_add_s_auc": 65.3,
+        "n_instances": 12,
+        "n_missed": 6,
+    }
+    run = {"label": label, "refine": refine, "pooled": pooled, "mean_of_objects": {"add_or_add_s_acc": 1.0}}
+    run["per_object"] = rows
+    if refine == "fit":
+        run.update(fit_ms_per_instance=21.0, fit_seconds=12.5)
+    return run
+
+
 def _summary(weights: str) -> dict:
     seconds = {
         "generate": 1.0,
@@ -143,6 +214,8 @@ def _summary(weights: str) -> dict:
         "evaluate_seg": 1.0,
         "evaluate_pose": 1.0,
         "overlays": 1.0,
+        "evaluate_pose_depth_fit": 30.0,
+        "overlays_depth_fit": 2.0,
         "total": 5.0,
     }
     pooled = {"add_s_auc": 83.0, "add_or_add_s_auc": 65.3, "n_instances": 10, "n_missed": 1}
@@ -160,6 +233,10 @@ def _summary(weights: str) -> dict:
         "mean_of_objects": {"add_or_add_s_acc": 1.0},
         "step1": {"mask_ap": 1.0, "box_ap": 2.0, "mask_ap50": 3.0, "n_images": 100},
         "timings_ms": {},
+        "runs": {
+            "network": _run("uni6dv2", "none", 123.4, 117.2),
+            "depth_fit": _run("uni6dv2 + depth fit", "fit", 1.8, 4.7),
+        },
         "seconds": seconds,
     }
 
@@ -177,6 +254,129 @@ def test_the_summary_says_which_weights_it_evaluated():
     trained = _summary_markdown(_summary("trained"))
     assert "step 1 trained with preset `seg_demo`, step 2 (Uni6Dv2) with `pose_demo`" in trained
     assert "`uni6d demo --skip-train --out o`" in trained
+
+
+def test_the_summary_gives_the_rotation_error_per_object_for_both_runs():
+    from uni6d.apps.demo import _summary_markdown, format_summary
+
+    printed = format_summary(_summary("published")).splitlines()
+    rows = {line.split()[0]: line for line in printed if line.startswith("    ") and "|" in line}
+    # network | depth fit: a plain object shows its plain angle, a symmetric one (*) its symmetry-aware one
+    assert [c.split() for c in rows["mug"].split("|")[1:]] == [
+        ["123.4", "50.0", "40.0", "25.0"],
+        ["1.8", "50.0", "40.0", "25.0"],
+    ]
+    assert [c.split()[0] for c in rows["ring*"].split("|")[1:]] == ["117.2", "4.7"]
+    assert [c.split()[0] for c in rows["duck"].split("|")[1:]] == ["-", "-"]  # no instance matched
+    assert rows["mug"].split("|")[0].split() == ["mug", "4", "1"]
+    head = next(line for line in printed if line.strip().startswith("object"))
+    assert head.index("uni6dv2 + depth fit") > head.index("uni6dv2 ")
+    fit_line = next(line for line in printed if line.startswith("  uni6dv2 + depth fit"))
+    assert "ADD-S AUC 91.5" in fit_line and "21 ms per instance" in fit_line and "evaluation 30 s" in fit_line
+    assert any("ADD-S AUC 83.0" in line for line in printed if line.startswith("  pipeline"))  # the headline
+    md = _summary_markdown(_summary("published"))
+    assert "| mug | 4 | 1 | uni6dv2 | 123.4 | 123.4 | 50.0 | 40.0 | 25.0 |" in md
+    assert "| | | | uni6dv2 + depth fit | 1.8 | 1.8 | 50.0 | 40.0 | 25.0 |" in md
+    assert "| **ring** | 4 | 1 | uni6dv2 | 150.0 | 117.2 |" in md  # symmetric in bold, both angles
+    assert "| evaluate_pose_depth_fit | 30.0 |" in md and "12.5 s of it in the fit, a median of 21 ms" in md
+    assert (
+        "![overlays](overlays_grid.png)" in md and "![overlays with the depth fit](overlays_grid_depth_fit.png)" in md
+    )
+
+
+def _object_model(obj_id: int, **symmetries):
+    from uni6d.models3d import ObjectModel
+
+    points = np.array([[0.05, 0, 0], [-0.05, 0, 0], [0, 0.05, 0], [0, -0.05, 0], [0, 0, 0.05], [0, 0, -0.05]])
+    return ObjectModel(
+        obj_id=obj_id,
+        name=f"obj_{obj_id}",
+        vertices=points,
+        faces=None,
+        points=points,
+        diameter=0.1,
+        bbox_min=np.full(3, -0.05),
+        bbox_size=np.full(3, 0.1),
+        **symmetries,
+    )
+
+
+def _rot(axis: str, deg: float) -> np.ndarray:
+    c, s = math.cos(math.radians(deg)), math.sin(math.radians(deg))
+    if axis == "x":
+        return np.array([[1, 0, 0], [0, c, -s], [0, s, c]])
+    return np.array([[c, -s, 0], [s, c, 0], [0, 0, 1]])
+
+
+def test_rotation_errors_are_scored_against_the_instances_the_evaluation_matched():
+    from types import SimpleNamespace
+
+    from uni6d.apps.demo import _fit_ms_per_instance, _per_object, _RecordingEstimator, _score_rotations
+    from uni6d.structures import FrameAnnotation, Instance, PoseEstimate
+
+    box_a, box_b = np.array([10.0, 10, 50, 50]), np.array([100.0, 100, 150, 150])
+    t = np.array([0.0, 0.0, 0.6])
+    gt = [
+        Instance(obj_id=1, R_m2c=np.eye(3), t_m2c=t, box=box_a, gt_id=0),  # a can: symmetric about z
+        Instance(obj_id=2, R_m2c=np.eye(3), t_m2c=t, box=box_a, gt_id=1),
+        Instance(obj_id=2, R_m2c=np.eye(3), t_m2c=t, box=box_b, gt_id=2),  # no estimate overlaps it: missed
+        Instance(obj_id=9, R_m2c=np.eye(3), t_m2c=t, box=box_b, gt_id=3),  # an object the network does not know
+        Instance(obj_id=4, R_m2c=np.eye(3), t_m2c=t, box=box_b, gt_id=4),  # known, never estimated
+    ]
+    annotation = FrameAnnotation(frame_id="000000/000000", scene_id=0, im_id=0, K=np.eye(3), instances=tuple(gt))
+    can = {"symmetries_continuous": [{"axis": [0.0, 0.0, 1.0], "offset": [0.0, 0.0, 0.0]}]}
+    models = {1: _object_model(1, **can), 2: _object_model(2), 4: _object_model(4), 9: _object_model(9)}
+    dataset = SimpleNamespace(
+        frame_ids=lambda: ["000000/000000"], models=lambda: models, load_annotations=lambda fid: annotation
+    )
+    timings = {"refine": 6.0, "total": 90.0}  # the frame's, shared by its estimates
+    estimates = [
+        # turned 90 deg about its axis (nothing, for a can) and tilted 30 deg
+        PoseEstimate(obj_id=1, R_m2c=_rot("z", 90) @ _rot("x", 30), t_m2c=t, score=0.9, box=box_a, timings_ms=timings),
+        PoseEstimate(obj_id=2, R_m2c=_rot("x", 45), t_m2c=t, score=0.8, box=box_a + 2, timings_ms=timings),
+    ]
+    network = SimpleNamespace(
+        obj_ids=(1, 2, 4), method="uni6dv2", predict=lambda rgb, depth_m, K, detections: estimates
+    )
+    recorder = _RecordingEstimator(network)
+    assert recorder.predict(None, None, None) is estimates and recorder.method == "uni6dv2"
+    assert _fit_ms_per_instance(recorder) == 3.0  # 6 ms for the frame's two instances
+    record = {
+        "instances": [
+            {"obj_id": 1, "missed": False, "score": 0.9},
+            {"obj_id": 2, "missed": False, "score": 0.8},
+            {"obj_id": 2, "missed": True, "score": None},
+            {"obj_id": 4, "missed": True, "score": None},
+        ],
+        "per_object": [
+            {"obj_id": o, "name": n, "symmetric": o == 1, "n_instances": k, "n_missed": m, "add_s_auc": 1.0}
+            | {"add_or_add_s_auc": 2.0, "add_or_add_s_acc": 3.0}
+            for o, n, k, m in ((1, "can", 1, 0), (2, "duck", 2, 1), (4, "mug", 1, 1))
+        ],
+    }
+    scored = _score_rotations(dataset, recorder, record)
+    assert [s["obj_id"] for s in scored] == [1, 2, 2, 4]
+    # arccos((tr(Rz90 Rx30) - 1) / 2), tr = cos 30; modulo the can's turns only the 30 deg tilt is left
+    assert scored[0]["re_deg"] == pytest.approx(math.degrees(math.acos((math.cos(math.radians(30)) - 1) / 2)))
+    assert scored[0]["re_sym_deg"] == pytest.approx(30.0, abs=0.6)  # 315 turns: 1.14 deg apart
+    assert scored[1]["re_deg"] == pytest.approx(45.0) and scored[1]["re_sym_deg"] == pytest.approx(45.0)
+    assert scored[2]["re_deg"] is None and scored[3]["re_sym_deg"] is None
+    rows = _per_object(record, scored)
+    assert [(r["name"], r["median_rotation_error_deg"] is None) for r in rows] == [
+        ("can", False),
+        ("duck", False),
+        ("mug", True),
+    ]
+    assert rows[0]["median_rotation_error_sym_deg"] == pytest.approx(30.0, abs=0.6)
+    assert rows[1]["median_rotation_error_deg"] == pytest.approx(45.0) and rows[1]["add_or_add_s_acc"] == 3.0
+    # a record that scored another estimate is an error, not a silently different number
+    record["instances"][1]["score"] = 0.7
+    with pytest.raises(RuntimeError, match="disagrees with evaluate_split"):
+        _score_rotations(dataset, recorder, record)
+    record["instances"][1]["score"] = 0.8
+    recorder.predict(None, None, None)  # a second frame the split does not have
+    with pytest.raises(RuntimeError, match="ran on 2 frames, the split has 1"):
+        _score_rotations(dataset, recorder, record)
 
 
 def test_a_finished_demo_run_keeps_only_its_final_checkpoint(tmp_path):

@@ -9,10 +9,32 @@
    step is trained only its ``final.pth`` is kept, without optimiser state (no ``last.pth`` /
    ``iter_*.pth``): the quick demo's folder holds about 100 MB (two 45 MB checkpoints), not 700;
 3. evaluate step 1 (mask AP) and the pipeline (step-1 detections) on the ``test`` split into
-   ``out/report`` (:func:`uni6d.evaluation.evaluate_split`: tables, results.json, BOP CSV, curves);
-4. predict a few test frames and tile their overlays into ``out/report/overlays_grid.png``;
-5. write ``out/report/summary.md`` and ``summary.json`` (stage times, the headline numbers, which
-   weights were evaluated and where they came from, the command that reruns the evaluation).
+   ``out/report`` (:func:`uni6d.evaluation.evaluate_split`: tables, results.json, BOP CSV, curves):
+   the network alone, which is the method as trained (``uni6dv2``);
+4. evaluate it again with the depth fit (``refine="fit"``, :mod:`uni6d.inference.depth_fit`) into
+   ``out/report/depth_fit``: post-processing after the network, never the default, so it is its
+   own run with its own label (``uni6dv2 + depth fit``, :func:`uni6d.evaluation.pose.method_label`).
+   It runs both networks again and adds the fit (15-25 ms per instance on one core, plus ~1.7 s
+   of set-up per object); the summary times it as ``evaluate_pose_depth_fit``;
+5. predict a few test frames and tile their overlays: ``out/report/overlays_grid.png`` with the
+   network's poses (the direct head's), ``out/report/overlays_grid_depth_fit.png`` with the
+   depth-fit poses of the same frames, each titled with its run's label;
+6. write ``out/report/summary.md`` and ``summary.json`` (stage times, the headline numbers, which
+   weights were evaluated and where they came from, the command that reruns the evaluation) and,
+   per object and for both runs, the median rotation error beside the ADD-S / ADD(S) AUCs and
+   ADD(S) < 0.1 d.
+
+The rotation error (:func:`_score_rotations`) is bop_toolkit's ``re``
+(:func:`uni6d.metrics.rotation_error_deg`, the geodesic angle in degrees) of every GT instance
+that got an estimate, matched as the evaluation matches them
+(:func:`uni6d.evaluation.oracle.match_estimates`); its median per object is over the matched
+instances (the missed ones count in the AUCs, as infinite errors, not here; an object with none
+matched has no median). The evaluation computes no rotation error itself. A symmetric object's
+plain angle over-counts (a mug turned about its axis has the same shape), so the summary also
+gives the symmetry-aware angle: the least ``re`` to any equivalent GT rotation ``R_gt R_s`` under
+the object's listed symmetries (:meth:`uni6d.models3d.ObjectModel.symmetry_transformations`, a
+continuous one in 315 steps as BOP's). Objects the protocol treats as symmetric are marked (bold
+in summary.md, ``*`` in the printed summary, which shows their symmetry-aware angle).
 
 Two modes (:data:`DEMO_MODES`):
 
@@ -27,6 +49,7 @@ Two modes (:data:`DEMO_MODES`):
 
 from __future__ import annotations
 
+import dataclasses
 import functools
 import json
 import os
@@ -45,6 +68,7 @@ if TYPE_CHECKING:
 __all__ = [
     "DEMO_MODES",
     "DemoMode",
+    "ROTATION_ERROR_NOTE",
     "WEIGHT_SOURCES",
     "format_summary",
     "generate_tiny_data",
@@ -102,8 +126,16 @@ def render_depth_noise(cfg: PoseConfig) -> DepthNoise | None:
     return functools.partial(apply_depth_noise, config=SensorNoiseConfig())
 
 
-def overlay_grid(paths: list[Path], out: Path, columns: int = 3) -> Path:
-    """Tile PNG images (same size) into one picture, row by row."""
+def overlay_grid(paths: list[Path], out: Path, columns: int = 3, title: str = "") -> Path:
+    """Tile PNG images (same size) into one picture, row by row.
+
+    Args:
+        paths: the images; unreadable ones are skipped, others resized to the first one's size.
+        out: the PNG written (atomically).
+        columns: images per row.
+        title: written in a band above the tiles when given (the run's label, e.g.
+            ``"uni6dv2 + depth fit"``, so that one grid never passes for another run's).
+    """
     from uni6d.data.image_io import write_png
 
     images = [cv2.imread(str(p)) for p in paths]
@@ -113,11 +145,120 @@ def overlay_grid(paths: list[Path], out: Path, columns: int = 3) -> Path:
     h, w = images[0].shape[:2]
     images = [im if im.shape[:2] == (h, w) else cv2.resize(im, (w, h)) for im in images]
     rows = -(-len(images) // columns)
-    grid = np.zeros((rows * h, min(columns, len(images)) * w, 3), np.uint8)
+    band = 36 if title else 0
+    grid = np.zeros((band + rows * h, min(columns, len(images)) * w, 3), np.uint8)
     for k, im in enumerate(images):
         r, c = divmod(k, columns)
-        grid[r * h : (r + 1) * h, c * w : (c + 1) * w] = im
+        grid[band + r * h : band + (r + 1) * h, c * w : (c + 1) * w] = im
+    if title:
+        cv2.putText(grid, title, (10, 26), cv2.FONT_HERSHEY_SIMPLEX, 0.8, (255, 255, 255), 2, cv2.LINE_AA)
     return write_png(out, grid[:, :, ::-1])  # read as BGR, written from RGB
+
+
+class _RecordingEstimator:
+    """An estimator as :func:`~uni6d.evaluation.evaluate_split` uses it, which also keeps what each
+    ``predict`` call returned (in call order: one list per evaluated frame), without the masks, so
+    that the demo scores the rotations of exactly the poses the evaluation scored."""
+
+    def __init__(self, estimator) -> None:
+        self.estimator = estimator
+        self.frames: list[list[tuple[int, np.ndarray, float, np.ndarray | None]]] = []  # obj_id, R, score, box
+        self.timings_ms: list[dict[str, float]] = []
+
+    def __getattr__(self, name: str):
+        if name == "estimator":  # not set yet (copy, pickle)
+            raise AttributeError(name)
+        return getattr(self.estimator, name)
+
+    def predict(self, rgb, depth_m, K, detections=None):
+        estimates = self.estimator.predict(rgb, depth_m, K, detections=detections)
+        self.frames.append([(e.obj_id, e.R_m2c, e.score, e.box) for e in estimates])
+        self.timings_ms.append(dict(estimates[0].timings_ms) if estimates else {})
+        return estimates
+
+
+def _score_rotations(dataset, recorder: _RecordingEstimator, record: dict) -> list[dict]:
+    """The rotation error of every GT instance of an evaluated split (module docstring).
+
+    Args:
+        dataset: the split :func:`~uni6d.evaluation.evaluate_split` evaluated (all its frames).
+        recorder: the estimator it ran, with the estimates of each frame.
+        record: what it returned (``results.json``): its ``instances`` say which GT instance it
+            scored against which estimate, and the matching here must agree with it.
+
+    Returns:
+        Per GT instance, in the record's order: obj_id, ``re_deg`` (the plain angle, degrees in
+        [0, 180]) and ``re_sym_deg`` (the least angle to a symmetric equivalent of the GT), both
+        None for a missed instance.
+    """
+    from uni6d.evaluation.oracle import match_estimates
+    from uni6d.metrics import rotation_error_deg
+
+    frame_ids = dataset.frame_ids()
+    if len(frame_ids) != len(recorder.frames):
+        raise RuntimeError(f"the estimator ran on {len(recorder.frames)} frames, the split has {len(frame_ids)}")
+    models = dataset.models()
+    ids = {c for c in recorder.obj_ids if c in models}  # the objects evaluate_split scores
+    symmetries: dict[int, np.ndarray] = {}
+    out = []
+    for frame_id, estimates in zip(frame_ids, recorder.frames):
+        annotation = dataset.load_annotations(frame_id)  # the GT without the images
+        instances = [i for i in annotation.instances if i.obj_id in ids]
+        matches = match_estimates(  # reads only the frame's instances
+            dataclasses.replace(annotation, instances=tuple(instances)),
+            [e[0] for e in estimates],
+            [e[2] for e in estimates],
+            [np.zeros(4) if e[3] is None else e[3] for e in estimates],
+        )
+        for inst, row in zip(instances, matches):
+            if row is None:
+                out.append({"obj_id": inst.obj_id, "score": None, "re_deg": None, "re_sym_deg": None})
+                continue
+            R_est = np.asarray(estimates[row][1], np.float64)
+            if inst.obj_id not in symmetries:  # (S, 3, 3), the identity first
+                symmetries[inst.obj_id] = models[inst.obj_id].symmetry_transformations()[0]
+            # R_gt R_s: the rotations as good as the GT's (x_cam = R_gt (R_s x + t_s) + t_gt)
+            equivalents = np.asarray(inst.R_m2c, np.float64) @ symmetries[inst.obj_id]
+            angles = rotation_error_deg(np.broadcast_to(R_est, equivalents.shape), equivalents)
+            out.append(
+                {
+                    "obj_id": inst.obj_id,
+                    "score": estimates[row][2],
+                    "re_deg": float(angles[0]),
+                    "re_sym_deg": float(angles.min()),
+                }
+            )
+    agree = len(out) == len(record["instances"]) and all(
+        o["obj_id"] == r["obj_id"] and (o["score"] is None) == r["missed"] and (r["missed"] or o["score"] == r["score"])
+        for o, r in zip(out, record["instances"])
+    )
+    if not agree:
+        raise RuntimeError("the demo's matching of estimates to GT instances disagrees with evaluate_split's")
+    return out
+
+
+def _per_object(record: dict, scored: list[dict]) -> list[dict]:
+    """The evaluation's per-object rows (AUCs, ADD(S) < 0.1 d, counts) with the median rotation
+    errors of :func:`_score_rotations` (degrees; None for an object with no instance matched)."""
+    rows = []
+    for row in record["per_object"]:
+        mine = [s for s in scored if s["obj_id"] == row["obj_id"] and s["re_deg"] is not None]
+        keep = ("obj_id", "name", "symmetric", "n_instances", "n_missed", "add_s_auc", "add_or_add_s_auc")
+        rows.append(
+            {
+                **{k: row[k] for k in (*keep, "add_or_add_s_acc")},
+                "median_rotation_error_deg": float(np.median([s["re_deg"] for s in mine])) if mine else None,
+                "median_rotation_error_sym_deg": float(np.median([s["re_sym_deg"] for s in mine])) if mine else None,
+            }
+        )
+    return rows
+
+
+def _fit_ms_per_instance(recorder: _RecordingEstimator) -> float | None:
+    """The median over frames of the depth fit's time per estimate (ms; the per-object set-up
+    lands in the first frames of each object, outside the median), or None when nothing was fitted."""
+    per = [t["refine"] / len(f) for t, f in zip(recorder.timings_ms, recorder.frames) if f and "refine" in t]
+    return float(np.median(per)) if per else None
 
 
 # The study's published lite models (benchmarks/study/repro.py, docs/results.md), in a source checkout.
@@ -131,6 +272,14 @@ def published_checkpoints() -> tuple[Path, Path] | None:
     paths = tuple(PUBLISHED_WEIGHTS / name for name in PUBLISHED)
     return paths if all(p.is_file() for p in paths) else None  # type: ignore[return-value]
 
+
+ROTATION_ERROR_NOTE = (
+    "median_rotation_error_deg: per object, the median of bop_toolkit's re (geodesic angle, degrees) over "
+    "the GT instances that got an estimate (missed ones count in the AUCs, not here; null: none matched); "
+    "median_rotation_error_sym_deg: the same with the least angle to the GT's equivalents under the "
+    "object's listed symmetries (what to read for a symmetric object)"
+)
+"""What ``summary.json``'s ``median_rotation_error_deg`` / ``median_rotation_error_sym_deg`` are."""
 
 WEIGHT_SOURCES = ("trained", "published", "given")
 """Where the evaluated weights come from: trained by the demo in ``OUT`` (now or by an earlier
@@ -197,13 +346,23 @@ def run_pipeline_demo(
         skip_train: use ``out_dir/seg/final.pth`` and ``out_dir/pose/final.pth`` as they are
             instead of training what is missing; when neither exists, the full mode evaluates the
             published ``lite`` weights (:func:`published_checkpoints`), else it is an error.
+
+    Returns:
+        The summary: the headline numbers of the network alone (``pooled``, ``mean_of_objects``,
+        ``timings_ms``: the evaluation's), ``seconds`` per stage (``evaluate_pose_depth_fit`` and
+        ``overlays_depth_fit``: what the depth fit adds), and ``runs``: ``network`` and
+        ``depth_fit``, each with its ``label``, ``refine``, folder, grid, summaries and
+        ``per_object`` rows (the evaluation's counts, AUCs and ADD(S) < 0.1 d, percent, with
+        ``median_rotation_error_deg`` / ``median_rotation_error_sym_deg``, degrees or None:
+        :data:`ROTATION_ERROR_NOTE`); ``depth_fit`` also has ``fit_seconds`` (the fit's share of
+        its evaluation) and ``fit_ms_per_instance`` (median).
     """
     from uni6d.apps.predict import predict_frames
     from uni6d.config import PoseConfig, SegConfig, load_config
     from uni6d.data.detect import open_dataset
     from uni6d.engine.pose_task import run_pose_training
     from uni6d.engine.seg_task import run_seg_training
-    from uni6d.evaluation.pose import evaluate_split
+    from uni6d.evaluation.pose import evaluate_split, method_label
     from uni6d.evaluation.seg import evaluate_seg_checkpoint
     from uni6d.files import write_json_atomic, write_text_atomic
     from uni6d.inference.estimator import PoseEstimator
@@ -268,30 +427,56 @@ def run_pipeline_demo(
         split="test",
         progress=progress,
     )
-    estimator = PoseEstimator.from_checkpoints(seg_ckpt, pose_ckpt, min_score=demo.min_score)
-    test = open_dataset(data, split="test", min_visib_fract=estimator.pose.cfg.data.min_visib_fract)
-    record = timed(
-        "evaluate_pose",
-        evaluate_split,
-        estimator,
-        test,
-        report,
-        progress=progress,
-        extra_record={"seg_checkpoint": str(seg_ckpt), "checkpoint": str(pose_ckpt)},
-    )
+    network = PoseEstimator.from_checkpoints(seg_ckpt, pose_ckpt, min_score=demo.min_score)
+    test = open_dataset(data, split="test", min_visib_fract=network.pose.cfg.data.min_visib_fract)
+    # the same loaded networks, then the depth fit: post-processing, its own labelled run
+    fitted = PoseEstimator(network.pose, network.seg, min_score=demo.min_score, refine="fit", models=test.models())
+    checkpoints_record = {"seg_checkpoint": str(seg_ckpt), "checkpoint": str(pose_ckpt)}
     ids = test.frame_ids()[:n_overlays]
-    timed(
-        "overlays",
-        predict_frames,
-        estimator,
-        (test.load_frame(i) for i in ids),
-        report,
-        models=test.models(),
-        names=dict(test.info.obj_names),
-        total=len(ids),
-        progress=progress,
-    )
-    grid = overlay_grid(sorted((report / "overlays").glob("*.png")), report / "overlays_grid.png")
+    runs: dict[str, dict] = {}
+    for key, estimator, folder, suffix in (
+        ("network", network, report, ""),
+        ("depth_fit", fitted, report / "depth_fit", "_depth_fit"),
+    ):
+        recorder = _RecordingEstimator(estimator)
+        record = timed(
+            f"evaluate_pose{suffix}",
+            evaluate_split,
+            recorder,
+            test,
+            folder,
+            progress=progress,
+            extra_record=checkpoints_record,
+        )
+        timed(
+            f"overlays{suffix}",
+            predict_frames,
+            estimator,
+            (test.load_frame(i) for i in ids),
+            folder,
+            models=test.models(),
+            names=dict(test.info.obj_names),
+            total=len(ids),
+            progress=progress,
+        )
+        label = method_label(estimator)
+        grid = overlay_grid(
+            sorted((folder / "overlays").glob("*.png")), report / f"overlays_grid{suffix}.png", title=label
+        )
+        runs[key] = {
+            "label": label,
+            "refine": estimator.refine,
+            "report": str(folder),
+            "tables": str(folder / "tables.md"),
+            "grid": str(grid),
+            "pooled": record["pooled"],
+            "mean_of_objects": record["mean_of_objects"],
+            "per_object": _per_object(record, _score_rotations(test, recorder, record)),
+            "timings_ms": record["timings_ms"],
+        }
+        if estimator.refine == "fit":
+            runs[key]["fit_ms_per_instance"] = _fit_ms_per_instance(recorder)
+            runs[key]["fit_seconds"] = round(sum(t.get("refine", 0.0) for t in recorder.timings_ms) / 1e3, 1)
     seconds["total"] = round(time.perf_counter() - start, 1)
 
     seg_summary = seg_record["summary"]
@@ -305,12 +490,16 @@ def run_pipeline_demo(
         "pose_checkpoint": str(pose_ckpt),
         "report": str(report),
         "tables": str(report / "tables.md"),
-        "grid": str(grid),
+        "grid": runs["network"]["grid"],
+        "grid_depth_fit": runs["depth_fit"]["grid"],
         "min_score": demo.min_score,
         "step1": {k: seg_summary[k] for k in ("mask_ap", "box_ap", "mask_ap50", "miou_mean_of_objects", "n_images")},
-        "pooled": record["pooled"],
-        "mean_of_objects": record["mean_of_objects"],
-        "timings_ms": record["timings_ms"],
+        # the headline: the network alone (the method as trained)
+        "pooled": runs["network"]["pooled"],
+        "mean_of_objects": runs["network"]["mean_of_objects"],
+        "timings_ms": runs["network"]["timings_ms"],
+        "rotation_error": ROTATION_ERROR_NOTE,
+        "runs": runs,
         "seconds": seconds,
     }
     write_json_atomic(report / "summary.json", json.loads(json.dumps(summary, default=float)))
@@ -319,7 +508,8 @@ def run_pipeline_demo(
 
 
 def format_summary(summary: dict) -> str:
-    """The lines ``uni6d demo`` prints: where everything went and the headline numbers."""
+    """The lines ``uni6d demo`` prints: where everything went, the headline numbers, and per object
+    the median rotation error beside the AUCs for the network alone and with the depth fit."""
     s, p, m = summary["seconds"], summary["pooled"], summary["mean_of_objects"]
 
     def took(key: str) -> str:
@@ -328,6 +518,7 @@ def format_summary(summary: dict) -> str:
     s1 = summary["step1"]
     total_ms = summary["timings_ms"].get("total", {}).get("median")
     per_frame = f", {total_ms:.0f} ms per frame (median, CPU fp32)" if total_ms is not None else ""
+    runs = summary.get("runs", {})
     lines = [
         f"uni6d demo ({summary['mode']}: synth preset {summary['presets']['synth']}, {_weights_phrase(summary)}, "
         "Uni6Dv2 on step-1 detections)",
@@ -338,10 +529,60 @@ def format_summary(summary: dict) -> str:
         f"  pipeline ADD-S AUC {p['add_s_auc']:.1f}, ADD(S) AUC {p['add_or_add_s_auc']:.1f} (pooled); "
         f"ADD(S) < 0.1d {m['add_or_add_s_acc']:.1f} (mean of objects); {p['n_instances']} instances, "
         f"{p['n_missed']} missed{per_frame}",
-        f"  report   {summary['report']}/summary.md, tables.md, curves.png, overlays_grid.png",
+    ]
+    fit = runs.get("depth_fit")
+    if fit is not None:
+        fp, fm = fit["pooled"], fit["mean_of_objects"]
+        ms = fit.get("fit_ms_per_instance")
+        cost = f"{ms:.0f} ms per instance (median), " if ms is not None else ""
+        lines.append(
+            f"  {fit['label']} (post-processing, its own run): ADD-S AUC {fp['add_s_auc']:.1f}, ADD(S) AUC "
+            f"{fp['add_or_add_s_auc']:.1f} (pooled); ADD(S) < 0.1d {fm['add_or_add_s_acc']:.1f} (mean of objects); "
+            f"{cost}evaluation {took('evaluate_pose_depth_fit')} + overlays {took('overlays_depth_fit')}"
+        )
+    if "network" in runs and fit is not None:
+        lines += _per_object_lines([runs["network"], fit])
+    grids = "overlays_grid.png" + (", overlays_grid_depth_fit.png" if fit is not None else "")
+    lines += [
+        f"  report   {summary['report']}/summary.md, tables.md, curves.png, {grids}",
         f"  total    {s['total'] / 60:.1f} min",
     ]
     return "\n".join(lines)
+
+
+def _row_of(run: dict, obj_id: int) -> dict:
+    """The per-object row of ``obj_id`` in a run of the summary (both runs score the same GT)."""
+    return next(r for r in run["per_object"] if r["obj_id"] == obj_id)
+
+
+def _degrees(value: float | None) -> str:
+    return "-" if value is None else f"{value:.1f}"
+
+
+def _per_object_lines(runs: list[dict]) -> list[str]:
+    """The printed per-object table: median rotation error (deg; a symmetric object's modulo its
+    symmetries, marked *), ADD-S AUC, ADD(S) AUC and ADD(S) < 0.1 d of each run."""
+    cells = " | {:>6} {:>5} {:>6} {:>5}"
+    width = max(len(cells.format("RE deg", "ADD-S", "ADD(S)", "<0.1d")), *(len(r["label"]) + 3 for r in runs))
+    head = "".join(f" | {r['label']}".ljust(width) for r in runs)
+    sub = "".join(cells.format("RE deg", "ADD-S", "ADD(S)", "<0.1d").ljust(width) for _ in runs)
+    lines = [
+        "  per object: median rotation error over the matched instances (deg; * symmetric: modulo its",
+        "  symmetries), ADD-S / ADD(S) AUC and ADD(S) < 0.1d (%)",
+        f"    {'object':<14} {'N':>3} {'miss':>4}{head.rstrip()}",
+        f"    {'':<14} {'':>3} {'':>4}{sub}",
+    ]
+    for row in runs[0]["per_object"]:
+        name = f"{row['name']}{'*' if row['symmetric'] else ''}"
+        values = ""
+        for run in runs:
+            r = _row_of(run, row["obj_id"])
+            re = r["median_rotation_error_sym_deg" if r["symmetric"] else "median_rotation_error_deg"]
+            values += cells.format(
+                _degrees(re), f"{r['add_s_auc']:.1f}", f"{r['add_or_add_s_auc']:.1f}", f"{r['add_or_add_s_acc']:.1f}"
+            ).ljust(width)
+        lines.append(f"    {name:<14} {row['n_instances']:>3} {row['n_missed']:>4}{values.rstrip()}")
+    return lines
 
 
 def _weights_phrase(summary: dict) -> str:
@@ -381,6 +622,58 @@ def _summary_markdown(summary: dict) -> str:
         rerun = f"`uni6d demo{quick} --checkpoints {pair} --out {out}`"
     else:
         rerun = f"`uni6d demo{quick} --skip-train --out {out}`"
+    runs = summary.get("runs", {})
+    network, fit = runs.get("network"), runs.get("depth_fit")
+    fit_rows, per_object, pictures, cost = [], [], ["![overlays](overlays_grid.png)"], []
+    if network is not None and fit is not None:
+        fp, fm = fit["pooled"], fit["mean_of_objects"]
+        label = fit["label"]
+        fit_rows = [
+            f"| {label}: ADD-S AUC, pooled (%) | {fp['add_s_auc']:.1f} |",
+            f"| {label}: ADD(S) AUC, pooled (%) | {fp['add_or_add_s_auc']:.1f} |",
+            f"| {label}: ADD(S) < 0.1 d, mean of objects (%) | {fm['add_or_add_s_acc']:.1f} |",
+        ]
+        per_object = [
+            "",
+            f"Per object, `{network['label']}` (the network alone, the method as trained) and `{label}` "
+            "(post-processing, its own run, [depth_fit/tables.md](depth_fit/tables.md)). RE: the median "
+            "rotation error (degrees, bop_toolkit `re`) over the instances that got an estimate (the missed "
+            "ones count in the AUCs, not here; `-`: none matched); RE mod sym: the least angle to the GT's "
+            "equivalents under the object's listed symmetries. Symmetric objects in bold: their plain RE "
+            "over-counts, read RE mod sym.",
+            "",
+            "| object | N | missed | run | RE (°) | RE mod sym (°) | ADD-S AUC | ADD(S) AUC | ADD(S) < 0.1 d |",
+            "|---|---:|---:|---|---:|---:|---:|---:|---:|",
+        ]
+        for row in network["per_object"]:
+            name = f"**{row['name']}**" if row["symmetric"] else str(row["name"])
+            for j, run in enumerate((network, fit)):
+                r = _row_of(run, row["obj_id"])
+                lead = f"| {name} | {r['n_instances']} | {r['n_missed']} |" if j == 0 else "| | | |"
+                per_object.append(
+                    f"{lead} {run['label']} | {_degrees(r['median_rotation_error_deg'])} | "
+                    f"{_degrees(r['median_rotation_error_sym_deg'])} | {r['add_s_auc']:.1f} | "
+                    f"{r['add_or_add_s_auc']:.1f} | {r['add_or_add_s_acc']:.1f} |"
+                )
+        ms, fit_s = fit.get("fit_ms_per_instance"), fit.get("fit_seconds")
+        of_which = "" if fit_s is None else f" ({fit_s:.1f} s of it in the fit"
+        if of_which and ms is not None:
+            of_which += f", a median of {ms:.0f} ms per instance; its set-up, once per object, lands on its first"
+        cost = [
+            "",
+            f"`evaluate_pose_depth_fit` is the `{label}` run: both networks again, then the fit"
+            f"{of_which + ')' if of_which else ''}; `overlays_depth_fit` draws its poses. Together they are "
+            "what the depth fit adds to the demo.",
+        ]
+        pictures = [
+            f"The network's poses (`{network['label']}`, overlays_grid.png):",
+            "",
+            "![overlays](overlays_grid.png)",
+            "",
+            f"The same frames with the depth-fit poses (`{label}`, overlays_grid_depth_fit.png):",
+            "",
+            "![overlays with the depth fit](overlays_grid_depth_fit.png)",
+        ]
     return "\n".join(
         [
             f"# uni6d demo ({summary['mode']})",
@@ -395,15 +688,18 @@ def _summary_markdown(summary: dict) -> str:
             f"| ADD(S) AUC, pooled (%) | {p['add_or_add_s_auc']:.1f} |",
             f"| ADD(S) < 0.1 d, mean of objects (%) | {m['add_or_add_s_acc']:.1f} |",
             f"| instances / missed | {p['n_instances']} / {p['n_missed']} |",
+            *fit_rows,
+            *per_object,
             "",
             "| stage | seconds |",
             "|---|---:|",
             *[f"| {k} | {v} |" for k, v in rows],
+            *cost,
             "",
             "Per-object tables: [tables.md](tables.md); step 1: [seg/seg_results.md](seg/seg_results.md); "
             "curves: ![curves](curves.png)",
             "",
-            "![overlays](overlays_grid.png)",
+            *pictures,
             "",
             f"Rerun the evaluation on these weights: {rerun}",
             "",
