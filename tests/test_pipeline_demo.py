@@ -308,11 +308,12 @@ def _rot(axis: str, deg: float) -> np.ndarray:
     return np.array([[c, -s, 0], [s, c, 0], [0, 0, 1]])
 
 
-def test_rotation_errors_are_scored_against_the_instances_the_evaluation_matched():
+def test_the_summary_takes_the_rotation_errors_of_the_evaluation(tmp_path):
     from types import SimpleNamespace
 
-    from uni6d.apps.demo import _fit_ms_per_instance, _per_object, _RecordingEstimator, _score_rotations
-    from uni6d.structures import FrameAnnotation, Instance, PoseEstimate
+    from uni6d.apps.demo import _fit_ms_per_instance, _fit_seconds, _per_object
+    from uni6d.evaluation.pose import evaluate_split
+    from uni6d.structures import Instance, PoseEstimate, RGBDFrame
 
     box_a, box_b = np.array([10.0, 10, 50, 50]), np.array([100.0, 100, 150, 150])
     t = np.array([0.0, 0.0, 0.6])
@@ -323,11 +324,26 @@ def test_rotation_errors_are_scored_against_the_instances_the_evaluation_matched
         Instance(obj_id=9, R_m2c=np.eye(3), t_m2c=t, box=box_b, gt_id=3),  # an object the network does not know
         Instance(obj_id=4, R_m2c=np.eye(3), t_m2c=t, box=box_b, gt_id=4),  # known, never estimated
     ]
-    annotation = FrameAnnotation(frame_id="000000/000000", scene_id=0, im_id=0, K=np.eye(3), instances=tuple(gt))
+    K = np.array([[300.0, 0, 80], [0, 300.0, 60], [0, 0, 1]])
+    frame = RGBDFrame(
+        rgb=np.zeros((120, 160, 3), np.uint8),
+        depth_m=np.zeros((120, 160), np.float32),
+        K=K,
+        instances=gt,
+        frame_id="000000/000000",
+    )
     can = {"symmetries_continuous": [{"axis": [0.0, 0.0, 1.0], "offset": [0.0, 0.0, 0.0]}]}
     models = {1: _object_model(1, **can), 2: _object_model(2), 4: _object_model(4), 9: _object_model(9)}
+    names = {1: "can", 2: "duck", 4: "mug", 9: "bowl"}
+    info = SimpleNamespace(
+        name="synth",
+        symmetric_ids=(1,),
+        default_protocol="synth",
+        symmetric=lambda protocol: (1,),
+        name_of=lambda obj_id: names[obj_id],
+    )
     dataset = SimpleNamespace(
-        frame_ids=lambda: ["000000/000000"], models=lambda: models, load_annotations=lambda fid: annotation
+        info=info, split="test", frame_ids=lambda: [frame.frame_id], models=lambda: models, load_frame=lambda f: frame
     )
     timings = {"refine": 6.0, "total": 90.0}  # the frame's, shared by its estimates
     estimates = [
@@ -336,47 +352,36 @@ def test_rotation_errors_are_scored_against_the_instances_the_evaluation_matched
         PoseEstimate(obj_id=2, R_m2c=_rot("x", 45), t_m2c=t, score=0.8, box=box_a + 2, timings_ms=timings),
     ]
     network = SimpleNamespace(
-        obj_ids=(1, 2, 4), method="uni6dv2", predict=lambda rgb, depth_m, K, detections: estimates
+        obj_ids=(1, 2, 4),
+        method="uni6dv2",
+        device="cpu",
+        precision="fp32",
+        pose=SimpleNamespace(cfg={}),
+        predict=lambda rgb, depth_m, K, detections=None: estimates,
     )
-    recorder = _RecordingEstimator(network)
-    assert recorder.predict(None, None, None) is estimates and recorder.method == "uni6dv2"
-    assert _fit_ms_per_instance(recorder) == 3.0  # 6 ms for the frame's two instances
-    record = {
-        "instances": [
-            {"obj_id": 1, "missed": False, "score": 0.9},
-            {"obj_id": 2, "missed": False, "score": 0.8},
-            {"obj_id": 2, "missed": True, "score": None},
-            {"obj_id": 4, "missed": True, "score": None},
-        ],
-        "per_object": [
-            {"obj_id": o, "name": n, "symmetric": o == 1, "n_instances": k, "n_missed": m, "add_s_auc": 1.0}
-            | {"add_or_add_s_auc": 2.0, "add_or_add_s_acc": 3.0}
-            for o, n, k, m in ((1, "can", 1, 0), (2, "duck", 2, 1), (4, "mug", 1, 1))
-        ],
-    }
-    scored = _score_rotations(dataset, recorder, record)
-    assert [s["obj_id"] for s in scored] == [1, 2, 2, 4]
-    # arccos((tr(Rz90 Rx30) - 1) / 2), tr = cos 30; modulo the can's turns only the 30 deg tilt is left
-    assert scored[0]["re_deg"] == pytest.approx(math.degrees(math.acos((math.cos(math.radians(30)) - 1) / 2)))
-    assert scored[0]["re_sym_deg"] == pytest.approx(30.0, abs=0.6)  # 315 turns: 1.14 deg apart
-    assert scored[1]["re_deg"] == pytest.approx(45.0) and scored[1]["re_sym_deg"] == pytest.approx(45.0)
-    assert scored[2]["re_deg"] is None and scored[3]["re_sym_deg"] is None
-    rows = _per_object(record, scored)
+    record = evaluate_split(network, dataset, tmp_path, progress=False)
+    assert [(i["obj_id"], i["missed"]) for i in record["instances"]] == [(1, False), (2, False), (2, True), (4, True)]
+    assert _fit_ms_per_instance(record) == 3.0  # 6 ms for the frame's two estimates
+    assert _fit_seconds(record) == 0.0  # 6 ms, to a tenth of a second
+    rows = _per_object(record)
     assert [(r["name"], r["median_rotation_error_deg"] is None) for r in rows] == [
         ("can", False),
         ("duck", False),
         ("mug", True),
     ]
-    assert rows[0]["median_rotation_error_sym_deg"] == pytest.approx(30.0, abs=0.6)
-    assert rows[1]["median_rotation_error_deg"] == pytest.approx(45.0) and rows[1]["add_or_add_s_acc"] == 3.0
-    # a record that scored another estimate is an error, not a silently different number
-    record["instances"][1]["score"] = 0.7
-    with pytest.raises(RuntimeError, match="disagrees with evaluate_split"):
-        _score_rotations(dataset, recorder, record)
-    record["instances"][1]["score"] = 0.8
-    recorder.predict(None, None, None)  # a second frame the split does not have
-    with pytest.raises(RuntimeError, match="ran on 2 frames, the split has 1"):
-        _score_rotations(dataset, recorder, record)
+    # arccos((tr(Rz90 Rx30) - 1) / 2), tr = cos 30; modulo the can's turns only the 30 deg tilt is left
+    can_plain = math.degrees(math.acos((math.cos(math.radians(30)) - 1) / 2))
+    assert rows[0]["median_rotation_error_deg"] == pytest.approx(can_plain)
+    assert rows[0]["median_rotation_error_sym_deg"] == pytest.approx(30.0, abs=0.6)  # 315 turns: 1.14 deg apart
+    assert rows[1]["median_rotation_error_deg"] == pytest.approx(45.0)  # the missed duck is left out
+    assert rows[1]["median_rotation_error_sym_deg"] == rows[1]["median_rotation_error_deg"]
+    assert rows[2]["median_rotation_error_sym_deg"] is None
+    assert [r["n_missed"] for r in rows] == [0, 1, 1] and rows[1]["add_or_add_s_acc"] == 0.0  # 45 deg: far off
+    assert rows == [
+        {k: r[k] for k in rows[0] if not k.startswith("median_")}
+        | {"median_rotation_error_deg": r["median_re_deg"], "median_rotation_error_sym_deg": r["median_re_sym_deg"]}
+        for r in record["per_object"]
+    ]
 
 
 def test_a_finished_demo_run_keeps_only_its_final_checkpoint(tmp_path):

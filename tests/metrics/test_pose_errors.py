@@ -11,8 +11,10 @@ from uni6d.metrics import (
     add_s,
     mspd,
     mssd,
+    pose_errors,
     proj,
     rotation_error_deg,
+    rotation_error_sym_deg,
     stack_symmetries,
     translation_error,
 )
@@ -246,6 +248,72 @@ def test_stack_symmetries_accepts_bop_style_dicts():
     pts = ring(0.02)
     args = (pts, rot_z(np.pi), np.array([0.01, 0, 1.0]), np.eye(3), np.array([0, 0, 1.0]))
     assert mssd(*args, dicts) == mssd(*args, (R_s, t_s)) == pytest.approx(0.0, abs=1e-12)
+
+
+# ----------------------------------------------------------------------------- rotation_error_sym_deg
+R_GT = rot_x(0.7) @ rot_z(0.3)  # not about z: composing the symmetry on the wrong side is a wrong answer
+TWO_FOLD_Z = (np.stack([np.eye(3), rot_z(np.pi)]), np.zeros((2, 3)))  # a box's 180 deg turn about its z
+
+
+def test_rotation_error_sym_of_a_two_fold_object():
+    ten = np.radians(10.0)
+    # 190 deg about the symmetry axis: 170 deg plain, 10 deg from the turned GT R_gt Rz(180)
+    R_est = R_GT @ rot_z(np.pi + ten)
+    assert rotation_error_deg(R_est, R_GT) == pytest.approx(170.0, abs=1e-9)
+    assert rotation_error_sym_deg(R_est, R_GT, TWO_FOLD_Z) == pytest.approx(10.0, abs=1e-9)
+    # 10 deg the other way is 10 deg either way
+    assert rotation_error_sym_deg(R_GT @ rot_z(ten), R_GT, TWO_FOLD_Z) == pytest.approx(10.0, abs=1e-9)
+    # the equivalent pose is no error; plain, it is the largest there is
+    assert rotation_error_deg(R_GT @ rot_z(np.pi), R_GT) == pytest.approx(180.0, abs=1e-5)
+    assert rotation_error_sym_deg(R_GT @ rot_z(np.pi), R_GT, TWO_FOLD_Z) == pytest.approx(0.0, abs=1e-5)
+    # 30 deg about x, not a symmetry axis: the turned GT is 180 deg away, the plain angle stays
+    assert rotation_error_sym_deg(R_GT @ rot_x(np.radians(30)), R_GT, TWO_FOLD_Z) == pytest.approx(30.0, abs=1e-9)
+    # the symmetry acts in the model frame (R_gt R_s): R_s R_gt is another rotation, 80 deg off here
+    assert rotation_error_deg(rot_z(np.pi) @ R_GT, R_GT @ rot_z(np.pi)) > 45.0
+
+
+def test_rotation_error_sym_of_a_continuous_symmetry_in_bop_steps():
+    from uni6d.models3d import symmetry_transformations
+
+    R_s, t_s = symmetry_transformations({"symmetries_continuous": [{"axis": [0, 0, 1], "offset": [0, 0, 0]}]})
+    assert R_s.shape == (315, 3, 3)
+    R_est = R_GT @ rot_z(np.radians(90)) @ rot_x(np.radians(30))  # a free spin, then a 30 deg tilt
+    # plain: arccos((tr(Rz90 Rx30) - 1) / 2) with tr = cos 30, 111.5 deg
+    plain = np.degrees(np.arccos((np.cos(np.radians(30)) - 1) / 2))
+    assert rotation_error_deg(R_est, R_GT) == pytest.approx(plain, abs=1e-9)
+    # the nearest of the 315 turns (1.14 deg apart) is 0.29 deg from 90: a little over 30 deg
+    assert 30.0 <= rotation_error_sym_deg(R_est, R_GT, (R_s, t_s)) < 30.3
+
+
+def test_rotation_error_sym_with_identity_only_is_the_plain_angle(monkeypatch):
+    from uni6d.geometry.rotations import random_rotations
+
+    R_a, R_b = random_rotations(12, seed=1), random_rotations(12, seed=2)
+    plain = rotation_error_deg(R_a, R_b)
+    identity = [{"R": np.eye(3), "t": np.zeros(3)}]
+    for syms in (None, identity, (np.eye(3)[None], np.zeros((1, 3)))):
+        np.testing.assert_array_equal(rotation_error_sym_deg(R_a, R_b, syms), plain)
+    assert type(rotation_error_sym_deg(R_a[0], R_b[0], None)) is float
+    assert rotation_error_sym_deg(R_a[0], R_b[0], None) == plain[0]
+    # a batch is the per-sample values, also when it is split into chunks
+    monkeypatch.setattr(pose_errors, "_MAX_CHUNK_ELEMENTS", 9 * 2 * 5)  # 5 poses per chunk of 2 symmetries
+    batch = rotation_error_sym_deg(R_a, R_b, TWO_FOLD_Z)
+    assert batch.shape == (12,) and np.all(batch <= plain)
+    one_by_one = [rotation_error_sym_deg(a, b, TWO_FOLD_Z) for a, b in zip(R_a, R_b)]
+    np.testing.assert_array_equal(batch, one_by_one)
+    turned = rotation_error_deg(R_a, R_b @ rot_z(np.pi))
+    np.testing.assert_allclose(batch, np.minimum(plain, turned), atol=1e-12)
+
+
+def test_rotation_error_sym_errors():
+    with pytest.raises(ValueError, match="R_est and R_gt must have the same shape"):
+        rotation_error_sym_deg(np.stack([np.eye(3)] * 2), np.eye(3), None)
+    with pytest.raises(ValueError, match=r"R_gt must have shape \(3, 3\) or \(B, 3, 3\)"):
+        rotation_error_sym_deg(np.eye(3), np.eye(4), None)
+    with pytest.raises(TypeError, match="syms must be"):
+        rotation_error_sym_deg(np.eye(3), np.eye(3), 42)
+    with pytest.raises(ValueError, match="R_est must be finite"):
+        rotation_error_sym_deg(np.full((3, 3), np.nan), np.eye(3), None)
 
 
 # ----------------------------------------------------------------------------- error paths

@@ -24,17 +24,15 @@
    per object and for both runs, the median rotation error beside the ADD-S / ADD(S) AUCs and
    ADD(S) < 0.1 d.
 
-The rotation error (:func:`_score_rotations`) is bop_toolkit's ``re``
-(:func:`uni6d.metrics.rotation_error_deg`, the geodesic angle in degrees) of every GT instance
-that got an estimate, matched as the evaluation matches them
-(:func:`uni6d.evaluation.oracle.match_estimates`); its median per object is over the matched
-instances (the missed ones count in the AUCs, as infinite errors, not here; an object with none
-matched has no median). The evaluation computes no rotation error itself. A symmetric object's
-plain angle over-counts (a mug turned about its axis has the same shape), so the summary also
-gives the symmetry-aware angle: the least ``re`` to any equivalent GT rotation ``R_gt R_s`` under
-the object's listed symmetries (:meth:`uni6d.models3d.ObjectModel.symmetry_transformations`, a
-continuous one in 315 steps as BOP's). Objects the protocol treats as symmetric are marked (bold
-in summary.md, ``*`` in the printed summary, which shows their symmetry-aware angle).
+The rotation errors are the evaluation's (:func:`uni6d.evaluation.evaluate_split`, its
+``results.json`` per object): the median over the GT instances that got an estimate of bop_toolkit's
+``re`` (:func:`uni6d.metrics.rotation_error_deg`, the geodesic angle in degrees), and of the
+symmetry-aware angle (:func:`uni6d.metrics.rotation_error_sym_deg`: the least ``re`` to any
+equivalent GT rotation ``R_gt R_s`` under the object's listed symmetries, a continuous one in 315
+steps as BOP's). The missed instances count in the AUCs, as infinite errors, not in the medians; an
+object with none matched has no median. A symmetric object's plain angle over-counts (a mug turned
+about its axis has the same shape): objects the protocol treats as symmetric are marked (bold in
+summary.md, ``*`` in the printed summary, which shows their symmetry-aware angle).
 
 Two modes (:data:`DEMO_MODES`):
 
@@ -49,7 +47,6 @@ Two modes (:data:`DEMO_MODES`):
 
 from __future__ import annotations
 
-import dataclasses
 import functools
 import json
 import os
@@ -155,110 +152,45 @@ def overlay_grid(paths: list[Path], out: Path, columns: int = 3, title: str = ""
     return write_png(out, grid[:, :, ::-1])  # read as BGR, written from RGB
 
 
-class _RecordingEstimator:
-    """An estimator as :func:`~uni6d.evaluation.evaluate_split` uses it, which also keeps what each
-    ``predict`` call returned (in call order: one list per evaluated frame), without the masks, so
-    that the demo scores the rotations of exactly the poses the evaluation scored."""
-
-    def __init__(self, estimator) -> None:
-        self.estimator = estimator
-        self.frames: list[list[tuple[int, np.ndarray, float, np.ndarray | None]]] = []  # obj_id, R, score, box
-        self.timings_ms: list[dict[str, float]] = []
-
-    def __getattr__(self, name: str):
-        if name == "estimator":  # not set yet (copy, pickle)
-            raise AttributeError(name)
-        return getattr(self.estimator, name)
-
-    def predict(self, rgb, depth_m, K, detections=None):
-        estimates = self.estimator.predict(rgb, depth_m, K, detections=detections)
-        self.frames.append([(e.obj_id, e.R_m2c, e.score, e.box) for e in estimates])
-        self.timings_ms.append(dict(estimates[0].timings_ms) if estimates else {})
-        return estimates
-
-
-def _score_rotations(dataset, recorder: _RecordingEstimator, record: dict) -> list[dict]:
-    """The rotation error of every GT instance of an evaluated split (module docstring).
-
-    Args:
-        dataset: the split :func:`~uni6d.evaluation.evaluate_split` evaluated (all its frames).
-        recorder: the estimator it ran, with the estimates of each frame.
-        record: what it returned (``results.json``): its ``instances`` say which GT instance it
-            scored against which estimate, and the matching here must agree with it.
-
-    Returns:
-        Per GT instance, in the record's order: obj_id, ``re_deg`` (the plain angle, degrees in
-        [0, 180]) and ``re_sym_deg`` (the least angle to a symmetric equivalent of the GT), both
-        None for a missed instance.
-    """
-    from uni6d.evaluation.oracle import match_estimates
-    from uni6d.metrics import rotation_error_deg
-
-    frame_ids = dataset.frame_ids()
-    if len(frame_ids) != len(recorder.frames):
-        raise RuntimeError(f"the estimator ran on {len(recorder.frames)} frames, the split has {len(frame_ids)}")
-    models = dataset.models()
-    ids = {c for c in recorder.obj_ids if c in models}  # the objects evaluate_split scores
-    symmetries: dict[int, np.ndarray] = {}
-    out = []
-    for frame_id, estimates in zip(frame_ids, recorder.frames):
-        annotation = dataset.load_annotations(frame_id)  # the GT without the images
-        instances = [i for i in annotation.instances if i.obj_id in ids]
-        matches = match_estimates(  # reads only the frame's instances
-            dataclasses.replace(annotation, instances=tuple(instances)),
-            [e[0] for e in estimates],
-            [e[2] for e in estimates],
-            [np.zeros(4) if e[3] is None else e[3] for e in estimates],
-        )
-        for inst, row in zip(instances, matches):
-            if row is None:
-                out.append({"obj_id": inst.obj_id, "score": None, "re_deg": None, "re_sym_deg": None})
-                continue
-            R_est = np.asarray(estimates[row][1], np.float64)
-            if inst.obj_id not in symmetries:  # (S, 3, 3), the identity first
-                symmetries[inst.obj_id] = models[inst.obj_id].symmetry_transformations()[0]
-            # R_gt R_s: the rotations as good as the GT's (x_cam = R_gt (R_s x + t_s) + t_gt)
-            equivalents = np.asarray(inst.R_m2c, np.float64) @ symmetries[inst.obj_id]
-            angles = rotation_error_deg(np.broadcast_to(R_est, equivalents.shape), equivalents)
-            out.append(
-                {
-                    "obj_id": inst.obj_id,
-                    "score": estimates[row][2],
-                    "re_deg": float(angles[0]),
-                    "re_sym_deg": float(angles.min()),
-                }
-            )
-    agree = len(out) == len(record["instances"]) and all(
-        o["obj_id"] == r["obj_id"] and (o["score"] is None) == r["missed"] and (r["missed"] or o["score"] == r["score"])
-        for o, r in zip(out, record["instances"])
+def _per_object(record: dict) -> list[dict]:
+    """The evaluation's per-object rows (``results.json``): counts, AUCs, ADD(S) < 0.1 d and the
+    median rotation errors (degrees; None for an object with no instance matched), under the
+    summary's names."""
+    keep = (
+        "obj_id",
+        "name",
+        "symmetric",
+        "n_instances",
+        "n_missed",
+        "add_s_auc",
+        "add_or_add_s_auc",
+        "add_or_add_s_acc",
     )
-    if not agree:
-        raise RuntimeError("the demo's matching of estimates to GT instances disagrees with evaluate_split's")
-    return out
+    return [
+        {
+            **{k: row[k] for k in keep},
+            "median_rotation_error_deg": row["median_re_deg"],
+            "median_rotation_error_sym_deg": row["median_re_sym_deg"],
+        }
+        for row in record["per_object"]
+    ]
 
 
-def _per_object(record: dict, scored: list[dict]) -> list[dict]:
-    """The evaluation's per-object rows (AUCs, ADD(S) < 0.1 d, counts) with the median rotation
-    errors of :func:`_score_rotations` (degrees; None for an object with no instance matched)."""
-    rows = []
-    for row in record["per_object"]:
-        mine = [s for s in scored if s["obj_id"] == row["obj_id"] and s["re_deg"] is not None]
-        keep = ("obj_id", "name", "symmetric", "n_instances", "n_missed", "add_s_auc", "add_or_add_s_auc")
-        rows.append(
-            {
-                **{k: row[k] for k in (*keep, "add_or_add_s_acc")},
-                "median_rotation_error_deg": float(np.median([s["re_deg"] for s in mine])) if mine else None,
-                "median_rotation_error_sym_deg": float(np.median([s["re_sym_deg"] for s in mine])) if mine else None,
-            }
-        )
-    return rows
-
-
-def _fit_ms_per_instance(recorder: _RecordingEstimator) -> float | None:
-    """The median over frames of the depth fit's time per estimate (ms; the per-object set-up
-    lands in the first frames of each object, outside the median), or None when nothing was fitted."""
-    per = [t["refine"] / len(f) for t, f in zip(recorder.timings_ms, recorder.frames) if f and "refine" in t]
+def _fit_ms_per_instance(record: dict) -> float | None:
+    """The median over an evaluation's frames (``results.json`` ``frames``) of the depth fit's time
+    per estimate (ms; the per-object set-up lands in the first frames of each object, outside the
+    median), or None when nothing was fitted."""
+    per = [
+        f["timings_ms"]["refine"] / f["n_estimates"]
+        for f in record["frames"]
+        if f["n_estimates"] and "refine" in f["timings_ms"]
+    ]
     return float(np.median(per)) if per else None
+
+
+def _fit_seconds(record: dict) -> float:
+    """The depth fit's total time over an evaluation's frames, seconds (one decimal)."""
+    return round(sum(f["timings_ms"].get("refine", 0.0) for f in record["frames"]) / 1e3, 1)
 
 
 # The study's published lite models (benchmarks/study/repro.py, docs/results.md), in a source checkout.
@@ -277,7 +209,8 @@ ROTATION_ERROR_NOTE = (
     "median_rotation_error_deg: per object, the median of bop_toolkit's re (geodesic angle, degrees) over "
     "the GT instances that got an estimate (missed ones count in the AUCs, not here; null: none matched); "
     "median_rotation_error_sym_deg: the same with the least angle to the GT's equivalents under the "
-    "object's listed symmetries (what to read for a symmetric object)"
+    "object's listed symmetries (what to read for a symmetric object); both are the evaluation's "
+    "(results.json per_object median_re_deg / median_re_sym_deg)"
 )
 """What ``summary.json``'s ``median_rotation_error_deg`` / ``median_rotation_error_sym_deg`` are."""
 
@@ -438,11 +371,10 @@ def run_pipeline_demo(
         ("network", network, report, ""),
         ("depth_fit", fitted, report / "depth_fit", "_depth_fit"),
     ):
-        recorder = _RecordingEstimator(estimator)
         record = timed(
             f"evaluate_pose{suffix}",
             evaluate_split,
-            recorder,
+            estimator,
             test,
             folder,
             progress=progress,
@@ -471,12 +403,12 @@ def run_pipeline_demo(
             "grid": str(grid),
             "pooled": record["pooled"],
             "mean_of_objects": record["mean_of_objects"],
-            "per_object": _per_object(record, _score_rotations(test, recorder, record)),
+            "per_object": _per_object(record),
             "timings_ms": record["timings_ms"],
         }
         if estimator.refine == "fit":
-            runs[key]["fit_ms_per_instance"] = _fit_ms_per_instance(recorder)
-            runs[key]["fit_seconds"] = round(sum(t.get("refine", 0.0) for t in recorder.timings_ms) / 1e3, 1)
+            runs[key]["fit_ms_per_instance"] = _fit_ms_per_instance(record)
+            runs[key]["fit_seconds"] = _fit_seconds(record)
     seconds["total"] = round(time.perf_counter() - start, 1)
 
     seg_summary = seg_record["summary"]

@@ -146,6 +146,7 @@ def run_demo(
         {oid: m.diameter for oid, m in models.items()},
         symmetric_ids=[oid for oid, m in models.items() if m.is_symmetric],
         names=names,
+        symmetries={oid: m.symmetry_transformations() for oid, m in models.items()},
     )
     spin_add = []
     for oid, can in zip(names, cans):

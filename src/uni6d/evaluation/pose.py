@@ -6,9 +6,14 @@ Outputs in ``out_dir`` (each written atomically):
   per-object AUC of ADD-S and ADD(S) (VOCap, 0-0.1 m) with the symmetric objects in bold, then
   the pooled (all instances) and object-mean rows (Uni6Dv2 Table 1 layout). LineMOD / LM-O
   (``lm``, ``lmo``, ``linemod``): per-object accuracy of ADD(S) < 0.1 d and its mean (Tables 2-3).
-  Any other dataset (the synthetic benchmark, other BOP sets): both.
-- ``results.json``: every GT instance with its errors (metres; a missed one ``null`` = infinite),
-  the summaries, the timing per stage (median, p10, p90 ms), the resolved configs and arguments.
+  Any other dataset (the synthetic benchmark, other BOP sets): both. Beside the AUCs and
+  accuracies, per object, ``RE``: the median rotation error in degrees over the matched instances
+  (:data:`ROTATION_ERROR_NOTE`; ``n_matched``, ``median_re_or_re_sym_deg`` in tables.csv).
+- ``results.json``: every GT instance with its errors (metres; rotation errors ``re_deg``,
+  ``re_sym_deg``, ``re_or_re_sym_deg`` in degrees; a missed one ``null`` = infinite), the summaries
+  (with ``n_matched`` and the medians ``median_re_deg``, ``median_re_sym_deg``,
+  ``median_re_or_re_sym_deg``; ``null``: none matched), the timing per stage (median, p10, p90 ms)
+  and per frame (``frames``: ``n_estimates``, ``timings_ms``), the resolved configs and arguments.
 - ``METHOD_DATASET-SPLIT.csv``: the BOP results file of every estimate (t in mm, time per image
   in seconds).
 - ``curves.png``: accuracy-threshold curves of ADD-S and ADD(S), pooled and per object.
@@ -43,6 +48,7 @@ __all__ = [
     "AUC_DATASETS",
     "ACC_DATASETS",
     "REFINE_LABELS",
+    "ROTATION_ERROR_NOTE",
     "ROTATION_LABELS",
     "method_label",
     "bop_method_name",
@@ -59,6 +65,15 @@ ACC_DATASETS = ("lm", "lmo", "linemod")
 # how a post-processed run is named: its own row, never the method's
 REFINE_LABELS = {"none": "", "icp": " + ICP", "fit": " + depth fit"}
 ROTATION_LABELS = {"rt": "", "abc": " + abc fit"}
+ROTATION_ERROR_NOTE = (
+    "RE: the median rotation error (degrees) over the matched instances (N - missed; a missed one counts "
+    "as an infinite error in the other columns, not here; `-`: none matched). For the symmetric objects "
+    "(bold) it is the least angle to a GT rotation equivalent under the object's symmetries (the models' "
+    "symmetries_discrete / symmetries_continuous, a continuous one in 315 steps as in BOP), for the others "
+    "the plain angle (bop_toolkit re). ALL: the median over all matched instances; MEAN: the mean of the "
+    "per-object medians."
+)
+"""What the tables' ``RE`` column is (tables.md says it under the head)."""
 
 
 def is_post_processed(estimator: PoseEstimator) -> bool:
@@ -92,25 +107,36 @@ def _name(row: dict) -> str:
     return f"**{row['name']}**" if row["symmetric"] else str(row["name"])
 
 
+def _degrees(row: dict, decimals: int) -> str:
+    """The row's median RE(S), degrees; ``-`` when none (nothing matched, or unknown)."""
+    value = row["median_re_or_re_sym_deg"]
+    return "-" if value is None else f"{value:.{decimals}f}"
+
+
 def auc_table(evaluator: PoseEvaluator, decimals: int = 2) -> str:
-    """YCB-V layout (Uni6Dv2 Table 1): per object AUC of ADD-S and ADD(S), symmetric in bold."""
-    lines = ["| Object | ADD-S | ADD(S) | N | missed |", "|---|---:|---:|---:|---:|"]
+    """YCB-V layout (Uni6Dv2 Table 1): per object AUC of ADD-S and ADD(S), symmetric in bold, and
+    the median rotation error RE (degrees, :data:`ROTATION_ERROR_NOTE`)."""
+    lines = ["| Object | ADD-S | ADD(S) | RE (deg) | N | missed |", "|---|---:|---:|---:|---:|---:|"]
     for r in evaluator.to_rows():
         lines.append(
             f"| {_name(r)} | {r['add_s_auc']:.{decimals}f} | {r['add_or_add_s_auc']:.{decimals}f} | "
-            f"{r['n_instances']} | {r['n_missed']} |"
+            f"{_degrees(r, decimals)} | {r['n_instances']} | {r['n_missed']} |"
         )
     return "\n".join(lines) + "\n"
 
 
 def acc_table(evaluator: PoseEvaluator, decimals: int = 2) -> str:
-    """LineMOD / LM-O layout (Tables 2-3): per object accuracy of ADD(S) < 0.1 d, and the mean."""
+    """LineMOD / LM-O layout (Tables 2-3): per object accuracy of ADD(S) < 0.1 d and the median
+    rotation error RE (degrees, :data:`ROTATION_ERROR_NOTE`), and their means."""
     frac = f"{evaluator.diameter_fraction:g}"
-    lines = [f"| Object | ADD(S)-{frac}d | N | missed |", "|---|---:|---:|---:|"]
+    lines = [f"| Object | ADD(S)-{frac}d | RE (deg) | N | missed |", "|---|---:|---:|---:|---:|"]
     rows = [*evaluator.per_object(), evaluator.mean_of_objects()]
     for r in rows:
         name = "MEAN" if r["obj_id"] is None else _name(r)
-        lines.append(f"| {name} | {r['add_or_add_s_acc']:.{decimals}f} | {r['n_instances']} | {r['n_missed']} |")
+        lines.append(
+            f"| {name} | {r['add_or_add_s_acc']:.{decimals}f} | {_degrees(r, decimals)} | "
+            f"{r['n_instances']} | {r['n_missed']} |"
+        )
     return "\n".join(lines) + "\n"
 
 
@@ -183,7 +209,12 @@ def evaluate_split(
     symmetric = [o for o in (dataset.info.symmetric(protocol) if dataset.info.symmetric_ids else ()) if o in ids]
     names = {o: dataset.info.name_of(o) for o in ids}
     evaluator = PoseEvaluator(
-        {o: models[o].points for o in ids}, {o: models[o].diameter for o in ids}, symmetric_ids=symmetric, names=names
+        {o: models[o].points for o in ids},
+        {o: models[o].diameter for o in ids},
+        symmetric_ids=symmetric,
+        names=names,
+        # the models' own symmetries (as MSSD's), for the symmetry-aware rotation error
+        symmetries={o: models[o].symmetry_transformations() for o in ids},
     )
     cache = renderer = None
     if oracle == "depth":
@@ -196,6 +227,7 @@ def evaluate_split(
     bop_rows: list[BopResult] = []
     timings: dict[str, list[float]] = {}
     instances = []
+    frames = []
     try:
         for frame_id in tqdm(frame_ids, desc=f"evaluate ({oracle})", disable=not progress):
             frame = dataset.load_frame(frame_id)
@@ -207,6 +239,7 @@ def evaluate_split(
             frame_timings = estimates[0].timings_ms if estimates else {}
             for stage, ms in frame_timings.items():
                 timings.setdefault(stage, []).append(ms)
+            frames.append({"frame_id": frame_id, "n_estimates": len(estimates), "timings_ms": dict(frame_timings)})
             matches = match_estimates(
                 frame, [e.obj_id for e in estimates], [e.score for e in estimates], [e.box for e in estimates]
             )
@@ -242,6 +275,9 @@ def evaluate_split(
                         "add_m": rec["add"],
                         "add_s_m": rec["add_s"],
                         "add_or_add_s_m": rec["add_or_add_s"],
+                        "re_deg": rec["re_deg"],
+                        "re_sym_deg": rec["re_sym_deg"],
+                        "re_or_re_sym_deg": rec["re_or_re_sym_deg"],
                         "score": None if row is None else estimates[row].score,
                     }
                 )
@@ -262,7 +298,7 @@ def evaluate_split(
     head = (
         f"# {label} on {name} [{dataset.split}]\n\nInputs: {inputs}. {len(frame_ids)} frames, "
         f"{len(instances)} GT instances, {evaluator.pooled()['n_missed']} missed (infinite error). Symmetric "
-        f"objects ({protocol or dataset.info.default_protocol} list) in bold; percent.\n\n"
+        f"objects ({protocol or dataset.info.default_protocol} list) in bold; percent.\n\n{ROTATION_ERROR_NOTE}\n\n"
     )
     parts = [head]
     if layout in ("auc", "both"):
@@ -285,6 +321,10 @@ def evaluate_split(
             "add_s_auc",
             "add_or_add_s_auc",
             "add_or_add_s_acc",
+            "n_matched",
+            "median_re_or_re_sym_deg",
+            "median_re_deg",
+            "median_re_sym_deg",
         ]
     )
     for r in evaluator.to_rows():
@@ -296,6 +336,11 @@ def evaluate_split(
                 r["n_instances"],
                 r["n_missed"],
                 *(f"{r[k]:.4f}" for k in ("add_s_auc", "add_or_add_s_auc", "add_or_add_s_acc")),
+                r["n_matched"],
+                *(
+                    "" if r[k] is None else f"{r[k]:.4f}"
+                    for k in ("median_re_or_re_sym_deg", "median_re_deg", "median_re_sym_deg")
+                ),
             ]
         )
     write_text_atomic(out_dir / "tables.csv", table.getvalue())
@@ -333,6 +378,7 @@ def evaluate_split(
         # how often the abc fit kept the network's pose (too few cells with depth, or inliers)
         **({"abc_fit": _abc_fit_counts(estimator, counts_before)} if rotation_from == "abc" else {}),
         "instances": instances,
+        "frames": frames,
     }
     write_json_atomic(out_dir / "results.json", record)
     return record

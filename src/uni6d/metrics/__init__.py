@@ -1,7 +1,7 @@
 """Pose-estimation metrics (numpy in and out, float64, metres; SPEC §4).
 
-Per-instance errors (:mod:`.pose_errors`): ADD, ADD-S, ADD(S), rotation/translation error,
-MSSD, MSPD, 2D projection error. Areas and accuracies of error sets (:mod:`.accuracy`): the
+Per-instance errors (:mod:`.pose_errors`): ADD, ADD-S, ADD(S), rotation error (plain and
+symmetry-aware), translation error, MSSD, MSPD, 2D projection error. Areas and accuracies of error sets (:mod:`.accuracy`): the
 YCB-Video VOCap AUC in percent, the exact area and accuracies as fractions. Per-object
 accumulation and reports (:mod:`.evaluator`). Step-1 segmentation: COCO box/mask AP and
 the mIoU of matched instances (:mod:`.segmentation`). The spread of measured times

@@ -2,7 +2,8 @@
 
 The point-based errors take their arguments in one order,
 ``(points, R_est, t_est, R_gt, t_gt, ...)``; the pose-only ones keep est before GT and drop
-what they do not use: ``rotation_error_deg(R_est, R_gt)``, ``translation_error(t_est, t_gt)``.
+what they do not use: ``rotation_error_deg(R_est, R_gt)``, ``translation_error(t_est, t_gt)``,
+``rotation_error_sym_deg(R_est, R_gt, syms)``.
 Pose convention of :mod:`uni6d.conventions`: ``x_cam = R @ x_model + t``.
 
 Shapes
@@ -36,6 +37,7 @@ __all__ = [
     "add_s",
     "add_or_add_s",
     "rotation_error_deg",
+    "rotation_error_sym_deg",
     "translation_error",
     "mssd",
     "mspd",
@@ -275,6 +277,44 @@ def rotation_error_deg(R_est, R_gt):
     cos = 0.5 * (np.einsum("...ij,...ij->...", R_est, R_gt) - 1.0)
     deg = np.rad2deg(np.arccos(np.clip(cos, -1.0, 1.0)))
     return np.asarray(deg, dtype=np.float64) if R_est.ndim == 3 else float(deg)
+
+
+def rotation_error_sym_deg(R_est, R_gt, syms):
+    """Symmetry-aware rotation error in degrees: the least :func:`rotation_error_deg` from
+    ``R_est`` to any equally correct GT rotation ``R_gt @ R_s``.
+
+    ``re_sym = min_s arccos((tr(R_est^T R_gt R_s) - 1) / 2)`` over the rotations ``R_s`` of the
+    object's symmetry transformations (``x_cam = R_gt (R_s x + t_s) + t_gt`` is the GT pose
+    again; ``t_s`` does not enter a rotation error). A continuous symmetry must be given
+    discretised (BOP: 315 steps, :func:`uni6d.models3d.symmetry_transformations`), so the result
+    can exceed the exact least angle by up to half a step (0.57 deg). ``R_gt`` itself always
+    counts as an equivalent (BOP sets hold the identity; ``models3d`` puts it first), so the
+    result never exceeds :func:`rotation_error_deg` and equals it for identity-only ``syms``.
+
+    Args:
+        R_est, R_gt: (3, 3) or (B, 3, 3) rotations (model to camera).
+        syms: symmetry transforms, see :func:`stack_symmetries` (only their R is read);
+            ``None`` = identity only.
+
+    Returns:
+        Degrees in [0, 180]: a float for one pose, an ndarray (B,) for a batch.
+    """
+    R_est, R_gt = _check_rotation_pair(R_est, R_gt)
+    R_s, _ = stack_symmetries(syms)
+    batched = R_est.ndim == 3
+    if not batched:
+        R_est, R_gt = R_est[None], R_gt[None]
+    n_syms = R_s.shape[0]
+    out = np.empty(R_est.shape[0])
+    chunk = max(1, _MAX_CHUNK_ELEMENTS // (9 * n_syms))  # caps the (b, S, 3, 3) temporaries
+    for start in range(0, R_est.shape[0], chunk):
+        sl = slice(start, start + chunk)
+        equivalents = (R_gt[sl, None] @ R_s[None]).reshape(-1, 3, 3)  # (b S, 3, 3)
+        # the plain error of every pair, computed as rotation_error_deg computes it
+        angles = rotation_error_deg(np.repeat(R_est[sl], n_syms, axis=0), equivalents)
+        out[sl] = angles.reshape(-1, n_syms).min(axis=1)
+    out = np.minimum(out, rotation_error_deg(R_est, R_gt))  # the GT itself, exactly as the plain error
+    return out if batched else float(out[0])
 
 
 def translation_error(t_est, t_gt):
