@@ -135,3 +135,10 @@ def test_cli_trains_the_branch_and_refuses_a_config_without_it(tiny_data, tmp_pa
     err = capsys.readouterr().err
     assert code != 0 and "model.rotation: xyz_branch" in err and "Traceback" not in err
     assert not (tmp_path / "plain").exists()
+
+
+def test_sensor_noise_without_a_noise_model_is_refused(tiny_data, tmp_path):
+    cfg = _cfg(tiny_data, "render.sensor_noise=true")
+    with pytest.raises(ValueError, match="render.sensor_noise needs depth_noise"):
+        run_xyz_training(cfg, tmp_path / "run", progress=False)
+    assert not (tmp_path / "run").exists()

@@ -464,9 +464,9 @@ def _run_train(args: argparse.Namespace) -> int:
             data = generate_tiny_data(out, cfg.train.seed, cfg.train.device)
         extra = {}
         if args.step in ("pose", "xyz"):  # rendered training views get the synthetic benchmark's sensor noise
-            from uni6d.apps.demo import render_depth_noise
+            from uni6d.apps.demo import render_depth_noise, sensor_depth_noise
 
-            extra["depth_noise"] = render_depth_noise(cfg)
+            extra["depth_noise"] = (sensor_depth_noise if args.step == "xyz" else render_depth_noise)(cfg)
         result = run(cfg, args.out, data_path=data, resume=args.resume, progress=sys.stderr.isatty(), **extra)
     except (ValueError, TypeError, OSError):
         if created and os.environ.get("RANK", "0") == "0" and not (out / "last.pth").exists():

@@ -111,16 +111,22 @@ def generate_tiny_data(out_dir: str | Path, seed: int, device: str = "auto") -> 
     return str(root)
 
 
-def render_depth_noise(cfg: PoseConfig) -> DepthNoise | None:
-    """The sensor noise of step 2's rendered training crops: the synthetic benchmark's model
+def sensor_depth_noise(cfg: PoseConfig) -> DepthNoise | None:
+    """The synthetic benchmark's sensor model for rendered training views
     (:func:`uni6d.synth.noise.apply_depth_noise`, default :class:`~uni6d.synth.noise.SensorNoiseConfig`);
-    None when the config renders no crop (``render.share`` 0) or wants them clean
-    (``render.sensor_noise`` false). A picklable function, for the DataLoader's workers."""
-    if cfg.render.share <= 0 or not cfg.render.sensor_noise:
+    None when the config wants them clean (``render.sensor_noise`` false). A picklable function,
+    for the DataLoader's workers. ``uni6d train --step xyz`` passes it to its views."""
+    if not cfg.render.sensor_noise:
         return None
     from uni6d.synth.noise import SensorNoiseConfig, apply_depth_noise
 
     return functools.partial(apply_depth_noise, config=SensorNoiseConfig())
+
+
+def render_depth_noise(cfg: PoseConfig) -> DepthNoise | None:
+    """The sensor noise of step 2's rendered training crops (:func:`sensor_depth_noise`); None
+    also when the config renders no crop (``render.share`` 0)."""
+    return sensor_depth_noise(cfg) if cfg.render.share > 0 else None
 
 
 def overlay_grid(paths: list[Path], out: Path, columns: int = 3, title: str = "") -> Path:

@@ -156,9 +156,17 @@ def run_xyz_training(
             dataset whose models and camera the views use.
         out_dir: run folder (``last.pth``, ``final.pth``, ``log.jsonl``, ``config.yaml``).
         resume: continue the run in ``out_dir``.
-        depth_noise: the sensor model of the views (``render.sensor_noise``), e.g.
-            :func:`uni6d.apps.demo.render_depth_noise`; None = clean depth.
+        depth_noise: the sensor model of the views, needed with ``render.sensor_noise`` (e.g.
+            :func:`uni6d.apps.demo.sensor_depth_noise`).
     """
+    if cfg.model.rotation != "xyz_branch":
+        raise ValueError(f"the XYZ branch's pre-training needs model.rotation: xyz_branch, got {cfg.model.rotation!r}")
+    if cfg.render.sensor_noise and depth_noise is None:
+        raise ValueError(
+            "render.sensor_noise needs depth_noise, the sensor model (uni6d.apps.demo.sensor_depth_noise(cfg), "
+            "or functools.partial(uni6d.synth.noise.apply_depth_noise, config=SensorNoiseConfig())); "
+            "or set render.sensor_noise=false"
+        )
     out_dir = Path(out_dir)
     cfg = run_setup.prepare_run(cfg, out_dir, data_path)
     frames = run_setup.seg_training_frames(cfg, cfg.data.path)
@@ -221,7 +229,8 @@ def run_xyz_training(
         rotation_collate,
         functools.partial(xyz_loss, objects=objects),
         optim,
-        cfg.train,
+        # a checkpoint (iter_*.pth) per epoch, beside its curve point (checkpoint_every is step 2's cadence)
+        dataclasses.replace(cfg.train, checkpoint_every=max(p.views_per_epoch // p.batch_size, 1)),
         out_dir,
         to_dict(run_cfg),
         extra_state=extra,
