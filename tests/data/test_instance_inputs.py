@@ -318,6 +318,11 @@ def test_concat_pads_right_and_bottom(scene):
     assert (joined.inputs[0, :, ha:] == 0).all() and (joined.inputs[0, :, :, wa:] == 0).all()
     assert joined.valid_hw.tolist() == [[ha, wa]] + b.valid_hw.tolist()
     assert joined.indices.tolist() == [0, 0, 1] and len(joined.transforms) == 3
+    # the same tensors as a zero pad of each batch then a cat, dtypes included
+    for name in ("inputs", "masks_crop"):
+        parts = [getattr(x, name) for x in (a, b)]
+        ref = torch.cat([torch.nn.functional.pad(t, (0, w - t.shape[-1], 0, h - t.shape[-2])) for t in parts])
+        assert getattr(joined, name).dtype == ref.dtype and torch.equal(getattr(joined, name), ref)
     moved = joined.to("cpu")
     assert torch.equal(moved.inputs, joined.inputs) and moved.transforms == joined.transforms
 
@@ -449,3 +454,90 @@ def test_a_singular_K_is_refused_by_name(scene):
     broken.K = np.array([[0.0, 0, 80], [0, 100.0, 60], [0, 0, 1]])  # fx = 0: no inverse
     with pytest.raises(ValueError, match="frame.K"):
         build_instance_batch(stack, broken)
+
+
+# --------------------------------------------------------------------------------------------
+# a stack of a window of the image
+# --------------------------------------------------------------------------------------------
+def _window_of(frame: RGBDFrame, targets, k: int, margin: int):
+    """Instance k alone: the full frame, and the window of its box grown by ``margin`` px."""
+    inst = frame.instances[k]
+    x0, y0, x1, y1 = (int(v) for v in inst.box)
+    x0, y0, x1, y1 = max(x0 - margin, 0), max(y0 - margin, 0), min(x1 + margin, W), min(y1 + margin, H)
+    win = (slice(y0, y1), slice(x0, x1))
+    single = dataclasses.replace(frame, instances=[inst])
+    K_win = frame.K.copy()
+    K_win[0, 2] -= x0
+    K_win[1, 2] -= y0
+    window = RGBDFrame(
+        rgb=frame.rgb[win].copy(),
+        depth_m=frame.depth_m[win].copy(),
+        K=K_win,
+        instances=[dataclasses.replace(inst, mask_visib=inst.mask_visib[win], box=None)],
+    )
+    t = targets[k]
+    cut = dataclasses.replace(
+        t,
+        mask_visib=t.mask_visib[win],
+        mask_full=t.mask_full[win],
+        depth_m=t.depth_m[win],
+        xyz=t.xyz[(slice(None),) + win],
+        normals=t.normals[(slice(None),) + win],
+        abc=t.abc[(slice(None),) + win],
+    )
+    stack = build_input_stack(window.rgb, window.depth_m, window.K, SPEC, origin=(x0, y0), image_size=(W, H))
+    return single, [t], window, [cut], stack
+
+
+@pytest.mark.parametrize("train", [False, True])
+def test_a_windows_batch_is_the_images(scene, train):
+    frame, stack, targets, models = scene
+    for k in range(4):
+        single, single_targets, window, window_targets, win_stack = _window_of(frame, targets, k, 24)
+        assert win_stack.is_window and window.width < W
+        rng_a, rng_b = (np.random.default_rng(k) if train else None for _ in range(2))
+        full = build_instance_batch(stack, single, rng=rng_a, train=train)
+        part = build_instance_batch(win_stack, window, rng=rng_b, train=train)
+        # every channel, u, v and PE included, bit for bit: the crop lies in the window, whose
+        # pixels the warps read through the image's affine (normals: > 7 px from its border)
+        assert part.channels == full.channels
+        assert torch.equal(part.inputs, full.inputs) and torch.equal(part.masks_crop, full.masks_crop)
+        assert channel(part, "u")[0][part.masks_crop[0].numpy()].min() > 0  # real UV was compared
+        for name in ("boxes_crop", "boxes_image", "K_crop", "centroids", "centroid_valid", "image_hw", "valid_hw"):
+            assert torch.equal(getattr(part, name), getattr(full, name)), name
+        assert part.transforms == full.transforms  # image -> crop
+        assert part.image_hw[0].tolist() == [H, W]
+        t_full = build_target_batch(single_targets, full, models=models)
+        t_part = build_target_batch(window_targets, part, models=models, origin=win_stack.origin)
+        assert all(torch.equal(t_part[g], t_full[g]) for g in t_full) and t_full["mask"].sum() > 100
+
+
+def test_a_window_refuses_detections_and_targets_outside_it(scene):
+    frame, stack, targets, _ = scene
+    _, _, window, window_targets, win_stack = _window_of(frame, targets, 0, 10)
+    dets = Detections(
+        obj_ids=np.array([1]),
+        scores=np.ones(1),
+        boxes=window.instances[0].box[None],
+        masks=window.instances[0].mask_visib[None],
+    )
+    with pytest.raises(ValueError, match="detections need the whole image's stack"):
+        build_instance_batch(win_stack, window, detections=dets)
+    batch = build_instance_batch(win_stack, window)
+    with pytest.raises(ValueError, match="do not lie inside"):
+        build_target_batch(window_targets, batch, origin=(W, 0))
+    with pytest.raises(ValueError, match="maps are"):  # window targets without their origin
+        build_target_batch(window_targets, batch)
+
+
+def test_the_warp_matrix_is_box_to_affines_bit_for_bit():
+    from uni6d.data.instance_inputs import _box_matrix
+    from uni6d.geometry import box_to_affine
+
+    rng = np.random.default_rng(0)
+    for _ in range(500):
+        x0, y0 = rng.uniform(-50, 400, 2)
+        w, h = rng.uniform(0.5, 300, 2)
+        size = tuple(int(v) for v in rng.integers(1, 400, 2))
+        box = (x0, y0, x0 + w, y0 + h)
+        np.testing.assert_array_equal(_box_matrix(box, size), box_to_affine(np.array(box), size))

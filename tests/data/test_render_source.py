@@ -104,16 +104,27 @@ def test_a_views_targets_are_exact(tiny_data, overrides):
         X = abc @ inst.R_m2c.T + inst.t_m2c
         proj = X @ K.T
         assert np.abs(proj[:, :2] / proj[:, 2:] - uv).max() < 0.5
-        # D* is the render's depth on the mask, the noise-free one
+        # the frame is the view's window of the image, with the window's K
+        (x0, y0), (width, height) = view.origin, view.image_size
+        assert (width, height) == (320, 240) and frame.width * frame.height < 0.6 * width * height
+        assert x0 + frame.width <= width and y0 + frame.height <= height
+        K_image = K.copy()
+        K_image[:2, 2] += (x0, y0)
+        # D* is the render's depth on the mask, the noise-free one: a new renderer at the image's
+        # camera gives the same pixels and depths (at the window's own camera, the same pixels)
         with PybulletRenderer() as r:
             for obj_id, R, t in view.objects:
                 model = source.models[obj_id]
                 if not r.has_mesh(obj_id):
                     r.add_mesh(obj_id, model.vertices, model.faces)
-            again = r.render(K, frame.width, frame.height, view.objects)
-        assert np.array_equal(again.instance == 0, mask)
-        assert np.abs(targets.depth_m[mask] - again.depth_m[mask]).max() < 1e-5
-        assert np.array_equal(view.clean_depth_m[mask], again.depth_m[mask])
+            again = r.render(K_image, width, height, view.objects)
+            own = r.render(K, frame.width, frame.height, view.objects)
+        win = (slice(y0, y0 + frame.height), slice(x0, x0 + frame.width))
+        assert np.array_equal(again.instance[win] == 0, mask) and np.array_equal(own.instance == 0, mask)
+        assert not (again.instance[~_inside(win, again.instance.shape)] == 0).any()  # the window holds it
+        assert np.abs(targets.depth_m[mask] - own.depth_m[mask]).max() < 1e-5
+        assert np.array_equal(view.clean_depth_m[mask], again.depth_m[win][mask])
+        assert np.array_equal(targets.depth_m[mask], again.depth_m[win][mask])
         # XY* is the back-projection of D*
         Z = targets.depth_m[mask].astype(np.float64)
         assert np.allclose(targets.xyz[0, mask], (uv[:, 0] - K[0, 2]) * Z / K[0, 0], atol=1e-6)
@@ -220,3 +231,119 @@ def test_share_zero_is_the_scene_set_and_a_share_keeps_the_scene_items(tiny_data
     assert abs(np.mean([half.is_rendered(i) for i in range(2000)]) - 0.5) < 0.05
     # test-time sets never render
     assert PoseTrainingSet(frames, _cfg(tiny_data, "render.share=1.0"), train=False).render_source is None
+
+
+# --------------------------------------------------------------------------------------------
+# the window: the sample of the full frame, at the window's size
+# --------------------------------------------------------------------------------------------
+def _window_and_full_sets(tiny_data, *overrides, noise=NOISE):
+    # mask jitter off: the crop keeps the GT mask (the random crop placement and scale stay)
+    cfg = _cfg(tiny_data, "render.share=1.0", "instance.mask_jitter_p=0.0", *overrides)
+    window = PoseTrainingSet(_frames(tiny_data), cfg, depth_noise=noise)
+    full = PoseTrainingSet(_frames(tiny_data), cfg, depth_noise=noise)
+    full.render_source.full_frame = True
+    assert not window.render_source.full_frame
+    return window, full
+
+
+@pytest.mark.parametrize(
+    "overrides",
+    [["render.sensor_noise=false", "render.occluder_p=0.5"], ["render.occluder_p=1.0", "render.min_visib_fract=0.0"]],
+)
+def test_the_window_gives_the_full_frames_sample(tiny_data, overrides):
+    noise = None if "render.sensor_noise=false" in overrides else NOISE
+    window, full = _window_and_full_sets(tiny_data, *overrides, noise=noise)
+    sizes = []
+    for k in range(8):
+        i = _item(window, k)
+        full.set_epoch(window.epoch)
+        # the views: the window of the full frame, arrays and targets alike
+        a, b = (s.render_source.view(s.rng(i)) for s in (window, full))
+        (x0, y0), (w, h) = a.origin, (a.frame.width, a.frame.height)
+        assert a.image_size == b.image_size == (b.frame.width, b.frame.height) and b.origin == (0, 0)
+        win = (slice(y0, y0 + h), slice(x0, x0 + w))
+        sizes.append(w * h / (b.frame.width * b.frame.height))
+        assert np.array_equal(a.frame.rgb, b.frame.rgb[win]) and np.array_equal(a.frame.depth_m, b.frame.depth_m[win])
+        assert np.array_equal(a.clean_depth_m, b.clean_depth_m[win])
+        assert np.array_equal(a.frame.K[:2, 2] + (x0, y0), b.frame.K[:2, 2]) and len(a.objects) == len(b.objects)
+        for name in ("mask_visib", "mask_full", "depth_m"):
+            assert np.array_equal(getattr(a.targets, name), getattr(b.targets, name)[win]), name
+        for name in ("xyz", "normals", "abc"):
+            assert np.array_equal(getattr(a.targets, name), getattr(b.targets, name)[(slice(None),) + win]), name
+        # everything outside the window is background the crop never shows
+        assert not b.targets.mask_full[~_inside(win, b.targets.mask_full.shape)].any()
+        # the samples: every tensor the training reads, bit for bit (the renders are the image
+        # camera's, the window holds every neighbourhood the crop's pixels read, so even the
+        # non-local hole filling gives the same values here; UV / PE are the image's)
+        sa, sb = window[i], full[i]
+        assert len(sa.labels) == len(sb.labels)
+        for name in ("inputs", "masks_crop", "boxes_crop", "boxes_image", "K_crop", "centroids", "image_hw"):
+            assert torch.equal(getattr(sa.batch, name), getattr(sb.batch, name)), name
+        assert sa.batch.transforms == sb.batch.transforms and sa.batch.channels == sb.batch.channels
+        _assert_same_sample(sa, sb)
+    assert max(sizes) < 0.6 and np.mean(sizes) < 0.35  # the windows are a fraction of the frame
+
+
+def _item(ds: PoseTrainingSet, k: int) -> int:
+    """Item k of an endless stream of ``ds``: sets the epoch ``k // len(ds)``, returns the index."""
+    ds.set_epoch(k // len(ds))
+    return k % len(ds)
+
+
+def _inside(win, shape) -> np.ndarray:
+    inside = np.zeros(shape, bool)
+    inside[win] = True
+    return inside
+
+
+def test_the_crop_lies_in_the_window(tiny_data):
+    cfg = _cfg(tiny_data, "render.share=1.0", "render.occluder_p=0.5")  # with the mask jitter
+    ds = PoseTrainingSet(_frames(tiny_data), cfg, depth_noise=NOISE)
+    for k in range(12):
+        i = _item(ds, k)
+        view = ds.render_source.view(ds.rng(i))
+        (x0, y0), (W, H) = view.origin, view.image_size
+        x1, y1 = x0 + view.frame.width, y0 + view.frame.height
+        s = ds[i]  # the same draws: this view, then its crop
+        for crop in s.batch.transforms:
+            bx0, by0, bx1, by1 = crop.box  # image pixels; the crop may pass the image's border
+            assert max(bx0, 0) >= x0 - 1e-9 and max(by0, 0) >= y0 - 1e-9
+            assert min(bx1, W) <= x1 + 1e-9 and min(by1, H) <= y1 + 1e-9
+
+
+def test_the_full_image_paths_and_the_box_crop_render_the_full_frame(tiny_data):
+    frames = _frames(tiny_data)
+    for overrides, full_frame in (
+        ((), False),
+        (("instance.apply_mask=false",), True),
+        (("model.denoising_level=feature",), True),
+    ):
+        ds = PoseTrainingSet(frames, _cfg(tiny_data, "render.share=1.0", *overrides), depth_noise=NOISE)
+        assert ds.render_source.full_frame is full_frame, overrides
+    view = ds.render_source.view(np.random.default_rng(0))
+    assert view.origin == (0, 0) and view.image_size == (view.frame.width, view.frame.height)
+
+
+def test_a_procedural_windows_background_is_the_images(tiny_data):
+    from uni6d.data.render_source import _procedural_background
+
+    K = _frames(tiny_data).load_frame(_frames(tiny_data).frame_ids()[0]).K
+    rgb, depth = _procedural_background(np.random.default_rng(5), K, 320, 240, 0.7)
+    rgb_w, depth_w = _procedural_background(
+        np.random.default_rng(5), K, 90, 70, 0.7, origin=(200, 150), image_size=(320, 240)
+    )
+    win = (slice(150, 220), slice(200, 290))
+    assert np.array_equal(depth_w, depth[win])  # the plane at the image's rays
+    # the gradient is the image's (its pixel noise is drawn for the window: sd 8 per pixel)
+    diff = rgb_w.astype(float) - rgb[win].astype(float)
+    assert abs(diff.mean()) < 1.0 and 8 < diff.std() < 15
+
+
+def test_the_sources_rotations_are_uniform_without_the_tabletop(tiny_data):
+    source = _source(tiny_data, "render.tabletop_p=0.0")
+    rng = np.random.default_rng(3)
+    R = np.stack([source.rotation(rng) for _ in range(2000)])
+    theta = np.asarray(geodesic_angle(R, np.broadcast_to(np.eye(3), R.shape)))
+    assert stats.kstest(theta, _haar_angle_cdf).pvalue > 1e-3
+    for k in range(3):
+        assert stats.kstest(R[:, 2, k], stats.uniform(loc=-1, scale=2).cdf).pvalue > 1e-3

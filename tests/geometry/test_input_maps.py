@@ -3,10 +3,12 @@ import math
 import numpy as np
 import pytest
 
+from uni6d.geometry import crop_intrinsics
 from uni6d.geometry.input_maps import (
     IMAGENET_MEAN,
     IMAGENET_STD,
     InputSpec,
+    InputStack,
     build_input_stack,
     normalise_rgb,
     positional_encoding,
@@ -132,3 +134,51 @@ def test_preprocess_frame_fills_holes_before_stacking():
     assert stack.group("depth")[0, 21, 31] == pytest.approx(1.0 / 2.0, abs=1e-3)
     _, raw_stack = preprocess_frame(rgb, holed, K_img, InputSpec(), fill="none")
     assert raw_stack.group("depth")[0, 21, 31] == 0.0
+
+
+def _curved_frame(h=60, w=80):
+    """A tilted, bumpy surface seen by a camera with a non-integer principal point."""
+    K_img = np.array([[70.0, 0.0, 37.3], [0.0, 72.0, 31.7], [0.0, 0.0, 1.0]])
+    rng = np.random.default_rng(3)
+    rgb = rng.integers(0, 256, (h, w, 3), dtype=np.uint8)
+    v, u = np.mgrid[0:h, 0:w]
+    depth = (0.8 + 0.004 * u + 0.002 * v + 0.01 * np.sin(u / 5.0) * np.cos(v / 7.0)).astype(np.float32)
+    return rgb, depth, K_img
+
+
+def test_a_windows_stack_is_the_images_at_the_same_pixels():
+    rgb, depth, K_img = _curved_frame()
+    spec = InputSpec(depth_divisor=2.0, pe_levels=4)
+    full = build_input_stack(rgb, depth, K_img, spec)
+    x0, y0, x1, y1 = 13, 9, 61, 47
+    K_win = crop_intrinsics(K_img, np.array([x0, y0, x1, y1], np.float64))
+    win = build_input_stack(rgb[y0:y1, x0:x1], depth[y0:y1, x0:x1], K_win, spec, origin=(x0, y0), image_size=(80, 60))
+    assert win.origin == (x0, y0) and win.image_size == (80, 60) and win.is_window
+    assert full.origin == (0, 0) and full.image_size == (80, 60) and not full.is_window
+    ref = full.data[:, y0:y1, x0:x1]
+    for c, name in enumerate(spec.channels):
+        if name in ("nx", "ny", "nz"):
+            continue
+        # bit for bit: u / W, v / H and PE of the ORIGINAL image, XY from the image's rays
+        np.testing.assert_array_equal(win.data[c], ref[c], err_msg=name)
+    # hand value: window pixel (row 2, column 5) is image pixel (18, 11)
+    assert win.data[spec.channels.index("u"), 2, 5] == np.float32(18) / np.float32(80)
+    assert win.data[spec.channels.index("v"), 2, 5] == np.float32(11) / np.float32(60)
+    # the normals read 7 px of neighbours (the 5 px offset, 6 on the far side, then a 3x3
+    # median): equal away from the window's border, which they treat as the image's
+    nrm = [spec.channels.index(n) for n in ("nx", "ny", "nz")]
+    inner = (slice(None), slice(7, -7), slice(7, -7))
+    np.testing.assert_array_equal(win.data[nrm][inner], ref[nrm][inner])
+    assert np.abs(win.data[nrm][inner]).min(axis=0).min() > 0.01  # valid normals were compared
+
+
+def test_a_window_needs_an_image_that_holds_it():
+    rgb, depth, K_img = _curved_frame()
+    with pytest.raises(ValueError, match="needs image_size"):
+        build_input_stack(rgb[5:], depth[5:], K_img, origin=(0, 5))
+    with pytest.raises(ValueError, match="does not lie inside"):
+        build_input_stack(rgb[5:], depth[5:], K_img, origin=(0, 6), image_size=(80, 60))
+    with pytest.raises(ValueError, match="origin must be"):
+        build_input_stack(rgb, depth, K_img, origin=(-1, 0), image_size=(80, 60))
+    with pytest.raises(ValueError, match="image_size must be"):
+        InputStack(np.zeros((1, 4, 4), np.float32), ("d",), image_size=(4.0, 4))

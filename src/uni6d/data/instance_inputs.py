@@ -47,6 +47,18 @@ Auxiliary targets (:func:`build_target_batch`)
     mask-weighted averages (the target maps are 0 outside the visible mask; a plain bilinear blend
     would mix the object with those zeros at the silhouette).
 
+Windows of an image
+    A stack may hold only a window of its image (``InputStack.origin`` / ``image_size``, e.g. a
+    rendered training view made at its crop window's size). :func:`build_instance_batch` then takes
+    the window's frame (its arrays, its masks and its own K) and works in the IMAGE's coordinates:
+    ``boxes_image``, ``transforms`` (image -> crop), ``image_hw`` and the crop UV / PE are those of
+    the whole image, and ``K_crop``, the centroids and every warped pixel are the same as from the
+    image's stack, wherever the crop shows pixels of the window (the warps read the window through
+    the inverse of the image's affine shifted by the integer origin, which is exact). Crop pixels
+    outside the window have no content (0 in every channel), so the window must hold what the crop
+    uses (the masked object, or the whole crop without a mask). :func:`build_target_batch` takes the
+    window's targets with ``origin``.
+
 Conventions: metres, OpenCV camera frame, boxes ``(x_min, y_min, x_max, y_max)`` with pixel i
 spanning ``[i, i + 1)`` (``x_max`` = last column + 1), which is what ``roi_align(aligned=True)``
 expects.
@@ -77,10 +89,9 @@ from uni6d.data.transforms import (
     instance_crop,
     jitter_mask,
 )
-from uni6d.geometry.camera import box_to_affine
 from uni6d.geometry.checks import check_intrinsics, is_int
 from uni6d.geometry.input_maps import GROUPS as INPUT_GROUPS
-from uni6d.geometry.input_maps import InputStack
+from uni6d.geometry.input_maps import InputStack, _image_intrinsics
 from uni6d.models3d import ObjectModel
 from uni6d.structures import Detections, Instance, RGBDFrame, box_from_mask
 
@@ -223,7 +234,8 @@ class InstanceBatch:
         centroid_valid: (B,) bool, False where the mask holds no valid depth (centroid 0).
         valid_hw: (B, 2) int64 (h, w) of each item's content; smaller than the tensor only after
             :func:`concat_instance_batches` padded it (right / bottom).
-        image_hw: (B, 2) int64 (H, W) of each item's source image.
+        image_hw: (B, 2) int64 (H, W) of each item's source image (the whole image also when
+            the stack was a window of it).
     """
 
     inputs: torch.Tensor
@@ -341,6 +353,20 @@ def _window(values: np.ndarray, win: tuple[slice, slice]) -> np.ndarray:
     return values[tuple(w if n > 1 else slice(None) for n, w in zip(values.shape, win))]
 
 
+def _box_matrix(box: tuple[float, float, float, float], out_size: tuple[int, int]) -> np.ndarray:
+    """(2, 3) float64 :func:`~uni6d.geometry.box_to_affine` of one box, in plain float arithmetic.
+
+    The same IEEE operations in the same order as ``box_to_affine`` (so the same matrix, bit for
+    bit; ``tests/data/test_instance_inputs.py`` holds them to it), without its tensor round trip,
+    which costs more than the warps of a small crop. torch evaluates ``number / tensor`` as
+    ``tensor.reciprocal() * number``, hence the reciprocal here.
+    """
+    x0, y0, x1, y1 = (float(v) for v in box)
+    width, height = out_size
+    sx, sy = (1.0 / (x1 - x0)) * width, (1.0 / (y1 - y0)) * height
+    return np.array([[sx, 0.0, (0.5 - x0) * sx - 0.5], [0.0, sy, (0.5 - y0) * sy - 0.5]], dtype=np.float64)
+
+
 class _Warp:
     """One transform's pixel warp, the 2x3 matrix computed once for every map it warps.
 
@@ -349,19 +375,35 @@ class _Warp:
     ``box_to_affine``, border 0), so the pixels are the same, without the per-call box checks;
     any other transform (e.g. a ``Compose`` that restricts its content) goes through
     ``apply_image`` itself.
+
+    ``origin`` (x0, y0): the maps are the window at ``origin`` of the image the transform is
+    defined on. The warp then reads them through OpenCV's own inverse of the image's matrix
+    (``cv2.invertAffineTransform``, what ``warpAffine`` computes inside) with its translation
+    shifted by the integer origin (``WARP_INVERSE_MAP``): every crop pixel samples the same source
+    point with the same fixed-point weights as on the whole image (the shift is exact, a
+    multiple of the fixed-point grid), so the values are the image's wherever the window holds
+    the pixels they read.
     """
 
-    def __init__(self, transform: GeometricTransform) -> None:
+    def __init__(self, transform: GeometricTransform, origin: tuple[int, int] = (0, 0)) -> None:
         self.transform = transform
         self.out_size = transform.out_size
         self.matrix = None
+        self.flags = 0
         if isinstance(transform, AffineCrop):  # as apply_image: the input region that lands on the output
             A = transform.matrix
             width, height = transform.out_size
             x0 = 0.5 - (A[0, 2] + 0.5) / A[0, 0]
             y0 = 0.5 - (A[1, 2] + 0.5) / A[1, 1]
-            box = np.array([x0, y0, x0 + width / A[0, 0], y0 + height / A[1, 1]], dtype=np.float64)
-            self.matrix = box_to_affine(box, (width, height))
+            self.matrix = _box_matrix((x0, y0, x0 + width / A[0, 0], y0 + height / A[1, 1]), (width, height))
+            if origin != (0, 0):
+                inverse = cv2.invertAffineTransform(self.matrix)
+                inverse[:, 2] -= origin
+                self.matrix, self.flags = inverse, cv2.WARP_INVERSE_MAP
+        elif origin != (0, 0):
+            raise ValueError(
+                f"a window (origin {origin}) can only be warped with an AffineCrop, got {type(transform).__name__}"
+            )
 
     def __call__(self, image: np.ndarray, interpolation: str) -> np.ndarray:
         """(H, W[, c]) float32 / uint8 map -> (h', w'[, c]) of its dtype (c <= 128, OpenCV's
@@ -372,7 +414,7 @@ class _Warp:
             np.ascontiguousarray(image),
             self.matrix,
             self.out_size,
-            flags=_CV2_FLAGS[interpolation],
+            flags=_CV2_FLAGS[interpolation] | self.flags,
             borderMode=cv2.BORDER_CONSTANT,
             borderValue=0,
         )
@@ -393,14 +435,17 @@ class _StackWarper:
     def __init__(self, stack: InputStack) -> None:
         self.stack = _check_stack(stack)
         self.groups = _channel_groups(stack.channels)
-        c, self.height, self.width = stack.data.shape
+        c, h, w = stack.data.shape
+        # UV / PE are those of the image the stack belongs to (it may be a window of it)
+        self.origin = stack.origin
+        self.width, self.height = stack.image_size if stack.image_size is not None else (w, h)
         names = stack.channels
         self.linear = [i for i in range(c) if names[i] in _LINEAR_CHANNELS]
         self.nearest = [i for i in range(c) if names[i] in _NEAREST_CHANNELS]
         self.closed = [i for i in range(c) if self.groups[i] in ("uv", "pe")]
         self._linear_hwc = _hwc(stack.data, self.linear)
         self._nearest_hwc = _hwc(stack.data, self.nearest)
-        self._ones = np.ones((self.height, self.width), np.uint8)
+        self._ones = np.ones((h, w), np.uint8)
 
     def warp(
         self,
@@ -412,14 +457,15 @@ class _StackWarper:
         """(C, h', w') float32, channels as in the stack (see the module docstring).
 
         Args:
-            transform: the transform (or its :class:`_Warp`).
+            transform: the transform of the IMAGE (or its :class:`_Warp` made with the stack's
+                origin).
             out: a zero-filled (C, h', w') float32 array to write into (e.g. a slot of the
                 batch), or None for a new one.
             keep: (h', w') bool, the warped instance mask: the channels flagged in ``masked``
                 are 0 where it is False ("box + mask"); None = no masking.
             masked: per channel, whether ``keep`` applies (default: every channel).
         """
-        warp = transform if isinstance(transform, _Warp) else _Warp(transform)
+        warp = transform if isinstance(transform, _Warp) else _Warp(transform, self.origin)
         out_w, out_h = warp.out_size
         n_channels = len(self.groups)
         if out is None:
@@ -471,7 +517,8 @@ def warp_input_stack(stack: InputStack, transform: GeometricTransform) -> InputS
     (the ORIGINAL image's coordinates; see the module docstring).
 
     Args:
-        stack: (C, H, W) float32 full-resolution input stack.
+        stack: (C, H, W) float32 full-resolution input stack (or a window of it, with its
+            ``origin`` and ``image_size``; then ``transform`` must be an AffineCrop).
         transform: any axis-aligned :class:`~uni6d.data.transforms.GeometricTransform` of the image.
 
     Returns:
@@ -528,12 +575,13 @@ def _box_is_empty(box: np.ndarray | None, width: int, height: int) -> bool:
 
 
 def _proxy_frame(boxes: list[np.ndarray], width: int, height: int) -> RGBDFrame:
-    """A frame of the image's size whose instances carry ``boxes``: what ``instance_crop`` reads.
+    """A frame whose instances carry ``boxes`` (image pixels): what ``instance_crop`` reads.
 
-    The image arrays are zero-stride views, so this costs no image memory.
+    ``instance_crop`` reads only the instances' boxes, not the image, so the frame's arrays are
+    one pixel (the frame's checks of a ``width`` x ``height`` depth map cost more than the crops).
     """
-    rgb = np.broadcast_to(np.zeros((1, 1, 3), np.uint8), (height, width, 3))
-    depth = np.broadcast_to(np.zeros((1, 1), np.float32), (height, width))
+    rgb = np.zeros((1, 1, 3), np.uint8)
+    depth = np.zeros((1, 1), np.float32)
     instances = [Instance(obj_id=0, R_m2c=np.eye(3), t_m2c=np.zeros(3), box=b) for b in boxes]
     return RGBDFrame(rgb=rgb, depth_m=depth, K=np.eye(3), instances=instances)
 
@@ -550,12 +598,15 @@ def _widen(crop: AffineCrop, out_size: tuple[int, int]) -> AffineCrop:
     return AffineCrop((cx - half_w, cy - half_h, cx + half_w, cy + half_h), out_size)
 
 
-def _centroid(mask: np.ndarray, depth_m: np.ndarray, K: np.ndarray) -> tuple[np.ndarray, bool]:
+def _centroid(
+    mask: np.ndarray, depth_m: np.ndarray, K: np.ndarray, origin: tuple[int, int] = (0, 0)
+) -> tuple[np.ndarray, bool]:
     """Mean camera-frame XYZ (3,) m of the mask's pixels with depth > 0, and whether any exist.
 
-    ``K`` is a validated pinhole matrix (``check_intrinsics``); its inverse is in closed form.
-    Only the rows and columns the mask touches are read (same pixels, same order: the sums are
-    those over the whole image).
+    ``K`` is a validated pinhole matrix (``check_intrinsics``) of the IMAGE; its inverse is in
+    closed form. ``mask`` and ``depth_m`` may be the window at ``origin`` of the image. Only the
+    rows and columns the mask touches are read (same pixels, same order, same image
+    coordinates: the sums are those over the whole image).
     """
     win = _true_window(mask)
     valid = mask[win] & (depth_m[win] > 0)
@@ -564,8 +615,8 @@ def _centroid(mask: np.ndarray, depth_m: np.ndarray, K: np.ndarray) -> tuple[np.
         return np.zeros(3), False
     z = depth_m[win][v, u].astype(np.float64)
     fx, s, cx, fy, cy = K[0, 0], K[0, 1], K[0, 2], K[1, 1], K[1, 2]
-    y = ((v + win[0].start) - cy) / fy  # the pinhole inverse ray (x, y, 1) of pixel (u, v)
-    x = ((u + win[1].start) - cx - s * y) / fx
+    y = ((v + (win[0].start + origin[1])) - cy) / fy  # the pinhole inverse ray (x, y, 1) of pixel (u, v)
+    x = ((u + (win[1].start + origin[0])) - cx - s * y) / fx
     return np.stack([x * z, y * z, z]).mean(axis=1), True
 
 
@@ -591,7 +642,10 @@ def build_instance_batch(
     or with an empty mask when a mask is applied, are skipped (``indices`` maps back).
 
     Args:
-        stack: (C, H, W) float32 full-resolution input stack of ``frame``.
+        stack: (C, H, W) float32 full-resolution input stack of ``frame``; or of a window of the
+            image (``stack.origin``, ``stack.image_size``; module docstring, "Windows"), then
+            ``frame`` is that window (its arrays, masks and own K) and the outputs are in the
+            image's coordinates.
         frame: the frame: its size, ``K`` (for ``K_crop``), ``depth_m`` (for the centroids: pass
             the depth the stack was built from, e.g. the hole-completed one) and, without
             ``detections``, its instances.
@@ -618,6 +672,17 @@ def build_instance_batch(
             "build the stack from this frame at full resolution"
         )
     warper = _StackWarper(stack)
+    # a window's outputs are in the image's coordinates: its boxes shifted by the origin, the
+    # image's K (the window's principal point shifted back), the image's size
+    origin = stack.origin
+    shift = np.array(origin + origin, dtype=np.float64)
+    K_image = _image_intrinsics(K, origin)
+    image_w, image_h = warper.width, warper.height
+    if detections is not None and stack.is_window:
+        raise ValueError(
+            f"detections need the whole image's stack, got a window at origin {origin} of a "
+            f"{image_w}x{image_h} image (build the stack from the full frame)"
+        )
     if train and not isinstance(rng, np.random.Generator):
         raise TypeError(f"train=True needs rng, a numpy.random.Generator, got {type(rng).__name__}")
     if short_side is None:
@@ -653,10 +718,12 @@ def build_instance_batch(
         if _box_is_empty(s.box, width, height):
             continue
         kept.append(s)
+    boxes = [s.box + shift for s in kept] if stack.is_window else [s.box for s in kept]  # image pixels
 
     # per-instance crops at the batch's short side, then widened to one common size
+    n_kept = len(kept)
     if cfg.crop:
-        proxy = _proxy_frame([s.box for s in kept], width, height)
+        proxy = _proxy_frame(boxes, image_w, image_h)
         crops = [
             instance_crop(proxy, k, rng if train else None, expand=cfg.expand, short_side=short, max_long=cfg.max_long)
             for k in range(len(kept))
@@ -664,8 +731,8 @@ def build_instance_batch(
         if crops:
             size = (max(c.out_size[0] for c in crops), max(c.out_size[1] for c in crops))
             crops = [_widen(c, size) for c in crops]
-    else:
-        crops = [AffineCrop.identity((width, height)) for _ in kept]
+    else:  # the identity on the frame (a window: its box in the image)
+        crops = [AffineCrop((origin[0], origin[1], origin[0] + width, origin[1] + height), (width, height))] * n_kept
 
     n = len(kept)
     out_w, out_h = crops[0].out_size if crops else (short, short)
@@ -673,8 +740,8 @@ def build_instance_batch(
     inputs = np.zeros((n, len(warper.groups), out_h, out_w), np.float32)
     masks = np.zeros((n, out_h, out_w), bool)
     boxes_crop, Ks, centroids, valid = [], [], [], []
-    for b, (s, crop) in enumerate(zip(kept, crops)):
-        warp = _Warp(crop)
+    for b, (s, box, crop) in enumerate(zip(kept, boxes, crops)):
+        warp = _Warp(crop, origin)
         mask_full = s.mask if s.mask is not None else _box_mask(s.box, width, height)
         masks[b] = (
             warp(mask_full.view(np.uint8) if mask_full.dtype == bool else mask_full.astype(np.uint8), "nearest") > 0
@@ -684,9 +751,9 @@ def build_instance_batch(
             warper.warp(warp, out=inputs[b], keep=masks[b], masked=[g not in unmasked for g in warper.groups])
         else:
             warper.warp(warp, out=inputs[b])
-        boxes_crop.append(crop.apply_box(s.box))
-        Ks.append(crop.apply_intrinsics(K))
-        c, ok = _centroid(mask_full, frame.depth_m, K)
+        boxes_crop.append(crop.apply_box(box))
+        Ks.append(crop.apply_intrinsics(K_image))
+        c, ok = _centroid(mask_full, frame.depth_m, K_image, origin)
         centroids.append(c)
         valid.append(ok)
 
@@ -694,7 +761,7 @@ def build_instance_batch(
         inputs=torch.from_numpy(inputs),
         channels=tuple(stack.channels),
         boxes_crop=torch.as_tensor(np.array(boxes_crop, np.float32).reshape(n, 4)),
-        boxes_image=torch.as_tensor(np.array([s.box for s in kept], np.float32).reshape(n, 4)),
+        boxes_image=torch.as_tensor(np.array(boxes, np.float32).reshape(n, 4)),
         K_crop=torch.as_tensor(np.array(Ks, np.float32).reshape(n, 3, 3)),
         transforms=tuple(crops),
         obj_ids=torch.tensor([s.obj_id for s in kept], dtype=torch.int64),
@@ -704,7 +771,7 @@ def build_instance_batch(
         centroids=torch.as_tensor(np.array(centroids, np.float32).reshape(n, 3)),
         centroid_valid=torch.tensor(valid, dtype=torch.bool),
         valid_hw=torch.tensor([[out_h, out_w]] * n, dtype=torch.int64).reshape(n, 2),
-        image_hw=torch.tensor([[height, width]] * n, dtype=torch.int64).reshape(n, 2),
+        image_hw=torch.tensor([[image_h, image_w]] * n, dtype=torch.int64).reshape(n, 2),
     )
 
 
@@ -738,8 +805,15 @@ def concat_instance_batches(batches: Sequence[InstanceBatch]) -> InstanceBatch:
     h = max(b.inputs.shape[2] for b in batches)
     w = max(b.inputs.shape[3] for b in batches)
 
-    def pad(t: torch.Tensor) -> torch.Tensor:
-        return torch.nn.functional.pad(t, (0, w - t.shape[-1], 0, h - t.shape[-2]))
+    def padded(tensors: list[torch.Tensor]) -> torch.Tensor:
+        # each batch copied once into its slot of one zero tensor (a pad, then a cat, would copy
+        # every crop twice: the largest cost of collating a batch of crops)
+        out = tensors[0].new_zeros((sum(t.shape[0] for t in tensors),) + tuple(tensors[0].shape[1:-2]) + (h, w))
+        start = 0
+        for t in tensors:
+            out[start : start + t.shape[0], ..., : t.shape[-2], : t.shape[-1]] = t
+            start += t.shape[0]
+        return out
 
     cat = {
         f.name: torch.cat([getattr(b, f.name) for b in batches])
@@ -747,8 +821,8 @@ def concat_instance_batches(batches: Sequence[InstanceBatch]) -> InstanceBatch:
         if f.name not in ("inputs", "masks_crop", "channels", "transforms")
     }
     return InstanceBatch(
-        inputs=torch.cat([pad(b.inputs) for b in batches]),
-        masks_crop=torch.cat([pad(b.masks_crop) for b in batches]),
+        inputs=padded([b.inputs for b in batches]),
+        masks_crop=padded([b.masks_crop for b in batches]),
         channels=channels,
         transforms=tuple(t for b in batches for t in b.transforms),
         **cat,
@@ -772,6 +846,8 @@ def build_target_batch(
     out_size: int = 28,
     groups: Sequence[str] = TARGET_GROUPS,
     models: Mapping[int, ObjectModel] | None = None,
+    *,
+    origin: tuple[int, int] | None = None,
 ) -> dict[str, torch.Tensor]:
     """The 28x28 auxiliary targets of a single-frame batch, inside each instance's box (SPEC §2.3).
 
@@ -789,6 +865,9 @@ def build_target_batch(
         groups: any of ``"depth"`` (D*), ``"xy"`` (X*, Y*), ``"nrm"`` (NRM*), ``"abc"``.
         models: {obj_id: ObjectModel}; when given, abc is normalised by the model box,
             ``(a - bbox_min) / bbox_size`` per axis, in [0, 1]; otherwise it stays in metres.
+        origin: (x0, y0) int: the targets' maps are a window of the batch's image, at
+            ``origin`` (a stack window's targets, module docstring "Windows"); it must hold every
+            instance's box. None (default): the maps are the whole image.
 
     Returns:
         ``"mask"``: (B, s, s) bool visible mask (roi_align of ``mask_visib`` >= 0.5), and per
@@ -801,6 +880,13 @@ def build_target_batch(
     (out_size,) = _check_int_tuple((out_size,), "out_size")
     targets = list(targets)
     n = len(batch)
+    window = origin is not None
+    try:
+        ox, oy = (int(v) for v in origin) if window else (0, 0)
+    except (TypeError, ValueError):
+        raise ValueError(f"origin must be (x0, y0), two ints >= 0 (pixels), got {origin!r}") from None
+    if ox < 0 or oy < 0:
+        raise ValueError(f"origin must be (x0, y0), two ints >= 0 (pixels), got {origin!r}")
     channels = {"depth": 1, "xy": 2, "nrm": 3, "abc": 3}
     out = {g: torch.zeros((n, channels[g], out_size, out_size)) for g in groups}
     out["mask"] = torch.zeros((n, out_size, out_size), dtype=torch.bool)
@@ -814,14 +900,21 @@ def build_target_batch(
         if t.obj_id != obj_id:
             raise ValueError(f"targets[{index}] is obj_id {t.obj_id}, batch item {b} is obj_id {obj_id}")
         hw = tuple(int(x) for x in batch.image_hw[b])
-        if t.mask_visib.shape != hw:
+        if not window and t.mask_visib.shape != hw:
             raise ValueError(f"targets[{index}] maps are {t.mask_visib.shape}, the batch's image is {hw}")
+        if oy + t.mask_visib.shape[0] > hw[0] or ox + t.mask_visib.shape[1] > hw[1]:
+            raise ValueError(
+                f"targets[{index}] maps {t.mask_visib.shape} at origin {(ox, oy)} do not lie inside "
+                f"the batch's image {hw} (H, W)"
+            )
         model = None
         if "abc" in groups and models is not None:
             model = models.get(obj_id)
             if model is None:
                 raise ValueError(f"models has no obj_id {obj_id} (batch item {b}); it has {sorted(models)}")
-        sampled = _sample_targets(t, batch.transforms[b], batch.boxes_crop[b].numpy().astype(float), out_size, groups)
+        sampled = _sample_targets(
+            t, batch.transforms[b], batch.boxes_crop[b].numpy().astype(float), out_size, groups, (ox, oy)
+        )
         mask = sampled.pop("mask")
         out["mask"][b] = mask
         for g, values in sampled.items():
@@ -833,18 +926,24 @@ def build_target_batch(
     return out
 
 
-def _sample_targets(t: InstanceTargets, transform, box_crop: np.ndarray, size: int, groups) -> dict[str, torch.Tensor]:
-    """Mask-weighted roi_align of one instance's targets over its box (original image pixels)."""
+def _sample_targets(
+    t: InstanceTargets, transform, box_crop: np.ndarray, size: int, groups, origin: tuple[int, int] = (0, 0)
+) -> dict[str, torch.Tensor]:
+    """Mask-weighted roi_align of one instance's targets over its box (original image pixels).
+
+    The maps may be the window at ``origin`` of the image; the box is in image pixels.
+    """
+    ox, oy = origin
     height, width = t.mask_visib.shape
     box = _image_box(transform, box_crop)
     # a window around the box, so the maps are not copied at full resolution
-    x0 = int(np.clip(math.floor(box[0]) - _WINDOW_MARGIN, 0, width))
-    y0 = int(np.clip(math.floor(box[1]) - _WINDOW_MARGIN, 0, height))
-    x1 = int(np.clip(math.ceil(box[2]) + _WINDOW_MARGIN, 0, width))
-    y1 = int(np.clip(math.ceil(box[3]) + _WINDOW_MARGIN, 0, height))
+    x0 = int(np.clip(math.floor(box[0]) - _WINDOW_MARGIN, ox, ox + width))
+    y0 = int(np.clip(math.floor(box[1]) - _WINDOW_MARGIN, oy, oy + height))
+    x1 = int(np.clip(math.ceil(box[2]) + _WINDOW_MARGIN, ox, ox + width))
+    y1 = int(np.clip(math.ceil(box[3]) + _WINDOW_MARGIN, oy, oy + height))
     if x1 <= x0 or y1 <= y0:
-        x0, y0, x1, y1 = 0, 0, width, height  # box outside the image: roi_align samples zeros
-    win = (slice(y0, y1), slice(x0, x1))
+        x0, y0, x1, y1 = ox, oy, ox + width, oy + height  # box outside the maps: roi_align samples zeros
+    win = (slice(y0 - oy, y1 - oy), slice(x0 - ox, x1 - ox))
     mask = t.mask_visib[win].astype(np.float32)
     maps = [mask]
     if "depth" in groups:

@@ -34,7 +34,12 @@ draws above are those of a scene item), a fresh single-instance frame of
 ``(seed, epoch, index)`` like any item; it goes through steps 4-6 above (its background is its
 own, so step 3 is skipped) and gives the same :class:`PoseSample` (``frame_id``
 ``"render/<epoch>/<index>"``, B = 1). With ``share = 0`` no draw is made: the samples are
-those of before. The epoch's length stays the number of frames.
+those of before. The epoch's length stays the number of frames. At image level with the mask
+applied, the view and steps 4-6 are made at the size of the instance's window of the image
+(:mod:`uni6d.data.render_source`, "The window": UV / PE, boxes and ``K_crop`` stay the full
+image's), with the context that the hole filling (``cfg.input.fill``), the normals and the mask
+jitter of the masked pixels read; the full-image paths and the box-only crop
+(``instance.apply_mask = false``, whose crop shows every pixel) render the whole frame.
 
 The renderers (the target cache's, the render source's) are opened lazily in the process that
 first needs them (each DataLoader worker has its own pybullet clients).
@@ -65,7 +70,7 @@ from uni6d.data.instance_inputs import (
 from uni6d.data.render_source import DepthNoise, RenderedCropSource
 from uni6d.data.seg_dataset import SeededTrainingSet
 from uni6d.data.targets import InstanceTargets, TargetCache
-from uni6d.geometry import InputStack, build_input_stack, fill_depth_holes
+from uni6d.geometry import build_input_stack, fill_depth_holes
 from uni6d.structures import RGBDFrame
 
 __all__ = [
@@ -83,6 +88,22 @@ LINEMOD_DATASETS = ("lm", "lmo", "linemod")
 """Dataset names whose cat, eggbox and glue keep PE unmasked (the paper's LineMOD supplement)."""
 
 _UNSAFE = re.compile(r"[^A-Za-z0-9._-]")
+
+# how far (px) the value of one pixel reaches back into the raw depth, per hole-filling method
+# (uni6d.geometry.depth_completion, its kernels in order): multiscale = bin dilations 3 + closing
+# 4 + median 2 + 9x9 fill 4 + six 5x5 fills 12 + median 2 + bilateral 2; fast = diamond 2 +
+# closing 4 + 7x7 fill 3 + median 2 + bilateral 2
+_FILL_REACH_PX = {"multiscale": 29, "fast": 13, "none": 0}
+
+
+def _fill_reach_px(method: str) -> int:
+    if method not in _FILL_REACH_PX:  # a new filling method: give its reach here
+        raise ValueError(f"input.fill {method!r} has no known reach for the rendered views' window; {_FILL_REACH_PX}")
+    return _FILL_REACH_PX[method]
+
+
+# the depth normals read offset_px = 5 neighbours (6 on the far side), then a 3x3 median
+_NORMALS_REACH_PX = 7
 
 
 def open_target_cache(
@@ -255,6 +276,7 @@ class PoseTrainingSet(SeededTrainingSet):
         self.render_share = float(cfg.render.share) if self.train else 0.0
         self.render_source = None
         if self.render_share > 0:
+            jitter = max(cfg.instance.mask_jitter_kernels, default=0)
             self.render_source = RenderedCropSource(
                 self.models,
                 class_ids,
@@ -264,7 +286,12 @@ class PoseTrainingSet(SeededTrainingSet):
                 depth_noise=depth_noise,
                 normals=cfg.loss.normals,
                 window_expand=cfg.instance.expand,
-                window_margin_px=max(cfg.instance.mask_jitter_kernels, default=0),
+                window_margin_px=jitter,
+                # the masked pixels (the jittered mask) read the filled depth and its normals
+                # around them, and the bilinear rgb one pixel more
+                window_context_px=_fill_reach_px(cfg.input.fill) + _NORMALS_REACH_PX + jitter // 2 + 1,
+                # the full image and the unmasked box crop show every pixel of the frame / crop
+                full_frame=self.full_image or not self.crop_cfg.apply_mask,
             )
 
     # ---------------------------------------------------------------- dataset protocol
@@ -313,21 +340,41 @@ class PoseTrainingSet(SeededTrainingSet):
         rng = self.rng(index)
         frame_id = f"render/{self.epoch}/{int(index)}"
         view = self.render_source.view(rng, frame_id)
+        window = {"origin": view.origin, "image_size": view.image_size}
         if not view.frame.instances[0].mask_visib.any():  # nothing of it in view: B = 0, like an empty frame
-            return self._sample(frame_id, dataclasses.replace(view.frame, instances=[]), [], rng)
-        return self._sample(frame_id, view.frame, [view.targets], rng)
+            return self._sample(frame_id, dataclasses.replace(view.frame, instances=[]), [], rng, **window)
+        return self._sample(frame_id, view.frame, [view.targets], rng, **window)
 
-    def _sample(self, frame_id: str, frame: RGBDFrame, instance_targets: list[InstanceTargets], rng) -> PoseSample:
-        """Steps 4-6 of the module docstring: ``frame`` holds the kept instances, ``instance_targets`` theirs."""
+    def _sample(
+        self,
+        frame_id: str,
+        frame: RGBDFrame,
+        instance_targets: list[InstanceTargets],
+        rng,
+        origin: tuple[int, int] = (0, 0),
+        image_size: tuple[int, int] | None = None,
+    ) -> PoseSample:
+        """Steps 4-6 of the module docstring: ``frame`` holds the kept instances, ``instance_targets`` theirs.
+
+        ``frame`` (and its targets) may be the window at ``origin`` of an ``image_size`` (W, H)
+        image (a rendered view's): the stack and the batch are then that image's (UV / PE, boxes).
+        """
         filled = fill_depth_holes(frame.depth_m, method=self.cfg.input.fill)  # also what the centroids read
         frame = dataclasses.replace(frame, depth_m=filled)
-        stack = build_input_stack(frame.rgb, filled, frame.K, self.spec)
+        stack = build_input_stack(frame.rgb, filled, frame.K, self.spec, origin=origin, image_size=image_size)
         # full-image paths: the network reads `image`; the batch only carries boxes, masks and
         # transforms, so it is built from the first channel alone (no per-instance image copies)
-        source = InputStack(data=stack.data[:1], channels=stack.channels[:1]) if self.full_image else stack
+        source = (
+            dataclasses.replace(stack, data=stack.data[:1], channels=stack.channels[:1]) if self.full_image else stack
+        )
         batch = build_instance_batch(source, frame, self.crop_cfg, rng if self.train else None, self.train)
         targets = build_target_batch(
-            instance_targets, batch, out_size=self.out_size, groups=self.groups, models=self.models
+            instance_targets,
+            batch,
+            out_size=self.out_size,
+            groups=self.groups,
+            models=self.models,
+            origin=None if image_size is None else origin,
         )
         instances = [frame.instances[int(i)] for i in batch.indices]
         n = len(instances)

@@ -118,15 +118,36 @@ class InputSpec:
 
 @dataclass(frozen=True)
 class InputStack:
-    """Stacked input groups of one image.
+    """Stacked input groups of one image, or of a window of it (module docstring, "Windows").
 
     Attributes:
-        data: (C, H, W) float32.
+        data: (C, h, w) float32.
         channels: C channel names (see ``InputSpec.channels``).
+        origin: (x0, y0) int pixels: the image pixel that ``data[:, 0, 0]`` shows; (0, 0) for a
+            whole image.
+        image_size: (W, H) int of the image whose UV / PE the stack holds; omitted (None): the
+            stack's own size, a whole image. Stored as given or as that size; the window lies
+            inside the image (``x0 + w <= W``, ``y0 + h <= H``).
     """
 
     data: np.ndarray
     channels: tuple[str, ...]
+    origin: tuple[int, int] = (0, 0)
+    image_size: tuple[int, int] | None = None
+
+    def __post_init__(self) -> None:
+        hw = np.shape(self.data)[-2:]
+        if len(hw) < 2 and self.origin == (0, 0) and self.image_size is None:
+            return  # not an image: the consumers' checks name what is wrong with data
+        origin, size = _check_window(self.origin, self.image_size, hw)
+        object.__setattr__(self, "origin", origin)
+        object.__setattr__(self, "image_size", size)
+
+    @property
+    def is_window(self) -> bool:
+        """Whether the stack covers only part of its image (``origin`` or ``image_size`` say so)."""
+        h, w = self.data.shape[-2:]
+        return self.origin != (0, 0) or self.image_size != (int(w), int(h))
 
     def group(self, name: str) -> np.ndarray:
         """The (c, H, W) view of one group (``"rgb"``, ``"depth"``, ``"uv"``, ``"xy"``, ``"nrm"``, ``"pe"``)."""
@@ -134,6 +155,44 @@ class InputStack:
         if not idx:
             raise KeyError(f"input group {name!r} is not in this stack (channels: {self.channels})")
         return self.data[idx[0] : idx[-1] + 1]
+
+
+def _check_window(origin, image_size, hw: tuple[int, int]) -> tuple[tuple[int, int], tuple[int, int]]:
+    """``(origin, image_size)`` of an (h, w) window as int tuples, ``image_size`` None -> (w, h).
+
+    Raises ValueError naming the argument when the origin is not two ints >= 0, the size not
+    two ints >= 1, or the window does not lie inside the image.
+    """
+    if len(hw) != 2:
+        raise ValueError(f"a window needs (C, h, w) data, got shape {hw}")
+    h, w = (int(x) for x in hw)
+    try:
+        x0, y0 = (_as_int(v) for v in origin)
+    except (TypeError, ValueError):
+        raise ValueError(f"origin must be (x0, y0), two ints >= 0 (pixels), got {origin!r}") from None
+    if x0 < 0 or y0 < 0:
+        raise ValueError(f"origin must be (x0, y0), two ints >= 0 (pixels), got {origin!r}")
+    if image_size is None:
+        if (x0, y0) != (0, 0):
+            raise ValueError(f"origin {origin!r} needs image_size, the (W, H) of the image the window belongs to")
+        return (0, 0), (w, h)
+    try:
+        width, height = (_as_int(v) for v in image_size)
+    except (TypeError, ValueError):
+        raise ValueError(f"image_size must be (W, H), two ints >= 1 (pixels), got {image_size!r}") from None
+    if width < 1 or height < 1:
+        raise ValueError(f"image_size must be (W, H), two ints >= 1 (pixels), got {image_size!r}")
+    if x0 + w > width or y0 + h > height:
+        raise ValueError(
+            f"the {w}x{h} window at origin {(x0, y0)} does not lie inside the image_size {(width, height)} (W, H)"
+        )
+    return (x0, y0), (width, height)
+
+
+def _as_int(value) -> int:
+    if isinstance(value, bool) or not isinstance(value, (int, np.integer)):
+        raise TypeError(f"not an int: {value!r}")
+    return int(value)
 
 
 def _group_of(channel: str) -> str:
@@ -167,11 +226,17 @@ def normalise_rgb(rgb: np.ndarray, out: np.ndarray | None = None) -> np.ndarray:
     return out
 
 
-def _plain_coords(height: int, width: int) -> tuple[np.ndarray, np.ndarray]:
-    """u / W of every column (W,) and v / H of every row (H,), float32."""
+def _plain_coords(
+    height: int, width: int, origin: tuple[int, int] = (0, 0), image_size: tuple[int, int] | None = None
+) -> tuple[np.ndarray, np.ndarray]:
+    """u / W of every column (w,) and v / H of every row (h,), float32, of the (h, w) window at
+    ``origin`` of a ``image_size = (W, H)`` image (default: the whole (H, W) image)."""
+    x0, y0 = origin
+    full_w, full_h = (width, height) if image_size is None else image_size
+    # integer coordinates are exact in float32, so a window's values are the image's bit for bit
     return (
-        np.arange(width, dtype=np.float32) / np.float32(width),
-        np.arange(height, dtype=np.float32) / np.float32(height),
+        np.arange(x0, x0 + width, dtype=np.float32) / np.float32(full_w),
+        np.arange(y0, y0 + height, dtype=np.float32) / np.float32(full_h),
     )
 
 
@@ -198,14 +263,35 @@ def xy_map(depth_m: np.ndarray, K: np.ndarray) -> np.ndarray:
     """
     depth_m = check_depth_m(depth_m)
     K = check_intrinsics(K)
+    out = np.empty((2,) + depth_m.shape, np.float32)
+    _xy_into(depth_m, K, (0, 0), out)
+    return out
+
+
+def _xy_into(depth_m: np.ndarray, K_image: np.ndarray, origin: tuple[int, int], out: np.ndarray) -> None:
+    """X, Y (2, h, w) of an (h, w) depth window at ``origin``, with the IMAGE's K, written to ``out``.
+
+    The rays are those of the image's pixel coordinates ``origin + (column, row)``, so a window
+    gives the image's float32 values bit for bit.
+    """
     h, w = depth_m.shape
-    fx, fy, cx, cy = (np.float32(v) for v in (K[0, 0], K[1, 1], K[0, 2], K[1, 2]))
-    x_over_z = (np.arange(w, dtype=np.float32) - cx) / fx
-    y_over_z = (np.arange(h, dtype=np.float32) - cy) / fy
-    out = np.empty((2, h, w), np.float32)
+    x0, y0 = origin
+    fx, fy, cx, cy = (np.float32(v) for v in (K_image[0, 0], K_image[1, 1], K_image[0, 2], K_image[1, 2]))
+    x_over_z = (np.arange(x0, x0 + w, dtype=np.float32) - cx) / fx
+    y_over_z = (np.arange(y0, y0 + h, dtype=np.float32) - cy) / fy
     np.multiply(depth_m, x_over_z[None, :], out=out[0])
     np.multiply(depth_m, y_over_z[:, None], out=out[1])
-    return out
+
+
+def _image_intrinsics(K_window: np.ndarray, origin: tuple[int, int]) -> np.ndarray:
+    """The image's K from the K of its window at ``origin`` (the principal point shifted back)."""
+    if origin == (0, 0):
+        return K_window
+    K = np.array(K_window, dtype=np.float64)
+    # K[2] = (0, 0, 1): adds ``origin`` times the last row, the inverse of crop_intrinsics
+    K[0, 2] += origin[0]
+    K[1, 2] += origin[1]
+    return K
 
 
 def _encode(coord: np.ndarray, levels: int) -> np.ndarray:
@@ -239,18 +325,25 @@ def build_input_stack(
     depth_m: np.ndarray,
     K: np.ndarray,
     spec: InputSpec = InputSpec(),
+    *,
+    origin: tuple[int, int] = (0, 0),
+    image_size: tuple[int, int] | None = None,
 ) -> InputStack:
-    """Stack the switched-on input groups of one full-resolution frame (SPEC §2.1).
+    """Stack the switched-on input groups of one full-resolution frame, or of a window of it (SPEC §2.1).
 
     Args:
-        rgb: (H, W, 3) uint8.
+        rgb: (H, W, 3) uint8 (a window: (h, w, 3)).
         depth_m: (H, W) float32 metres, 0 = missing; hole-complete it first
             (:func:`preprocess_frame` does both).
-        K: (3, 3) intrinsics, pixels.
+        K: (3, 3) intrinsics, pixels, of these pixels (a window's own: the image's with the
+            principal point shifted by ``-origin``, :func:`~uni6d.geometry.crop_intrinsics`).
         spec: which groups, and their constants.
+        origin: (x0, y0) int, the image pixel of ``rgb[0, 0]`` when the arrays are a window.
+        image_size: (W, H) of the image the window belongs to (needed with an ``origin``);
+            default: the arrays' own size. UV / PE are then that image's (module docstring).
 
     Returns:
-        ``InputStack`` with data (C, H, W) float32 and the C channel names.
+        ``InputStack`` with data (C, h, w) float32, the C channel names, ``origin`` and ``image_size``.
     """
     depth_m = check_depth_m(depth_m)
     K = check_intrinsics(K)
@@ -258,6 +351,7 @@ def build_input_stack(
         got = rgb.shape if isinstance(rgb, np.ndarray) else type(rgb).__name__
         raise ValueError(f"rgb must be (H, W, 3) with the depth map's size {depth_m.shape}, got {got}")
     h, w = depth_m.shape
+    origin, image_size = _check_window(origin, image_size, (h, w))
     data = np.empty((spec.num_channels, h, w), np.float32)
     c = 0  # next free channel; each group writes its slice in place (no concatenation copy)
     if spec.rgb:
@@ -266,26 +360,26 @@ def build_input_stack(
     if spec.depth:
         np.divide(depth_m, np.float32(spec.depth_divisor), out=data[c])
         c += 1
-    u, v = _plain_coords(h, w)
+    u, v = _plain_coords(h, w, origin, image_size)
     if spec.uv:
         data[c] = u[None, :]
         data[c + 1] = v[:, None]
         c += 2
     if spec.xy:
-        data[c : c + 2] = xy_map(depth_m, K)
+        _xy_into(depth_m, _image_intrinsics(K, origin), origin, data[c : c + 2])
         c += 2
     if spec.nrm:
         data[c : c + 3] = depth_normals(depth_m, K, max_depth_m=spec.normal_max_depth_m).transpose(2, 0, 1)
         c += 3
     if spec.pe:
         # separable: the encoding of u depends on the column only, of v on the row only, so it
-        # is evaluated on (W,) and (H,) vectors and broadcast (the same float32 values as
-        # positional_encoding(uv_map(h, w)), at a fraction of the cost)
+        # is evaluated on (w,) and (h,) vectors and broadcast (the same float32 values as
+        # positional_encoding(uv_map(H, W)) at these pixels, at a fraction of the cost)
         n = 2 * spec.pe_levels
         data[c : c + n] = _encode(u, spec.pe_levels)[:, None, :]
         data[c + n : c + 2 * n] = _encode(v, spec.pe_levels)[:, :, None]
         c += 2 * n
-    return InputStack(data=data, channels=spec.channels)
+    return InputStack(data=data, channels=spec.channels, origin=origin, image_size=image_size)
 
 
 def preprocess_frame(
