@@ -9,8 +9,9 @@ trained on) for
 - step-2 checkpoints (``--pose NAME=CKPT ...``): their rotation (the RT head's, or the branch's
   when the network has one) as single points at the crops they saw (``--pose-views``).
 
-Per object: the median and p90 of the symmetry-aware rotation error (degrees: the smallest angle
-to any symmetric equivalent of the GT rotation, continuous symmetries discretised as L_rt does),
+Per object: the median and p90 of the symmetry-aware rotation error (degrees,
+:func:`uni6d.metrics.rotation_error_sym_deg`: the smallest angle to any symmetric equivalent of
+the GT rotation, continuous symmetries in BOP's steps),
 and the stage-A curve of the run's own held-out renders (its ``log.jsonl`` "eval" records) beside
 it. Writes ``OUT.json``, ``OUT.md`` and ``OUT.png``::
 
@@ -38,11 +39,11 @@ from uni6d.data.instance_inputs import build_instance_batch
 from uni6d.data.pose_dataset import instance_crop_config
 from uni6d.data.subset import select_frames
 from uni6d.engine.checkpoint import load_checkpoint
-from uni6d.engine.pose_task import PoseObjects
-from uni6d.engine.xyz_task import symmetric_rotation_error_deg, xyz_curve
+from uni6d.engine.xyz_task import xyz_curve
 from uni6d.geometry import InputSpec, preprocess_frame
 from uni6d.geometry.rotations import rotation_6d_to_matrix
 from uni6d.inference.pose import load_pose_checkpoint
+from uni6d.metrics import rotation_error_sym_deg
 from uni6d.models.build import build_xyz_branch
 from uni6d.models.pose.xyz_branch import XYZ_CHANNELS
 
@@ -82,17 +83,20 @@ def scene_crops(data: str, splits: list[str], frames: int, cfg: PoseConfig, spec
     }
 
 
-def errors_by_object(R_est: np.ndarray, crops: dict, objects: PoseObjects, class_ids, names) -> dict:
+def errors_by_object(R_est: np.ndarray, crops: dict, models: dict, class_ids, names) -> dict:
+    """Per object: the median and p90 symmetry-aware rotation error (deg), the share under 10 deg."""
     labels = np.array([class_ids.index(c) for c in crops["obj_ids"]])
-    err = symmetric_rotation_error_deg(R_est.astype(np.float64), crops["R_gt"], objects.sym_R[labels].numpy())
     out = {}
     for k, c in enumerate(class_ids):
         sel = labels == k
         if sel.any():
+            err = rotation_error_sym_deg(
+                R_est[sel].astype(np.float64), crops["R_gt"][sel], models[c].symmetry_transformations()
+            )
             out[names[c]] = {
-                "median": float(np.median(err[sel])),
-                "p90": float(np.percentile(err[sel], 90)),
-                "under_10": float((err[sel] < 10).mean()),
+                "median": float(np.median(err)),
+                "p90": float(np.percentile(err, 90)),
+                "under_10": float((err < 10).mean()),
                 "n": int(sel.sum()),
             }
     return out
@@ -150,7 +154,6 @@ def main(argv: list[str] | None = None) -> int:
     class_ids = list(ds.info.obj_ids)
     names = {c: ds.info.obj_names.get(c, str(c)) for c in class_ids}
     symmetric = ds.info.symmetric() if ds.info.symmetric_ids else ()
-    objects = PoseObjects.from_models(models, class_ids, 100, symmetric)
     full_spec = (poses[0][1].cfg if poses else first_cfg).input.spec()
     crops = scene_crops(args.data, args.splits, args.frames, first_cfg, full_spec)
     print(f"{len(crops['obj_ids'])} crops from {args.splits} in {time.time() - t0:.0f} s", file=sys.stderr)
@@ -165,7 +168,7 @@ def main(argv: list[str] | None = None) -> int:
             branch = build_xyz_branch(cfg.model, XYZ_CHANNELS, cfg.input.depth_divisor, len(class_ids)).eval()
             branch.load_state_dict(ckpt["model"])
             views = int(ckpt["iteration"]) * cfg.xyz_pretrain.batch_size
-            per = errors_by_object(branch_rotations(branch, crops, class_ids), crops, objects, class_ids, names)
+            per = errors_by_object(branch_rotations(branch, crops, class_ids), crops, models, class_ids, names)
             curve.append({"views": views, "objects": per})
             print(
                 f"{run} {views:>8d} views: " + ", ".join(f"{n} {v['median']:.1f}" for n, v in per.items()),
@@ -180,7 +183,7 @@ def main(argv: list[str] | None = None) -> int:
         ]
         result["runs"][str(run)] = {"scene": curve, "renders": renders}
     for name, pose in poses:
-        per = errors_by_object(pose_rotations(pose, crops), crops, objects, class_ids, names)
+        per = errors_by_object(pose_rotations(pose, crops), crops, models, class_ids, names)
         result["points"][name] = {"views": args.pose_views, "objects": per}
     out = Path(args.out)
     out.parent.mkdir(parents=True, exist_ok=True)

@@ -8,7 +8,7 @@ import torch
 
 from uni6d.config import PoseConfig, apply_overrides, load_config, to_dict
 from uni6d.engine.checkpoint import load_checkpoint
-from uni6d.engine.xyz_task import run_xyz_training, symmetric_rotation_error_deg, xyz_curve
+from uni6d.engine.xyz_task import run_xyz_training, xyz_curve
 
 SMALL_XYZ = [
     "model.rotation=xyz_branch",
@@ -36,17 +36,46 @@ def _cfg(tiny_data, *extra) -> PoseConfig:
     return apply_overrides(PoseConfig, data, SMALL_XYZ + list(extra))
 
 
-def test_symmetric_rotation_error_takes_the_nearest_equivalent():
-    a = np.radians(10.0)
-    Rz = np.array([[np.cos(a), -np.sin(a), 0], [np.sin(a), np.cos(a), 0], [0, 0, 1.0]])
-    flip = np.diag([-1.0, -1.0, 1.0])  # 180 degrees about z
-    syms = np.stack([np.eye(3), flip])[None]
-    R_gt = np.eye(3)[None]
-    assert symmetric_rotation_error_deg(Rz[None], R_gt, syms)[0] == pytest.approx(10.0, abs=1e-6)
-    assert symmetric_rotation_error_deg((flip @ Rz)[None], R_gt, syms)[0] == pytest.approx(10.0, abs=1e-6)
-    assert symmetric_rotation_error_deg((flip @ Rz)[None], R_gt, np.eye(3)[None, None])[0] == pytest.approx(
-        170.0, abs=1e-6
+def test_rotation_loss_per_class_equals_the_padded_l_rt_and_is_zero_on_equivalents(tiny_data):
+    from uni6d.data import open_dataset
+    from uni6d.engine.pose_task import PoseObjects
+    from uni6d.engine.xyz_task import RotationObjects, rotation_loss
+    from uni6d.losses import rt_loss
+
+    frames = open_dataset(tiny_data, split="train_pbr")
+    models = frames.models()
+    ids = sorted(models)
+    objects = RotationObjects.from_models(models, ids, 60, frames.info.symmetric())
+    rng = np.random.default_rng(0)
+    labels = torch.tensor([1, 2, 4, 6, 2, 7, 1, 5], dtype=torch.int64)
+    R_gt = torch.as_tensor(
+        np.linalg.qr(rng.standard_normal((8, 3, 3)))[0] * np.array([1, 1, -1.0])[None, None], dtype=torch.float32
     )
+    R_gt = R_gt * torch.sign(torch.det(R_gt))[:, None, None]  # proper rotations
+    R = torch.as_tensor(np.linalg.qr(rng.standard_normal((8, 3, 3)))[0], dtype=torch.float32)
+    R = R * torch.sign(torch.det(R))[:, None, None]
+    # the old way: every item against the identity-padded sets of all classes (L_rt with t = 0)
+    padded = PoseObjects.from_models(models, ids, 60, frames.info.symmetric())
+    d = torch.tensor([models[c].diameter for c in ids], dtype=torch.float32)[labels - 1]
+    k = labels - 1
+    zero = torch.zeros(8, 3)
+    ref = rt_loss(
+        padded.points[k] / d[:, None, None],
+        R,
+        zero,
+        R_gt,
+        zero,
+        padded.sym_R[k],
+        padded.sym_t[k] * 0,
+        padded.use_nearest[k],
+        reduction="none",
+    )
+    assert torch.allclose(rotation_loss(objects, R, R_gt, labels), ref, atol=1e-5)
+    # an equivalent of the GT under a listed symmetry costs nothing; the plain GT too
+    sym = objects.sym_R[3][len(objects.sym_R[3]) // 2]  # a non-identity symmetry of object 4
+    four = torch.tensor([4])
+    assert float(rotation_loss(objects, (R_gt[2] @ sym)[None], R_gt[2][None], four)) < 1e-5
+    assert float(rotation_loss(objects, R_gt[:1], R_gt[:1], labels[:1])) < 1e-6
 
 
 def test_a_run_writes_the_curve_and_a_branch_checkpoint_and_resumes(tiny_data, tmp_path):

@@ -307,6 +307,7 @@ class XYZPretrainConfig:
             (the learning curve in ``log.jsonl``).
         eval_views: the held-out views (a fixed seed, drawn like the training views).
         num_workers: data-loader processes rendering the views.
+        n_points: model points of the rotation-only loss (farthest-point sample).
     """
 
     max_iters: int = ranged(20000, ge=1)
@@ -319,6 +320,7 @@ class XYZPretrainConfig:
     views_per_epoch: int = ranged(25600, ge=1)
     eval_views: int = ranged(700, ge=1)
     num_workers: int = ranged(1, ge=0)
+    n_points: int = ranged(128, ge=3)
 
     def __post_init__(self) -> None:
         check_ranges(self)

@@ -13,9 +13,10 @@ object weighs alike and the value reads as a fraction of its size.
 
 The learning curve: at every epoch's end (``xyz_pretrain.views_per_epoch`` views) the branch
 scores a fixed set of ``eval_views`` held-out views (another seed) and ``log.jsonl`` gets an
-"eval" record per object: the median and p90 symmetry-aware rotation error (degrees; the smallest
-angle to any symmetric equivalent of the GT, continuous symmetries discretised), and the share of
-views whose rotation-only ADD(S) is under 0.1 of the diameter. :func:`xyz_curve` reads them back.
+"eval" record per object: the median and p90 symmetry-aware rotation error (degrees,
+:func:`uni6d.metrics.rotation_error_sym_deg`: the smallest angle to any symmetric equivalent of the
+GT, continuous symmetries in BOP's steps), and the share of views whose rotation-only point
+distance (the loss) is under 0.1 of the diameter. :func:`xyz_curve` reads them back.
 """
 
 from __future__ import annotations
@@ -23,6 +24,7 @@ from __future__ import annotations
 import dataclasses
 import functools
 from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -38,14 +40,16 @@ from uni6d.engine.pose_task import PoseObjects
 from uni6d.engine.train import StepContext, TrainResult, read_log, train
 from uni6d.geometry.rotations import rotation_6d_to_matrix
 from uni6d.losses import rt_loss
+from uni6d.metrics import rotation_error_sym_deg
 from uni6d.models.build import build_xyz_branch
 from uni6d.models.pose.xyz_branch import XYZ_CHANNELS, XYZRotationBranch
 
 __all__ = [
     "TASK",
+    "RotationObjects",
     "view_config",
+    "rotation_loss",
     "xyz_loss",
-    "symmetric_rotation_error_deg",
     "run_xyz_training",
     "xyz_curve",
     "attach_xyz_branch",
@@ -75,63 +79,84 @@ def view_config(cfg: PoseConfig) -> RotationViewConfig:
     )
 
 
-def _objects_in_diameters(objects: PoseObjects, diameters: torch.Tensor) -> PoseObjects:
-    d = diameters.reshape(-1, 1, 1)
-    return dataclasses.replace(objects, points=objects.points / d, sym_t=objects.sym_t / d)
+@dataclass(frozen=True)
+class RotationObjects:
+    """Per class (label k - 1) what the rotation-only loss needs, in diameters.
+
+    Attributes:
+        points: K tensors (N, 3) model points / diameter (farthest-point sample, model frame).
+        sym_R: K tensors (S_k, 3, 3) the class's own symmetry rotations, identity first
+            (continuous symmetries discretised as L_rt's, SPEC §2.4); not padded to one S, so an
+            object without symmetries costs one equivalent, not the largest set's hundreds.
+        use_nearest: K bools, ADD-S-style nearest points (symmetric, but no symmetry listed).
+    """
+
+    points: list[torch.Tensor]
+    sym_R: list[torch.Tensor]
+    use_nearest: list[bool]
+
+    @classmethod
+    def from_models(cls, models, class_ids: Sequence[int], n_points: int, symmetric_ids=()) -> "RotationObjects":
+        objects = PoseObjects.from_models(models, class_ids, n_points, symmetric_ids)
+        points, sym_R = [], []
+        for k, obj_id in enumerate(class_ids):
+            points.append(objects.points[k] / float(models[obj_id].diameter))
+            R_s, _ = models[obj_id].symmetry_transformations()
+            sym_R.append(torch.as_tensor(R_s, dtype=torch.float32))
+        return cls(points=points, sym_R=sym_R, use_nearest=[bool(u) for u in objects.use_nearest])
 
 
-def xyz_loss(model: nn.Module, batch: Mapping, ctx: StepContext, objects: PoseObjects) -> dict[str, torch.Tensor]:
-    """The rotation-only L_rt in diameters (module docstring); ``objects`` in diameters too."""
+def rotation_loss(objects: RotationObjects, R: torch.Tensor, R_gt: torch.Tensor, labels: torch.Tensor) -> torch.Tensor:
+    """(B,) the rotation-only L_rt of each item in diameters: ``min_s 1/m sum_x ||R x - R* R_s x||``
+    over its class's symmetries (:func:`uni6d.losses.rt_loss` with both translations 0), one call
+    per class present."""
+    out = R.new_zeros(len(labels))
+    for k in labels.unique().tolist():
+        sel = torch.nonzero(labels == k).flatten()
+        pts, syms = objects.points[k - 1].to(R), objects.sym_R[k - 1].to(R)
+        zero = R.new_zeros((len(sel), 3))
+        n = len(sel)
+        per = rt_loss(
+            pts[None].expand(n, -1, -1),
+            R[sel],
+            zero,
+            R_gt[sel],
+            zero,
+            syms[None].expand(n, -1, -1, -1),
+            R.new_zeros((n, len(syms), 3)),
+            objects.use_nearest[k - 1],
+            reduction="none",
+        )
+        out = out.index_put((sel,), per)
+    return out
+
+
+def xyz_loss(model: nn.Module, batch: Mapping, ctx: StepContext, objects: RotationObjects) -> dict[str, torch.Tensor]:
+    """The rotation-only L_rt in diameters, mean over the batch (module docstring)."""
     rot6d = model(batch["images"], batch["boxes"], batch["labels"])  # the DDP wrapper under torchrun
-    k = batch["labels"] - 1
     R = rotation_6d_to_matrix(rot6d.float())
-    zero = torch.zeros((len(k), 3), device=R.device)
-    loss = rt_loss(
-        objects.points[k], R, zero, batch["R"], zero, objects.sym_R[k], objects.sym_t[k] * 0.0, objects.use_nearest[k]
-    )
-    return {"loss": loss}
+    return {"loss": rotation_loss(objects, R, batch["R"].float(), batch["labels"]).mean()}
 
 
-def symmetric_rotation_error_deg(R_est: np.ndarray, R_gt: np.ndarray, sym_R: np.ndarray) -> np.ndarray:
-    """(B,) degrees: the angle from each ``R_est`` to the nearest ``R_gt @ R_s`` over the (B, S, 3, 3)
-    symmetry rotations ``sym_R`` (identity-padded)."""
-    R_eq = R_gt[:, None] @ sym_R  # (B, S, 3, 3)
-    cos = (np.einsum("bij,bsij->bs", R_est, R_eq) - 1.0) / 2.0
-    return np.degrees(np.arccos(np.clip(cos, -1.0, 1.0))).min(axis=1)
-
-
-def _evaluate(model: nn.Module, ctx: StepContext, views: list[dict], objects: PoseObjects, names: Sequence[str]):
+def _evaluate(model: nn.Module, views: list[dict], objects: RotationObjects, names: Sequence[str]) -> dict[str, float]:
     device = next(model.parameters()).device
     R_est, R_gt, labels, close = [], [], [], []
     for start in range(0, len(views), 64):
         batch = rotation_collate(views[start : start + 64])
         rot6d = model(batch["images"].to(device), batch["boxes"].to(device), batch["labels"].to(device))
         R = rotation_6d_to_matrix(rot6d.float()).cpu()
-        k = batch["labels"] - 1
-        zero = torch.zeros((len(k), 3))
-        per = rt_loss(
-            objects.points[k],
-            R,
-            zero,
-            batch["R"],
-            zero,
-            objects.sym_R[k],
-            objects.sym_t[k] * 0.0,
-            objects.use_nearest[k],
-            reduction="none",
-        )
+        close.append((rotation_loss(objects, R, batch["R"], batch["labels"]) < 0.1).numpy())
         R_est.append(R.numpy())
         R_gt.append(batch["R"].numpy())
         labels.append(batch["labels"].numpy())
-        close.append((per < 0.1).numpy())
     R_est, R_gt, labels, close = map(np.concatenate, (R_est, R_gt, labels, close))
-    err = symmetric_rotation_error_deg(
-        R_est.astype(np.float64), R_gt.astype(np.float64), objects.sym_R[labels - 1].numpy()
-    )
+    err = np.zeros(len(labels))
     out: dict[str, float] = {}
     for k, name in enumerate(names, start=1):
         sel = labels == k
         if sel.any():
+            syms = (objects.sym_R[k - 1].numpy().astype(np.float64), np.zeros((len(objects.sym_R[k - 1]), 3)))
+            err[sel] = rotation_error_sym_deg(R_est[sel].astype(np.float64), R_gt[sel].astype(np.float64), syms)
             out[f"re_median/{name}"] = float(np.median(err[sel]))
             out[f"re_p90/{name}"] = float(np.percentile(err[sel], 90))
             out[f"add01/{name}"] = float(close[sel].mean())
@@ -187,9 +212,7 @@ def run_xyz_training(
     held_out = RotationViewSet(source, class_ids, p.eval_views, seed=cfg.train.seed + _EVAL_SEED_OFFSET, fixed=True)
     views = [held_out[i] for i in range(len(held_out))]
     symmetric = frames.info.symmetric() if frames.info.symmetric_ids else ()
-    objects = PoseObjects.from_models(models, class_ids, cfg.loss.n_points, symmetric)
-    diameters = torch.tensor([models[c].diameter for c in class_ids], dtype=torch.float32)
-    objects = _objects_in_diameters(objects, diameters)
+    objects = RotationObjects.from_models(models, class_ids, p.n_points, symmetric)
     names = [frames.info.obj_names.get(c) or models[c].name for c in class_ids]
     torch.manual_seed(cfg.train.seed)
     model: XYZRotationBranch = build_xyz_branch(cfg.model, XYZ_CHANNELS, cfg.input.depth_divisor, len(class_ids))
@@ -216,7 +239,7 @@ def run_xyz_training(
     }
 
     def evaluate(model: nn.Module, ctx: StepContext) -> dict[str, float]:
-        out = _evaluate(model, ctx, views, objects, names)
+        out = _evaluate(model, views, objects, names)
         out["views_seen"] = float(ctx.iteration * p.batch_size)
         return out
 
