@@ -174,10 +174,12 @@ def main(argv: list[str] | None = None) -> int:
                 f"{run} {views:>8d} views: " + ", ".join(f"{n} {v['median']:.1f}" for n, v in per.items()),
                 file=sys.stderr,
             )
+        # early runs logged the objects under their model names (obj_000001): read both
+        by_model_name = {f"re_median/obj_{c:06d}": f"re_median/{n}" for c, n in names.items()}
         renders = [
             {
                 "views": r["metrics"]["views_seen"],
-                **{k: v for k, v in r["metrics"].items() if k.startswith("re_median/")},
+                **{by_model_name.get(k, k): v for k, v in r["metrics"].items() if k.startswith("re_median/")},
             }
             for r in xyz_curve(run)
         ]
@@ -195,34 +197,54 @@ def main(argv: list[str] | None = None) -> int:
 
 
 def _plot(result: dict, names: dict, symmetric, path: Path) -> None:
+    """Two panels, median rotation error against views seen: held-out scene crops (left) and the
+    runs' own held-out renders (right); one colour per object, one line style per run, the
+    step-2 checkpoints as crosses."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    objs = [n for c, n in names.items()]
-    fig, ax = plt.subplots(1, 1, figsize=(8, 5))
-    colors = plt.cm.tab10(np.arange(len(objs)))
-    for run, data in result["runs"].items():
-        for color, n in zip(colors, objs):
-            xs = [p["views"] for p in data["scene"] if n in p["objects"]]
-            ys = [p["objects"][n]["median"] for p in data["scene"] if n in p["objects"]]
-            label = n + (" (sym.)" if [c for c, m in names.items() if m == n][0] in symmetric else "")
-            ax.plot(xs, ys, "-o", color=color, ms=3, label=label)
+    objs = list(names.values())
+    colors = dict(zip(objs, plt.cm.tab10(np.arange(len(objs)))))
+    styles = ["-", "--", ":", "-."]
+    fig, axes = plt.subplots(1, 2, figsize=(13, 5), sharey=True)
+    for r, (run, data) in enumerate(result["runs"].items()):
+        style = styles[r % len(styles)]
+        for n in objs:
+            sym = " (sym.)" if [c for c, m in names.items() if m == n][0] in symmetric else ""
+            pts = [p for p in data["scene"] if n in p["objects"]]
+            axes[0].plot(
+                [p["views"] for p in pts],
+                [p["objects"][n]["median"] for p in pts],
+                style,
+                marker="o",
+                ms=3,
+                color=colors[n],
+                label=f"{n}{sym}" if r == 0 else None,
+            )
+            key = f"re_median/{n}"
+            rend = [p for p in data["renders"] if key in p]
+            axes[1].plot([p["views"] for p in rend], [p[key] for p in rend], style, marker="o", ms=3, color=colors[n])
+        axes[0].plot([], [], style, color="k", label=f"run {Path(run).name}")
     for name, p in result["points"].items():
-        for color, n in zip(colors, objs):
+        for n in objs:
             if n in p["objects"]:
-                ax.plot([p["views"]], [p["objects"][n]["median"]], "x", color=color, ms=9)
-        ax.annotate(name, (p["views"], 150), fontsize=8)
-    ax.axhline(10, color="grey", lw=0.8, ls="--")
-    ax.set_xscale("log")
-    ax.set_ylim(0, 180)
-    ax.set_xlabel("training views seen")
-    ax.set_ylabel("median rotation error on held-out scene crops (deg)")
-    ax.set_title("Rotation learning curve: XYZ branch (lines) vs step-2 checkpoints (x)")
-    ax.legend(fontsize=8, ncol=2)
+                axes[0].plot([p["views"]], [p["objects"][n]["median"]], "x", color=colors[n], ms=9, mew=2)
+        axes[0].annotate(name, (p["views"], 165), fontsize=8)
+    for ax, title in zip(
+        axes, ("held-out scene crops (lite test + test_far, GT masks)", "the run's held-out rendered views")
+    ):
+        ax.axhline(10, color="grey", lw=0.8, ls="--")
+        ax.set_xscale("log")
+        ax.set_ylim(0, 180)
+        ax.set_xlabel("training views seen")
+        ax.set_title(title, fontsize=10)
+    axes[0].set_ylabel("median rotation error, deg (symmetry-aware)")
+    axes[0].legend(fontsize=7, ncol=2)
+    fig.suptitle("Rotation learning curve of the XYZ branch (lines) and the lite PoseNet's RT head (x)")
     fig.tight_layout()
-    fig.savefig(path, dpi=110)
+    fig.savefig(path, dpi=100)
     plt.close(fig)
 
 
