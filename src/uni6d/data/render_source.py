@@ -95,6 +95,8 @@ __all__ = [
     "DepthNoise",
     "uniform_rotations",
     "tabletop_rotations",
+    "draw_rotation",
+    "open_mesh_renderer",
     "RenderedView",
     "RenderedCropSource",
     "WINDOW_CONTEXT_PX",
@@ -193,6 +195,29 @@ def tabletop_rotations(
     x = np.cross(y, f)
     R_c_t = np.stack([x, y, f], 1)  # rows: camera axes -> table to camera
     return R_c_t @ R_yaw @ R_tilt
+
+
+def draw_rotation(
+    rng: np.random.Generator, tabletop_p: float, tilt_deg: float, elevation_deg: Sequence[float]
+) -> np.ndarray:
+    """(3, 3) float64 one rotation: with probability ``tabletop_p`` a tabletop one
+    (:func:`tabletop_rotations`, tilt up to ``tilt_deg``, elevation in ``elevation_deg`` degrees),
+    else uniform over SO(3)."""
+    if rng.random() < tabletop_p:
+        elevation = (math.radians(elevation_deg[0]), math.radians(elevation_deg[1]))
+        return tabletop_rotations(1, rng, math.radians(tilt_deg), elevation)[0]
+    return uniform_rotations(1, rng)[0]
+
+
+def open_mesh_renderer(models: Mapping[int, ObjectModel]):
+    """A :class:`~uni6d.render.PybulletRenderer` holding the meshes of ``models`` (opened in the
+    process that renders: a pybullet client does not cross processes)."""
+    from uni6d.render import PybulletRenderer
+
+    renderer = PybulletRenderer()
+    for obj_id, model in models.items():
+        renderer.add_mesh(obj_id, model.vertices, model.faces)
+    return renderer
 
 
 def _random_light(rng: np.random.Generator) -> Light:
@@ -417,21 +442,14 @@ class RenderedCropSource:
 
     def _render_engine(self):
         if self._renderer is None:
-            from uni6d.render import PybulletRenderer
-
-            self._renderer = PybulletRenderer()
-            for obj_id, model in self.models.items():
-                self._renderer.add_mesh(obj_id, model.vertices, model.faces)
+            self._renderer = open_mesh_renderer(self.models)
         return self._renderer
 
     # ---------------------------------------------------------------- draws
     def rotation(self, rng: np.random.Generator) -> np.ndarray:
         """(3, 3) float64 one rotation: tabletop with ``tabletop_p``, else uniform."""
         c = self.cfg
-        if rng.random() < c.tabletop_p:
-            elevation = (math.radians(c.elevation_deg[0]), math.radians(c.elevation_deg[1]))
-            return tabletop_rotations(1, rng, math.radians(c.tilt_deg), elevation)[0]
-        return uniform_rotations(1, rng)[0]
+        return draw_rotation(rng, c.tabletop_p, c.tilt_deg, c.elevation_deg)
 
     def _scene_frame(self, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """(rgb, depth_m, K) of a random training frame (the memo's arrays: copy what you change)."""

@@ -45,7 +45,7 @@ from dataclasses import dataclass
 import numpy as np
 import torch
 
-from uni6d.data.render_source import DepthNoise, tabletop_rotations, uniform_rotations
+from uni6d.data.render_source import DepthNoise, draw_rotation, open_mesh_renderer, uniform_rotations
 from uni6d.data.transforms import AffineCrop, jitter_mask
 from uni6d.geometry import fill_depth_holes, xy_map
 from uni6d.geometry.checks import check_intrinsics
@@ -174,20 +174,10 @@ class RotationViewSource:
 
     def _render_engine(self):
         if self._renderer is None:
-            from uni6d.render import PybulletRenderer
-
-            self._renderer = PybulletRenderer()
-            for obj_id, model in self.models.items():
-                self._renderer.add_mesh(obj_id, model.vertices, model.faces)
+            self._renderer = open_mesh_renderer(self.models)
         return self._renderer
 
     # ---------------------------------------------------------------- draws
-    def _rotation(self, rng: np.random.Generator) -> np.ndarray:
-        c = self.cfg
-        if rng.random() < c.tabletop_p:
-            elevation = (math.radians(c.elevation_deg[0]), math.radians(c.elevation_deg[1]))
-            return tabletop_rotations(1, rng, math.radians(c.tilt_deg), elevation)[0]
-        return uniform_rotations(1, rng)[0]
 
     def _centre_ray(self, z: float, uv: np.ndarray) -> np.ndarray:
         return z * np.linalg.solve(self.K, np.array([uv[0], uv[1], 1.0]))
@@ -212,7 +202,7 @@ class RotationViewSource:
         renderer = self._render_engine()
         obj_id = self.obj_ids[int(rng.integers(len(self.obj_ids)))]
         model = self.models[obj_id]
-        R = self._rotation(rng)
+        R = draw_rotation(rng, c.tabletop_p, c.tilt_deg, c.elevation_deg)
         z = float(rng.uniform(*c.distance_m))
         radius_px = 0.5 * model.diameter * self.K[0, 0] / z
         u = rng.uniform(radius_px, self.width - radius_px) if 2 * radius_px < self.width else 0.5 * self.width
