@@ -112,6 +112,8 @@ def tiny_runs(tiny_data, tmp_path_factory) -> dict[str, Path]:
         "optim.max_iters=4",
         "--set",
         "train.checkpoint_every=2",
+        "--set",
+        "train.keep_checkpoints=false",  # last.pth and final.pth only: the suite's disk
     ]
     runs = {name: root / name for name in ("seg", "uni6dv2", "uni6d")}
     assert main(["train", "--step", "seg", *common, *sets(SMALL_SEG), "--out", str(runs["seg"])]) == 0

@@ -2,7 +2,7 @@ import json
 
 import pytest
 
-from uni6d.files import atomic_write, write_json_atomic, write_text_atomic
+from uni6d.files import atomic_write, link_atomic, write_json_atomic, write_text_atomic
 
 
 def test_atomic_write_replaces_only_on_success(tmp_path):
@@ -45,3 +45,31 @@ def test_missing_folders_are_what_a_mkdir_would_create(tmp_path):
     assert missing_folders(tmp_path / "a" / "b") == [tmp_path / "a", tmp_path / "a" / "b"]
     (tmp_path / "a").mkdir()
     assert missing_folders(tmp_path / "a" / "b") == [tmp_path / "a" / "b"]
+
+
+def test_a_linked_name_keeps_its_bytes_when_the_source_is_rewritten(tmp_path):
+    src, dst = tmp_path / "last.pth", tmp_path / "sub" / "final.pth"
+    write_text_atomic(src, "v1")
+    write_text_atomic(dst.parent / "final.pth", "old")  # replaced, not appended to
+    assert link_atomic(src, dst) == dst
+    assert dst.read_text() == "v1" and dst.stat().st_ino == src.stat().st_ino  # one file, two names
+    write_text_atomic(src, "v2")  # a later checkpoint under the first name
+    assert src.read_text() == "v2" and dst.read_text() == "v1"
+    assert link_atomic(dst, dst) == dst and dst.read_text() == "v1"
+    assert sorted(p.name for p in tmp_path.rglob("*")) == ["final.pth", "last.pth", "sub"]  # no temporaries
+
+
+def test_a_linked_name_is_a_copy_where_there_are_no_hard_links(tmp_path, monkeypatch):
+    import os
+
+    def no_links(*args, **kwargs):
+        raise OSError("Operation not permitted")
+
+    monkeypatch.setattr(os, "link", no_links)
+    src, dst = tmp_path / "a", tmp_path / "b"
+    write_text_atomic(src, "bytes")
+    link_atomic(src, dst)
+    assert dst.read_text() == "bytes" and dst.stat().st_ino != src.stat().st_ino
+    with pytest.raises(FileNotFoundError):
+        link_atomic(tmp_path / "missing", tmp_path / "c")
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["a", "b"]

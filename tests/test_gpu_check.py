@@ -34,7 +34,7 @@ def _run(out: Path, work: Path, *args: str, **env: str) -> subprocess.CompletedP
     }
     environ.pop("_GPU_CHECK_INNER", None)
     return subprocess.run(
-        ["bash", str(SCRIPT), "--tiny", *args], cwd=ROOT, env=environ, capture_output=True, text=True, timeout=400
+        ["bash", str(SCRIPT), "--tiny", *args], cwd=ROOT, env=environ, capture_output=True, text=True, timeout=900
     )
 
 

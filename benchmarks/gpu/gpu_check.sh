@@ -28,10 +28,13 @@
 #             eval_tables.md and pose_direct_fp16.pth (in 15 MiB parts .part00, .part01, ... when
 #             larger, as the device tool brings back files of at most 16 MiB:
 #             cat pose_direct_fp16.pth.part* > pose_direct_fp16.pth)
-#   BUDGET_S  wall-clock seconds for the whole script (560 / 240): a device command is killed at
+#   BUDGET_S  wall-clock seconds for the whole script (560 / 480): a device command is killed at
 #             600 s, so the script ends on its own before and brings back what it has
 #   TRAIN_S   cap on the training stage, probe included (480 / 12); it gets less when the earlier
 #             stages leave less (the stages after it keep AFTER_TRAIN_S, 110 / 60)
+#   TRAIN_SLACK_S  how far the run may overrun TRAIN_S before it is killed (30 / 120: on a CPU the
+#             run's MIN_ITERS steps and start-up may take far longer than its probe said when
+#             other work shares the cores; the tiny mode checks the wiring, not the speed)
 #   BATCH     frames per training step (64 / 2); WORKERS: loader workers (nproc - 2 / 0)
 #   WORK      scratch folder, relative to the repository root (outputs/gpu_check, git-ignored)
 #   WHEELS    folder of wheels (or sdists) installed with --no-index when the machine's own
@@ -74,12 +77,12 @@ WORK=${WORK:-outputs/gpu_check}
 WHEELS=${WHEELS:-.whl}
 CORES=$(nproc)
 if [ "$TINY" = 1 ]; then
-    BUDGET_S=${BUDGET_S:-240} TRAIN_S=${TRAIN_S:-12} AFTER_TRAIN_S=${AFTER_TRAIN_S:-60}
+    BUDGET_S=${BUDGET_S:-480} TRAIN_S=${TRAIN_S:-12} AFTER_TRAIN_S=${AFTER_TRAIN_S:-60} TRAIN_SLACK_S=${TRAIN_SLACK_S:-120}
     BATCH=${BATCH:-2} WORKERS=${WORKERS:-0} DEVICE=cpu PRECISION=fp32
     SYNTH=tiny PRESET=tiny PAIRS="tiny:tiny" FPS_FRAMES=2 FPS_WARMUP=1 PROBE_ITERS=2 MIN_ITERS=8 CURVE_POINTS=2
     EVAL_FRAMES=3 CURVE_FRAMES=3 SYNTH_WORKERS=1
 else
-    BUDGET_S=${BUDGET_S:-560} TRAIN_S=${TRAIN_S:-480} AFTER_TRAIN_S=${AFTER_TRAIN_S:-110}
+    BUDGET_S=${BUDGET_S:-560} TRAIN_S=${TRAIN_S:-480} AFTER_TRAIN_S=${AFTER_TRAIN_S:-110} TRAIN_SLACK_S=${TRAIN_SLACK_S:-30}
     BATCH=${BATCH:-64} WORKERS=${WORKERS:-$((CORES > 2 ? CORES - 2 : 0))} DEVICE=cuda PRECISION=fp16
     SYNTH=lite PRESET=lite PAIRS="ycbv:ycbv lite:lite" FPS_FRAMES=50 FPS_WARMUP=10 PROBE_ITERS=16 MIN_ITERS=50 CURVE_POINTS=8
     EVAL_FRAMES=100 CURVE_FRAMES=24 SYNTH_WORKERS=$CORES
@@ -243,7 +246,7 @@ for s in $STAGES; do
         budget=$((budget < TRAIN_S ? budget : TRAIN_S))
         rm -rf "$RUN" "$EXPORTED"
         # the run may overrun its budget by a step or a checkpoint; the limit is the hard stop
-        stage train "$((budget + 30 < $(left) ? budget + 30 : $(left)))" "${RUNPY[@]}" \
+        stage train "$((budget + TRAIN_SLACK_S < $(left) ? budget + TRAIN_SLACK_S : $(left)))" "${RUNPY[@]}" \
             benchmarks/gpu/train_direct_head.py train --data "$DATA" --out "$RUN" --preset "$PRESET" \
             --budget-s "$budget" --probe-iters "$PROBE_ITERS" --min-iters "$MIN_ITERS" --batch-size "$BATCH" --workers "$WORKERS" \
             --device "$DEVICE" --curve-points "$CURVE_POINTS"

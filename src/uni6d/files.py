@@ -18,7 +18,7 @@ from collections.abc import Iterator
 from pathlib import Path
 from typing import IO, Any
 
-__all__ = ["atomic_write", "write_text_atomic", "write_json_atomic", "missing_folders"]
+__all__ = ["atomic_write", "write_text_atomic", "write_json_atomic", "link_atomic", "missing_folders"]
 
 
 @contextlib.contextmanager
@@ -62,6 +62,36 @@ def write_text_atomic(path: str | os.PathLike, text: str) -> Path:
 def write_json_atomic(path: str | os.PathLike, obj: Any, indent: int = 2) -> Path:
     """Write ``obj`` as JSON to ``path`` atomically (``inf``/``NaN`` are written as null)."""
     return write_text_atomic(path, json.dumps(_finite_or_none(obj), indent=indent) + "\n")
+
+
+def link_atomic(src: str | os.PathLike, dst: str | os.PathLike) -> Path:
+    """Give the finished file ``src`` a second name ``dst``, atomically; returns ``dst``.
+
+    A hard link where the file system has them (no second copy on disk: a run's ``last.pth``,
+    ``iter_*.pth`` and ``final.pth`` of one step are one file), else a copy. Safe because every
+    writer here replaces files by rename (:func:`atomic_write`): rewriting ``src`` later gives
+    it a new file and leaves ``dst`` as it was.
+    """
+    import shutil
+
+    src, dst = Path(src), Path(dst)
+    if src.resolve() == dst.resolve():
+        return dst
+    dst.parent.mkdir(parents=True, exist_ok=True)
+    tmp = dst.parent / f".{dst.name}.{os.getpid()}.link.tmp"
+    with contextlib.suppress(FileNotFoundError):
+        os.unlink(tmp)
+    try:
+        try:
+            os.link(src, tmp)
+        except OSError:  # no hard links here (some network and FAT file systems), or across devices
+            shutil.copyfile(src, tmp)
+        os.replace(tmp, dst)
+    except BaseException:
+        with contextlib.suppress(FileNotFoundError):
+            os.unlink(tmp)
+        raise
+    return dst
 
 
 def missing_folders(path: str | os.PathLike) -> list[Path]:

@@ -51,6 +51,12 @@ def test_wrong_types_and_literals():
 def test_overrides_parse_yaml_values():
     cfg = apply_overrides(Outer, {"name": "base"}, ["inner.lr=0.5", "inner.steps=[7, 8]", "path=/tmp/x", "name="])
     assert cfg.inner.lr == 0.5 and cfg.inner.steps == (7, 8) and cfg.path == "/tmp/x" and cfg.name == ""
+    # exponents without a dot are strings to YAML 1.1, numbers to a user: a float field takes them
+    for text, value in (("1e-4", 1e-4), ("-2E3", -2000.0), ("+5e+0", 5.0)):
+        assert apply_overrides(Outer, {}, [f"inner.lr={text}"]).inner.lr == value
+    with pytest.raises(ConfigError, match="inner.lr must be a number, got '1e'"):
+        apply_overrides(Outer, {}, ["inner.lr=1e"])
+    assert apply_overrides(Outer, {}, ["name=1e-4"]).name == "1e-4"  # a string field keeps the text
 
 
 def test_dataclass_validation_is_reported_with_the_section():

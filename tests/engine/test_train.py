@@ -333,6 +333,9 @@ def test_checkpoint_contents_and_config_round_trip(tmp_path):
     assert raw["extra_state"]["mean"] == [0.1, 0.2, 0.3] and raw["extra_state"]["class_ids"] == [1, 5]
     assert torch.equal(raw["extra_state"]["std"], torch.ones(3))
     assert load_checkpoint(tmp_path / "iter_0000005.pth")["iteration"] == 5
+    # the names of one save are one file on disk, the earlier saves their own
+    assert (tmp_path / "final.pth").stat().st_ino == (tmp_path / "last.pth").stat().st_ino
+    assert (tmp_path / "iter_0000010.pth").stat().st_ino != (tmp_path / "last.pth").stat().st_ino
     rng = raw["rng"]
     assert len(rng) == 1 and set(rng[0]) == {"torch", "cuda", "numpy", "python"}
 

@@ -91,6 +91,18 @@ def test_a_run_writes_the_curve_and_a_branch_checkpoint_and_resumes(tiny_data, t
     cfg2 = _cfg(tiny_data, "xyz_pretrain.max_iters=9")
     run_xyz_training(cfg2, tmp_path / "run", resume=True, progress=False)
     assert load_checkpoint(tmp_path / "run" / "final.pth")["iteration"] == 9
+    # a warm start from the branch (a new run, e.g. on a machine that lost the folder): its weights
+    # at step 0, and its curve counts the 9 x 8 views the branch had seen
+    from uni6d.engine.checkpoint import export_weights
+
+    weights = export_weights(tmp_path / "run" / "final.pth", tmp_path / "xyz.pth")
+    warm = _cfg(tiny_data, "xyz_pretrain.max_iters=3", "xyz_pretrain.lr=1e-9", f"model.xyz_init={weights}")
+    run_xyz_training(warm, tmp_path / "warm", progress=False)
+    before, after = load_checkpoint(weights)["model"], load_checkpoint(tmp_path / "warm" / "final.pth")
+    # lr 1e-9: still the loaded weights (a cold start from seed 0 is ~1e-3 away after 9 AdamW steps)
+    assert all(torch.allclose(before[k], after["model"][k], atol=1e-7, rtol=0) for k in before)
+    assert after["extra_state"]["views_before"] == 72
+    assert [r["metrics"]["views_seen"] for r in xyz_curve(tmp_path / "warm")] == [72.0 + 24.0]
 
 
 def test_the_branch_learns_the_rotations_of_fixed_views(tiny_data):

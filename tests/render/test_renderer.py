@@ -185,7 +185,10 @@ def test_cropped_window_renders_the_same_pixels_as_the_full_image(bop):
     np.testing.assert_allclose(cropped.depth_m, full.depth_m, atol=5e-6)
 
 
-def test_obj_file_path_for_big_meshes_matches_the_in_memory_path(bop):
+def test_obj_file_path_for_big_meshes_matches_the_in_memory_path(bop, tmp_path, monkeypatch):
+    import tempfile
+
+    monkeypatch.setattr(tempfile, "tempdir", str(tmp_path))  # where the renderer's files go
     models, images = bop
     d = images[1]
     objs = [o for o in d["objects"] if o[0] in (2, 3)]
@@ -197,6 +200,7 @@ def test_obj_file_path_for_big_meshes_matches_the_in_memory_path(bop):
             for obj_id in (2, 3):
                 r.add_mesh(obj_id, models[obj_id].vertices, models[obj_id].faces, double_sided=(obj_id == 3))
             outs.append(r.render(K, 160, 120, objs, face_ids=True))
+            assert list(tmp_path.iterdir()) == []  # the OBJ and texture files are read and gone
     via_obj, inline = outs
     assert (inline.instance >= 0).sum() > 1000
     np.testing.assert_array_equal(via_obj.instance, inline.instance)

@@ -21,6 +21,7 @@ from __future__ import annotations
 import dataclasses
 import difflib
 import math
+import re
 import types
 import typing
 from collections.abc import Mapping
@@ -41,6 +42,9 @@ __all__ = [
     "preset_names",
     "save_config",
 ]
+
+# numbers in exponent notation without a dot (1e-4, 5E3), which YAML 1.1 reads as strings
+_YAML11_EXPONENT = re.compile(r"[-+]?[0-9]+[eE][-+]?[0-9]+")
 
 T = TypeVar("T")
 PRESET_DIR = Path(__file__).resolve().parent / "presets"
@@ -218,6 +222,8 @@ def _coerce(value: Any, tp: Any, key: str) -> Any:
             raise ConfigError(f"{key} must be an integer, got {value!r}")
         return value
     if tp is float:
+        if isinstance(value, str) and _YAML11_EXPONENT.fullmatch(value.strip()):
+            value = float(value)  # 1e-4: a number to any reader, a string to YAML 1.1 (it wants 1.0e-4)
         if isinstance(value, bool) or not isinstance(value, (int, float)):
             raise ConfigError(f"{key} must be a number, got {value!r}")
         return float(value)

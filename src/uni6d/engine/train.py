@@ -74,7 +74,7 @@ from torch.utils.data import DataLoader, Dataset, DistributedSampler, Sampler
 
 from uni6d.config.common import OptimConfig, TrainConfig
 from uni6d.config.core import to_dict
-from uni6d.files import write_text_atomic
+from uni6d.files import link_atomic, write_text_atomic
 from uni6d.geometry.checks import check_int
 
 from .checkpoint import (
@@ -499,8 +499,9 @@ class _Run:
             return
         state = self._state(rng)
         remove_stale_temporaries(self.out_dir)  # of writes killed mid-way (only rank 0 writes here)
-        for name in names:
-            save_checkpoint(self.out_dir / name, state)
+        first = save_checkpoint(self.out_dir / names[0], state)
+        for name in names[1:]:  # the same bytes: one file under several names
+            link_atomic(first, self.out_dir / name)
 
     def restore(self) -> None:
         path = self.out_dir / "last.pth"

@@ -17,6 +17,11 @@ scores a fixed set of ``eval_views`` held-out views (another seed) and ``log.jso
 :func:`uni6d.metrics.rotation_error_sym_deg`: the smallest angle to any symmetric equivalent of the
 GT, continuous symmetries in BOP's steps), and the share of views whose rotation-only point
 distance (the loss) is under 0.1 of the diameter. :func:`xyz_curve` reads them back.
+
+Warm start: ``--set model.xyz_init=BRANCH.pth`` (a ``--step xyz`` checkpoint or its published
+weights, e.g. ``weights/xyz_lite.pth``) starts a new run from that branch, with a new optimiser and
+schedule; its curve counts the views the branch had already seen (``views_seen``). That carries a
+long pre-training across machines that lose their run folders; ``--resume`` continues a run exactly.
 """
 
 from __future__ import annotations
@@ -41,7 +46,7 @@ from uni6d.engine.train import StepContext, TrainResult, read_log, train
 from uni6d.geometry.rotations import rotation_6d_to_matrix
 from uni6d.losses import rt_loss
 from uni6d.metrics import rotation_error_sym_deg
-from uni6d.models.build import build_xyz_branch
+from uni6d.models.build import build_xyz_branch, load_xyz_branch
 from uni6d.models.pose.xyz_branch import XYZ_CHANNELS, XYZRotationBranch
 
 __all__ = [
@@ -216,6 +221,11 @@ def run_xyz_training(
     names = [frames.info.obj_names.get(c) or models[c].name for c in class_ids]
     torch.manual_seed(cfg.train.seed)
     model: XYZRotationBranch = build_xyz_branch(cfg.model, XYZ_CHANNELS, cfg.input.depth_divisor, len(class_ids))
+    if cfg.model.xyz_init and not resume:
+        # a warm start from an earlier branch (e.g. weights/xyz_lite.pth, or a run lost with its
+        # machine): its weights, a new optimiser and schedule; --resume continues a run exactly
+        load_xyz_branch(model, cfg.model.xyz_init)
+    views_before = _views_seen_by(cfg.model.xyz_init) if cfg.model.xyz_init else 0
     epochs = -(-p.max_iters * p.batch_size // p.views_per_epoch)
     optim = OptimConfig(
         optimizer="adamw",
@@ -236,11 +246,12 @@ def run_xyz_training(
         "channels": list(XYZ_CHANNELS),
         "dataset": frames.info.name,
         "names": names,
+        "views_before": views_before,
     }
 
     def evaluate(model: nn.Module, ctx: StepContext) -> dict[str, float]:
         out = _evaluate(model, views, objects, names)
-        out["views_seen"] = float(ctx.iteration * p.batch_size)
+        out["views_seen"] = float(views_before + ctx.iteration * p.batch_size)
         return out
 
     if init_distributed(cfg.train.device).is_main:
@@ -263,6 +274,16 @@ def run_xyz_training(
         eval_every_epochs=1,
         num_workers=p.num_workers,
     )
+
+
+def _views_seen_by(path: str | Path) -> int:
+    """How many views the branch in ``path`` (a ``--step xyz`` checkpoint) was trained on, its warm
+    starts' included (read after :func:`~uni6d.models.build.load_xyz_branch` has checked the file)."""
+    from uni6d.engine.checkpoint import load_checkpoint  # noqa: PLC0415 (kept local: a tool, not the loop)
+
+    ckpt = load_checkpoint(path)
+    batch = ((ckpt.get("config") or {}).get("xyz_pretrain") or {}).get("batch_size", 0)
+    return int(ckpt["extra_state"].get("views_before", 0)) + int(ckpt.get("iteration", 0)) * int(batch)
 
 
 def xyz_curve(run_dir: str | Path) -> list[dict]:

@@ -127,27 +127,21 @@ class PybulletRenderer:
         self.crop_to_objects = bool(crop_to_objects)
         self._max_inline_vertices = max_inline_vertices
         self._meshes: dict[int, _Mesh] = {}
-        self._tmp = tempfile.TemporaryDirectory(prefix="uni6d_render_")
         self._client = pybullet.connect(pybullet.DIRECT)
         if self._client < 0:
-            self._tmp.cleanup()
             raise RuntimeError("pybullet could not start a DIRECT physics client")
 
     # ----------------------------------------------------------------------------------
     # lifetime
     # ----------------------------------------------------------------------------------
     def close(self) -> None:
-        """Disconnect the physics client and delete the temporary textures; idempotent."""
+        """Disconnect the physics client; idempotent."""
         client, self._client = getattr(self, "_client", -1), -1
         if client >= 0:
             try:
                 self._p.disconnect(physicsClientId=client)
             except Exception:  # already gone (interpreter shutdown); nothing left to free
                 pass
-        tmp = getattr(self, "_tmp", None)
-        if tmp is not None:
-            tmp.cleanup()
-            self._tmp = None
         self._meshes = {}
 
     def __enter__(self) -> "PybulletRenderer":
@@ -228,19 +222,23 @@ class PybulletRenderer:
         length = np.linalg.norm(normals, axis=1, keepdims=True)
         normals = np.divide(normals, length, out=np.zeros_like(normals), where=length > 0)
 
-        folder = os.path.join(self._tmp.name, f"mesh_{len(self._meshes):04d}")
-        os.makedirs(folder)
-        n_corners = 3 * n_faces * (2 if double_sided else 1)
-        if n_corners <= self._max_inline_vertices:
-            shape_id = self._inline_shape(tri, face_uv, normals, double_sided, cid)
-        else:
-            shape_id = self._obj_shape(vertices, faces, face_uv, normals, double_sided, folder, cid)
-        if shape_id < 0:
-            raise RuntimeError(f"pybullet could not create the visual shape of mesh_id {mesh_id}")
+        # pybullet reads textures and OBJ files from disk, into memory, when they are loaded: the
+        # files live only as long as this call, so no folder is left behind by a process that ends
+        # without close() (a DataLoader worker, a kill)
+        with tempfile.TemporaryDirectory(prefix="uni6d_render_") as folder:
+            n_corners = 3 * n_faces * (2 if double_sided else 1)
+            if n_corners <= self._max_inline_vertices:
+                shape_id = self._inline_shape(tri, face_uv, normals, double_sided, cid)
+            else:
+                shape_id = self._obj_shape(vertices, faces, face_uv, normals, double_sided, folder, cid)
+            if shape_id < 0:
+                raise RuntimeError(f"pybullet could not create the visual shape of mesh_id {mesh_id}")
+            color_texture = self._load_texture(color_atlas, os.path.join(folder, "color.png"), cid)
+            face_texture = self._load_texture(face_ids, os.path.join(folder, "face_ids.png"), cid)
         self._meshes[mesh_id] = _Mesh(
             shape_id=shape_id,
-            color_texture=self._load_texture(color_atlas, os.path.join(folder, "color.png"), cid),
-            face_texture=self._load_texture(face_ids, os.path.join(folder, "face_ids.png"), cid),
+            color_texture=color_texture,
+            face_texture=face_texture,
             n_faces=n_faces,
             hull_points=_hull_points(vertices[np.unique(faces)]),
         )
