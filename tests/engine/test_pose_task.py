@@ -137,6 +137,8 @@ SWITCHES = {
     "no_pe_no_nrm": ["input.pe=false", "input.nrm=false"],
     "uni6d": ["method=uni6d"],
     "uni6d_no_abc": ["method=uni6d", "model.abc=false"],
+    "xyz_branch": ["model.rotation=xyz_branch", "model.xyz_size=16", "model.xyz_channels=[8,8]"],
+    "uni6d_xyz_branch": ["method=uni6d", "model.rotation=xyz_branch", "model.xyz_size=16", "model.xyz_channels=[8,8]"],
 }
 
 
@@ -159,13 +161,14 @@ def test_every_switch_builds_and_trains_a_step(tiny_data, name):
     assert float(out["rt"]) > 0.0
     out["loss"].backward()
     # every head the switches keep gets a gradient; the input conv sees every switched-on channel
-    heads = ("rt_head", "abc_head", "aux_head", "denoiser")
+    heads = ("rt_head", "abc_head", "aux_head", "denoiser", "xyz_branch")
     for pname, p in model.named_parameters():
         if p.requires_grad and pname.split(".")[0] in heads:
             assert p.grad is not None and p.grad.abs().sum() > 0, pname
     first = next(p for n, p in model.named_parameters() if p.ndim == 4)
     assert first.shape[1] == cfg.input.spec().num_channels
     assert first.grad.abs().sum(dim=(0, 2, 3)).gt(0).all()
+    assert any(n.startswith("xyz_branch.") for n, _ in model.named_parameters()) == ("xyz_branch" in name)
     if cfg.model.denoiser and cfg.method == "uni6dv2":
         assert any(n.startswith("denoiser") for n, _ in model.named_parameters())
     if not cfg.model.denoiser:

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import json
+
 import numpy as np
 import pytest
 import torch
@@ -160,8 +162,24 @@ def test_attach_xyz_branch_gives_a_step2_checkpoint_whose_rotation_is_the_branch
     assert torch.equal(pose.model.rt_head.fcs[1].weight, plain.model.rt_head.fcs[1].weight)
     with pytest.raises(ValueError, match="not a checkpoint of uni6d train --step xyz"):
         attach_xyz_branch(tiny_runs["uni6dv2"] / "final.pth", tiny_runs["uni6dv2"] / "final.pth", tmp_path / "x.pth")
-    with pytest.raises(ValueError, match="image-level uni6dv2"):
-        attach_xyz_branch(tiny_runs["uni6d"] / "final.pth", tmp_path / "xyz" / "final.pth", tmp_path / "x.pth")
+    # the Uni6D baseline takes the branch too (on its masked frames), a feature-level network does not
+    base = attach_xyz_branch(tiny_runs["uni6d"] / "final.pth", tmp_path / "xyz" / "final.pth", tmp_path / "u_xyz.pth")
+    uni6d = load_pose_checkpoint(base)
+    assert uni6d.model.rotation_source == "xyz_branch" and uni6d.cfg.method == "uni6d"
+    assert all(torch.equal(uni6d.model.xyz_branch.state_dict()[k], v) for k, v in branch.items())
+    from uni6d.apps.cli import main
+
+    for oracle in ("masks", "none"):  # given boxes with their masks; its own detections and masks
+        out = tmp_path / f"eval_{oracle}"
+        args = ["evaluate", "--step", "pose", "--checkpoint", str(base), "--data", str(tiny_data)]
+        assert main([*args, "--oracle", oracle, "--max-frames", "2", "--out", str(out)]) == 0
+        record = json.loads((out / "results.json").read_text())
+        assert record["instances"] and (oracle == "none" or not any(i["missed"] for i in record["instances"]))
+    feature = load_checkpoint(tiny_runs["uni6dv2"] / "final.pth")
+    feature["config"]["model"]["denoising_level"] = "feature"
+    torch.save(feature, tmp_path / "feature.pth")
+    with pytest.raises(ValueError, match="image-level uni6dv2 and uni6d networks only"):
+        attach_xyz_branch(tmp_path / "feature.pth", tmp_path / "xyz" / "final.pth", tmp_path / "x.pth")
 
 
 def test_cli_trains_the_branch_and_refuses_a_config_without_it(tiny_data, tmp_path, capsys):

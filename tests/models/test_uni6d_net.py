@@ -316,7 +316,12 @@ def test_build_errors():
 def test_state_dict_round_trip_and_mismatch_errors():
     net = tiny_net(det=dict(box_score_thresh=0.0)).eval()
     state = net.state_dict()
-    assert state["_extra_state"] == {"channels": list(CHANNELS), "num_classes": 2, "translation_mode": "absolute"}
+    assert state["_extra_state"] == {
+        "channels": list(CHANNELS),
+        "num_classes": 2,
+        "translation_mode": "absolute",
+        "rotation_source": "rt_head",
+    }
     assert state["detector.transform.image_std"].tolist() == pytest.approx(pose_channel_normalisation(CHANNELS)[1])
     torch.manual_seed(1)
     other = tiny_net(det=dict(box_score_thresh=0.0)).eval()
@@ -365,3 +370,68 @@ def test_a_step1_checkpoint_seeds_the_whole_detector(tmp_path):
         "roi_heads.mask_predictor.mask_fcn_logits.weight",
     ):
         torch.testing.assert_close(net.detector.state_dict()[key], source[key])
+
+
+# --------------------------------------------------------------------------------------------
+# the XYZ rotation branch [ours, issue 23]
+# --------------------------------------------------------------------------------------------
+XYZ = dict(rotation="xyz_branch", xyz_size=16, xyz_channels=(8, 8), xyz_fc_channels=16)
+
+
+def _branch_on_frames(branch, images, boxes, masks, labels) -> torch.Tensor:
+    """The branch on each instance's masked whole frame: what forward_frames must equal."""
+    rows = []
+    for img, b, m in zip(images, boxes, masks):
+        dxy = img[list(branch.input_index)]
+        for box, mask in zip(b, m):
+            rows.append(branch.geometry_dxy((dxy * (mask.float() > 0.5))[None], box[None].float()))
+    return branch.from_geometry(torch.cat(rows), labels)
+
+
+def test_the_branch_gives_the_rotation_of_masked_instances_and_the_rt_head_the_translation():
+    torch.manual_seed(0)
+    plain = tiny_net(det=dict(norm="group")).train()
+    torch.manual_seed(0)
+    net = tiny_net(det=dict(norm="group"), pose=XYZ).train()  # the branch is built last: the rest is plain's
+    assert net.rotation_source == "xyz_branch" and plain.rotation_source == "rt_head"
+    images, targets, labels = images_of(), targets_of(BOXES, LABELS), torch.cat(LABELS)
+    _, pose = net.losses(images, targets)
+    _, ref = plain.losses(images, targets)
+    masks = [t["masks"] for t in targets]
+    torch.testing.assert_close(pose.rot6d, _branch_on_frames(net.xyz_branch, images, BOXES, masks, labels))
+    torch.testing.assert_close(pose.t_out, ref.t_out)
+    assert not torch.allclose(pose.rot6d, ref.rot6d, atol=1e-3)
+    pose.R.sum().backward()
+    assert net.xyz_branch.rot.weight.grad.abs().sum() > 0
+    # given boxes need their masks; with them, the training poses
+    with pytest.raises(ValueError, match="needs masks"):
+        net.pose_of_boxes(images, BOXES, labels)
+    with pytest.raises(ValueError, match=r"masks\[1\] must be \(2, 64, 80\)"):
+        net.pose_of_boxes(images, BOXES, labels, masks=[masks[0], masks[1][:1]])
+    same = net.pose_of_boxes(images, BOXES, labels, masks=masks)
+    torch.testing.assert_close(same.rot6d, pose.rot6d)
+    # the mask decides: another mask, another rotation
+    halved = [m.clone() for m in masks]
+    halved[1][1, :, :40] = 0
+    other = net.pose_of_boxes(images, BOXES, labels, masks=halved).rot6d
+    torch.testing.assert_close(other[:3], pose.rot6d[:3])
+    assert not torch.allclose(other[3], pose.rot6d[3], atol=1e-4)
+
+
+def test_detect_takes_the_branch_rotation_on_the_detected_masks():
+    net = tiny_net(det=dict(norm="group", box_score_thresh=0.0), pose=XYZ).eval()
+    images = images_of()
+    out = net.detect(images)
+    assert all(len(d["boxes"]) > 0 for d in out)
+    boxes, labels = [d["boxes"] for d in out], torch.cat([d["labels"] for d in out])
+    with torch.no_grad():
+        pose = net.pose_of_boxes(images, boxes, labels, masks=[d["masks"] for d in out])
+    torch.testing.assert_close(torch.cat([d["rot6d"] for d in out]), pose.rot6d, atol=1e-5, rtol=1e-4)
+    torch.testing.assert_close(torch.cat([d["t_out"] for d in out]), pose.t_out, atol=1e-5, rtol=1e-4)
+    # a network without the branch refuses its state; the ONNX export refuses the branch
+    with pytest.raises(ValueError, match="rotation_source 'xyz_branch'"):
+        tiny_net(det=dict(norm="group")).load_state_dict(net.state_dict(), strict=False)
+    from uni6d.inference.onnx import DetectorGraph
+
+    with pytest.raises(ValueError, match="does not export to ONNX"):
+        DetectorGraph(net)

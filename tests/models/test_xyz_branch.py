@@ -48,6 +48,23 @@ def test_geometry_is_centred_masked_and_independent_of_crop_placement_and_paddin
     assert not torch.allclose(branch.geometry(wide[None], box_a[None]), g[:1], atol=1e-2)
 
 
+def test_the_depth_band_drops_what_a_bleeding_mask_adds_behind_the_object():
+    plain = XYZRotationBranch(2, XYZ_CHANNELS, 2.0, size=16, channels=(8, 8))
+    banded = XYZRotationBranch(2, XYZ_CHANNELS, 2.0, size=16, channels=(8, 8), depth_band_m=0.1)
+    a, box = _crop()
+    bled = a.clone()  # the mask ran onto the table 30 cm behind, along two sides of the patch
+    bled[0, 8:28, 4:10] = 0.9 / 2.0
+    bled[0, 28:34, 4:34] = 0.9 / 2.0
+    bled[1, bled[0] == 0.45] = -0.04
+    bled[2, bled[0] == 0.45] = 0.04
+    clean = plain.geometry(a[None], box[None])
+    assert torch.allclose(banded.geometry(a[None], box[None]), clean)  # nothing far: nothing dropped
+    assert not torch.allclose(plain.geometry(bled[None], box[None]), clean, atol=0.05)  # the centroid moved
+    assert torch.allclose(banded.geometry(bled[None], box[None]), clean, atol=1e-5)
+    with pytest.raises(ValueError, match="depth_band_m >= 0"):
+        XYZRotationBranch(2, XYZ_CHANNELS, 2.0, depth_band_m=-0.1)
+
+
 def test_label_picks_its_class_and_bad_configs_are_refused():
     torch.manual_seed(0)
     branch = XYZRotationBranch(3, ("r", "d", "x", "y"), 2.0, size=16, channels=(8, 8)).eval()
@@ -133,9 +150,10 @@ def test_config_refuses_the_branch_without_its_channels_or_at_feature_level():
 def test_a_posenet_with_the_branch_exports_to_onnx_with_a_dynamic_instance_count(tmp_path):
     from uni6d.inference.onnx import OnnxPoseNet, export_pose_onnx
 
-    cfg = _cfg()
+    cfg = _cfg(xyz_depth_band_m=0.05)  # the band's masking passes export too
     torch.manual_seed(0)
     net = build_pose_model(cfg.model, cfg.input, 2).eval()
+    assert net.xyz_branch.depth_band_m == 0.05
     path = export_pose_onnx(net, tmp_path / "pose.onnx", 48)  # checks 3 random crops against PyTorch
     x = torch.zeros(2, len(net.channels), 48, 56)
     a, box = _crop(48, 56)

@@ -115,11 +115,15 @@ class PoseModelConfig:
         rotation: where the rotation comes from: ``"rt_head"`` (the paper's RT head, from the RoI
             features) or ``"xyz_branch"`` [ours, issue 23] (a small CNN on the crop's centred,
             masked XYZ, :class:`uni6d.models.pose.xyz_branch.XYZRotationBranch`; the RT head
-            keeps the translation). Image level only.
+            keeps the translation). Image-level uni6dv2 (its masked crops) and uni6d (each
+            instance's masked XYZ of the whole frame).
         xyz_size, xyz_channels, xyz_fc_channels, xyz_scale_m: the branch's pooled side, conv
             stage widths, FC width and the metres that map to 1 in its centred points.
         xyz_init: a checkpoint of ``uni6d train --step xyz`` (the branch pre-trained on fresh
             rendered views) to start the branch from; ``""`` = random weights.
+        xyz_depth_band_m: the branch drops the crop's points farther in depth than this from the
+            instance's centroid (metres; 0 = off): robustness to a step-1 mask that bleeds onto
+            what lies behind or in front (:class:`~uni6d.models.pose.xyz_branch.XYZRotationBranch`).
     """
 
     backbone: Backbone = "resnet50"
@@ -147,6 +151,7 @@ class PoseModelConfig:
     xyz_fc_channels: int = ranged(256, ge=1)
     xyz_scale_m: float = ranged(0.1, gt=0)
     xyz_init: str = ""
+    xyz_depth_band_m: float = ranged(0.0, ge=0)
 
     def __post_init__(self) -> None:
         for name, choices in _CHOICES.items():
@@ -392,10 +397,11 @@ class PoseConfig:
                 "model.denoising_level applies to uni6dv2 only (uni6d is feature level by design); "
                 "leave it at 'image' for method uni6d"
             )
-        if self.model.rotation == "xyz_branch" and (self.method != "uni6dv2" or self.model.denoising_level != "image"):
+        if self.model.rotation == "xyz_branch" and self.model.denoising_level != "image":
             raise ValueError(
-                "model.rotation: xyz_branch reads the masked instance crops of image-level uni6dv2; "
-                f"this config has method {self.method!r}, denoising_level {self.model.denoising_level!r}"
+                "model.rotation: xyz_branch reads masked instances (image-level uni6dv2's crops, or uni6d's "
+                f"masked frames); this config has method {self.method!r}, denoising_level "
+                f"{self.model.denoising_level!r}"
             )
         if self.model.rotation == "xyz_branch" and not (self.input.depth and self.input.xy):
             raise ValueError(

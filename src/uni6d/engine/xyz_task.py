@@ -300,8 +300,8 @@ def attach_xyz_branch(pose_checkpoint: str | Path, xyz_checkpoint: str | Path, d
     from it is ``uni6d train --step pose --set model.xyz_init=XYZ_CHECKPOINT``.
 
     Raises:
-        ValueError: either file is not of its step, the step-2 network is not an image-level
-            Uni6Dv2 one, or the two disagree on the classes or the depth divisor.
+        ValueError: either file is not of its step, the step-2 network is neither an image-level
+            Uni6Dv2 one nor a Uni6D one, or the two disagree on the classes or the depth divisor.
     """
     from uni6d.engine.checkpoint import load_checkpoint  # noqa: PLC0415 (kept local: a tool, not the loop)
 
@@ -317,8 +317,8 @@ def attach_xyz_branch(pose_checkpoint: str | Path, xyz_checkpoint: str | Path, d
             f"{xyz['extra_state']['class_ids']} (xyz)"
         )
     model = dict(pose["config"]["model"])
-    if pose["config"].get("method") != "uni6dv2" or model.get("denoising_level", "image") != "image":
-        raise ValueError(f"{pose_checkpoint}: the XYZ branch joins image-level uni6dv2 networks only")
+    if pose["config"].get("method") not in ("uni6dv2", "uni6d") or model.get("denoising_level", "image") != "image":
+        raise ValueError(f"{pose_checkpoint}: the XYZ branch joins image-level uni6dv2 and uni6d networks only")
     divisors = (pose["config"]["input"]["depth_divisor"], xyz["config"]["input"]["depth_divisor"])
     if divisors[0] != divisors[1]:
         raise ValueError(

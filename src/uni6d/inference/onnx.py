@@ -215,6 +215,11 @@ class DetectorGraph(nn.Module):
         self.detector = net.detector if self.pose_heads else net
         if self.detector.transform.min_size != 0:
             raise ValueError("only native-resolution detectors (model.min_size: 0) export to ONNX")
+        if getattr(net, "xyz_branch", None) is not None:
+            raise ValueError(
+                "a Uni6D network with model.rotation xyz_branch does not export to ONNX: its branch reads "
+                "the masks pasted into the frame, which the graph does not compute; run it with --backend torch"
+            )
 
     def forward(self, image: Tensor) -> tuple[Tensor, ...]:
         from torchvision.models.detection.image_list import ImageList

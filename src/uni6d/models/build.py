@@ -261,6 +261,7 @@ def build_xyz_branch(
         channels=m.xyz_channels,
         fc_channels=m.xyz_fc_channels,
         scale_m=m.xyz_scale_m,
+        depth_band_m=m.xyz_depth_band_m,
     )
 
 
@@ -331,13 +332,20 @@ def build_uni6d_model(
         raise ValueError(f"detector_cfg.backbone must be one of {SEG_BACKBONES}, got {detector_cfg.backbone!r}")
     detector = _detector(detector_cfg, channels, pose_channel_normalisation(channels), num_classes)
     width = detector_cfg.fpn_channels
-    return Uni6DNet(
+    model = Uni6DNet(
         detector=detector,
         roi_pool=_roi_pool(pose_cfg),
         rt_head=_rt_head(pose_cfg, width, num_classes),
         abc_head=_abc_head(pose_cfg, width, num_classes),
         translation_mode=pose_cfg.translation,
+        # built last: the seeded initial weights of the other parts stay those of before
+        xyz_branch=build_xyz_branch(pose_cfg, channels, _depth_divisor(input_spec_or_channels), num_classes)
+        if pose_cfg.rotation == "xyz_branch"
+        else None,
     )
+    if model.xyz_branch is not None and pose_cfg.xyz_init:
+        load_xyz_branch(model.xyz_branch, pose_cfg.xyz_init)
+    return model
 
 
 # --------------------------------------------------------------------------------------------

@@ -31,6 +31,14 @@ Coordinates
     transform keeps the native resolution and the pyramid is in input pixels; with a resize,
     boxes are mapped to the transformed size before pooling and detections are mapped back.
 
+Rotation [ours, issue 23]
+    With ``xyz_branch`` (``model.rotation: xyz_branch``) the rotation comes from the XYZ rotation
+    branch, as in Uni6Dv2's step 2, the RT head keeping the translation. Uni6D has no crops: the
+    branch reads each instance's masked ``d, x, y`` of the whole frame over its box
+    (:meth:`~uni6d.models.pose.xyz_branch.XYZRotationBranch.forward_frames`), with the GT masks in
+    training, the detector's own masks (probability > 0.5) at inference, and given masks for
+    given boxes (:meth:`Uni6DNet.pose_of_boxes`).
+
 Translation
     ``t_out`` is metres, camera frame: t itself (``"absolute"``, Uni6D's) or its residual to the
     centroid of the instance's masked valid XYZ (``"centroid_residual"`` [ours]; the caller
@@ -60,6 +68,7 @@ from uni6d.models.pose.network import (
     check_pose_parts,
 )
 from uni6d.models.pose.output import PoseOutput
+from uni6d.models.pose.xyz_branch import XYZ_CHANNELS, XYZRotationBranch
 from uni6d.models.segmentation.maskrcnn import RGBDMaskRCNN, require_mode
 
 if TYPE_CHECKING:
@@ -85,6 +94,9 @@ class Uni6DNet(nn.Module):
         rt_head: the class-specific rotation + translation head (:class:`RTHead`).
         abc_head: the abc head, or None.
         translation_mode: what ``rt_head``'s translation means (``TRANSLATION_MODES``).
+        xyz_branch: [ours] the rotation from each instance's masked XYZ
+            (:class:`~uni6d.models.pose.xyz_branch.XYZRotationBranch`, built over this network's
+            input channels); it replaces the RT head's rotation. None: the RT head's.
 
     Use :meth:`losses` to train (``model.train()``), :meth:`detect` to infer (``model.eval()``)
     and :meth:`pose_of_boxes` for poses of given boxes (either mode).
@@ -97,6 +109,7 @@ class Uni6DNet(nn.Module):
         rt_head: RTHead,
         abc_head: AbcHead | None,
         translation_mode: str = "absolute",
+        xyz_branch: XYZRotationBranch | None = None,
     ) -> None:
         super().__init__()
         for name, value, cls in (
@@ -120,13 +133,29 @@ class Uni6DNet(nn.Module):
                     f"{name} takes {_in_channels(head)}-channel RoI features, the detector's FPN gives {width}"
                 )
         check_pose_parts(roi_pool, rt_head, translation_mode)
+        if xyz_branch is not None:
+            if not isinstance(xyz_branch, XYZRotationBranch):
+                raise TypeError(f"xyz_branch must be an XYZRotationBranch or None, got {type(xyz_branch).__name__}")
+            if xyz_branch.num_classes != k:
+                raise ValueError(f"xyz_branch has {xyz_branch.num_classes} classes, the detector {k}")
+            reads = tuple(detector.channels[i] for i in xyz_branch.input_index if i < len(detector.channels))
+            if reads != XYZ_CHANNELS:
+                raise ValueError(
+                    f"xyz_branch must read the channels {XYZ_CHANNELS} of this network's input, reads {reads}"
+                )
         self.detector = detector
         self.roi_pool = roi_pool
         self.rt_head = rt_head
         self.abc_head = abc_head
         self._translation_mode = translation_mode
+        self.xyz_branch = xyz_branch
 
     # ---------------------------------------------------------------- properties
+    @property
+    def rotation_source(self) -> str:
+        """``"rt_head"`` or ``"xyz_branch"`` (``model.rotation``)."""
+        return "rt_head" if self.xyz_branch is None else "xyz_branch"
+
     @property
     def channels(self) -> tuple[str, ...]:
         """The C input channel names (``InputSpec.channels`` order)."""
@@ -172,11 +201,12 @@ class Uni6DNet(nn.Module):
         """
         require_mode(self, True, "Uni6DNet.losses", "model.detect(...) / model.pose_of_boxes(...)")
         det = self.detector
-        # boxes and masks are resized with the image
+        # the branch reads the frames as given; the detector resizes boxes and masks with the image
+        rot6d = self._branch_rot6d(images, targets)
         image_list, targets, pyramid = det.features(images, targets, require_targets=True)
         _, detector_losses = det.heads(image_list, pyramid, targets)
         labels = torch.cat([t["labels"] for t in targets])
-        return detector_losses, self._pose_heads(pyramid, [t["boxes"] for t in targets], labels)
+        return detector_losses, self._pose_heads(pyramid, [t["boxes"] for t in targets], labels, rot6d=rot6d)
 
     def forward(self, images: list[Tensor], targets: list[dict[str, Tensor]]) -> tuple[dict[str, Tensor], PoseOutput]:
         """Same as :meth:`losses`; ``forward`` exists so ``DistributedDataParallel(model)(images,
@@ -185,7 +215,12 @@ class Uni6DNet(nn.Module):
 
     # ---------------------------------------------------------------- poses of given boxes
     def pose_of_boxes(
-        self, images: list[Tensor], boxes: Sequence[Tensor], labels: Tensor, with_aux: bool = True
+        self,
+        images: list[Tensor],
+        boxes: Sequence[Tensor],
+        labels: Tensor,
+        with_aux: bool = True,
+        masks: Sequence[Tensor] | None = None,
     ) -> PoseOutput:
         """Poses of given boxes (e.g. oracle GT boxes at test time), either mode, no detector heads.
 
@@ -194,6 +229,8 @@ class Uni6DNet(nn.Module):
             boxes: B tensors (k_i, 4) float, xyxy in each input's own pixels (``aligned=True``).
             labels: (sum k_i,) int64 classes in 1..K, in the order of the boxes.
             with_aux: run the abc head (a training loss; inference passes False).
+            masks: B tensors (k_i, H_i, W_i), the instance masks: needed with ``xyz_branch``
+                (ignored without it).
 
         Returns:
             A :class:`PoseOutput` of R = sum k_i RoIs, image 0's first. Gradients flow in
@@ -202,6 +239,15 @@ class Uni6DNet(nn.Module):
         det = self.detector
         det.check_images(images)  # before the boxes, whose check counts the images
         check_boxes_and_labels(boxes, labels, len(images), self.num_classes)
+        rot6d = None
+        if self.xyz_branch is not None:
+            if masks is None or len(masks) != len(images):
+                raise ValueError("pose_of_boxes: a network with model.rotation xyz_branch needs masks, one per image")
+            for i, (m, b, img) in enumerate(zip(masks, boxes, images)):
+                if not isinstance(m, Tensor) or tuple(m.shape) != (len(b), *img.shape[-2:]):
+                    got = tuple(m.shape) if isinstance(m, Tensor) else type(m).__name__
+                    raise ValueError(f"masks[{i}] must be ({len(b)}, {img.shape[-2]}, {img.shape[-1]}), got {got}")
+            rot6d = self.xyz_branch.forward_frames(images, boxes, masks, labels)
         image_list, _, pyramid = det.features(images)
         scaled = [
             b.to(image_list.tensors.dtype)
@@ -209,7 +255,7 @@ class Uni6DNet(nn.Module):
             else resize_boxes(b.to(image_list.tensors.dtype), list(img.shape[-2:]), list(size))
             for b, img, size in zip(boxes, images, image_list.image_sizes)
         ]
-        return self._pose_heads(pyramid, scaled, labels, with_aux)
+        return self._pose_heads(pyramid, scaled, labels, with_aux, rot6d=rot6d)
 
     # ---------------------------------------------------------------- inference
     @torch.no_grad()
@@ -282,7 +328,7 @@ class Uni6DNet(nn.Module):
             require_mode(self, False, "Uni6DNet.estimate")
             (pose,) = self._detect([image])
             return pose
-        return self.pose_of_boxes([image], [instances.boxes_crop], labels, with_aux=False)
+        return self.pose_of_boxes([image], [instances.boxes_crop], labels, with_aux=False, masks=[instances.masks_crop])
 
     # ---------------------------------------------------------------- parts
     def _detect(self, images: list[Tensor]) -> list[PoseOutput]:
@@ -294,18 +340,38 @@ class Uni6DNet(nn.Module):
         labels = torch.cat([d["labels"] for d in detections])
         pose = self._pose_heads(pyramid, [d["boxes"] for d in detections], labels, with_aux=False)
         found = det.postprocess(detections, image_list, images)
+        if self.xyz_branch is not None:  # on the frames as given, with the masks the detector found
+            masks = [d["masks"].reshape(len(d["boxes"]), *img.shape[-2:]) for d, img in zip(found, images)]
+            rot6d = self.xyz_branch.forward_frames(images, [d["boxes"] for d in found], masks, labels)
+            pose = PoseOutput.from_heads(rot6d, pose.t_out, self.translation_mode, pose.features)
         per_image = pose.split([int(d["boxes"].shape[0]) for d in detections])
         return [
             dataclasses.replace(p, labels=d["labels"], scores=d["scores"], boxes=d["boxes"], masks=d["masks"])
             for p, d in zip(per_image, found)
         ]
 
+    def _branch_rot6d(self, images: list[Tensor], targets: list[dict[str, Tensor]]) -> Tensor | None:
+        """The branch's rotations of the targets' instances (None without a branch)."""
+        if self.xyz_branch is None:
+            return None
+        labels = torch.cat([t["labels"] for t in targets])
+        return self.xyz_branch.forward_frames(
+            images, [t["boxes"] for t in targets], [t["masks"] for t in targets], labels
+        )
+
     def _pose_heads(
-        self, pyramid: Mapping[str, Tensor], boxes: Sequence[Tensor], labels: Tensor, with_aux: bool = True
+        self,
+        pyramid: Mapping[str, Tensor],
+        boxes: Sequence[Tensor],
+        labels: Tensor,
+        with_aux: bool = True,
+        rot6d: Tensor | None = None,
     ) -> PoseOutput:
-        """RoIAlign over ``boxes`` (pyramid coordinates) -> RT and (``with_aux``) abc heads."""
+        """RoIAlign over ``boxes`` (pyramid coordinates) -> RT and (``with_aux``) abc heads; a
+        given ``rot6d`` (the branch's) replaces the RT head's rotation."""
         features = self.roi_pool(pyramid, boxes)
-        rot6d, t_out = self.rt_head(features, labels)
+        rt_rot6d, t_out = self.rt_head(features, labels)
+        rot6d = rt_rot6d if rot6d is None else rot6d
         abc = None if self.abc_head is None or not with_aux else self.abc_head(features, labels)
         return PoseOutput.from_heads(rot6d, t_out, self.translation_mode, features, abc=abc)
 
@@ -317,7 +383,13 @@ class Uni6DNet(nn.Module):
             "channels": list(self.channels),
             "num_classes": self.num_classes,
             "translation_mode": self.translation_mode,
+            "rotation_source": self.rotation_source,
         }
 
     def set_extra_state(self, state: Any) -> None:
-        check_extra_state("Uni6DNet", state, self.get_extra_state(), ("channels", "num_classes", "translation_mode"))
+        check_extra_state(
+            "Uni6DNet",
+            state,
+            self.get_extra_state(),
+            ("channels", "num_classes", "translation_mode", "rotation_source"),
+        )

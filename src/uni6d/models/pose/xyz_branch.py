@@ -13,7 +13,10 @@ training and inference share it exactly (:meth:`XYZRotationBranch.geometry`):
 1. camera-frame X, Y (the ``x``, ``y`` channels, metres) and Z (``d`` x ``depth_divisor``) of
    the instance crop, whose pixels outside the instance mask are 0 (image-level crops);
 2. the mask ``Z > 0``, the masked centroid of the points, and the points minus it, divided by
-   ``scale_m`` (the size of the objects: the values then lie in about [-1, 1]);
+   ``scale_m`` (the size of the objects: the values then lie in about [-1, 1]); with
+   ``depth_band_m`` > 0, the points whose depth lies farther than that from the centroid's are
+   dropped and the centroid taken again, twice (a step-1 mask that bleeds onto the table or the
+   object behind; means, not a median, so that the ONNX export keeps working);
 3. ``roi_align`` of ``(Xc, Yc, Zc, mask)`` over the instance box (``boxes``, expanded by
    ``box_expand`` about its centre) to ``size x size``: the crop's size, padding and placement
    drop out.
@@ -29,6 +32,7 @@ Why by hand: no library ships a rotation regressor over masked XYZ crops; the pa
 
 from __future__ import annotations
 
+import math
 from collections.abc import Sequence
 
 import torch
@@ -58,6 +62,8 @@ class XYZRotationBranch(nn.Module):
         fc_channels: the width of the FC layer.
         scale_m: metres that map to 1.0 in the centred points (about an object's size).
         box_expand: the pooled box is the instance box grown by this fraction of its side.
+        depth_band_m: drop the points farther in depth than this from the instance's centroid
+            (metres; 0 = keep every masked point, as the views train it).
     """
 
     def __init__(
@@ -71,6 +77,7 @@ class XYZRotationBranch(nn.Module):
         fc_channels: int = 256,
         scale_m: float = 0.1,
         box_expand: float = 0.15,
+        depth_band_m: float = 0.0,
     ) -> None:
         super().__init__()
         check_int(num_classes, "num_classes", 1)
@@ -88,15 +95,17 @@ class XYZRotationBranch(nn.Module):
                 f"the XYZ rotation branch reads the input channels {XYZ_CHANNELS}; the input has no {missing} "
                 f"(channels {input_channels}): switch on input.depth and input.xy"
             )
-        if not depth_divisor > 0 or not scale_m > 0 or not box_expand >= 0:
+        if not depth_divisor > 0 or not scale_m > 0 or not box_expand >= 0 or not depth_band_m >= 0:
             raise ValueError(
-                f"depth_divisor and scale_m must be > 0 and box_expand >= 0, got {depth_divisor}, {scale_m}, {box_expand}"
+                "depth_divisor and scale_m must be > 0, box_expand and depth_band_m >= 0, got "
+                f"{depth_divisor}, {scale_m}, {box_expand}, {depth_band_m}"
             )
         self.num_classes = int(num_classes)
         self.size = int(size)
         self.depth_divisor = float(depth_divisor)
         self.scale_m = float(scale_m)
         self.box_expand = float(box_expand)
+        self.depth_band_m = float(depth_band_m)
         self.input_index = tuple(input_channels.index(c) for c in XYZ_CHANNELS)
         layers: list[nn.Module] = []
         width = 4
@@ -116,12 +125,23 @@ class XYZRotationBranch(nn.Module):
             boxes: (N, 4) float, one instance box per image, its pixels (``aligned=True`` convention).
         """
         d_i, x_i, y_i = self.input_index
-        images = images.float()
-        z = images[:, d_i] * self.depth_divisor
+        return self.geometry_dxy(images[:, [d_i, x_i, y_i]], boxes)
+
+    def geometry_dxy(self, dxy: Tensor, boxes: Tensor) -> Tensor:
+        """:meth:`geometry` of images that hold only the ``d``, ``x``, ``y`` channels, in that order."""
+        dxy = dxy.float()
+        z = dxy[:, 0] * self.depth_divisor
         mask = (z > 0).float()
-        xyz = torch.stack([images[:, x_i], images[:, y_i], z], 1) * mask[:, None]
-        count = mask.sum((1, 2)).clamp_min(1.0)
-        centroid = xyz.sum((2, 3)) / count[:, None]
+        points = torch.stack([dxy[:, 1], dxy[:, 2], z], 1) * mask[:, None]
+        xyz = points
+        centroid = xyz.sum((2, 3)) / mask.sum((1, 2)).clamp_min(1.0)[:, None]
+        if self.depth_band_m > 0:
+            valid = mask
+            for _ in range(2):  # each pass from all the points: one that a far centroid dropped comes back
+                near = ((z - centroid[:, 2, None, None]).abs() <= self.depth_band_m).float()
+                mask = valid * near
+                xyz = points * near[:, None]
+                centroid = xyz.sum((2, 3)) / mask.sum((1, 2)).clamp_min(1.0)[:, None]
         centred = (xyz - centroid[:, :, None, None]) * mask[:, None] / self.scale_m
         grown = _grow(boxes.float(), self.box_expand)
         # the image index of each box as a cumulative sum, not arange(len): the ONNX export keeps N dynamic
@@ -140,6 +160,43 @@ class XYZRotationBranch(nn.Module):
         """
         return self.from_geometry(self.geometry(images, boxes), labels)
 
+    def forward_frames(
+        self, images: Sequence[Tensor], boxes: Sequence[Tensor], masks: Sequence[Tensor], labels: Tensor
+    ) -> Tensor:
+        """(R, 6) the 6D rotation of instances of whole frames, each given by a box and a mask
+        (the Uni6D baseline, which has no crops): the same as :meth:`forward` on masked crops.
+
+        Each instance's window (its box grown by ``box_expand``, in whole pixels, inside the
+        image) is cut out of the frame's ``d, x, y`` and masked, the windows are padded to one
+        size with zeros (off the mask, which changes nothing) and the box moved into its window.
+
+        Args:
+            images: B tensors (C, H_i, W_i) natural units, channels as ``input_channels``.
+            boxes: B tensors (n_i, 4) float xyxy in each image's pixels.
+            masks: B tensors (n_i, H_i, W_i), the instance masks (bool, 0/1, or probabilities:
+                a pixel is the instance's where the value is > 0.5).
+            labels: (sum n_i,) int64 in 1..K, in the order of the boxes.
+        """
+        index = list(self.input_index)
+        crops, shifted = [], []
+        for image, frame_boxes, frame_masks in zip(images, boxes, masks):
+            height, width = image.shape[-2:]
+            dxy = image[index].float()
+            for box, mask in zip(frame_boxes.float(), frame_masks):
+                g = _grow(box[None], self.box_expand)[0].tolist()
+                x0, y0 = min(max(int(math.floor(g[0])), 0), width - 1), min(max(int(math.floor(g[1])), 0), height - 1)
+                x1, y1 = max(min(int(math.ceil(g[2])), width), x0 + 1), max(min(int(math.ceil(g[3])), height), y0 + 1)
+                inside = (mask[y0:y1, x0:x1].float() > 0.5).to(dxy.dtype)
+                crops.append(dxy[:, y0:y1, x0:x1] * inside)
+                shifted.append(box - box.new_tensor([x0, y0, x0, y0]))
+        if not crops:
+            return self.rot.weight.new_zeros((0, 6))
+        h, w = max(c.shape[1] for c in crops), max(c.shape[2] for c in crops)
+        stack = crops[0].new_zeros((len(crops), 3, h, w))
+        for i, c in enumerate(crops):
+            stack[i, :, : c.shape[1], : c.shape[2]] = c
+        return self.from_geometry(self.geometry_dxy(stack, torch.stack(shifted)), labels)
+
     def from_geometry(self, geometry: Tensor, labels: Tensor) -> Tensor:
         """(N, 6) from the pooled :meth:`geometry` (the pre-training runs on it directly)."""
         out = self.rot(self.fc(self.convs(geometry.to(self.rot.weight.dtype))))
@@ -149,7 +206,7 @@ class XYZRotationBranch(nn.Module):
     def extra_repr(self) -> str:
         return (
             f"num_classes={self.num_classes}, size={self.size}, depth_divisor={self.depth_divisor}, "
-            f"scale_m={self.scale_m}, box_expand={self.box_expand}"
+            f"scale_m={self.scale_m}, box_expand={self.box_expand}, depth_band_m={self.depth_band_m}"
         )
 
 
