@@ -99,3 +99,23 @@ def test_bad_arguments_are_refused(tiny_data):
         RotationViewSet(source, sorted(models), 0)
     with pytest.raises(ValueError, match="lack the source's obj_ids"):
         RotationViewSet(source, sorted(models)[:1], 3)
+
+
+def test_object_weights_set_how_often_each_object_is_drawn(tiny_data):
+    frames = open_dataset(tiny_data, split="train_pbr")
+    first = frames.load_frame(frames.frame_ids()[0])
+    models = frames.models()
+    ids = sorted(models)[:2]
+    cfg = RotationViewConfig(occluder_p=0.0, mask_jitter_p=0.0, fill="none", short_sides=(32,), max_long=48)
+    make = functools.partial(RotationViewSource, models, ids, first.K, first.width, first.height, cfg)
+    weighted, plain = make(obj_weights=[1.0, 9.0]), make()
+    drawn = [weighted.view(np.random.default_rng(i)).obj_id for i in range(100)]
+    assert 75 <= drawn.count(ids[1]) <= 100  # 90 expected; binomial sd 3
+    uniform = [plain.view(np.random.default_rng(i)).obj_id for i in range(100)]
+    assert 30 <= uniform.count(ids[1]) <= 70
+    # no weights draws as before weights existed: the same views as a source built without them
+    again = make(obj_weights=None).view(np.random.default_rng(7))
+    np.testing.assert_array_equal(again.images, plain.view(np.random.default_rng(7)).images)
+    for bad in ([1.0], [1.0, 0.0], [1.0, float("nan")]):
+        with pytest.raises(ValueError, match="obj_weights must be 2 numbers > 0"):
+            make(obj_weights=bad)

@@ -313,6 +313,10 @@ class XYZPretrainConfig:
         eval_views: the held-out views (a fixed seed, drawn like the training views).
         num_workers: data-loader processes rendering the views.
         n_points: model points of the rotation-only loss (farthest-point sample).
+        symmetric_weight: how often an object with listed symmetries is drawn, relative to one
+            without (1 = every object alike). Symmetric objects have fewer rotations to tell
+            apart and learn first (docs/benchmarks.md); 0.25 gives the 3 non-symmetric `lite`
+            objects 75 % of the views instead of 43 %. The held-out views stay uniform.
     """
 
     max_iters: int = ranged(20000, ge=1)
@@ -326,6 +330,7 @@ class XYZPretrainConfig:
     eval_views: int = ranged(700, ge=1)
     num_workers: int = ranged(1, ge=0)
     n_points: int = ranged(128, ge=3)
+    symmetric_weight: float = ranged(1.0, gt=0)
 
     def __post_init__(self) -> None:
         check_ranges(self)

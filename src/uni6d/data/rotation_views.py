@@ -114,10 +114,11 @@ class RotationViewSource:
 
     Args:
         models: {obj_id: ObjectModel} with faces, model frame in metres.
-        obj_ids: the classes drawn (uniformly); occluders are drawn from them too.
+        obj_ids: the classes drawn; occluders are drawn from them too (uniformly).
         K, width, height: the dataset's camera (the placement and the crop's scale come from it).
         cfg: the draws.
         depth_noise: the sensor model ``(depth_m, K, rng) -> depth_m``, or None for clean depth.
+        obj_weights: one weight > 0 per obj_id, how often each is drawn (None: uniformly).
 
     The renderer opens lazily in the process that first renders (each DataLoader worker has its
     own); the source pickles without it.
@@ -132,10 +133,18 @@ class RotationViewSource:
         height: int,
         cfg: RotationViewConfig = RotationViewConfig(),
         depth_noise: DepthNoise | None = None,
+        obj_weights: Sequence[float] | None = None,
     ) -> None:
         obj_ids = tuple(int(c) for c in obj_ids)
         if not obj_ids:
             raise ValueError("obj_ids must name at least one object")
+        if obj_weights is not None:
+            obj_weights = np.asarray(obj_weights, dtype=np.float64)
+            if obj_weights.shape != (len(obj_ids),) or not np.all(np.isfinite(obj_weights) & (obj_weights > 0)):
+                raise ValueError(
+                    f"obj_weights must be {len(obj_ids)} numbers > 0, one per obj_id, got {obj_weights.tolist()}"
+                )
+            obj_weights = obj_weights / obj_weights.sum()
         for obj_id in obj_ids:
             model = models.get(obj_id)
             if model is None or model.faces is None:
@@ -154,6 +163,7 @@ class RotationViewSource:
         self.width, self.height = int(width), int(height)
         self.cfg = cfg
         self.depth_noise = depth_noise
+        self.obj_weights = obj_weights
         rng = np.random.default_rng(0)
         self._points = {
             c: m.vertices[rng.choice(len(m.vertices), min(_PROJECTED_POINTS, len(m.vertices)), replace=False)]
@@ -200,7 +210,10 @@ class RotationViewSource:
         """One view (module docstring)."""
         c = self.cfg
         renderer = self._render_engine()
-        obj_id = self.obj_ids[int(rng.integers(len(self.obj_ids)))]
+        if self.obj_weights is None:  # (the draw of every run before obj_weights: same views)
+            obj_id = self.obj_ids[int(rng.integers(len(self.obj_ids)))]
+        else:
+            obj_id = self.obj_ids[int(rng.choice(len(self.obj_ids), p=self.obj_weights))]
         model = self.models[obj_id]
         R = draw_rotation(rng, c.tabletop_p, c.tilt_deg, c.elevation_deg)
         z = float(rng.uniform(*c.distance_m))

@@ -203,20 +203,24 @@ def run_xyz_training(
     models = frames.models()
     class_ids = tuple(int(c) for c in (cfg.data.obj_ids or frames.info.obj_ids))
     first = frames.load_frame(frames.frame_ids()[0])
-    source = RotationViewSource(
-        models,
-        class_ids,
-        first.K,
-        first.width,
-        first.height,
-        view_config(cfg),
-        depth_noise=depth_noise if cfg.render.sensor_noise else None,
-    )
     p = cfg.xyz_pretrain
-    train_set = RotationViewSet(source, class_ids, p.views_per_epoch, seed=cfg.train.seed)
-    held_out = RotationViewSet(source, class_ids, p.eval_views, seed=cfg.train.seed + _EVAL_SEED_OFFSET, fixed=True)
-    views = [held_out[i] for i in range(len(held_out))]
     symmetric = frames.info.symmetric() if frames.info.symmetric_ids else ()
+
+    def source(weights: list[float] | None) -> RotationViewSource:
+        noise = depth_noise if cfg.render.sensor_noise else None
+        return RotationViewSource(
+            models, class_ids, first.K, first.width, first.height, view_config(cfg), noise, obj_weights=weights
+        )
+
+    weights = None
+    if p.symmetric_weight != 1.0:
+        weights = [p.symmetric_weight if c in set(symmetric) else 1.0 for c in class_ids]
+    train_set = RotationViewSet(source(weights), class_ids, p.views_per_epoch, seed=cfg.train.seed)
+    held_out = RotationViewSet(
+        source(None), class_ids, p.eval_views, seed=cfg.train.seed + _EVAL_SEED_OFFSET, fixed=True
+    )
+    views = [held_out[i] for i in range(len(held_out))]  # every object alike, whatever the training draws
+    held_out.source.close()
     objects = RotationObjects.from_models(models, class_ids, p.n_points, symmetric)
     names = [frames.info.obj_names.get(c) or models[c].name for c in class_ids]
     torch.manual_seed(cfg.train.seed)
