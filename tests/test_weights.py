@@ -44,7 +44,7 @@ def published():
 
 
 def test_published_weights_hold_no_machine_path(published):
-    assert sorted(published) == ["seg_lite.pth", "uni6d_lite.pth", "uni6dv2_lite.pth"]
+    assert sorted(published) == ["seg_lite.pth", "uni6d_lite.pth", "uni6dv2_lite.pth", "xyz_lite.pth"]
     for name, ckpt in published.items():
         assert not {"optimizer", "scheduler", "rng"} & set(ckpt), name
         found = [(w, v) for w, v in _strings({k: v for k, v in ckpt.items() if k != "model"}) if _machine_path(v)]
@@ -60,6 +60,41 @@ def test_published_weights_hold_no_machine_path(published):
             assert 0.09 < o["diameter"] < 0.16 and 100 <= len(o["points"]) <= 300
             lo, size = np.array(o["bbox_min"]), np.array(o["bbox_size"])
             assert (o["points"].numpy() >= lo - 1e-4).all() and (o["points"].numpy() <= lo + size + 1e-4).all()
+
+
+def test_the_published_xyz_branch_rotates_with_its_views(published, tiny_data):
+    """weights/xyz_lite.pth, the XYZ branch pre-trained with lite_xyz (docs/benchmarks.md): it loads
+    into the preset's branch, and on fresh views (another seed than its held-out ones) of the
+    non-symmetric objects its rotations follow the GT, far from any one rotation per class."""
+    from uni6d.apps.demo import sensor_depth_noise
+    from uni6d.config import PoseConfig, load_config
+    from uni6d.data import open_dataset
+    from uni6d.data.rotation_views import RotationViewSet, RotationViewSource, rotation_collate
+    from uni6d.engine.xyz_task import view_config
+    from uni6d.geometry.rotations import rotation_6d_to_matrix
+    from uni6d.metrics import rotation_error_deg
+    from uni6d.models.build import build_xyz_branch, load_xyz_branch
+    from uni6d.models.pose.xyz_branch import XYZ_CHANNELS
+
+    ckpt = published["xyz_lite.pth"]
+    assert ckpt["extra_state"]["task"] == "xyz" and ckpt["extra_state"]["class_ids"] == [1, 2, 3, 4, 5, 6, 7]
+    cfg = load_config(PoseConfig, "pose", "lite_xyz")
+    branch = build_xyz_branch(cfg.model, XYZ_CHANNELS, cfg.input.depth_divisor, 7)
+    load_xyz_branch(branch, WEIGHTS / "xyz_lite.pth")
+    frames = open_dataset(tiny_data, split="train_pbr")  # the tiny set has the lite objects and camera
+    first = frames.load_frame(frames.frame_ids()[0])
+    hard = [2, 3, 5]  # duck, mug, bunny
+    source = RotationViewSource(
+        frames.models(), hard, first.K, first.width, first.height, view_config(cfg), sensor_depth_noise(cfg)
+    )
+    views = RotationViewSet(source, list(range(1, 8)), 60, seed=424242, fixed=True)
+    batch = rotation_collate([views[i] for i in range(len(views))])
+    with torch.no_grad():
+        R = rotation_6d_to_matrix(branch.eval()(batch["images"], batch["boxes"], batch["labels"]).double())
+    errors = np.array([rotation_error_deg(r.numpy(), g.double().numpy()) for r, g in zip(R, batch["R"])])
+    # one rotation per class scores ~120 deg on these uniform draws; the branch must be far below
+    assert np.median(errors) < 75.0, np.median(errors)
+    assert (errors < 30.0).mean() > 0.2  # a rotation at random: 0.75 % under 30 deg
 
 
 def test_the_machine_path_check_catches_what_the_old_weights_held():
