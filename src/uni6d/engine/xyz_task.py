@@ -225,11 +225,12 @@ def run_xyz_training(
     names = [frames.info.obj_names.get(c) or models[c].name for c in class_ids]
     torch.manual_seed(cfg.train.seed)
     model: XYZRotationBranch = build_xyz_branch(cfg.model, XYZ_CHANNELS, cfg.input.depth_divisor, len(class_ids))
-    if cfg.model.xyz_init and not resume:
+    views_before = 0
+    if cfg.model.xyz_init:
         # a warm start from an earlier branch (e.g. weights/xyz_lite.pth, or a run lost with its
         # machine): its weights, a new optimiser and schedule; --resume continues a run exactly
-        load_xyz_branch(model, cfg.model.xyz_init)
-    views_before = _views_seen_by(cfg.model.xyz_init) if cfg.model.xyz_init else 0
+        # (its own weights replace these), and the curve counts the views of both
+        views_before = _views_seen_by(load_xyz_branch(model, cfg.model.xyz_init))
     epochs = -(-p.max_iters * p.batch_size // p.views_per_epoch)
     optim = OptimConfig(
         optimizer="adamw",
@@ -280,12 +281,9 @@ def run_xyz_training(
     )
 
 
-def _views_seen_by(path: str | Path) -> int:
-    """How many views the branch in ``path`` (a ``--step xyz`` checkpoint) was trained on, its warm
-    starts' included (read after :func:`~uni6d.models.build.load_xyz_branch` has checked the file)."""
-    from uni6d.engine.checkpoint import load_checkpoint  # noqa: PLC0415 (kept local: a tool, not the loop)
-
-    ckpt = load_checkpoint(path)
+def _views_seen_by(ckpt: Mapping) -> int:
+    """How many views the branch of ``ckpt`` (a ``--step xyz`` checkpoint, as
+    :func:`~uni6d.models.build.load_xyz_branch` read it) was trained on, its warm starts' included."""
     batch = ((ckpt.get("config") or {}).get("xyz_pretrain") or {}).get("batch_size", 0)
     return int(ckpt["extra_state"].get("views_before", 0)) + int(ckpt.get("iteration", 0)) * int(batch)
 

@@ -265,8 +265,9 @@ def build_xyz_branch(
     )
 
 
-def load_xyz_branch(branch: XYZRotationBranch, path: str | Path) -> None:
-    """Load the branch weights of a ``uni6d train --step xyz`` checkpoint into ``branch``.
+def load_xyz_branch(branch: XYZRotationBranch, path: str | Path) -> dict:
+    """Load the branch weights of a ``uni6d train --step xyz`` checkpoint into ``branch``; returns
+    the checkpoint read (its config, iteration and extra state, for a caller that needs them).
 
     Raises:
         ValueError: the file is no such checkpoint, or its branch has another shape.
@@ -288,6 +289,7 @@ def load_xyz_branch(branch: XYZRotationBranch, path: str | Path) -> None:
         branch.load_state_dict(ckpt["model"])
     except RuntimeError as e:
         raise ValueError(f"model.xyz_init: {path} holds a branch of another shape ({str(e).splitlines()[0]})") from None
+    return ckpt
 
 
 # --------------------------------------------------------------------------------------------
