@@ -20,8 +20,10 @@ install: $(VENV)/.installed
 demo: install
 	$(VENV)/bin/uni6d demo --out outputs/demo
 
+# one worker per core (pytest-xdist; each test file on one worker, so its module fixtures are built
+# once), each with its share of the threads (tests/conftest.py)
 test: install
-	$(PY) -m pytest --durations=15
+	$(PY) -m pytest -n auto --dist loadfile --durations=15
 
 # the formatter, the import sorter and pyflakes (ruff, configured in pyproject.toml) in check mode;
 # CI runs it

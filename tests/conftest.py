@@ -2,7 +2,8 @@
 
 The tiny generated dataset and the networks trained on it for a few steps are what most
 end-to-end tests read (train, evaluate, predict, export, ONNX, live). Building them once per
-session instead of once per module saves about two minutes of the suite on 2 CPU cores. They are
+session (once per pytest-xdist worker) instead of once per module saves about two minutes of the
+suite on 2 CPU cores. They are
 read-only by convention: a test that changes a run copies it first (``shutil.copytree``).
 
 Tests that train to a measured quality (overfitting, probes) carry the ``training`` marker;
@@ -17,9 +18,18 @@ for the ``reference`` fixture or calls :func:`reference_path` (module level: :da
 
 from __future__ import annotations
 
+import os
 from pathlib import Path
 
 import pytest
+
+# `make test` runs the suite in one process per core (pytest-xdist, ``-n auto --dist loadfile``).
+# Each worker gets its share of the cores for PyTorch's, OpenMP's and MKL's threads (and the
+# processes its tests start inherit it), so the workers do not oversubscribe the machine; a
+# thread count set by the caller (``make test-threads``) is kept.
+_WORKERS = int(os.environ.get("PYTEST_XDIST_WORKER_COUNT", "1"))
+if _WORKERS > 1 and "OMP_NUM_THREADS" not in os.environ:
+    os.environ["OMP_NUM_THREADS"] = os.environ["MKL_NUM_THREADS"] = str(max(1, (os.cpu_count() or 1) // _WORKERS))
 
 # a tiny network that still has every part (fast on one core); the same parts as the `tiny`
 # presets, narrower
