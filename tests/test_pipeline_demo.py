@@ -246,7 +246,8 @@ def test_the_summary_says_which_weights_it_evaluated():
 
     published = _summary_markdown(_summary("published"))
     assert (
-        "evaluated the published study weights `weights/seg_lite.pth` (step 1) and `weights/uni6dv2_lite.pth`"
+        "evaluated the published weights `weights/seg_lite.pth` (step 1) and `weights/uni6dv2_lite.pth` (step 2, "
+        "Uni6Dv2 with the XYZ rotation branch)"
     ) in published
     assert "trained with preset" not in published and "seg_demo" not in published
     assert "the published lite weights of weights/ (no training)" in format_summary(_summary("published"))

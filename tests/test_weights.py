@@ -1,6 +1,7 @@
 """The published weights (``weights/*.pth``) travel: no machine path in them, the step-1 file
 found beside the step-2 ones, and the objects' summaries for the overlays inside."""
 
+import dataclasses
 import json
 import os
 from pathlib import Path, PurePosixPath, PureWindowsPath
@@ -13,7 +14,7 @@ import torch
 from uni6d.apps.cli import main
 
 WEIGHTS = Path(__file__).resolve().parents[1] / "weights"
-FILES = sorted(WEIGHTS.glob("*.pth"))
+FILES = sorted(WEIGHTS.rglob("*.pth"))  # the defaults and the study's own in weights/study/
 
 
 def _strings(obj, where=""):
@@ -40,17 +41,25 @@ def _machine_path(value: str) -> bool:
 
 @pytest.fixture(scope="module")
 def published():
-    return {p.name: torch.load(p, map_location="cpu", weights_only=True) for p in FILES}
+    return {p.relative_to(WEIGHTS).as_posix(): torch.load(p, map_location="cpu", weights_only=True) for p in FILES}
 
 
 def test_published_weights_hold_no_machine_path(published):
-    assert sorted(published) == ["seg_lite.pth", "uni6d_lite.pth", "uni6dv2_lite.pth", "xyz_lite.pth"]
+    assert sorted(published) == [
+        "seg_lite.pth",
+        "study/seg_lite.pth",
+        "study/uni6d_lite.pth",
+        "study/uni6dv2_lite.pth",
+        "uni6d_lite.pth",
+        "uni6dv2_lite.pth",
+        "xyz_lite.pth",
+    ]
     for name, ckpt in published.items():
         assert not {"optimizer", "scheduler", "rng"} & set(ckpt), name
         found = [(w, v) for w, v in _strings({k: v for k, v in ckpt.items() if k != "model"}) if _machine_path(v)]
         assert found == [], f"{name} records machine paths: {found}"
         assert ckpt["config"]["data"]["path"] == ""
-    for name in ("uni6dv2_lite.pth", "uni6d_lite.pth"):
+    for name in ("uni6dv2_lite.pth", "uni6d_lite.pth", "study/uni6dv2_lite.pth", "study/uni6d_lite.pth"):
         ckpt = published[name]
         assert ckpt["config"]["seg_checkpoint"] == ckpt["extra_state"]["seg_checkpoint"] == "seg_lite.pth"
         objects = ckpt["extra_state"]["objects"]
@@ -84,8 +93,9 @@ def test_the_published_xyz_branch_rotates_with_its_views(published, tiny_data):
     frames = open_dataset(tiny_data, split="train_pbr")  # the tiny set has the lite objects and camera
     first = frames.load_frame(frames.frame_ids()[0])
     hard = [2, 3, 5]  # duck, mug, bunny
+    uniform = dataclasses.replace(view_config(cfg), tabletop_p=0.0)  # general rotations, as in the scenes
     source = RotationViewSource(
-        frames.models(), hard, first.K, first.width, first.height, view_config(cfg), sensor_depth_noise(cfg)
+        frames.models(), hard, first.K, first.width, first.height, uniform, sensor_depth_noise(cfg)
     )
     views = RotationViewSet(source, list(range(1, 8)), 60, seed=424242, fixed=True)
     batch = rotation_collate([views[i] for i in range(len(views))])
@@ -93,8 +103,9 @@ def test_the_published_xyz_branch_rotates_with_its_views(published, tiny_data):
         R = rotation_6d_to_matrix(branch.eval()(batch["images"], batch["boxes"], batch["labels"]).double())
     errors = np.array([rotation_error_deg(r.numpy(), g.double().numpy()) for r, g in zip(R, batch["R"])])
     # one rotation per class scores ~120 deg on these uniform draws; the branch must be far below
-    assert np.median(errors) < 75.0, np.median(errors)
-    assert (errors < 30.0).mean() > 0.2  # a rotation at random: 0.75 % under 30 deg
+    # (measured for the file of 2026-12-21, 1.05M views: median 23.9 deg, 63 % under 30 deg)
+    assert np.median(errors) < 40.0, np.median(errors)
+    assert (errors < 30.0).mean() > 0.45  # a rotation at random: 0.75 % under 30 deg
 
 
 def test_the_machine_path_check_catches_what_the_old_weights_held():

@@ -22,7 +22,7 @@ estimates from the GT on the training crops, on held-out crops of other ``train_
 and a ridge readout of the same features (pooled 4x4), and the spread of the estimates (deg;
 ~0: one rotation for every crop).
 
-    python benchmarks/diagnostics/probe_head_on_features.py --checkpoint weights/uni6dv2_lite.pth \\
+    python benchmarks/diagnostics/probe_head_on_features.py --checkpoint weights/study/uni6dv2_lite.pth \\
         --pretrained weights/seg_lite.pth --data outputs/repro/data --variants gs mse gs:norm mse:norm
 """
 

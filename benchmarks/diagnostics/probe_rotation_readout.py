@@ -11,7 +11,7 @@ several strengths.
 Features: the input of the RT head (after the denoiser), average-pooled to 4x4 (W x 16 numbers)
 and standardised per feature on the training crops; GT boxes and masks, the test-time crops.
 
-    python benchmarks/diagnostics/probe_rotation_readout.py --checkpoint weights/uni6dv2_lite.pth --data outputs/repro/data
+    python benchmarks/diagnostics/probe_rotation_readout.py --checkpoint weights/study/uni6dv2_lite.pth --data outputs/repro/data
     # the backbone a run would start from, untrained heads (its config's model.pretrained):
     python benchmarks/diagnostics/probe_rotation_readout.py --checkpoint RUN/last.pth --data DATA --untrained
 """

@@ -16,7 +16,7 @@ and for the predictor the root mean square of its weights and the median spread 
 angle of each estimate from the class's chordal mean rotation, degrees; the GT rotations of the
 lite test split spread 110-123 degrees).
 
-    python benchmarks/diagnostics/probe_rt_head.py --checkpoint weights/uni6dv2_lite.pth --data outputs/repro/data
+    python benchmarks/diagnostics/probe_rt_head.py --checkpoint weights/study/uni6dv2_lite.pth --data outputs/repro/data
     python benchmarks/diagnostics/probe_rt_head.py --checkpoint outputs/repro/runs/v2/last.pth --frames 8 --json out.json
     python benchmarks/diagnostics/probe_rt_head.py --checkpoint CKPT --data DATA --fresh-head   # the backbone's features
 

@@ -1,6 +1,6 @@
-"""Publish the study's ``lite`` weights (``weights/*.pth``) as files that travel.
+"""Publish the study's ``lite`` weights (``weights/study/*.pth``) as files that travel.
 
-Rewrites ``weights/seg_lite.pth``, ``weights/uni6dv2_lite.pth`` and ``weights/uni6d_lite.pth`` in
+Rewrites ``weights/study/seg_lite.pth``, ``uni6dv2_lite.pth`` and ``uni6d_lite.pth`` (or those of ``--weights``) in
 place with :func:`uni6d.engine.checkpoint.publish_weights`: no optimiser state, no machine path
 (the step-2 files record ``seg_checkpoint: seg_lite.pth``, found beside them at load time; the
 training data path is dropped), and the step-2 files carry a summary of the seven objects (name,
@@ -11,7 +11,7 @@ The objects are those of the data the weights were trained on: ``--data`` (a dat
 else the default synthetic objects (:func:`uni6d.synth.objects.default_object_set`), which is what
 the ``lite`` benchmark is made of. Running it again gives the same files' content.
 
-    python benchmarks/study/publish_weights.py                 # weights/ of this checkout
+    python benchmarks/study/publish_weights.py                 # weights/study/ of this checkout
     python benchmarks/study/publish_weights.py --data outputs/repro/data
 """
 
@@ -24,7 +24,7 @@ from pathlib import Path
 
 from uni6d.engine.checkpoint import load_checkpoint, publish_weights
 
-WEIGHTS = Path(__file__).resolve().parents[2] / "weights"
+WEIGHTS = Path(__file__).resolve().parents[2] / "weights" / "study"
 SEG = "seg_lite.pth"
 POSE = ("uni6dv2_lite.pth", "uni6d_lite.pth")
 
@@ -49,7 +49,9 @@ def object_models(data: str | None) -> dict:
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    parser.add_argument("--weights", default=str(WEIGHTS), help="the folder of the published files (default weights/)")
+    parser.add_argument(
+        "--weights", default=str(WEIGHTS), help="the folder of the published files (default weights/study/)"
+    )
     parser.add_argument("--data", help="the dataset the weights were trained on (default: the default objects)")
     args = parser.parse_args()
     folder = Path(args.weights)

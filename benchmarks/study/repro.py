@@ -8,7 +8,7 @@
     python benchmarks/study/repro.py --out outputs/repro --threads 1 &    # taking the runs nobody holds
 
     # the committed study (docs/results.md): resumes from its records and stored weights
-    python benchmarks/study/repro.py --out outputs/repro --store benchmarks/study/repro_results --weights weights
+    python benchmarks/study/repro.py --out outputs/repro --store benchmarks/study/repro_results --weights weights/study
 
 What it does, in :data:`RUNS` order (the most informative comparisons first):
 

@@ -16,7 +16,7 @@ and the stage-A curve of the run's own held-out renders (its ``log.jsonl`` "eval
 it. Writes ``OUT.json``, ``OUT.md`` and ``OUT.png``::
 
     python benchmarks/study/rotation_curve.py --data /tmp/lite --splits test test_far --frames 40 \\
-        --xyz /tmp/rot/xyz_lite --pose "lite PoseNet (RT head)=weights/uni6dv2_lite.pth" \\
+        --xyz /tmp/rot/xyz_lite --pose "lite PoseNet (RT head)=weights/study/uni6dv2_lite.pth" \\
         --pose-views 43000 --out docs/images/rotation_curve
 """
 
@@ -160,14 +160,18 @@ def main(argv: list[str] | None = None) -> int:
 
     result: dict = {"data": args.data, "splits": args.splits, "frames_per_split": args.frames, "runs": {}, "points": {}}
     for run in args.xyz:
-        ckpts = sorted(Path(run).glob("iter_*.pth"), key=lambda p: int(_ITER.search(p.name).group(1)))[:: args.every]
+        every = sorted(Path(run).glob("iter_*.pth"), key=lambda p: int(_ITER.search(p.name).group(1)))
+        ckpts = every[:: args.every] + ([every[-1]] if every and (len(every) - 1) % args.every else [])  # and the last
         curve = []
         for path in ckpts:
             ckpt = load_checkpoint(path)
             cfg = from_dict(PoseConfig, ckpt["config"])
             branch = build_xyz_branch(cfg.model, XYZ_CHANNELS, cfg.input.depth_divisor, len(class_ids)).eval()
             branch.load_state_dict(ckpt["model"])
-            views = int(ckpt["iteration"]) * cfg.xyz_pretrain.batch_size
+            # a warm-started run (model.xyz_init) counts the views its start had seen
+            views = int(ckpt["iteration"]) * cfg.xyz_pretrain.batch_size + int(
+                ckpt["extra_state"].get("views_before", 0)
+            )
             per = errors_by_object(branch_rotations(branch, crops, class_ids), crops, models, class_ids, names)
             curve.append({"views": views, "objects": per})
             print(

@@ -199,7 +199,8 @@ def _fit_seconds(record: dict) -> float:
     return round(sum(f["timings_ms"].get("refine", 0.0) for f in record["frames"]) / 1e3, 1)
 
 
-# The study's published lite models (benchmarks/study/repro.py, docs/results.md), in a source checkout.
+# The published lite models in a source checkout: the study's step 1 and its Uni6Dv2 step 2 with the
+# pre-trained XYZ rotation branch grafted on (README, "Published weights"; the study's own: weights/study/).
 PUBLISHED_WEIGHTS = Path(__file__).resolve().parents[3] / "weights"
 PUBLISHED = ("seg_lite.pth", "uni6dv2_lite.pth")
 
@@ -222,7 +223,7 @@ ROTATION_ERROR_NOTE = (
 
 WEIGHT_SOURCES = ("trained", "published", "given")
 """Where the evaluated weights come from: trained by the demo in ``OUT`` (now or by an earlier
-run), the published study weights (``--skip-train`` on a fresh folder), or ``--checkpoints``."""
+run), the published weights (``--skip-train`` on a fresh folder), or ``--checkpoints``."""
 
 
 def _checkpoints(
@@ -539,8 +540,9 @@ def _weights_sentence(summary: dict) -> str:
     seg, pose = summary["seg_checkpoint"], summary["pose_checkpoint"]
     if source == "published":
         return (
-            f"evaluated the published study weights `{seg}` (step 1) and `{pose}` (step 2, Uni6Dv2): the "
-            "`lite` models of docs/results.md, trained on a superset of these frames (nothing trained here)"
+            f"evaluated the published weights `{seg}` (step 1) and `{pose}` (step 2, Uni6Dv2 with the XYZ "
+            "rotation branch): the study's `lite` models of docs/results.md, trained on a superset of these frames, "
+            "with the branch pre-trained on rendered views grafted on (nothing trained here)"
         )
     if source == "given":
         return f"evaluated the given checkpoints `{seg}` (step 1) and `{pose}` (step 2, Uni6Dv2; nothing trained here)"

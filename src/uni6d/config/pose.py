@@ -265,6 +265,8 @@ class RenderSourceConfig:
             instead of scene frames; 0 = scene crops only (the samples of before).
         tabletop_p: probability of a tabletop rotation (upright, random yaw, tilt up to
             ``tilt_deg``, seen from an elevation in ``elevation_deg``) instead of a uniform one.
+            For objects standing on a table; the synthetic scenes are piles with 0-15 % of
+            their instances upright (docs/benchmarks.md), so ``lite_xyz`` sets 0.
         tilt_deg: largest tilt of a tabletop rotation from upright (model +z up).
         elevation_deg: (min, max) camera elevation above the support plane (the scenes' views).
         distance_m: (min, max) camera distance of the object's origin, metres (``lite`` scenes).

@@ -12,11 +12,12 @@ samples whatever ``data.num_workers`` is.
 One view (:meth:`RenderedCropSource.view`), every draw from the ``rng`` given:
 
 1. the object: a class drawn uniformly; its rotation uniform over SO(3)
-   (:func:`uniform_rotations`) or, with ``tabletop_p``, from the scenes' tabletop distribution
-   (:func:`tabletop_rotations`: upright, model +z along the support normal, a uniform yaw, a
-   tilt up to ``tilt_deg`` about a random horizontal axis, seen from a camera elevation in
-   ``elevation_deg``; the support's stable faces are not searched, upright is the pose the
-   scene generator drops most objects into);
+   (:func:`uniform_rotations`) or, with ``tabletop_p``, an upright tabletop one
+   (:func:`tabletop_rotations`: model +z along the support normal, a uniform yaw, a tilt up to
+   ``tilt_deg`` about a random horizontal axis, seen from a camera elevation in
+   ``elevation_deg``; the support's stable faces are not searched). Upright suits objects that
+   stand on a table; the synthetic scenes are piles, where only 0-15 % of the instances are
+   upright (docs/benchmarks.md, "Where the scene rotations lie"), so ``lite_xyz`` draws none;
 2. its place: the centre of its model box at a depth uniform in ``distance_m`` on the ray of a
    pixel drawn uniformly among those that keep its bounding sphere inside the image;
 3. with ``occluder_p``, another object (uniform class and rotation) in front of part of it; an

@@ -9,8 +9,8 @@ own camera, at the crop's size (tens of pixels a side, not the full frame). Per 
 (:meth:`RotationViewSource.view`), every draw from the ``rng`` given:
 
 1. the object (a class drawn uniformly) and its rotation, uniform over SO(3) or, with
-   ``tabletop_p``, from the scenes' tabletop distribution
-   (:func:`~uni6d.data.render_source.tabletop_rotations`);
+   ``tabletop_p``, an upright tabletop one (:func:`~uni6d.data.render_source.tabletop_rotations`;
+   the synthetic scenes are piles, with few upright instances: docs/benchmarks.md);
 2. its place in the dataset's camera: the model box's centre at a depth uniform in
    ``distance_m``, on the ray of a pixel that keeps the bounding sphere inside the image;
 3. the instance crop of :func:`~uni6d.data.transforms.instance_crop`'s rule: the tight box of the

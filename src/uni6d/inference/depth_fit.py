@@ -52,8 +52,8 @@ Accuracy measured on exact ray casts of the default objects at uniform random ro
 m, with the sensor noise of :mod:`uni6d.synth.noise`, a GT mask and a translation ~1 cm off
 (20 instances each): median rotation error 0.5-0.8 deg for duck, mug, bunny and wedge, 90-100 %
 under 5 deg. On the first 40 frames of the ``demo`` test split (the ``lite`` test scenes; 215
-instances, sensor noise, clutter and occlusion), GT masks, the published
-``weights/uni6dv2_lite.pth``: median rotation error duck 1.8 / mug 4.7 / bunny 0.6 deg (the
+instances, sensor noise, clutter and occlusion), GT masks, the study's
+``weights/study/uni6dv2_lite.pth`` (then the published default): median rotation error duck 1.8 / mug 4.7 / bunny 0.6 deg (the
 network alone: 124 / 119 / 114), ADD(S) < 0.1 d 88.9 % as a mean of objects (the network alone:
 38.1), ADD(S) AUC 93.5 pooled (71.0), at ~25 ms per instance within ``PoseEstimator``.
 Not yet measured with step-1 masks, nor on ``test_far``.

@@ -51,7 +51,9 @@ detector:
   mask_head_channels: 64
   box_detections_per_img: 50
 instance: {short_sides: [80, 96, 112], test_short_side: 96, max_long: 160, expand: 0.3, apply_mask: true, mask_jitter_p: 0.75}
-render: {tabletop_p: 0.2, tilt_deg: 10.0, elevation_deg: [25.0, 80.0], distance_m: [0.45, 0.85], occluder_p: 0.5, min_visib_fract: 0.3, sensor_noise: true}
+# every view a uniform rotation: the lite scenes are piles, where 0-15 % of the instances stand upright
+# (docs/benchmarks.md, "Where the scene rotations lie"); upright views matched almost none of them
+render: {tabletop_p: 0.0, tilt_deg: 10.0, elevation_deg: [25.0, 80.0], distance_m: [0.45, 0.85], occluder_p: 0.5, min_visib_fract: 0.3, sensor_noise: true}
 xyz_pretrain: {max_iters: 12000, batch_size: 64, lr: 0.001, weight_decay: 0.0001, warmup: 200, milestones: [10000], views_per_epoch: 25600, eval_views: 700, num_workers: 2}
 aug: {depth_holes_p: 0.5, photometric_p: 0.5}
 loss: {lambda0_milestones: [500, 800, 1050], lambda0_values: [1.0, 5.0, 10.0, 20.0], n_points: 500}
