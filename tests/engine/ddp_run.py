@@ -86,3 +86,10 @@ if __name__ == "__main__":
         pass
     train_dropout(base / "cut", resume=True)
     cleanup()
+    # Every output is written and the process group destroyed: leave without the interpreter's
+    # teardown. Rarely (1 run in ~6 next to other load), a rank aborted there with SIGABRT
+    # ("terminate called without an active exception": a gloo thread outliving its process group,
+    # cf. pytorch/pytorch#179291) after finishing all its work, and torchrun then failed the run.
+    sys.stdout.flush()
+    sys.stderr.flush()
+    os._exit(0)
