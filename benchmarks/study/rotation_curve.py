@@ -39,7 +39,7 @@ from uni6d.data.instance_inputs import build_instance_batch
 from uni6d.data.pose_dataset import instance_crop_config
 from uni6d.data.subset import select_frames
 from uni6d.engine.checkpoint import load_checkpoint
-from uni6d.engine.xyz_task import xyz_curve
+from uni6d.engine.xyz_task import views_seen, xyz_curve
 from uni6d.geometry import InputSpec, preprocess_frame
 from uni6d.geometry.rotations import rotation_6d_to_matrix
 from uni6d.inference.pose import load_pose_checkpoint
@@ -168,10 +168,7 @@ def main(argv: list[str] | None = None) -> int:
             cfg = from_dict(PoseConfig, ckpt["config"])
             branch = build_xyz_branch(cfg.model, XYZ_CHANNELS, cfg.input.depth_divisor, len(class_ids)).eval()
             branch.load_state_dict(ckpt["model"])
-            # a warm-started run (model.xyz_init) counts the views its start had seen
-            views = int(ckpt["iteration"]) * cfg.xyz_pretrain.batch_size + int(
-                ckpt["extra_state"].get("views_before", 0)
-            )
+            views = views_seen(ckpt)  # a warm-started run (model.xyz_init) counts its start's views too
             per = errors_by_object(branch_rotations(branch, crops, class_ids), crops, models, class_ids, names)
             curve.append({"views": views, "objects": per})
             print(

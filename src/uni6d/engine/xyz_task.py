@@ -57,6 +57,7 @@ __all__ = [
     "xyz_loss",
     "run_xyz_training",
     "xyz_curve",
+    "views_seen",
     "attach_xyz_branch",
 ]
 
@@ -230,7 +231,7 @@ def run_xyz_training(
         # a warm start from an earlier branch (e.g. weights/xyz_lite.pth, or a run lost with its
         # machine): its weights, a new optimiser and schedule; --resume continues a run exactly
         # (its own weights replace these), and the curve counts the views of both
-        views_before = _views_seen_by(load_xyz_branch(model, cfg.model.xyz_init))
+        views_before = views_seen(load_xyz_branch(model, cfg.model.xyz_init))
     epochs = -(-p.max_iters * p.batch_size // p.views_per_epoch)
     optim = OptimConfig(
         optimizer="adamw",
@@ -281,7 +282,7 @@ def run_xyz_training(
     )
 
 
-def _views_seen_by(ckpt: Mapping) -> int:
+def views_seen(ckpt: Mapping) -> int:
     """How many views the branch of ``ckpt`` (a ``--step xyz`` checkpoint, as
     :func:`~uni6d.models.build.load_xyz_branch` read it) was trained on, its warm starts' included."""
     batch = ((ckpt.get("config") or {}).get("xyz_pretrain") or {}).get("batch_size", 0)
