@@ -7,6 +7,7 @@ import math
 import cv2
 import numpy as np
 import pytest
+import torch
 
 from uni6d.apps.cli import main
 from uni6d.engine.checkpoint import load_checkpoint
@@ -124,6 +125,47 @@ def test_quick_demo_trains_evaluates_and_draws(tmp_path, capsys):
     text = (other / "report" / "summary.md").read_text()
     assert "evaluated the given checkpoints" in text and "trained with preset" not in text
     assert f"--checkpoints {out / 'seg' / 'final.pth'} {out / 'pose' / 'final.pth'}" in text
+    # --xyz-branch grafts a branch onto the trained step 2 and evaluates that; the trained file stays
+    branch = tmp_path / "xyz"
+    small = ["model.rotation=xyz_branch", "model.xyz_size=16", "model.xyz_channels=[8,16]", "model.xyz_fc_channels=32"]
+    small += ["xyz_pretrain.max_iters=2", "xyz_pretrain.batch_size=8", "xyz_pretrain.views_per_epoch=16"]
+    small += [
+        "xyz_pretrain.eval_views=7",
+        "xyz_pretrain.warmup=1",
+        "xyz_pretrain.num_workers=0",
+        "render.sensor_noise=false",
+    ]
+    sets = [a for o in small for a in ("--set", o)]
+    assert (
+        main(["train", "--step", "xyz", "--config", "tiny", "--data", str(out / "data"), *sets, "--out", str(branch)])
+        == 0
+    )
+    trained = load_checkpoint(out / "pose" / "final.pth")["model"]
+    args = ["demo", "--quick", "--skip-train", "--out", str(out)]
+    assert main([*args, "--xyz-branch", str(branch / "final.pth")]) == 0
+    printed = capsys.readouterr().out
+    grafted = json.loads((out / "report" / "summary.json").read_text())
+    assert grafted["xyz_branch"] == str(branch / "final.pth") and grafted["xyz_branch_source"] == "given"
+    assert (
+        grafted["pose_checkpoint"] == str(out / "pose" / "with_xyz_branch.pth")
+        and grafted["seconds"]["graft_xyz_branch"] > 0
+    )
+    assert grafted["pose_checkpoint_trained"] == str(out / "pose" / "final.pth")
+    assert f"rotation from the XYZ branch {branch / 'final.pth'}" in printed
+    assert f"--xyz-branch {branch / 'final.pth'}" in (out / "report" / "summary.md").read_text()
+    joined = load_checkpoint(out / "pose" / "with_xyz_branch.pth")
+    assert joined["config"]["model"]["rotation"] == "xyz_branch"
+    assert all(torch.equal(joined["model"][k], v) for k, v in trained.items() if isinstance(v, torch.Tensor))
+    assert load_checkpoint(out / "pose" / "final.pth")["model"].keys() == trained.keys()  # left as trained
+    # the same detections and translations, another rotation: ADD(S) moves, the misses do not
+    assert grafted["pooled"]["n_missed"] == record["pooled"]["n_missed"]
+    assert grafted["pooled"]["add_or_add_s_auc"] != record["pooled"]["add_or_add_s_auc"]
+    # and --xyz-branch none evaluates the trained file again (the grafted one is removed)
+    assert main([*args, "--xyz-branch", "none"]) == 0
+    plain = json.loads((out / "report" / "summary.json").read_text())
+    assert plain["pooled"] == record["pooled"] and plain["xyz_branch_source"] == "off"
+    assert not (out / "pose" / "with_xyz_branch.pth").exists()
+    assert "--xyz-branch none" in (out / "report" / "summary.md").read_text()
 
 
 def test_demo_flag_errors(tmp_path, capsys):
@@ -136,6 +178,8 @@ def test_demo_flag_errors(tmp_path, capsys):
     assert "--size goes with --geometry" in capsys.readouterr().err
     assert main(["demo", "--geometry", "--quick", "--out", str(tmp_path)]) == 2
     assert "--geometry runs no network" in capsys.readouterr().err
+    assert main(["demo", "--quick", "--xyz-branch", str(tmp_path / "none.pth"), "--out", str(tmp_path)]) == 2
+    assert "--xyz-branch: " in capsys.readouterr().err
     assert not any(tmp_path.iterdir())  # no error left anything behind
 
 

@@ -21,6 +21,7 @@ from torch import nn
 
 from uni6d.config import OptimConfig, TrainConfig
 from uni6d.engine import TrainResult, cleanup, train
+from uni6d.engine.distributed import exit_after_process_group
 
 __all__ = ["OPTIM", "NAN_ITERATION", "KILL_ITERATION", "train_tiny", "train_dropout"]
 
@@ -86,10 +87,4 @@ if __name__ == "__main__":
         pass
     train_dropout(base / "cut", resume=True)
     cleanup()
-    # Every output is written and the process group destroyed: leave without the interpreter's
-    # teardown. Rarely (1 run in ~6 next to other load), a rank aborted there with SIGABRT
-    # ("terminate called without an active exception": a gloo thread outliving its process group,
-    # cf. pytorch/pytorch#179291) after finishing all its work, and torchrun then failed the run.
-    sys.stdout.flush()
-    sys.stderr.flush()
-    os._exit(0)
+    exit_after_process_group(0)  # every output is written: leave without the interpreter's teardown

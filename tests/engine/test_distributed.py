@@ -67,6 +67,22 @@ def test_init_distributed_errors(no_torchrun_env, monkeypatch):
         init_distributed("cpu")
 
 
+def test_only_a_rank_of_several_leaves_without_teardown(no_torchrun_env, monkeypatch):
+    """exit_after_process_group ends a torchrun rank (os._exit, checked by the torchrun tests'
+    exit codes); a one-rank group, like no group at all, leaves it a no-op."""
+    import torch.distributed as dist
+
+    from uni6d.engine.distributed import cleanup, exit_after_process_group, left_process_group
+
+    monkeypatch.setenv("MASTER_ADDR", "127.0.0.1")
+    monkeypatch.setenv("MASTER_PORT", str(29400 + os.getpid() % 500))
+    dist.init_process_group("gloo", rank=0, world_size=1)
+    assert dist.is_initialized()
+    cleanup()
+    assert not dist.is_initialized() and not left_process_group()
+    assert exit_after_process_group(3) is None  # still here
+
+
 def test_sampler_shares_one_seeded_permutation():
     dataset = list(range(11))
     cpu = torch.device("cpu")

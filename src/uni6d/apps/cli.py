@@ -1,6 +1,6 @@
 """The ``uni6d`` command line.
 
-    uni6d demo [--out DIR] [--quick] [--skip-train | --checkpoints SEG POSE]
+    uni6d demo [--out DIR] [--quick] [--skip-train | --checkpoints SEG POSE] [--xyz-branch PATH|none]
     uni6d demo --geometry [--out DIR] [--size H W] [--seed N] [--estimates N]
     uni6d data check PATH [--split S] [--max-frames N]
     uni6d data export-gt PATH [--split S] --out FILE.json
@@ -87,6 +87,13 @@ def build_parser() -> argparse.ArgumentParser:
         nargs=2,
         metavar=("SEG", "POSE"),
         help="evaluate these step-1 and step-2 checkpoints (no training)",
+    )
+    demo.add_argument(
+        "--xyz-branch",
+        metavar="PATH|none",
+        default="auto",
+        help="the XYZ rotation branch grafted onto step 2 before it is evaluated (default: the published "
+        "weights/xyz_lite.pth onto the network the full demo trains; none: the RT head's rotation)",
     )
     demo.add_argument(
         "--geometry",
@@ -336,8 +343,10 @@ def _run_demo(args: argparse.Namespace) -> int:
     if args.geometry:
         from uni6d.apps.geometry_demo import format_report, run_demo
 
-        if args.quick or args.skip_train or args.checkpoints:
-            raise ValueError("--geometry runs no network: --quick, --skip-train and --checkpoints do not apply")
+        if args.quick or args.skip_train or args.checkpoints or args.xyz_branch != "auto":
+            raise ValueError(
+                "--geometry runs no network: --quick, --skip-train, --checkpoints and --xyz-branch do not apply"
+            )
         if args.size and min(args.size) < 64:
             raise ValueError(f"--size: the demo image must be at least 64x64 pixels, got {args.size[0]}x{args.size[1]}")
         if args.estimates is not None and args.estimates < 1:
@@ -363,6 +372,7 @@ def _run_demo(args: argparse.Namespace) -> int:
         checkpoints=args.checkpoints,
         skip_train=args.skip_train,
         progress=sys.stderr.isatty(),
+        xyz_branch=None if args.xyz_branch == "none" else args.xyz_branch,
     )
     print(format_summary(summary))
     return 0
@@ -850,11 +860,15 @@ def main(argv: Sequence[str] | None = None) -> int:
         "synth": _run_synth,
     }
     try:
-        return handlers[args.command](args)
+        code = handlers[args.command](args)
     except (ValueError, TypeError, OSError) as exc:  # user mistakes; DatasetError is a ValueError
         message = " ".join(str(exc).split()) or type(exc).__name__  # one line, whatever the message
         print(f"uni6d {args.command}: error: {message}", file=sys.stderr)
-        return 2
+        code = 2
+    from uni6d.engine.distributed import exit_after_process_group
+
+    exit_after_process_group(code)  # a torchrun rank leaves here, without the interpreter's teardown
+    return code
 
 
 if __name__ == "__main__":

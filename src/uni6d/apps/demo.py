@@ -7,7 +7,12 @@
    / ``checkpoints`` use trained weights instead (``--skip-train`` on a fresh folder: the
    published ``lite`` models of ``weights/``, trained on a superset of these frames). Once a
    step is trained only its ``final.pth`` is kept, without optimiser state (no ``last.pth`` /
-   ``iter_*.pth``): the quick demo's folder holds about 100 MB (two 45 MB checkpoints), not 700;
+   ``iter_*.pth``): the quick demo's folder holds about 100 MB (two 45 MB checkpoints), not 700.
+   The full mode then grafts the published XYZ rotation branch (``weights/xyz_lite.pth``,
+   :func:`published_branch`) onto the step-2 network it trained, into
+   ``out/pose/with_xyz_branch.pth``, and evaluates that: its 480 iterations learn translation but
+   no rotation, and the branch needed over a million rendered views, far beyond the demo's budget
+   (``--xyz-branch``: another branch, or ``none``). The output says whose rotation it shows;
 3. evaluate step 1 (mask AP) and the pipeline (step-1 detections) on the ``test`` split into
    ``out/report`` (:func:`uni6d.evaluation.evaluate_split`: tables, results.json, BOP CSV, curves):
    the network alone, which is the method as trained (``uni6dv2``);
@@ -63,6 +68,7 @@ if TYPE_CHECKING:
     from uni6d.data.render_source import DepthNoise
 
 __all__ = [
+    "BRANCH_SOURCES",
     "DEMO_MODES",
     "DemoMode",
     "ROTATION_ERROR_NOTE",
@@ -70,23 +76,29 @@ __all__ = [
     "format_summary",
     "generate_tiny_data",
     "overlay_grid",
+    "published_branch",
     "run_pipeline_demo",
 ]
 
 
 @dataclass(frozen=True)
 class DemoMode:
-    """What one demo mode runs: the synth preset, the two training presets, the score cut."""
+    """What one demo mode runs: the synth preset, the two training presets, the score cut, and
+    whether the step-2 network it trains takes the published XYZ rotation branch (``xyz_branch``:
+    :func:`published_branch`, the ``lite`` objects' branch, so the full mode only)."""
 
     name: str
     synth_preset: str
     seg_preset: str
     pose_preset: str
     min_score: float
+    xyz_branch: bool = False
 
 
 DEMO_MODES: dict[str, DemoMode] = {
-    "full": DemoMode("full", synth_preset="demo", seg_preset="demo", pose_preset="demo", min_score=0.3),
+    "full": DemoMode(
+        "full", synth_preset="demo", seg_preset="demo", pose_preset="demo", min_score=0.3, xyz_branch=True
+    ),
     "quick": DemoMode("quick", synth_preset="tiny", seg_preset="tiny", pose_preset="tiny", min_score=0.05),
 }
 
@@ -205,6 +217,18 @@ PUBLISHED_WEIGHTS = Path(__file__).resolve().parents[3] / "weights"
 PUBLISHED = ("seg_lite.pth", "uni6dv2_lite.pth")
 
 
+PUBLISHED_BRANCH = "xyz_lite.pth"
+"""The published XYZ rotation branch (``uni6d train --step xyz --config lite_xyz``, pre-trained on
+rendered views of the ``lite`` objects; README, "Published weights")."""
+
+
+def published_branch() -> Path | None:
+    """The published XYZ rotation branch (``weights/xyz_lite.pth`` of a source checkout), or None
+    when this installation has none."""
+    path = PUBLISHED_WEIGHTS / PUBLISHED_BRANCH
+    return path if path.is_file() else None
+
+
 def published_checkpoints() -> tuple[Path, Path] | None:
     """The published ``lite`` step-1 and Uni6Dv2 weights (``weights/`` of a source checkout), or
     None when this installation has none."""
@@ -252,6 +276,37 @@ def _checkpoints(
     return seg_ckpt, pose_ckpt, not skip_train, "trained"
 
 
+BRANCH_SOURCES = ("published", "given", "none", "off")
+"""Where the demo's step-2 rotation comes from: the published XYZ rotation branch grafted onto the
+trained network (the full mode's default), a ``--xyz-branch`` file, or the evaluated network's own
+(no branch to graft: the quick mode, published or given weights, an installation without
+``weights/``; or ``--xyz-branch none``)."""
+
+
+def _branch(demo: DemoMode, source: str, xyz_branch: str | Path | None) -> tuple[Path | None, str]:
+    """The XYZ rotation branch to graft onto the evaluated step-2 network and where it comes from
+    (:data:`BRANCH_SOURCES`). ``"auto"``: the published one for a network the full mode trains
+    (the published step 2 already has it), none otherwise; a path: that branch, checked here,
+    before anything runs."""
+    if xyz_branch is None:
+        return None, "off"
+    if str(xyz_branch) == "auto":
+        branch = published_branch() if demo.xyz_branch and source == "trained" else None
+        return branch, "none" if branch is None else "published"
+    from uni6d.engine.checkpoint import load_checkpoint
+
+    path = Path(xyz_branch)
+    if not path.is_file():
+        raise ValueError(f"--xyz-branch: {path} is not a file (expected the final.pth of uni6d train --step xyz)")
+    try:
+        task = (load_checkpoint(path).get("extra_state") or {}).get("task")
+    except Exception as e:  # noqa: BLE001 (one line names the file, whatever the reader raised)
+        raise ValueError(f"--xyz-branch: {path} is not a readable checkpoint ({type(e).__name__})") from None
+    if task != "xyz":
+        raise ValueError(f"--xyz-branch: {path} is not a checkpoint of uni6d train --step xyz (its task: {task})")
+    return path, "given"
+
+
 def _prune_run(run_dir: Path, export: bool = False) -> None:
     """Keep only ``final.pth`` of a finished demo run: its ``last.pth`` and ``iter_*.pth`` (90 MB
     each for the tiny networks) only serve to resume, and so do the temporary files of an
@@ -277,6 +332,7 @@ def run_pipeline_demo(
     skip_train: bool = False,
     n_overlays: int = 6,
     progress: bool = True,
+    xyz_branch: str | Path | None = "auto",
 ) -> dict:
     """Run the demo (module docstring) into ``out_dir``; returns the summary (also in summary.json).
 
@@ -286,6 +342,12 @@ def run_pipeline_demo(
         skip_train: use ``out_dir/seg/final.pth`` and ``out_dir/pose/final.pth`` as they are
             instead of training what is missing; when neither exists, the full mode evaluates the
             published ``lite`` weights (:func:`published_checkpoints`), else it is an error.
+        xyz_branch: the XYZ rotation branch grafted onto the step-2 network before it is
+            evaluated (:func:`uni6d.engine.xyz_task.attach_xyz_branch`, written to
+            ``out_dir/pose/with_xyz_branch.pth``; the RT head keeps the translation): ``"auto"``
+            (the published ``weights/xyz_lite.pth`` onto what the full mode trains: 480
+            iterations learn no rotation, the branch took over a million rendered views, hours, so the demo
+            takes it and says so), a ``--step xyz`` checkpoint, or None (the RT head's rotation).
 
     Returns:
         The summary: the headline numbers of the network alone (``pooled``, ``mean_of_objects``,
@@ -313,6 +375,7 @@ def run_pipeline_demo(
     demo = DEMO_MODES[mode]
     out = Path(out_dir)
     seg_ckpt, pose_ckpt, may_train, source = _checkpoints(out, checkpoints, skip_train, published=mode == "full")
+    branch, branch_source = _branch(demo, source, xyz_branch)
     start = time.perf_counter()
     seconds: dict[str, float | None] = {}
 
@@ -356,6 +419,16 @@ def run_pipeline_demo(
     if source == "trained":
         for ckpt in (seg_ckpt, pose_ckpt):  # also what an earlier run (or version) of the demo left
             _prune_run(ckpt.parent)
+    trained_pose = pose_ckpt
+    seconds["graft_xyz_branch"] = None
+    if branch is not None:  # grafted anew each run: a few seconds, and always the branch named now
+        from uni6d.engine.xyz_task import attach_xyz_branch
+
+        pose_ckpt = timed(
+            "graft_xyz_branch", attach_xyz_branch, pose_ckpt, branch, out / "pose" / "with_xyz_branch.pth"
+        )
+    elif source == "trained":
+        (out / "pose" / "with_xyz_branch.pth").unlink(missing_ok=True)  # an earlier run's, not what is evaluated
 
     report = out / "report"
     seg_record = timed(
@@ -427,6 +500,9 @@ def run_pipeline_demo(
         "data": str(data),
         "seg_checkpoint": str(seg_ckpt),
         "pose_checkpoint": str(pose_ckpt),
+        "pose_checkpoint_trained": str(trained_pose),
+        "xyz_branch": None if branch is None else str(branch),
+        "xyz_branch_source": branch_source,
         "report": str(report),
         "tables": str(report / "tables.md"),
         "grid": runs["network"]["grid"],
@@ -465,6 +541,7 @@ def format_summary(summary: dict) -> str:
         f"  step 1   {summary['seg_checkpoint']} ({took('train_seg')}): mask AP {s1['mask_ap']:.1f}, "
         f"box AP {s1['box_ap']:.1f} on {s1['n_images']} test frames",
         f"  step 2   {summary['pose_checkpoint']} ({took('train_pose')})",
+        *([f"  rotation {note}"] if (note := _branch_note(summary)) else []),
         f"  pipeline ADD-S AUC {p['add_s_auc']:.1f}, ADD(S) AUC {p['add_or_add_s_auc']:.1f} (pooled); "
         f"ADD(S) < 0.1d {m['add_or_add_s_acc']:.1f} (mean of objects); {p['n_instances']} instances, "
         f"{p['n_missed']} missed{per_frame}",
@@ -529,9 +606,40 @@ def _weights_phrase(summary: dict) -> str:
     source = summary.get("weights", "trained")
     if source == "published":
         return "the published lite weights of weights/ (no training)"
+    branch = _branch_phrase(summary)
     if source == "given":
-        return "the --checkpoints weights (no training)"
-    return f"training presets seg {summary['presets']['seg']} + pose {summary['presets']['pose']}"
+        return f"the --checkpoints weights (no training){branch}"
+    return f"training presets seg {summary['presets']['seg']} + pose {summary['presets']['pose']}{branch}"
+
+
+def _branch_phrase(summary: dict) -> str:
+    """``", rotation from ..."`` when an XYZ rotation branch was grafted on, else ``""``."""
+    source, branch = summary.get("xyz_branch_source", "none"), summary.get("xyz_branch")
+    if source == "published":
+        return f", rotation from the published XYZ branch {branch} (pre-trained, not trained here)"
+    if source == "given":
+        return f", rotation from the XYZ branch {branch} (grafted on)"
+    return ""
+
+
+def _branch_note(summary: dict) -> str | None:
+    """What the output says about step 2's rotation when the full mode trained it: whose it is."""
+    if summary.get("weights") != "trained" or summary["mode"] != "full":
+        return None
+    if summary.get("xyz_branch_source") == "published":
+        return (
+            f"step 2's rotation comes from the published XYZ rotation branch `{summary['xyz_branch']}`, grafted onto "
+            f"the network trained here (`{summary['pose_checkpoint_trained']}` keeps the translation): the demo's "
+            "480 iterations learn no rotation, and the branch needed over a million rendered views (hours on 2 "
+            "cores, `uni6d train --step xyz --config lite_xyz`), longer than the demo"
+        )
+    if summary.get("xyz_branch_source") in ("none", "off"):
+        why = "--xyz-branch none" if summary["xyz_branch_source"] == "off" else "none published in this installation"
+        return (
+            f"step 2's rotation is its RT head's: no XYZ rotation branch was grafted on ({why}), and at the demo's "
+            "480 iterations the RT head gives about one rotation per object"
+        )
+    return None
 
 
 def _weights_sentence(summary: dict) -> str:
@@ -544,11 +652,16 @@ def _weights_sentence(summary: dict) -> str:
             "rotation branch): the study's `lite` models of docs/results.md, trained on a superset of these frames, "
             "with the branch pre-trained on rendered views grafted on (nothing trained here)"
         )
+    branch = _branch_phrase(summary)
     if source == "given":
-        return f"evaluated the given checkpoints `{seg}` (step 1) and `{pose}` (step 2, Uni6Dv2; nothing trained here)"
+        return (
+            f"evaluated the given checkpoints `{seg}` (step 1) and `{pose}` (step 2, Uni6Dv2{branch}; nothing "
+            "trained here)"
+        )
+    note = _branch_note(summary)
     return (
         f"step 1 trained with preset `seg_{summary['presets']['seg']}`, step 2 (Uni6Dv2) with "
-        f"`pose_{summary['presets']['pose']}`"
+        f"`pose_{summary['presets']['pose']}`{branch if note is None else ''}{'' if note is None else '; ' + note}"
     )
 
 
@@ -562,6 +675,10 @@ def _summary_markdown(summary: dict) -> str:
         rerun = f"`uni6d demo{quick} --checkpoints {pair} --out {out}`"
     else:
         rerun = f"`uni6d demo{quick} --skip-train --out {out}`"
+    if summary.get("xyz_branch_source") == "given":
+        rerun = rerun[:-1] + f" --xyz-branch {summary['xyz_branch']}`"
+    elif summary.get("xyz_branch_source") == "off":
+        rerun = rerun[:-1] + " --xyz-branch none`"
     runs = summary.get("runs", {})
     network, fit = runs.get("network"), runs.get("depth_fit")
     fit_rows, per_object, pictures, cost = [], [], ["![overlays](overlays_grid.png)"], []

@@ -33,6 +33,8 @@ __all__ = [
     "DistInfo",
     "init_distributed",
     "cleanup",
+    "left_process_group",
+    "exit_after_process_group",
     "wrap_model",
     "unwrap_model",
     "build_sampler",
@@ -123,10 +125,40 @@ def init_distributed(device: str = "auto", timeout_s: float = 1800.0) -> DistInf
     return DistInfo(rank=rank, world_size=world_size, local_rank=local_rank, device=dev, is_main=rank == 0)
 
 
+_LEFT_GROUP = False  # set once this process has destroyed a process group of several ranks
+
+
 def cleanup() -> None:
     """Leave the process group (no-op when single-process)."""
+    global _LEFT_GROUP
     if dist.is_available() and dist.is_initialized():
+        _LEFT_GROUP = _LEFT_GROUP or dist.get_world_size() > 1
         dist.destroy_process_group()
+
+
+def left_process_group() -> bool:
+    """Whether this process took part in a process group of several ranks and has left it
+    (:func:`cleanup`): a torchrun rank whose work is done."""
+    return _LEFT_GROUP
+
+
+def exit_after_process_group(code: int) -> None:
+    """End a torchrun rank that has left its process group (:func:`left_process_group`) at once,
+    with ``code``, after flushing stdout and stderr; a no-op in any other process.
+
+    The interpreter's own teardown is skipped on purpose: rarely (1 run in ~6 on a loaded 2-core
+    machine), a gloo rank aborted there with SIGABRT ("terminate called without an active
+    exception": a worker thread outliving its process group, cf. pytorch/pytorch#179291) after all
+    its work was written, and torchrun then failed the whole run. Everything a run writes is
+    written and closed before it returns, so nothing is lost.
+    """
+    if not _LEFT_GROUP:
+        return
+    import sys
+
+    sys.stdout.flush()
+    sys.stderr.flush()
+    os._exit(code)
 
 
 def _active() -> bool:
