@@ -119,3 +119,69 @@ def test_object_weights_set_how_often_each_object_is_drawn(tiny_data):
     for bad in ([1.0], [1.0, 0.0], [1.0, float("nan")]):
         with pytest.raises(ValueError, match="obj_weights must be 2 numbers > 0"):
             make(obj_weights=bad)
+
+
+def _scenes(tiny_data, jitter_p: float = 0.0):
+    from uni6d.data.instance_inputs import InstanceCropConfig
+    from uni6d.data.rotation_views import SceneRotationViews
+
+    datasets = [open_dataset(tiny_data, split=s) for s in ("train_pbr", "train_real")]
+    crop = InstanceCropConfig(short_sides=(48, 64), max_long=80, expand=0.3, mask_jitter_p=jitter_p)
+    return datasets, SceneRotationViews(datasets, sorted(datasets[0].models()), crop, "none", 2.0, 0.1)
+
+
+def test_scene_crops_are_views_of_the_annotated_instances(tiny_data):
+    # a scene crop's X, Y, Z mapped into the model frame with the frame's GT pose land on the
+    # model (clean train_pbr depth; the real split's noise moves its points by millimetres)
+    datasets, scenes = _scenes(tiny_data)
+    assert len(scenes.frames) == sum(len(ds.frame_ids()) for ds in datasets)
+    rng = np.random.default_rng(5)
+    models = datasets[0].models()
+    surfaces = {}
+    for _ in range(8):
+        v = scenes.view(rng)
+        _, h, w = v.images.shape
+        assert max(h, w) <= 80 and (min(h, w) in (48, 64) or max(h, w) >= 79)  # or the long side capped
+        x0, y0, x1, y1 = v.box
+        assert 0 <= x0 < x1 <= w + 1e-3 and 0 <= y0 < y1 <= h + 1e-3
+        mask = v.images[0] > 0
+        assert mask.sum() > 20 and not v.images[:, ~mask].any()  # every channel 0 off the mask
+        pts = np.stack([v.images[1][mask], v.images[2][mask], v.images[0][mask] * 2.0], 1)
+        model = models[v.obj_id]
+        if v.obj_id not in surfaces:
+            mesh = trimesh.Trimesh(model.vertices, model.faces, process=False)
+            surfaces[v.obj_id] = cKDTree(mesh.sample(60000, seed=0))
+        dist = surfaces[v.obj_id].query((pts - v.t_m2c) @ v.R_m2c)[0]
+        assert np.median(dist) < 0.01 * model.diameter + 0.002, (v.obj_id, np.median(dist))
+        assert np.median(surfaces[v.obj_id].query((pts - v.t_m2c) @ (v.R_m2c @ _rot_x(0.35)))[0]) > np.median(dist)
+
+
+def test_the_mix_draws_scene_crops_at_its_share_and_none_at_zero(tiny_data):
+    from uni6d.data.rotation_views import MixedViewSource
+
+    _, scenes = _scenes(tiny_data)
+    renders = _source(tiny_data)
+    # share 0: the renders alone, view for view (no extra draw)
+    alone = [renders.view(np.random.default_rng((1, i))) for i in range(3)]
+    mixed = MixedViewSource(renders, scenes, 0.0)
+    for i, v in enumerate(alone):
+        assert np.array_equal(mixed.view(np.random.default_rng((1, i))).images, v.images)
+
+    # share 0.5: a view is a scene crop exactly when its rng's first draw is under the share
+    class Spy:
+        obj_ids = scenes.obj_ids
+        drawn = 0
+
+        def view(self, rng):
+            Spy.drawn += 1
+            return scenes.view(rng)
+
+    half = MixedViewSource(renders, Spy(), 0.5)
+    for i in range(30):
+        half.view(np.random.default_rng((2, i)))
+    expected = sum(np.random.default_rng((2, i)).random() < 0.5 for i in range(30))
+    assert Spy.drawn == expected and 8 < expected < 22
+    with pytest.raises(ValueError, match="scene_share must be in"):
+        MixedViewSource(renders, scenes, 1.5)
+    set_ = RotationViewSet(half, sorted(renders.obj_ids), 4, seed=0)
+    assert len(rotation_collate([set_[i] for i in range(4)])["labels"]) == 4

@@ -107,6 +107,22 @@ def test_a_run_writes_the_curve_and_a_branch_checkpoint_and_resumes(tiny_data, t
     assert [r["metrics"]["views_seen"] for r in xyz_curve(tmp_path / "warm")] == [72.0 + 24.0]
 
 
+def test_scene_share_trains_on_crops_of_the_training_frames(tiny_data, tmp_path, monkeypatch):
+    # with xyz_pretrain.scene_share the training views include crops of train_pbr / train_real
+    # (counted where they are made); the held-out views stay renders (the same curve keys)
+    from uni6d.data import rotation_views
+
+    made = []
+    view = rotation_views.SceneRotationViews.view
+    monkeypatch.setattr(rotation_views.SceneRotationViews, "view", lambda self, rng: made.append(1) or view(self, rng))
+    cfg = _cfg(tiny_data, "xyz_pretrain.scene_share=1.0", "xyz_pretrain.max_iters=3")
+    run_xyz_training(cfg, tmp_path / "run", progress=False)
+    assert len(made) == 3 * 8  # every training view (num_workers 0: made in this process)
+    ckpt = load_checkpoint(tmp_path / "run" / "final.pth")
+    assert ckpt["config"]["xyz_pretrain"]["scene_share"] == 1.0 and ckpt["iteration"] == 3
+    assert "re_median/all" in xyz_curve(tmp_path / "run")[-1]["metrics"]
+
+
 def test_the_branch_learns_the_rotations_of_fixed_views(tiny_data):
     # judge learning, not wiring: 80 steps on 16 fixed views must fit their rotations
     from uni6d.data import open_dataset

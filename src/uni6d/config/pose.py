@@ -319,6 +319,11 @@ class XYZPretrainConfig:
             without (1 = every object alike). Symmetric objects have fewer rotations to tell
             apart and learn first (docs/benchmarks.md); 0.25 gives the 3 non-symmetric `lite`
             objects 75 % of the views instead of 43 %. The held-out views stay uniform.
+        scene_share: how often a view is a crop of an annotated training frame instead of a
+            render (:class:`~uni6d.data.rotation_views.SceneRotationViews`: ``data.train_split``
+            and ``data.real_split``, instances with ``data.min_visib_fract``, cropped as step 2's
+            training crops; 0 = renders only). The scenes' occlusion, clutter and sensor noise,
+            which the renders approximate; the held-out views stay renders.
     """
 
     max_iters: int = ranged(20000, ge=1)
@@ -333,6 +338,7 @@ class XYZPretrainConfig:
     num_workers: int = ranged(1, ge=0)
     n_points: int = ranged(128, ge=3)
     symmetric_weight: float = ranged(1.0, gt=0)
+    scene_share: float = ranged(0.0, ge=0, le=1)
 
     def __post_init__(self) -> None:
         check_ranges(self)

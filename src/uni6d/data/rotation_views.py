@@ -29,6 +29,14 @@ own camera, at the crop's size (tens of pixels a side, not the full frame). Per 
    input (``fill``), and the ``d, x, y`` channels of :func:`uni6d.geometry.build_input_stack`
    (depth / ``depth_divisor``, camera-frame X, Y through the crop's K), 0 off the mask.
 
+Scene crops (:class:`SceneRotationViews`): the same :class:`RotationView` from an annotated
+frame of a dataset (its training splits), one usable instance drawn at random and cropped as step
+2's training crops are (:func:`~uni6d.data.instance_inputs.build_instance_batch` with
+``train=True``: a short side of ``short_sides``, the mask jittered, the crop placed at random),
+its ``d, x, y`` channels those of the pipeline's input stack. They carry what the renders lack
+(the piles' occlusion, clutter and the sensor frames' noise) and are limited in number;
+:class:`MixedViewSource` draws one of them in place of a render with probability ``scene_share``.
+
 Why the source takes the noise model as an argument: ``data`` sits below ``synth`` in the
 import layers; the caller passes :func:`uni6d.synth.noise.apply_depth_noise` in.
 
@@ -38,6 +46,7 @@ pixels with x_max exclusive (:func:`uni6d.structures.box_from_mask`).
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
@@ -45,14 +54,24 @@ from dataclasses import dataclass
 import numpy as np
 import torch
 
+from uni6d.data.base import PoseDataset
+from uni6d.data.instance_inputs import InstanceCropConfig, build_instance_batch
 from uni6d.data.render_source import DepthNoise, draw_rotation, open_mesh_renderer, uniform_rotations
 from uni6d.data.transforms import AffineCrop, jitter_mask
-from uni6d.geometry import fill_depth_holes, xy_map
+from uni6d.geometry import InputSpec, fill_depth_holes, preprocess_frame, xy_map
 from uni6d.geometry.checks import check_intrinsics
 from uni6d.models3d import ObjectModel
 from uni6d.structures import box_from_mask
 
-__all__ = ["RotationViewConfig", "RotationView", "RotationViewSource", "RotationViewSet", "rotation_collate"]
+__all__ = [
+    "RotationViewConfig",
+    "RotationView",
+    "RotationViewSource",
+    "SceneRotationViews",
+    "MixedViewSource",
+    "RotationViewSet",
+    "rotation_collate",
+]
 
 _MIN_OCCLUDER_DEPTH_M = 0.15
 _PROJECTED_POINTS = 256  # model points projected for the crop box
@@ -278,6 +297,103 @@ def _background_plane(rng: np.random.Generator, K: np.ndarray, width: int, heigh
     v = (np.arange(height, dtype=np.float32)[:, None] - K[1, 2]) / K[1, 1]
     a, b = rng.uniform(-0.5, 0.5, 2)
     return (np.float32(depth_m) / np.clip(1.0 - a * u - b * v, 0.5, None)).astype(np.float32)
+
+
+class SceneRotationViews:
+    """Crops of annotated scene frames as :class:`RotationView` (module docstring, "Scene crops").
+
+    Args:
+        datasets: the frames' datasets (e.g. ``train_pbr`` and ``train_real``); every frame of
+            each is drawn alike.
+        obj_ids: the classes; an instance of another object is never drawn.
+        crop: step 2's crop settings (:func:`uni6d.data.pose_dataset.instance_crop_config`).
+        fill: the depth hole completion of the step-2 input; depth_divisor: its depth channel's.
+        min_visib_fract: the least visible fraction of a drawn instance (``data.min_visib_fract``).
+
+    A frame without a usable instance is passed over (another is drawn, up to 32 times).
+    """
+
+    def __init__(
+        self,
+        datasets: Sequence[PoseDataset],
+        obj_ids: Sequence[int],
+        crop: InstanceCropConfig,
+        fill: str,
+        depth_divisor: float,
+        min_visib_fract: float = 0.0,
+    ) -> None:
+        self.obj_ids = tuple(int(c) for c in obj_ids)
+        if not self.obj_ids:
+            raise ValueError("obj_ids must name at least one object")
+        self.datasets = list(datasets)
+        self.frames = [(k, f) for k, ds in enumerate(self.datasets) for f in ds.frame_ids()]
+        if not self.frames:
+            raise ValueError("the scene crops' datasets have no frame")
+        self.crop = crop
+        self.spec = InputSpec(rgb=False, depth=True, uv=False, xy=True, nrm=False, pe=False, fill=fill,
+                              depth_divisor=depth_divisor)  # fmt: skip
+        self.min_visib_fract = float(min_visib_fract)
+
+    def close(self) -> None:
+        """Nothing to close (the datasets read files on demand)."""
+
+    def view(self, rng: np.random.Generator) -> RotationView:
+        """One instance of a frame drawn at random, cropped as at step 2's training (class docstring)."""
+        known = set(self.obj_ids)
+        for _ in range(32):
+            k, frame_id = self.frames[int(rng.integers(len(self.frames)))]
+            frame = self.datasets[k].load_frame(frame_id)
+            usable = [
+                i
+                for i in frame.instances
+                if i.obj_id in known
+                and i.mask_visib is not None
+                and i.mask_visib.any()
+                and (i.visib_fract is None or i.visib_fract >= self.min_visib_fract)
+            ]
+            if not usable:
+                continue
+            inst = usable[int(rng.integers(len(usable)))]
+            filled, stack = preprocess_frame(frame.rgb, frame.depth_m, frame.K, self.spec)
+            one = dataclasses.replace(frame, instances=[inst], depth_m=filled)
+            batch = build_instance_batch(stack, one, self.crop, rng, train=True)
+            if len(batch) == 0:
+                continue
+            h, w = (int(v) for v in batch.valid_hw[0])
+            return RotationView(
+                images=batch.inputs[0, :, :h, :w].numpy().astype(np.float32),
+                box=batch.boxes_crop[0].numpy().astype(np.float32),
+                obj_id=int(inst.obj_id),
+                R_m2c=np.asarray(inst.R_m2c, np.float64),
+                t_m2c=np.asarray(inst.t_m2c, np.float64),
+                K_crop=batch.K_crop[0].numpy().astype(np.float64),
+                visib_fract=float(inst.visib_fract) if inst.visib_fract is not None else 1.0,
+            )
+        raise ValueError(f"no usable instance of {sorted(known)} in 32 frames drawn from the scene crops' datasets")
+
+
+class MixedViewSource:
+    """Rendered views, each replaced with probability ``scene_share`` by a scene crop (a draw of
+    the view's own ``rng``, made only when the share is above 0, so a share of 0 gives the
+    renders of :class:`RotationViewSource` alone, view for view)."""
+
+    def __init__(self, renders: RotationViewSource, scenes: SceneRotationViews, scene_share: float) -> None:
+        if not 0.0 <= float(scene_share) <= 1.0:
+            raise ValueError(f"scene_share must be in [0, 1], got {scene_share}")
+        missing = [c for c in scenes.obj_ids if c not in renders.obj_ids]
+        if missing:
+            raise ValueError(f"the scene crops' obj_ids {missing} are not among the renders' {list(renders.obj_ids)}")
+        self.renders, self.scenes, self.scene_share = renders, scenes, float(scene_share)
+        self.obj_ids = renders.obj_ids
+
+    def close(self) -> None:
+        self.renders.close()
+        self.scenes.close()
+
+    def view(self, rng: np.random.Generator) -> RotationView:
+        if self.scene_share > 0.0 and rng.random() < self.scene_share:
+            return self.scenes.view(rng)
+        return self.renders.view(rng)
 
 
 class RotationViewSet(torch.utils.data.Dataset):

@@ -18,6 +18,12 @@ scores a fixed set of ``eval_views`` held-out views (another seed) and ``log.jso
 GT, continuous symmetries in BOP's steps), and the share of views whose rotation-only point
 distance (the loss) is under 0.1 of the diameter. :func:`xyz_curve` reads them back.
 
+Scene crops: ``xyz_pretrain.scene_share`` > 0 replaces that share of the rendered views by crops
+of the training frames (``data.train_split`` and ``data.real_split``,
+:class:`~uni6d.data.rotation_views.SceneRotationViews`), cropped as step 2's training crops; the
+held-out views stay renders, so the curve measures the renders' rotations; the scene crops'
+own score is ``benchmarks/study/rotation_curve.py``'s.
+
 Warm start: ``--set model.xyz_init=BRANCH.pth`` (a ``--step xyz`` checkpoint or its published
 weights, e.g. ``weights/xyz_lite.pth``) starts a new run from that branch, with a new optimiser and
 schedule; its curve counts the views the branch had already seen (``views_seen``). That carries a
@@ -37,8 +43,17 @@ import torch
 from torch import nn
 
 from uni6d.config import OptimConfig, PoseConfig, save_config, to_dict
+from uni6d.data.detect import open_dataset
+from uni6d.data.pose_dataset import instance_crop_config
 from uni6d.data.render_source import DepthNoise
-from uni6d.data.rotation_views import RotationViewConfig, RotationViewSet, RotationViewSource, rotation_collate
+from uni6d.data.rotation_views import (
+    MixedViewSource,
+    RotationViewConfig,
+    RotationViewSet,
+    RotationViewSource,
+    SceneRotationViews,
+    rotation_collate,
+)
 from uni6d.engine import run as run_setup
 from uni6d.engine.distributed import init_distributed
 from uni6d.engine.pose_task import PoseObjects
@@ -216,7 +231,19 @@ def run_xyz_training(
     weights = None
     if p.symmetric_weight != 1.0:
         weights = [p.symmetric_weight if c in set(symmetric) else 1.0 for c in class_ids]
-    train_set = RotationViewSet(source(weights), class_ids, p.views_per_epoch, seed=cfg.train.seed)
+    train_source: RotationViewSource | MixedViewSource = source(weights)
+    if p.scene_share > 0:  # crops of the training frames in place of some renders (xyz_pretrain.scene_share)
+        splits = [cfg.data.train_split] + ([cfg.data.real_split] if cfg.data.real_split else [])
+        scenes = SceneRotationViews(
+            [open_dataset(cfg.data.path, split=s) for s in splits],
+            class_ids,
+            instance_crop_config(cfg, frames.info.name),
+            cfg.input.fill,
+            cfg.input.depth_divisor,
+            cfg.data.min_visib_fract,
+        )
+        train_source = MixedViewSource(train_source, scenes, p.scene_share)
+    train_set = RotationViewSet(train_source, class_ids, p.views_per_epoch, seed=cfg.train.seed)
     held_out = RotationViewSet(
         source(None), class_ids, p.eval_views, seed=cfg.train.seed + _EVAL_SEED_OFFSET, fixed=True
     )
