@@ -293,17 +293,10 @@ def _branch(demo: DemoMode, source: str, xyz_branch: str | Path | None) -> tuple
     if str(xyz_branch) == "auto":
         branch = published_branch() if demo.xyz_branch and source == "trained" else None
         return branch, "none" if branch is None else "published"
-    from uni6d.engine.checkpoint import load_checkpoint
+    from uni6d.models.build import read_xyz_checkpoint
 
     path = Path(xyz_branch)
-    if not path.is_file():
-        raise ValueError(f"--xyz-branch: {path} is not a file (expected the final.pth of uni6d train --step xyz)")
-    try:
-        task = (load_checkpoint(path).get("extra_state") or {}).get("task")
-    except Exception as e:  # noqa: BLE001 (one line names the file, whatever the reader raised)
-        raise ValueError(f"--xyz-branch: {path} is not a readable checkpoint ({type(e).__name__})") from None
-    if task != "xyz":
-        raise ValueError(f"--xyz-branch: {path} is not a checkpoint of uni6d train --step xyz (its task: {task})")
+    read_xyz_checkpoint(path, flag="--xyz-branch")  # one error line before anything runs
     return path, "given"
 
 

@@ -49,7 +49,7 @@ from __future__ import annotations
 
 import dataclasses
 import re
-from collections.abc import Sequence
+from collections.abc import Container, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -77,6 +77,7 @@ __all__ = [
     "LINEMOD_DATASETS",
     "open_target_cache",
     "instance_crop_config",
+    "is_training_instance",
     "target_groups",
     "PoseSample",
     "PoseBatch",
@@ -114,6 +115,14 @@ def open_target_cache(
     key = _UNSAFE.sub("_", f"{dataset.info.name}-{dataset.split}")
     folder = Path(root) if root else Path(getattr(dataset, "root", ".")) / "targets_cache"
     return TargetCache(folder, key, visib_mode=visib_mode, normals=normals)
+
+
+def is_training_instance(inst, known: Container[int], min_visib_fract: float) -> bool:
+    """Whether step 2 trains on a GT instance: a known object (``known``: its obj_ids) with a
+    visible mask and ``visib_fract >= min_visib_fract`` (an unknown fraction passes)."""
+    if inst.obj_id not in known or inst.mask_visib is None or not inst.mask_visib.any():
+        return False
+    return inst.visib_fract is None or inst.visib_fract >= min_visib_fract
 
 
 def instance_crop_config(cfg: PoseConfig, dataset_name: str = "") -> InstanceCropConfig:
@@ -390,9 +399,7 @@ class PoseTrainingSet(SeededTrainingSet):
         )
 
     def _usable(self, inst) -> bool:
-        if inst.obj_id not in self._label_of or inst.mask_visib is None or not inst.mask_visib.any():
-            return False
-        return inst.visib_fract is None or inst.visib_fract >= self.cfg.data.min_visib_fract
+        return is_training_instance(inst, self._label_of, self.cfg.data.min_visib_fract)
 
     def _targets(self, frame_id: str, frame: RGBDFrame):
         """Targets of every annotated instance of ``frame`` (the cache is keyed by source dataset)."""

@@ -56,6 +56,7 @@ import torch
 
 from uni6d.data.base import PoseDataset
 from uni6d.data.instance_inputs import InstanceCropConfig, build_instance_batch
+from uni6d.data.pose_dataset import is_training_instance
 from uni6d.data.render_source import DepthNoise, draw_rotation, open_mesh_renderer, uniform_rotations
 from uni6d.data.transforms import AffineCrop, jitter_mask
 from uni6d.geometry import InputSpec, fill_depth_holes, preprocess_frame, xy_map
@@ -308,7 +309,8 @@ class SceneRotationViews:
         obj_ids: the classes; an instance of another object is never drawn.
         crop: step 2's crop settings (:func:`uni6d.data.pose_dataset.instance_crop_config`).
         fill: the depth hole completion of the step-2 input; depth_divisor: its depth channel's.
-        min_visib_fract: the least visible fraction of a drawn instance (``data.min_visib_fract``).
+        min_visib_fract: the least visible fraction of a drawn instance (``data.min_visib_fract``;
+            the instances step 2 trains on: :func:`uni6d.data.pose_dataset.is_training_instance`).
 
     A frame without a usable instance is passed over (another is drawn, up to 32 times).
     """
@@ -330,8 +332,9 @@ class SceneRotationViews:
         if not self.frames:
             raise ValueError("the scene crops' datasets have no frame")
         self.crop = crop
-        self.spec = InputSpec(rgb=False, depth=True, uv=False, xy=True, nrm=False, pe=False, fill=fill,
-                              depth_divisor=depth_divisor)  # fmt: skip
+        self.spec = InputSpec(
+            rgb=False, depth=True, uv=False, xy=True, nrm=False, pe=False, fill=fill, depth_divisor=depth_divisor
+        )
         self.min_visib_fract = float(min_visib_fract)
 
     def close(self) -> None:
@@ -343,14 +346,7 @@ class SceneRotationViews:
         for _ in range(32):
             k, frame_id = self.frames[int(rng.integers(len(self.frames)))]
             frame = self.datasets[k].load_frame(frame_id)
-            usable = [
-                i
-                for i in frame.instances
-                if i.obj_id in known
-                and i.mask_visib is not None
-                and i.mask_visib.any()
-                and (i.visib_fract is None or i.visib_fract >= self.min_visib_fract)
-            ]
+            usable = [i for i in frame.instances if is_training_instance(i, known, self.min_visib_fract)]
             if not usable:
                 continue
             inst = usable[int(rng.integers(len(usable)))]

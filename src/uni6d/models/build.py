@@ -46,6 +46,7 @@ __all__ = [
     "build_pose_network",
     "build_xyz_branch",
     "load_xyz_branch",
+    "read_xyz_checkpoint",
 ]
 
 logger = logging.getLogger(__name__)
@@ -265,26 +266,38 @@ def build_xyz_branch(
     )
 
 
-def load_xyz_branch(branch: XYZRotationBranch, path: str | Path) -> dict:
-    """Load the branch weights of a ``uni6d train --step xyz`` checkpoint into ``branch``; returns
-    the checkpoint read (its config, iteration and extra state, for a caller that needs them).
+def read_xyz_checkpoint(path: str | Path, flag: str = "model.xyz_init") -> dict:
+    """A ``uni6d train --step xyz`` checkpoint (or its exported weights), read on the CPU.
 
     Raises:
-        ValueError: the file is no such checkpoint, or its branch has another shape.
+        ValueError: one line that starts with ``flag`` (the setting that named the file): no such
+            file, not readable, or not a checkpoint of that step.
     """
     path = Path(path)
     if not path.is_file():
-        raise ValueError(f"model.xyz_init: no checkpoint at {path} (expected the final.pth of uni6d train --step xyz)")
+        raise ValueError(f"{flag}: no checkpoint at {path} (expected the final.pth of uni6d train --step xyz)")
     try:
         ckpt = torch.load(path, map_location="cpu", weights_only=True)
     except Exception as e:  # noqa: BLE001 - any unreadable file is one error line
-        raise ValueError(f"model.xyz_init: {path} is not a readable checkpoint ({type(e).__name__})") from None
+        raise ValueError(f"{flag}: {path} is not a readable checkpoint ({type(e).__name__})") from None
     if (
         not isinstance(ckpt, dict)
         or not isinstance(ckpt.get("extra_state"), dict)
         or ckpt["extra_state"].get("task") != "xyz"
     ):
-        raise ValueError(f"model.xyz_init: {path} is not a checkpoint of uni6d train --step xyz")
+        raise ValueError(f"{flag}: {path} is not a checkpoint of uni6d train --step xyz")
+    return ckpt
+
+
+def load_xyz_branch(branch: XYZRotationBranch, path: str | Path) -> dict:
+    """Load the branch weights of a ``uni6d train --step xyz`` checkpoint into ``branch``; returns
+    the checkpoint read (its config, iteration and extra state, for a caller that needs them).
+
+    Raises:
+        ValueError: the file is no such checkpoint (:func:`read_xyz_checkpoint`), or its branch
+            has another shape.
+    """
+    ckpt = read_xyz_checkpoint(path)
     try:
         branch.load_state_dict(ckpt["model"])
     except RuntimeError as e:
