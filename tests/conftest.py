@@ -49,6 +49,26 @@ SMALL_POSE = [
     "instance.max_long=96",
     "loss.n_points=100",
 ]
+# the XYZ rotation branch's pre-training (uni6d train --step xyz) at its smallest: 16 px views,
+# two stages, 3 views per epoch of 8
+SMALL_XYZ = [
+    "model.rotation=xyz_branch",
+    "model.xyz_size=16",
+    "model.xyz_channels=[8,16]",
+    "model.xyz_fc_channels=32",
+    "xyz_pretrain.max_iters=6",
+    "xyz_pretrain.batch_size=8",
+    "xyz_pretrain.views_per_epoch=24",
+    "xyz_pretrain.eval_views=14",
+    "xyz_pretrain.warmup=2",
+    "xyz_pretrain.num_workers=0",
+    "render.sensor_noise=false",
+    "instance.short_sides=[32]",
+    "instance.max_long=48",
+    "train.checkpoint_every=3",
+    "train.device=cpu",
+    "loss.n_points=50",
+]
 SMALL_SEG = [
     "model.fpn_channels=16",
     "model.representation_size=32",

@@ -185,3 +185,37 @@ def test_the_mix_draws_scene_crops_at_its_share_and_none_at_zero(tiny_data):
         MixedViewSource(renders, scenes, 1.5)
     set_ = RotationViewSet(half, sorted(renders.obj_ids), 4, seed=0)
     assert len(rotation_collate([set_[i] for i in range(4)])["labels"]) == 4
+
+
+def test_the_mix_keeps_renders_alone_before_its_first_scene_epoch(tiny_data):
+    from uni6d.data.rotation_views import MixedViewSource
+
+    _, scenes = _scenes(tiny_data)
+    renders = _source(tiny_data)
+
+    class Spy:
+        obj_ids = scenes.obj_ids
+        drawn = 0
+
+        def view(self, rng):
+            Spy.drawn += 1
+            return scenes.view(rng)
+
+    # share 1 from epoch 2: epochs 0 and 1 are the renders alone, view for view; the set passes
+    # its epoch on to the mix
+    later = MixedViewSource(renders, Spy(), 1.0, from_epoch=2)
+    set_ = RotationViewSet(later, sorted(renders.obj_ids), 3, seed=4)
+    plain = RotationViewSet(renders, sorted(renders.obj_ids), 3, seed=4)
+    for epoch in (0, 1):
+        set_.set_epoch(epoch)
+        plain.set_epoch(epoch)
+        for i in range(3):
+            assert torch.equal(set_[i]["images"], plain[i]["images"])
+    assert Spy.drawn == 0
+    set_.set_epoch(2)
+    for i in range(3):
+        set_[i]
+    assert Spy.drawn == 3 and later.epoch == 2
+    for bad in (-1, 1.5, True):
+        with pytest.raises(ValueError, match="from_epoch must be an int >= 0"):
+            MixedViewSource(renders, scenes, 0.5, from_epoch=bad)

@@ -12,24 +12,7 @@ from uni6d.config import PoseConfig, apply_overrides, load_config, to_dict
 from uni6d.engine.checkpoint import load_checkpoint
 from uni6d.engine.xyz_task import run_xyz_training, xyz_curve
 
-SMALL_XYZ = [
-    "model.rotation=xyz_branch",
-    "model.xyz_size=16",
-    "model.xyz_channels=[8,16]",
-    "model.xyz_fc_channels=32",
-    "xyz_pretrain.max_iters=6",
-    "xyz_pretrain.batch_size=8",
-    "xyz_pretrain.views_per_epoch=24",
-    "xyz_pretrain.eval_views=14",
-    "xyz_pretrain.warmup=2",
-    "xyz_pretrain.num_workers=0",
-    "render.sensor_noise=false",
-    "instance.short_sides=[32]",
-    "instance.max_long=48",
-    "train.checkpoint_every=3",
-    "train.device=cpu",
-    "loss.n_points=50",
-]
+from conftest import SMALL_XYZ  # tests/conftest.py
 
 
 def _cfg(tiny_data, *extra) -> PoseConfig:
@@ -121,6 +104,12 @@ def test_scene_share_trains_on_crops_of_the_training_frames(tiny_data, tmp_path,
     ckpt = load_checkpoint(tmp_path / "run" / "final.pth")
     assert ckpt["config"]["xyz_pretrain"]["scene_share"] == 1.0 and ckpt["iteration"] == 3
     assert "re_median/all" in xyz_curve(tmp_path / "run")[-1]["metrics"]
+
+    # scene_from_epoch=1: the first epoch (3 steps of 8 views) renders only, the second all scenes
+    made.clear()
+    cfg = _cfg(tiny_data, "xyz_pretrain.scene_share=1.0", "xyz_pretrain.scene_from_epoch=1")
+    run_xyz_training(cfg, tmp_path / "later", progress=False)
+    assert len(made) == 3 * 8
 
 
 def test_the_branch_learns_the_rotations_of_fixed_views(tiny_data):

@@ -324,6 +324,10 @@ class XYZPretrainConfig:
             and ``data.real_split``, instances with ``data.min_visib_fract``, cropped as step 2's
             training crops; 0 = renders only). The scenes' occlusion, clutter and sensor noise,
             which the renders approximate; the held-out views stay renders.
+        scene_from_epoch: the first epoch (0-based, of ``views_per_epoch`` views, counted within
+            this run) whose views include scene crops; the epochs before it are renders only. The
+            published branch learned rotation on renders first and met the scenes last
+            (docs/benchmarks.md), which this replays in one run.
     """
 
     max_iters: int = ranged(20000, ge=1)
@@ -339,6 +343,7 @@ class XYZPretrainConfig:
     n_points: int = ranged(128, ge=3)
     symmetric_weight: float = ranged(1.0, gt=0)
     scene_share: float = ranged(0.0, ge=0, le=1)
+    scene_from_epoch: int = ranged(0, ge=0)
 
     def __post_init__(self) -> None:
         check_ranges(self)

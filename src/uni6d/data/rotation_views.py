@@ -370,24 +370,35 @@ class SceneRotationViews:
 
 class MixedViewSource:
     """Rendered views, each replaced with probability ``scene_share`` by a scene crop (a draw of
-    the view's own ``rng``, made only when the share is above 0, so a share of 0 gives the
-    renders of :class:`RotationViewSource` alone, view for view)."""
+    the view's own ``rng``, made only when the share is above 0 and the epoch has reached
+    ``from_epoch``, so a share of 0, or an earlier epoch, gives the renders of
+    :class:`RotationViewSource` alone, view for view). :class:`RotationViewSet` passes its epoch
+    on through :meth:`set_epoch`."""
 
-    def __init__(self, renders: RotationViewSource, scenes: SceneRotationViews, scene_share: float) -> None:
+    def __init__(
+        self, renders: RotationViewSource, scenes: SceneRotationViews, scene_share: float, from_epoch: int = 0
+    ) -> None:
         if not 0.0 <= float(scene_share) <= 1.0:
             raise ValueError(f"scene_share must be in [0, 1], got {scene_share}")
+        if isinstance(from_epoch, bool) or not isinstance(from_epoch, int) or from_epoch < 0:
+            raise ValueError(f"from_epoch must be an int >= 0, got {from_epoch!r}")
         missing = [c for c in scenes.obj_ids if c not in renders.obj_ids]
         if missing:
             raise ValueError(f"the scene crops' obj_ids {missing} are not among the renders' {list(renders.obj_ids)}")
         self.renders, self.scenes, self.scene_share = renders, scenes, float(scene_share)
         self.obj_ids = renders.obj_ids
+        self.from_epoch = from_epoch
+        self.epoch = 0
+
+    def set_epoch(self, epoch: int) -> None:
+        self.epoch = int(epoch)
 
     def close(self) -> None:
         self.renders.close()
         self.scenes.close()
 
     def view(self, rng: np.random.Generator) -> RotationView:
-        if self.scene_share > 0.0 and rng.random() < self.scene_share:
+        if self.scene_share > 0.0 and self.epoch >= self.from_epoch and rng.random() < self.scene_share:
             return self.scenes.view(rng)
         return self.renders.view(rng)
 
@@ -425,6 +436,8 @@ class RotationViewSet(torch.utils.data.Dataset):
 
     def set_epoch(self, epoch: int) -> None:
         self.epoch = int(epoch)
+        if hasattr(self.source, "set_epoch"):  # e.g. MixedViewSource's from_epoch
+            self.source.set_epoch(self.epoch)
 
     def __getitem__(self, index: int) -> dict:
         if not 0 <= int(index) < self.length:

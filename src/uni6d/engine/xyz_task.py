@@ -22,7 +22,9 @@ Scene crops: ``xyz_pretrain.scene_share`` > 0 replaces that share of the rendere
 of the training frames (``data.train_split`` and ``data.real_split``,
 :class:`~uni6d.data.rotation_views.SceneRotationViews`), cropped as step 2's training crops; the
 held-out views stay renders, so the curve measures the renders' rotations; the scene crops'
-own score is ``benchmarks/study/rotation_curve.py``'s.
+own score is ``benchmarks/study/rotation_curve.py``'s. ``xyz_pretrain.scene_from_epoch`` keeps
+the first epochs renders only (the ``lite_xyz`` preset: renders until 1.3M views, then half scene
+crops, as the published branch was trained).
 
 Warm start: ``--set model.xyz_init=BRANCH.pth`` (a ``--step xyz`` checkpoint or its published
 weights, e.g. ``weights/xyz_lite.pth``) starts a new run from that branch, with a new optimiser and
@@ -242,7 +244,7 @@ def run_xyz_training(
             cfg.input.depth_divisor,
             cfg.data.min_visib_fract,
         )
-        train_source = MixedViewSource(train_source, scenes, p.scene_share)
+        train_source = MixedViewSource(train_source, scenes, p.scene_share, p.scene_from_epoch)
     train_set = RotationViewSet(train_source, class_ids, p.views_per_epoch, seed=cfg.train.seed)
     held_out = RotationViewSet(
         source(None), class_ids, p.eval_views, seed=cfg.train.seed + _EVAL_SEED_OFFSET, fixed=True

@@ -54,7 +54,24 @@ instance: {short_sides: [80, 96, 112], test_short_side: 96, max_long: 160, expan
 # every view a uniform rotation: the lite scenes are piles, where 0-15 % of the instances stand upright
 # (docs/benchmarks.md, "Where the scene rotations lie"); upright views matched almost none of them
 render: {tabletop_p: 0.0, tilt_deg: 10.0, elevation_deg: [25.0, 80.0], distance_m: [0.45, 0.85], occluder_p: 0.5, min_visib_fract: 0.3, sensor_noise: true}
-xyz_pretrain: {max_iters: 12000, batch_size: 64, lr: 0.001, weight_decay: 0.0001, warmup: 200, milestones: [10000], views_per_epoch: 25600, eval_views: 700, num_workers: 2}
+# the branch's pre-training in one run, as the published branch was trained in five warm-started
+# ones (docs/benchmarks.md): 1,497,600 views, the objects with listed symmetries drawn a quarter as
+# often, renders only for the first 50 epochs (1,280,000 views), then half of the views crops of
+# the training frames; the rate 1e-3, 3e-4 from step 10000, 9e-5 from step 22400. ~3.5 h on 2 cores
+xyz_pretrain:
+  max_iters: 23400
+  batch_size: 64
+  lr: 0.001
+  weight_decay: 0.0001
+  warmup: 200
+  milestones: [10000, 22400]
+  gamma: 0.3
+  views_per_epoch: 25600
+  eval_views: 700
+  num_workers: 2
+  symmetric_weight: 0.25
+  scene_share: 0.5
+  scene_from_epoch: 50
 aug: {depth_holes_p: 0.5, photometric_p: 0.5}
 loss: {lambda0_milestones: [500, 800, 1050], lambda0_values: [1.0, 5.0, 10.0, 20.0], n_points: 500}
 optim: {optimizer: adamw, lr: 0.001, weight_decay: 0.0001, batch_size: 4, max_iters: 1200, warmup: 50, milestones: [900, 1100], grad_clip_norm: 10.0}
