@@ -42,12 +42,25 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--instances", type=int, default=20, help="timed instances per object (default 20)")
     parser.add_argument("--objects", nargs="+", default=["duck", "mug", "bunny", "brick", "wedge", "ring"])
+    parser.add_argument(
+        "--set",
+        nargs="*",
+        default=[],
+        metavar="FIELD=INT",
+        help="DepthFitConfig integer fields other than the defaults, e.g. prerefine_iterations=0",
+    )
     args = parser.parse_args()
     torch.set_num_threads(1)
     objects = {o.name: o for o in default_object_set()}
     rng = np.random.default_rng(0)
-    cfg = DepthFitConfig()
-    print(f"depth fit, one core of {_cpu()}, grid {cfg.grid_size}, {args.instances} instances per object")
+    try:
+        cfg = DepthFitConfig(**{k: int(v) for k, v in (kv.split("=", 1) for kv in args.set)})
+    except (TypeError, ValueError) as err:
+        parser.error(f"--set: {err}")
+    print(
+        f"depth fit, one core of {_cpu()}, grid {cfg.grid_size}, prerefine_iterations {cfg.prerefine_iterations}, "
+        f"{args.instances} instances per object"
+    )
     print(
         "| object | set-up (s) | median (ms) | p90 (ms) | CPU median (ms) | masked pixels | median rotation error (deg) |"
     )

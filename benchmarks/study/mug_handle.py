@@ -15,7 +15,7 @@ model (:func:`body_axis`).
 
 ::
 
-    python benchmarks/study/mug_handle.py --data /tmp/lite EVAL_DIR ...   # dirs of uni6d evaluate --out
+    python benchmarks/study/mug_handle.py --data /tmp/lite [NAME=]EVAL_DIR ...   # dirs of uni6d evaluate --out
 
 Each EVAL_DIR's ``results.json`` names its split and frames; per instance it holds the rotation
 error and ADD. Prints one markdown table: per evaluation and handle bin, the instances, the
@@ -78,11 +78,12 @@ def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--data", required=True)
     ap.add_argument("--handle-mm", type=float, default=48.0, help="distance from the body axis that is handle")
-    ap.add_argument("evals", nargs="+", help="folders of uni6d evaluate --out")
+    ap.add_argument("evals", nargs="+", help="folders of uni6d evaluate --out, each as DIR or NAME=DIR")
     args = ap.parse_args(argv)
     counts: dict[tuple[str, str], int] = {}  # (split, frame_id/gt_id) -> handle px
     rows = []
-    for ev in args.evals:
+    for arg in args.evals:
+        name, _, ev = arg.rpartition("=")
         r = json.loads((Path(ev) / "results.json").read_text())
         split = r["split"]
         mugs = [i for i in r["instances"] if i["obj_id"] == MUG]
@@ -96,14 +97,14 @@ def main(argv: list[str] | None = None) -> int:
                 inst = frame.instances[int(m["gt_id"])]
                 counts[key] = handle_pixels(frame, inst, handle)
         diameter = model.diameter
-        label = f"{Path(ev).name} ({split}, {r['oracle'] or 'detections'}, refine {r['refine']})"
-        for lo, hi, name in BINS:
+        label = f"{name or Path(ev).name} ({split}, {r['oracle'] or 'step-1 detections'}, refine {r['refine']})"
+        for lo, hi, shown in BINS:
             sel = [m for m in mugs if lo <= counts[(split, f"{m['frame_id']}/{m['gt_id']}")] <= hi]
             if not sel:
                 continue
             re = np.array([180.0 if m["missed"] else m["re_deg"] for m in sel])
             within = np.mean([not m["missed"] and m["add_m"] < 0.1 * diameter for m in sel])
-            rows.append(f"| {label} | {name} | {len(sel)} | {np.median(re):.1f} | {100 * within:.1f} % |")
+            rows.append(f"| {label} | {shown} | {len(sel)} | {np.median(re):.1f} | {100 * within:.1f} % |")
     print("| evaluation | handle visible | mug instances | median RE (deg) | ADD < 0.1 d |\n|---|---|---:|---:|---:|")
     print("\n".join(rows))
     return 0

@@ -95,6 +95,8 @@ def test_too_few_points_keep_the_input_pose_and_bad_settings_are_refused(objects
         DepthFitConfig(grid_size=0)
     with pytest.raises(ValueError, match="truncation_m"):
         DepthFitConfig(truncation_m=0.0)
+    with pytest.raises(ValueError, match="prerefine_iterations must be an int >= 0"):
+        DepthFitConfig(prerefine_iterations=-1)
     with pytest.raises(TypeError, match="ObjectModel"):
         FitModel("duck")
 

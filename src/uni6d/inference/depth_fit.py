@@ -30,8 +30,10 @@ What it optimises, for one instance (:func:`fit_pose_depth`):
      a similar visible side on the points but poke through the observed surface elsewhere (the
      prototype of issue 23: median rotation error 120 deg without it on the duck, 18 with it).
 
-3. **Candidates.** The best ``rescore`` grid rotations and the network's own pose are scored
-   again with more points; equivalents under the object's listed symmetries
+3. **Candidates.** The best ``rescore`` grid rotations and the network's own pose take three
+   point-to-plane steps on 100 observed points (``prerefine_iterations``: a grid rotation ~7 deg
+   from the truth can otherwise score worse than an exactly aligned wrong one, such as a mug
+   turned end over end about its handle) and are scored again with more points; equivalents under the object's listed symmetries
    (:meth:`uni6d.models3d.ObjectModel.symmetry_transformations`) are collapsed (non-maximum
    suppression in the symmetry-aware angle), and the best ``icp_candidates`` distinct ones are
    refined together by point-to-plane Gauss-Newton steps whose correspondences are looked up
@@ -40,23 +42,20 @@ What it optimises, for one instance (:func:`fit_pose_depth`):
    (:func:`~uni6d.refine.refine_pose_icp`) and kept if it scores no worse. A symmetric object
    comes back as one of its valid equivalents.
 
-Cost (``benchmarks/speed/depth_fit_speed.py``, one core of an AMD EPYC, ``lscpu`` model name
-"AMD EPYC", 2 cores shared with other jobs, ``OMP_NUM_THREADS=1``, 2026-12-21): a median of
-about 20-25 ms of CPU time per instance on 320x240 ``lite``-like instances (500-2500 masked
-pixels), with a wall time that rises with the load of a shared machine; the issue-23 budget is
-30 ms. The per-object set-up (distance field with nearest-point indices, grid, pre-rotated model
-points, ~6 MB of float32 for a 10 cm object) is built once and cached (:class:`FitModel`,
-~1.7 s).
+Cost (``benchmarks/speed/depth_fit_speed.py``, ``OMP_NUM_THREADS=1``, an idle core of a 2-core
+AMD EPYC with AVX2 only, 2026-12-22): a median of 27.9 ms per instance over duck, mug, bunny,
+brick, wedge and ring (p90 34.6 ms; 20.4 ms without the three pre-refining steps) on 320x240
+``lite``-like instances (700-2000 masked pixels); the issue-23 budget is 30 ms. The per-object
+set-up (distance field with nearest-point indices, grid, pre-rotated model points, ~6 MB of
+float32 for a 10 cm object) is built once and cached (:class:`FitModel`, ~1 s).
 
 Accuracy measured on exact ray casts of the default objects at uniform random rotations, 0.5-0.8
 m, with the sensor noise of :mod:`uni6d.synth.noise`, a GT mask and a translation ~1 cm off
 (20 instances each): median rotation error 0.5-0.8 deg for duck, mug, bunny and wedge, 90-100 %
-under 5 deg. On the first 40 frames of the ``demo`` test split (the ``lite`` test scenes; 215
-instances, sensor noise, clutter and occlusion), GT masks, the study's
-``weights/study/uni6dv2_lite.pth`` (then the published default): median rotation error duck 1.8 / mug 4.7 / bunny 0.6 deg (the
-network alone: 124 / 119 / 114), ADD(S) < 0.1 d 88.9 % as a mean of objects (the network alone:
-38.1), ADD(S) AUC 93.5 pooled (71.0), at ~25 ms per instance within ``PoseEstimator``.
-Not yet measured with step-1 masks, nor on ``test_far``.
+under 5 deg. On the ``lite`` test splits with GT masks and step-1 masks: docs/benchmarks.md
+("Depth fit"), where the mug falls short of issue 23's goal: with its handle hidden, or a few
+pixels of it in the mask, its turn about its axis is not in the depth
+(``benchmarks/study/mug_handle.py``).
 
 Failure modes: heavy occlusion (the observed points cover a small, often ambiguous part of the
 object, and the re-centred translation is biased towards the visible part); bad masks (points of
@@ -97,6 +96,12 @@ class DepthFitConfig:
         rescore_points: observed and model points of the rescoring and final scores.
         icp_candidates: distinct (modulo symmetry) candidates refined together.
         batch_iterations: point-to-plane steps of the candidates, all at once.
+        prerefine_iterations: point-to-plane steps of every rescored rotation (and the
+            network's pose) before the rescoring, on ``prerefine_points`` observed points: a grid
+            rotation ~7 deg from the truth, with its re-centred translation, can score worse than
+            an exactly aligned wrong one (a mug turned end over end about its handle), and a few
+            steps bring it into its basin first. 0 = none (the fit of 2026-12-21).
+        prerefine_points: observed points of those steps.
         nms_deg: candidates nearer than this (symmetry-aware angle) count as one.
         voxel_m: voxel edge of the distance field.
         truncation_m: ``tau``, the distance beyond which a point costs the same.
@@ -113,6 +118,8 @@ class DepthFitConfig:
     rescore_points: int = 400
     icp_candidates: int = 6
     batch_iterations: int = 8
+    prerefine_iterations: int = 3
+    prerefine_points: int = 100
     nms_deg: float = 25.0
     voxel_m: float = 0.0025
     truncation_m: float = 0.01
@@ -124,10 +131,21 @@ class DepthFitConfig:
     )
 
     def __post_init__(self) -> None:
-        for name in ("grid_size", "coarse_points", "rescore", "rescore_points", "icp_candidates", "batch_iterations"):
+        for name in (
+            "grid_size",
+            "coarse_points",
+            "rescore",
+            "rescore_points",
+            "icp_candidates",
+            "batch_iterations",
+            "prerefine_points",
+        ):
             value = getattr(self, name)
             if isinstance(value, bool) or not isinstance(value, int) or value < 1:
                 raise ValueError(f"DepthFitConfig.{name} must be an int >= 1, got {value!r}")
+        value = self.prerefine_iterations
+        if isinstance(value, bool) or not isinstance(value, int) or value < 0:
+            raise ValueError(f"DepthFitConfig.prerefine_iterations must be an int >= 0, got {value!r}")
         for name in ("nms_deg", "voxel_m", "truncation_m", "free_space_tolerance_m", "max_shift_m"):
             if not getattr(self, name) > 0:
                 raise ValueError(f"DepthFitConfig.{name} must be > 0, got {getattr(self, name)!r}")
@@ -437,11 +455,16 @@ def fit_pose_depth(
     x = model.posed + t_grid.astype(np.float32)[:, :, None]
     scores = model._surface_cost_vox(q) + cfg.free_space_weight * model.free_space_cost(x, depth, K)
 
-    # 2. the best rotations again with more points, with the network's own pose among them; then
+    # 2. the best rotations again with more points, with the network's own pose among them, each
+    #    first brought into its basin by a few point-to-plane steps (prerefine_iterations); then
     #    the distinct candidates modulo symmetry
     top = np.argsort(scores)[: cfg.rescore]
     pool_R = np.concatenate([model.grid[top], R0[None]])
     pool_t = np.concatenate([t_grid[top], t0[None]])
+    if cfg.prerefine_iterations:
+        few = _subsample(p, cfg.prerefine_points, rng)
+        pool_R, pool_t = _refine_batch(model, pool_R, pool_t, few, cfg.prerefine_iterations, cfg.icp.huber_m)
+        pool_R = np.stack([project_to_so3(r) for r in pool_R])
     order = np.argsort(model.score(pool_R, pool_t, fine, depth, K), kind="stable")
 
     ordered = pool_R[order]
