@@ -66,6 +66,44 @@ def test_onnxruntime_backend_reproduces_the_pytorch_poses(tiny, tmp_path, method
     assert {p.name for p in tmp_path.glob("*.onnx")} == names
 
 
+@pytest.mark.training
+def test_a_uni6d_network_with_the_xyz_branch_runs_and_exports_with_onnxruntime(tiny, tmp_path, capsys):
+    # the branch reads the masks the detector pastes into the frame: a second graph, fed the
+    # masked windows between the two, reproduces the PyTorch poses, and they are the branch's
+    from uni6d.config import PoseConfig, apply_overrides, load_config, to_dict
+    from uni6d.engine.xyz_task import attach_xyz_branch, run_xyz_training
+
+    from conftest import SMALL_XYZ  # tests/conftest.py
+
+    data, root = tiny
+    cfg = to_dict(load_config(PoseConfig, "pose", "tiny"))
+    cfg["data"]["path"] = str(data)
+    run_xyz_training(apply_overrides(PoseConfig, cfg, SMALL_XYZ), tmp_path / "xyz", progress=False)
+    plain = root / "uni6d" / "final.pth"
+    grafted = attach_xyz_branch(plain, tmp_path / "xyz" / "final.pth", tmp_path / "uni6d_xyz.pth")
+    torch_est = PoseEstimator.from_checkpoints(None, grafted, min_score=0.0)
+    ort_est = PoseEstimator.from_checkpoints(
+        None, grafted, min_score=0.0, backend="onnxruntime", onnx_dir=tmp_path / "ort"
+    )
+    rt_est = PoseEstimator.from_checkpoints(None, plain, min_score=0.0, backend="onnxruntime", onnx_dir=tmp_path / "rt")
+    frame = open_dataset(data, split="test").load_frame(open_dataset(data, split="test").frame_ids()[0])
+    got = ort_est.predict(frame.rgb, frame.depth_m, frame.K)
+    _assert_same_poses(torch_est.predict(frame.rgb, frame.depth_m, frame.K), got)
+    rt = rt_est.predict(frame.rgb, frame.depth_m, frame.K)  # the same detections, the RT head's rotations
+    assert [a.obj_id for a in rt] == [b.obj_id for b in got]
+    assert max(_angle_deg(a.R_m2c, b.R_m2c) for a, b in zip(rt, got)) > 1.0
+    h, w = frame.rgb.shape[:2]
+    assert {p.name for p in (tmp_path / "ort").glob("*.onnx")} == {f"uni6d_{h}x{w}.onnx", "uni6d_xyz_branch.onnx"}
+    # uni6d export writes both graphs, each with its task
+    out = tmp_path / "u.onnx"
+    args = ["export", "--format", "onnx", "--checkpoint", str(grafted), "--out", str(out), "--size", "240", "320"]
+    assert main(args) == 0
+    branch = onnx.load(str(tmp_path / "u_xyz_branch.onnx"))
+    assert {p.key: p.value for p in branch.metadata_props}["uni6d.task"] == "uni6d_xyz_branch"
+    assert [i.name for i in branch.graph.input] == ["dxy", "boxes", "labels"]
+    assert "u_xyz_branch.onnx (its XYZ rotation branch" in capsys.readouterr().out
+
+
 def test_onnxruntime_backend_errors(tiny):
     data, root = tiny
     with pytest.raises(ValueError, match="backend must be one of"):

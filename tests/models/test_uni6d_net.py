@@ -428,10 +428,14 @@ def test_detect_takes_the_branch_rotation_on_the_detected_masks():
         pose = net.pose_of_boxes(images, boxes, labels, masks=[d["masks"] for d in out])
     torch.testing.assert_close(torch.cat([d["rot6d"] for d in out]), pose.rot6d, atol=1e-5, rtol=1e-4)
     torch.testing.assert_close(torch.cat([d["t_out"] for d in out]), pose.t_out, atol=1e-5, rtol=1e-4)
-    # a network without the branch refuses its state; the ONNX export refuses the branch
+    # a network without the branch refuses its state
     with pytest.raises(ValueError, match="rotation_source 'xyz_branch'"):
         tiny_net(det=dict(norm="group")).load_state_dict(net.state_dict(), strict=False)
-    from uni6d.inference.onnx import DetectorGraph
+    # the ONNX path: the branch's graph on the masked windows gives the same rotations
+    from uni6d.inference.onnx import XYZWindowGraph
 
-    with pytest.raises(ValueError, match="does not export to ONNX"):
-        DetectorGraph(net)
+    dxy, in_window = net.xyz_branch.frame_windows(images, boxes, [d["masks"] for d in out])
+    assert dxy.shape[:2] == (len(labels), 3) and in_window.shape == (len(labels), 4)
+    with torch.no_grad():
+        R = XYZWindowGraph(net.xyz_branch)(dxy, in_window, labels)
+    torch.testing.assert_close(R, rotation_6d_to_matrix(pose.rot6d), atol=1e-5, rtol=1e-4)

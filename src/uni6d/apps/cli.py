@@ -796,8 +796,10 @@ def _run_export(args: argparse.Namespace) -> int:
 
         if args.half:
             raise ValueError("--half goes with --format pth (the ONNX graph is fp32)")
-        out, task = export_checkpoint_onnx(args.checkpoint, args.out, size=args.size)
+        (out, *extra), task = export_checkpoint_onnx(args.checkpoint, args.out, size=args.size)
         print(f"wrote {out} ({task}; {out.stat().st_size / 1e6:.1f} MB; checked against PyTorch with onnxruntime)")
+        for branch in extra:
+            print(f"wrote {branch} (its XYZ rotation branch, fed the masked windows of the detections; checked)")
         return 0
     if args.size:
         raise ValueError("--size goes with --format onnx")

@@ -23,7 +23,9 @@ PyTorch on random crops; :class:`OnnxPoseNet` runs it with onnxruntime behind th
 
 Step 1 and the Uni6D network (:class:`DetectorGraph`, :func:`export_detector_onnx`) keep their
 data-dependent NMS, so they go through the TorchScript-based exporter, one graph per image size
-(a camera's is fixed); :class:`OnnxDetectorModel` exports one for each size it is given.
+(a camera's is fixed); :class:`OnnxDetectorModel` exports one for each size it is given. A Uni6D
+network's XYZ rotation branch reads the masks pasted into the frame, so it is a second graph
+(:class:`XYZWindowGraph`) fed the masked windows between the two.
 :func:`onnx_checkpoints` swaps the stand-ins into loaded checkpoints: the preprocessing, crops,
 translation decoding (:meth:`~uni6d.models.pose.output.PoseOutput.translation` of the stand-ins'
 outputs) and everything after stay the estimator's own code, so only the networks differ between
@@ -56,6 +58,10 @@ __all__ = [
     "export_detector_onnx",
     "OnnxDetector",
     "OnnxDetectorModel",
+    "XYZWindowGraph",
+    "export_xyz_branch_onnx",
+    "OnnxXYZBranch",
+    "xyz_branch_onnx_path",
     "OnnxPoseModel",
     "export_checkpoint_onnx",
     "onnx_checkpoints",
@@ -189,6 +195,90 @@ class OnnxPoseNet:
         return R, t
 
 
+class XYZWindowGraph(nn.Module):
+    """The XYZ rotation branch of a Uni6D network on its frame windows: (N, 3, h, w) masked
+    ``d, x, y`` windows, (N, 4) boxes in them and (N,) labels -> R (N, 3, 3).
+
+    The Uni6D network reads its rotation from the masks it detects, pasted into the frame, which
+    the detector graph leaves to the caller (:class:`OnnxDetectorModel` pastes them as
+    ``RGBDTransform.postprocess`` does). So the branch is a graph of its own, fed the windows of
+    :meth:`~uni6d.models.pose.xyz_branch.XYZRotationBranch.frame_windows`: the same modules and
+    weights as :meth:`~uni6d.models.pose.xyz_branch.XYZRotationBranch.forward_frames`, with the
+    class slice a gather and the Gram-Schmidt without its value check (as :class:`PoseCropGraph`).
+    """
+
+    def __init__(self, branch: nn.Module) -> None:
+        super().__init__()
+        self.branch = branch.eval()
+
+    def forward(self, dxy: Tensor, boxes: Tensor, labels: Tensor) -> Tensor:
+        b = self.branch
+        flat = b.rot(b.fc(b.convs(b.geometry_dxy(dxy, boxes))))
+        return _gram_schmidt(_class_slice(flat, labels, b.num_classes))
+
+
+def export_xyz_branch_onnx(branch: nn.Module, path: str | Path, check: bool = True) -> Path:
+    """Write :class:`XYZWindowGraph` of ``branch`` to ``path`` (ONNX, dynamic window count and
+    size, 16-2048 px). ``check``: run it with onnxruntime on 3 random windows and compare with
+    PyTorch (raises ``RuntimeError`` beyond 1e-3 in R)."""
+    from uni6d.files import atomic_write
+
+    graph = XYZWindowGraph(branch).eval()
+    g = torch.Generator().manual_seed(0)
+    depth = 0.5 + 0.3 * torch.rand((3, 1, 40, 48), generator=g)
+    dxy = torch.cat([depth / branch.depth_divisor, 0.1 * torch.randn((3, 2, 40, 48), generator=g)], 1)
+    dxy[:, :, :4] = 0.0  # off the mask
+    boxes = torch.tensor([[6.0, 6.0, 42.0, 36.0]]).repeat(3, 1)
+    labels = (torch.arange(3) % branch.num_classes + 1).to(torch.int64)
+    n = torch.export.Dim("n", min=1, max=1024)
+    height, width = torch.export.Dim("h", min=16, max=2048), torch.export.Dim("w", min=16, max=2048)
+    with torch.no_grad():
+        program = torch.onnx.export(
+            graph,
+            (dxy, boxes, labels),
+            dynamo=True,
+            opset_version=OPSET,
+            input_names=["dxy", "boxes", "labels"],
+            output_names=["R"],
+            dynamic_shapes={"dxy": {0: n, 2: height, 3: width}, "boxes": {0: n}, "labels": {0: n}},
+        )
+    path = Path(path)
+    with atomic_write(path, "wb") as f:
+        f.write(program.model_proto.SerializeToString())
+    if check:
+        with torch.no_grad():
+            ref = graph(dxy, boxes, labels).numpy()
+        got = OnnxXYZBranch(path).run(dxy.numpy(), boxes.numpy(), labels.numpy())
+        d = float(np.abs(got - ref).max())
+        if d > 1e-3:
+            raise RuntimeError(f"the ONNX graph {path} differs from PyTorch: max |dR| {d:.2e}")
+    return path
+
+
+class OnnxXYZBranch:
+    """An exported :class:`XYZWindowGraph` run with onnxruntime (CPU)."""
+
+    def __init__(self, path: str | Path, threads: int = 0) -> None:
+        self.path = Path(path)
+        self.session = _session(self.path, threads)
+
+    def run(self, dxy: np.ndarray, boxes: np.ndarray, labels: np.ndarray) -> np.ndarray:
+        """(N, 3, h, w) float32 windows, (N, 4) boxes, (N,) int64 labels 1..K -> R (N, 3, 3)."""
+        feeds = {
+            "dxy": np.ascontiguousarray(dxy, np.float32),
+            "boxes": np.ascontiguousarray(boxes, np.float32),
+            "labels": np.ascontiguousarray(labels, np.int64),
+        }
+        return self.session.run(["R"], feeds)[0]
+
+
+def xyz_branch_onnx_path(path: str | Path) -> Path:
+    """Where ``uni6d export --format onnx`` writes the XYZ branch of a Uni6D network exported to
+    ``path``: beside it, ``NAME_xyz_branch.onnx``."""
+    path = Path(path)
+    return path.with_name(f"{path.stem}_xyz_branch.onnx")
+
+
 # --------------------------------------------------------------------------------------------
 # step 1 (RGB-D Mask R-CNN) and the Uni6D network: one image of a fixed size
 # --------------------------------------------------------------------------------------------
@@ -198,7 +288,9 @@ class DetectorGraph(nn.Module):
     the masks, for one image at its native size (the detector's ``min_size`` must be 0).
 
     For a :class:`~uni6d.models.pose.Uni6DNet` (``pose_heads=True``) also ``R`` (N, 3, 3) and
-    ``t_out`` (N, 3), the pose heads on the detected boxes (:meth:`Uni6DNet.detect`).
+    ``t_out`` (N, 3), the pose heads on the detected boxes (:meth:`Uni6DNet.detect`). With an XYZ
+    rotation branch (``model.rotation: xyz_branch``) this ``R`` is the RT head's, and the branch's
+    rotation comes from :class:`XYZWindowGraph` on the pasted masks (:class:`OnnxDetectorModel`).
 
     The proposal and detection NMS stay data-dependent (ONNX ``NonMaxSuppression``), so the
     legacy TorchScript-based exporter writes it (the ``torch.export`` one cannot trace
@@ -215,11 +307,6 @@ class DetectorGraph(nn.Module):
         self.detector = net.detector if self.pose_heads else net
         if self.detector.transform.min_size != 0:
             raise ValueError("only native-resolution detectors (model.min_size: 0) export to ONNX")
-        if getattr(net, "xyz_branch", None) is not None:
-            raise ValueError(
-                "a Uni6D network with model.rotation xyz_branch does not export to ONNX: its branch reads "
-                "the masks pasted into the frame, which the graph does not compute; run it with --backend torch"
-            )
 
     def forward(self, image: Tensor) -> tuple[Tensor, ...]:
         from torchvision.models.detection.image_list import ImageList
@@ -348,6 +435,12 @@ class OnnxDetectorModel(_StandIn):
         self.net, self.folder, self.name, self.threads = net.eval(), Path(folder), name, threads
         self.translation_mode = getattr(net, "translation_mode", None)
         self.sessions: dict[tuple[int, int], OnnxDetector] = {}
+        self.branch: OnnxXYZBranch | None = None
+        if getattr(net, "xyz_branch", None) is not None:  # a Uni6D network's rotation from its masks
+            path = xyz_branch_onnx_path(self.folder / f"{name}.onnx")
+            if not path.is_file():
+                export_xyz_branch_onnx(net.xyz_branch, path)
+            self.branch = OnnxXYZBranch(path, threads)
 
     def session(self, height: int, width: int) -> OnnxDetector:
         key = (int(height), int(width))
@@ -380,7 +473,11 @@ class OnnxDetectorModel(_StandIn):
             )
         (d,) = self.detect([image])
         detected = {k: d[k] for k in ("labels", "scores", "boxes", "masks")}
-        return PoseOutput.from_rotation(d["R"], d["t_out"], self.translation_mode, **detected)
+        R = d["R"]
+        if self.branch is not None and len(d["boxes"]):  # the branch's rotation, on the masks found
+            dxy, boxes = self.net.xyz_branch.frame_windows([image.float()], [d["boxes"]], [d["masks"]])
+            R = torch.from_numpy(self.branch.run(dxy.numpy(), boxes.numpy(), d["labels"].numpy()))
+        return PoseOutput.from_rotation(R, d["t_out"], self.translation_mode, **detected)
 
 
 class OnnxPoseModel(_StandIn):
@@ -404,10 +501,12 @@ class OnnxPoseModel(_StandIn):
 
 def export_checkpoint_onnx(
     checkpoint: str | Path, out: str | Path, size: tuple[int, int] | None = None
-) -> tuple[Path, str]:
+) -> tuple[list[Path], str]:
     """``uni6d export --format onnx``: the network of a step-1, step-2 or Uni6D checkpoint as
     ONNX, with the checkpoint's task, resolved config and class obj_ids in the model's metadata
-    (``uni6d.task``, ``uni6d.config``, ``uni6d.class_ids``). Returns (path, task).
+    (``uni6d.task``, ``uni6d.config``, ``uni6d.class_ids``). Returns (paths, task): the graph,
+    and for a Uni6D network with an XYZ rotation branch the branch's graph beside it
+    (:func:`xyz_branch_onnx_path`, task ``uni6d_xyz_branch``; :class:`XYZWindowGraph`).
 
     Args:
         size: (H, W) of the images a step-1 or Uni6D graph takes (required for those).
@@ -420,6 +519,7 @@ def export_checkpoint_onnx(
     from uni6d.inference.seg import load_seg_checkpoint
 
     task = (load_checkpoint(checkpoint).get("extra_state") or {}).get("task")
+    written: list[Path] = []
     if task == "seg":
         loaded = load_seg_checkpoint(checkpoint)
     elif task == "pose":
@@ -434,21 +534,23 @@ def export_checkpoint_onnx(
                 "images of one size, give it with --size H W (e.g. --size 480 640)"
             )
         path = export_detector_onnx(loaded.model, out, *size)
+        if getattr(loaded.model, "xyz_branch", None) is not None:
+            written.append(export_xyz_branch_onnx(loaded.model.xyz_branch, xyz_branch_onnx_path(path)))
     else:
         if not loaded.crop_cfg.crop:
             raise ValueError(
                 f"{checkpoint}: only the crop-based Uni6Dv2 step 2 exports to ONNX (this one reads full images)"
             )
         path = export_pose_onnx(loaded.model, out, crop_side=loaded.cfg.instance.test_short_side)
-    _set_metadata(
-        path,
-        {
-            "uni6d.task": task,
-            "uni6d.config": json.dumps(to_dict(loaded.cfg)),
-            "uni6d.class_ids": json.dumps([int(c) for c in loaded.class_ids]),
-        },
-    )
-    return path, task
+    metadata = {
+        "uni6d.task": task,
+        "uni6d.config": json.dumps(to_dict(loaded.cfg)),
+        "uni6d.class_ids": json.dumps([int(c) for c in loaded.class_ids]),
+    }
+    _set_metadata(path, metadata)
+    for extra in written:
+        _set_metadata(extra, {**metadata, "uni6d.task": "uni6d_xyz_branch"})
+    return [path, *written], task
 
 
 def _set_metadata(path: Path, metadata: dict[str, str]) -> None:

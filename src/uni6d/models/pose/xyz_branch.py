@@ -177,6 +177,17 @@ class XYZRotationBranch(nn.Module):
                 a pixel is the instance's where the value is > 0.5).
             labels: (sum n_i,) int64 in 1..K, in the order of the boxes.
         """
+        if not sum(len(b) for b in boxes):
+            return self.rot.weight.new_zeros((0, 6))
+        return self.from_geometry(self.geometry_dxy(*self.frame_windows(images, boxes, masks)), labels)
+
+    def frame_windows(
+        self, images: Sequence[Tensor], boxes: Sequence[Tensor], masks: Sequence[Tensor]
+    ) -> tuple[Tensor, Tensor]:
+        """The masked ``d, x, y`` windows of :meth:`forward_frames` (its arguments, at least one
+        box): (R, 3, h, w) zero padded to the largest window, and (R, 4) each box in its window.
+        :meth:`geometry_dxy` takes them (and the ONNX graph of the branch,
+        :class:`uni6d.inference.onnx.XYZWindowGraph`)."""
         index = list(self.input_index)
         crops, shifted = [], []
         for image, frame_boxes, frame_masks in zip(images, boxes, masks):
@@ -189,13 +200,11 @@ class XYZRotationBranch(nn.Module):
                 inside = (mask[y0:y1, x0:x1].float() > 0.5).to(dxy.dtype)
                 crops.append(dxy[:, y0:y1, x0:x1] * inside)
                 shifted.append(box - box.new_tensor([x0, y0, x0, y0]))
-        if not crops:
-            return self.rot.weight.new_zeros((0, 6))
         h, w = max(c.shape[1] for c in crops), max(c.shape[2] for c in crops)
         stack = crops[0].new_zeros((len(crops), 3, h, w))
         for i, c in enumerate(crops):
             stack[i, :, : c.shape[1], : c.shape[2]] = c
-        return self.from_geometry(self.geometry_dxy(stack, torch.stack(shifted)), labels)
+        return stack, torch.stack(shifted)
 
     def from_geometry(self, geometry: Tensor, labels: Tensor) -> Tensor:
         """(N, 6) from the pooled :meth:`geometry` (the pre-training runs on it directly)."""
