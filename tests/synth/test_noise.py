@@ -16,6 +16,7 @@ from uni6d.synth.noise import (
     axial_noise_sigma,
     depth_noise_stats,
     incidence_angles,
+    projector_shadow,
 )
 
 F = 200.0
@@ -321,6 +322,61 @@ def test_off_is_the_identity():
     assert out is not r.depth_m
 
 
+def _box_before_a_wall(h=60, w=120, z_near=0.5, z_far=1.0, cols=(50, 70)):
+    """A wall at z_far with a box face at z_near over the columns ``cols`` (all rows)."""
+    depth = np.full((h, w), z_far, np.float32)
+    depth[:, cols[0] : cols[1]] = z_near
+    return depth, _K(h, w, f=500.0)
+
+
+@pytest.mark.parametrize("offset", [0.075, -0.075])
+def test_projector_shadow_falls_away_from_the_projector_with_its_width(offset):
+    depth, K = _box_before_a_wall()
+    width = 500.0 * abs(offset) * (1 / 0.5 - 1 / 1.0)  # f b (1/z_near - 1/z_far) = 37.5 px
+    shadow = projector_shadow(depth, K, offset)
+    assert not shadow[:, 50:70].any()  # the box itself is lit
+    rows = shadow.sum(0) == 60  # the same in every row
+    cols = np.flatnonzero(rows)
+    # the half-pixel tolerance of the test takes up to 2 px off the band (measured: 36 px)
+    if offset > 0:  # projector to the right: the shadow left of the box
+        assert cols.max() == 49 and width - 2 <= len(cols) <= width
+    else:
+        assert cols.min() == 70 and width - 2 <= len(cols) <= width
+    assert shadow.sum() == rows.sum() * 60
+    # in the noise model: those pixels go missing, nothing else does, no draw is made
+    cfg = SensorNoiseConfig.off(projector_offset_m=offset)
+    rng = np.random.default_rng(0)
+    out = apply_depth_noise(depth, K, rng, cfg)
+    np.testing.assert_array_equal(out == 0, shadow)
+    assert rng.random() == np.random.default_rng(0).random()
+    assert not projector_shadow(np.full((8, 8), 1.0, np.float32), K, offset).any()  # a flat wall casts none
+
+
+def test_flying_pixels_lie_between_the_two_surfaces_at_discontinuities_only():
+    depth, K = _box_before_a_wall()
+    cfg = SensorNoiseConfig.off(flying_pixel_prob=0.6)
+    out = apply_depth_noise(depth, K, np.random.default_rng(3), cfg)
+    moved = out != depth
+    edge_cols = [49, 50, 69, 70]  # both pixels of each jump pair
+    assert not moved[:, [c for c in range(120) if c not in edge_cols]].any()
+    assert abs(moved[:, edge_cols].mean() - 0.6) < 0.1
+    assert np.all((out[moved] > 0.5) & (out[moved] < 1.0))  # between the box and the wall
+    np.testing.assert_array_equal(apply_depth_noise(depth, K, np.random.default_rng(3), SensorNoiseConfig.off()), depth)
+
+
+def test_systematic_depth_error_is_the_formula_on_measured_pixels():
+    depth, K = _box_before_a_wall()
+    depth[0, 0] = 0.0
+    cfg = SensorNoiseConfig.off(depth_bias_m=0.002, depth_scale_error=0.01, depth_bias_quadratic_per_m=0.003)
+    out = apply_depth_noise(depth, K, np.random.default_rng(0), cfg)
+    z = depth.astype(np.float64)
+    expected = np.where(z > 0, z + 0.002 + 0.01 * z + 0.003 * z**2, 0.0)
+    np.testing.assert_allclose(out, expected, atol=1e-6)
+    assert out[0, 0] == 0
+    with pytest.raises(ValueError, match="depth_scale_error must be a number > -1"):
+        SensorNoiseConfig(depth_scale_error=-1.0)
+
+
 def test_depth_noise_stats_hand_case():
     clean = np.array([[1.0, 1.0, 1.0, 1.0, 2.0, 2.0, 2.0, 0.0]], np.float32)
     noisy = np.array([[1.001, 0.999, 1.003, 0.0, 2.01, 2.01, 2.01, 1.0]], np.float32)
@@ -419,6 +475,9 @@ def test_depth_input_errors():
         ("quantisation", "cm", "quantisation must be one of"),
         ("max_depth_m", 0.1, "max_depth_m must be a number > min_depth_m"),
         ("lateral_band_px", 1.5, "lateral_band_px must be an int"),
+        ("flying_pixel_prob", 1.2, "flying_pixel_prob must be a probability in"),
+        ("projector_offset_m", math.inf, "projector_offset_m must be a finite number"),
+        ("depth_bias_m", "1mm", "depth_bias_m must be a finite number"),
     ],
 )
 def test_sensor_config_errors_name_the_field(field, value, message):

@@ -28,6 +28,10 @@ theta the incidence angle between the viewing ray and the surface normal:
    with a = 0.0012 m, b = 0.0019 m^-1, z0 = 0.4 m, c = 0.0001 m^1.5 (the second line only
    with ``use_incidence_angle``); the depth gets z + sigma_z N(0, 1), independently per pixel,
    with z and theta of the pixel the lateral step resampled from.
+   3b. Flying pixels (off by default): a pixel at a discontinuity becomes, with
+   ``flying_pixel_prob``, a mixed pixel between the two surfaces: its depth moves a uniform
+   fraction of the way to its 4-neighbour with the largest step (the surface across the edge),
+   as the mixed returns of ToF and the interpolated edges of structured light do.
 4. Dropouts at depth discontinuities: within ``edge_dropout_band_px`` of one (both sides, and
    next to missing pixels), each pixel goes missing with ``edge_dropout_prob`` (the projector
    shadow and the mixed pixels of structured light and ToF). Two 4-neighbours are across a
@@ -36,9 +40,17 @@ theta the incidence angle between the viewing ray and the surface normal:
    than ``edge_angle_rad`` to the ray, so the test does not depend on the image resolution.
 5. Dropouts at grazing incidence: theta > ``grazing_angle_rad`` goes missing with
    ``grazing_dropout_prob`` (too little of the projected light returns).
+   5b. Projector shadow (off by default; :func:`projector_shadow`): with a projector
+   ``projector_offset_m`` from the camera along +x, the surfaces that a nearer one hides from
+   the projector go missing, a band of f b (1/z_near - 1/z_far) px on the side of each object
+   away from the projector (the one-sided IR shadow of structured-light cameras). Geometry
+   only, no random draw.
 6. Random holes: a uniform count in ``hole_count`` of filled ellipses, semi-axes uniform in
    ``hole_radius_px``, uniform centre and angle (specular or absorbing patches).
 7. Speckle: each pixel goes missing with about ``speckle_prob``.
+   8a. Systematic depth error (off by default): z' = z + ``depth_bias_m`` +
+   ``depth_scale_error`` z + ``depth_bias_quadratic_per_m`` z^2 on every measured pixel, the
+   same in every frame (a calibration bias; structured-light error grows with z^2).
 8. Quantisation: ``"mm"`` rounds to ``quantisation_step_m`` (1 mm, the uint16-mm file format
    of most RGB-D datasets); ``"disparity"`` rounds the disparity d = f B / z to
    ``disparity_step_px`` (Kinect-v1-like B = 7.5 cm and 1/8 px; Khoshelham & Elberink 2012
@@ -46,8 +58,9 @@ theta the incidence angle between the viewing ray and the surface normal:
    about 2.9 mm at 1 m for f = 580 px; ``"none"`` keeps float32 depth.
 9. Range limit: measured depths outside [``min_depth_m``, ``max_depth_m``] become 0.
 
-Pixels that are 0 (or NaN / inf) in the input are 0 in the output. The model is i.i.d. per
-frame; it has no temporal correlation and no systematic (calibration) depth bias.
+Pixels that are 0 (or NaN / inf) in the input are 0 in the output. The random effects are
+i.i.d. per frame; there is no temporal correlation. An effect that is off draws nothing from the
+generator, so switching on a later one leaves the earlier effects' draws as they were.
 
 Photometric model (:func:`apply_photometric_noise`, 8-bit levels "DN"): optional optical blur
 (Gaussian defocus, linear motion at a random angle), then Gaussian noise of variance
@@ -83,6 +96,7 @@ __all__ = [
     "axial_noise_sigma",
     "incidence_angles",
     "depth_noise_stats",
+    "projector_shadow",
 ]
 
 _QUANTISATIONS = ("mm", "disparity", "none")
@@ -125,6 +139,15 @@ class SensorNoiseConfig:
         disparity_step_px: disparity resolution, pixels (Kinect v1: 1/8).
         min_depth_m: shorter measured depths become 0, >= 0.
         max_depth_m: longer measured depths become 0, > min_depth_m (may be inf).
+        flying_pixel_prob: probability that a pixel at a depth discontinuity becomes a mixed
+            ("flying") pixel, its depth uniform between its own and its neighbour's across the
+            discontinuity, [0, 1]; 0 = off.
+        projector_offset_m: the projector's offset from the camera along the camera's +x axis,
+            metres (structured light; the sign says on which side). Surfaces that the projector
+            cannot see past a nearer one, its shadow, go missing; 0 = off.
+        depth_bias_m, depth_scale_error, depth_bias_quadratic_per_m: a systematic depth error,
+            the same in every frame (a calibration bias): z' = z + bias + scale z + quadratic
+            z^2 (metres; scale is relative, > -1); all 0 = off.
     """
 
     axial_a_m: float = 0.0012
@@ -151,6 +174,11 @@ class SensorNoiseConfig:
     disparity_step_px: float = 0.125
     min_depth_m: float = 0.2
     max_depth_m: float = 4.0
+    flying_pixel_prob: float = 0.0
+    projector_offset_m: float = 0.0
+    depth_bias_m: float = 0.0
+    depth_scale_error: float = 0.0
+    depth_bias_quadratic_per_m: float = 0.0
 
     def __post_init__(self) -> None:
         own = "SensorNoiseConfig"
@@ -166,7 +194,7 @@ class SensorNoiseConfig:
             value = getattr(self, name)
             if not (is_real(value) and 0 < value < math.pi / 2):
                 raise _field_error(own, name, "an angle in radians in (0, pi/2)", value)
-        for name in ("edge_dropout_prob", "grazing_dropout_prob", "speckle_prob"):
+        for name in ("edge_dropout_prob", "grazing_dropout_prob", "speckle_prob", "flying_pixel_prob"):
             value = getattr(self, name)
             if not (is_real(value) and 0 <= value <= 1):
                 raise _field_error(own, name, "a probability in [0, 1]", value)
@@ -191,6 +219,12 @@ class SensorNoiseConfig:
             value = getattr(self, name)
             if not (is_real(value) and math.isfinite(value) and value > 0):
                 raise _field_error(own, name, "a finite number > 0", value)
+        for name in ("projector_offset_m", "depth_bias_m", "depth_scale_error", "depth_bias_quadratic_per_m"):
+            value = getattr(self, name)
+            if not (is_real(value) and math.isfinite(value)):
+                raise _field_error(own, name, "a finite number", value)
+        if not self.depth_scale_error > -1:
+            raise _field_error(own, "depth_scale_error", "a number > -1 (a relative error)", self.depth_scale_error)
         if not (is_real(self.min_depth_m) and math.isfinite(self.min_depth_m) and self.min_depth_m >= 0):
             raise _field_error(own, "min_depth_m", "a finite number >= 0 (metres)", self.min_depth_m)
         if not (is_real(self.max_depth_m) and self.max_depth_m > self.min_depth_m):
@@ -500,6 +534,54 @@ def axial_noise_sigma(depth_m, incidence_rad=None, config: SensorNoiseConfig = S
     return sigma
 
 
+def _across(z: np.ndarray, valid: np.ndarray) -> np.ndarray:
+    """(H, W) the depth of each pixel's valid 4-neighbour with the largest depth step (its own
+    depth where it has none): the surface across a discontinuity, for a flying pixel's mix."""
+    best = z.copy()
+    best_step = np.zeros_like(z)
+    for axis in (0, 1):
+        for shift in (1, -1):
+            nb = np.roll(z, shift, axis=axis)
+            ok = np.roll(valid, shift, axis=axis)
+            edge = [slice(None)] * 2
+            edge[axis] = slice(0, 1) if shift == 1 else slice(-1, None)
+            ok[tuple(edge)] = False  # no wrap-around
+            step = np.where(ok, np.abs(nb - z), 0)
+            take = step > best_step
+            best = np.where(take, nb, best)
+            best_step = np.where(take, step, best_step)
+    return best
+
+
+def projector_shadow(depth_m: np.ndarray, K: np.ndarray, offset_m: float) -> np.ndarray:
+    """(H, W) bool: the pixels a structured-light projector cannot light, for a projector
+    ``offset_m`` along the camera's +x axis (rectified, the camera's intrinsics).
+
+    A point at pixel u with depth z lies on projector column u_p = u - f b / z. Along a row,
+    the projector lights the nearest surface on each of its columns, so a point is in shadow
+    when a pixel beyond it (to its right for b > 0, to its left for b < 0) maps to a projector
+    column at least half a pixel behind its own: a nearer surface is on the projector's ray.
+    The shadow falls on the side away from the projector, f b (1/z_near - 1/z_far) px wide.
+    Missing pixels (0) neither cast nor receive a shadow.
+    """
+    z = np.asarray(depth_m, np.float64)
+    valid = np.isfinite(z) & (z > 0)
+    h, w = z.shape
+    f = float(K[0, 0])
+    u = np.arange(w, dtype=np.float64)[None, :]
+    with np.errstate(divide="ignore"):
+        u_p = u - f * offset_m / np.where(valid, z, np.inf)
+    if offset_m > 0:  # occluders to the right: the least projector column of the pixels right of u
+        u_p = np.where(valid, u_p, np.inf)
+        right = np.minimum.accumulate(u_p[:, ::-1], axis=1)[:, ::-1]
+        beyond = np.concatenate([right[:, 1:], np.full((h, 1), np.inf)], axis=1)
+        return valid & (beyond < u_p - 0.5)
+    u_p = np.where(valid, u_p, -np.inf)
+    left = np.maximum.accumulate(u_p, axis=1)
+    beyond = np.concatenate([np.full((h, 1), -np.inf), left[:, :-1]], axis=1)
+    return valid & (beyond > u_p + 0.5)
+
+
 def apply_depth_noise(
     depth_m: np.ndarray,
     K: np.ndarray,
@@ -538,8 +620,10 @@ def apply_depth_noise(
     tan_edge = math.tan(cfg.edge_angle_rad)
     use_angle = cfg.use_incidence_angle and (cfg.axial_angle_coeff > 0 or cfg.lateral_angle_coeff_px > 0)
     need_cos = use_angle or cfg.grazing_dropout_prob > 0
-    need_edges = (cfg.lateral_sigma_px > 0 and cfg.lateral_band_px > 0) or (
-        cfg.edge_dropout_prob > 0 and cfg.edge_dropout_band_px > 0
+    need_edges = (
+        (cfg.lateral_sigma_px > 0 and cfg.lateral_band_px > 0)
+        or (cfg.edge_dropout_prob > 0 and cfg.edge_dropout_band_px > 0)
+        or cfg.flying_pixel_prob > 0
     )
     cos2 = None
     edge = None
@@ -595,6 +679,14 @@ def apply_depth_noise(
             )
         out += sigma * rng.standard_normal((h, w), dtype=np.float32)
 
+    # 3b. flying pixels: a discontinuity pixel mixes its depth with the neighbour's across it
+    if cfg.flying_pixel_prob > 0:
+        index = np.flatnonzero(edge & valid & ~missing)
+        index = index[rng.random(index.size) < cfg.flying_pixel_prob]
+        other = _across(z, valid).ravel()[index]
+        mix = rng.random(index.size, dtype=np.float32)
+        flat[index] += mix * (other - z.ravel()[index])
+
     # 4. dropouts at discontinuities
     if cfg.edge_dropout_prob > 0 and cfg.edge_dropout_band_px > 0:
         index = np.flatnonzero(_band(edge, cfg.edge_dropout_band_px))
@@ -604,6 +696,10 @@ def apply_depth_noise(
     if cfg.grazing_dropout_prob > 0:
         index = np.flatnonzero(cos2.ravel() < math.cos(cfg.grazing_angle_rad) ** 2)
         missing.ravel()[index[rng.random(index.size) < cfg.grazing_dropout_prob]] = True
+
+    # 5b. the projector's shadow (no draw: geometry only)
+    if cfg.projector_offset_m != 0:
+        missing |= projector_shadow(z, K, cfg.projector_offset_m)
 
     # 6. holes
     lo, hi = cfg.hole_count
@@ -622,6 +718,18 @@ def apply_depth_noise(
     if cfg.speckle_prob > 0:
         count = rng.binomial(h * w, cfg.speckle_prob)
         missing.ravel()[rng.integers(0, h * w, size=count)] = True
+
+    # 8a. systematic depth error (a calibration bias, the same every frame)
+    if cfg.depth_bias_m or cfg.depth_scale_error or cfg.depth_bias_quadratic_per_m:
+        measured = out > 0
+        out = np.where(
+            measured,
+            out
+            + np.float32(cfg.depth_bias_m)
+            + np.float32(cfg.depth_scale_error) * out
+            + np.float32(cfg.depth_bias_quadratic_per_m) * np.square(out),
+            out,
+        ).astype(np.float32, copy=False)
 
     # 8. quantisation
     if cfg.quantisation == "mm":
