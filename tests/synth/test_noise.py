@@ -436,6 +436,30 @@ def test_photometric_channel_gain_blur_and_jpeg():
     np.testing.assert_array_equal(same, checker)
 
 
+def test_photometric_exposure_white_balance_and_vignetting():
+    grey = np.full((41, 61, 3), 100, np.uint8)
+    # exposure: the whole image scaled by one factor 2^e, |e| <= 1 stop, another per draw
+    factors = []
+    for seed in range(6):
+        out = apply_photometric_noise(grey, np.random.default_rng(seed), PhotometricNoiseConfig.off(exposure_ev=1.0))
+        assert np.unique(out).size == 1
+        factors.append(out[0, 0, 0] / 100.0)
+    assert 0.49 <= min(factors) and max(factors) <= 2.01 and max(factors) - min(factors) > 0.2
+    # white balance: red up by t where blue goes down by t, green kept
+    out = apply_photometric_noise(grey, np.random.default_rng(2), PhotometricNoiseConfig.off(white_balance_shift=0.2))
+    r, g, b = (int(out[0, 0, c]) for c in range(3))
+    assert g == 100 and r != 100 and abs((r - 100) + (b - 100)) <= 1 and abs(r - 100) <= 20
+    # vignetting: the centre kept, the corners darker by the fraction, no draw made
+    rng = np.random.default_rng(0)
+    out = apply_photometric_noise(grey, rng, PhotometricNoiseConfig.off(vignetting=0.4))
+    assert out[20, 30, 0] == 100 and out[0, 0, 0] == 60 and out[40, 60, 1] == 60
+    assert 60 < out[0, 30, 0] < 100  # an edge's middle lies between
+    assert rng.random() == np.random.default_rng(0).random()
+    for name, value in (("exposure_ev", -1.0), ("white_balance_shift", 1.0), ("vignetting", -0.1)):
+        with pytest.raises(ValueError, match=f"PhotometricNoiseConfig.{name}"):
+            PhotometricNoiseConfig(**{name: value})
+
+
 # --------------------------------------------------------------------------------------
 # errors
 # --------------------------------------------------------------------------------------

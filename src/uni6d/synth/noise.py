@@ -62,11 +62,14 @@ Pixels that are 0 (or NaN / inf) in the input are 0 in the output. The random ef
 i.i.d. per frame; there is no temporal correlation. An effect that is off draws nothing from the
 generator, so switching on a later one leaves the earlier effects' draws as they were.
 
-Photometric model (:func:`apply_photometric_noise`, 8-bit levels "DN"): optional optical blur
-(Gaussian defocus, linear motion at a random angle), then Gaussian noise of variance
-``read_noise_sigma^2 + shot_noise_gain * I`` (read noise plus the Gaussian approximation of
-Poisson shot noise, I the signal in DN), then a per-channel colour-balance gain N(1,
-``channel_gain_sigma^2``), rounding and clipping, then optional JPEG compression.
+Photometric model (:func:`apply_photometric_noise`, 8-bit levels "DN"): an optional exposure
+error (the image scaled by 2^e, e uniform in +-``exposure_ev`` stops) and vignetting (scaled by
+1 - ``vignetting`` (r / r_corner)^2), optional optical blur (Gaussian defocus, linear motion at a
+random angle), then Gaussian noise of variance ``read_noise_sigma^2 + shot_noise_gain * I`` (read
+noise plus the Gaussian approximation of Poisson shot noise, I the signal in DN), then a
+per-channel colour-balance gain N(1, ``channel_gain_sigma^2``) and an optional white-balance
+tilt (red 1 + t, blue 1 - t, t uniform in +-``white_balance_shift``), rounding and clipping,
+then optional JPEG compression.
 
 Sources: C. V. Nguyen, S. Izadi, D. Lovell, "Modeling Kinect Sensor Noise for Improved 3D
 Reconstruction and Tracking", 3DIMPVT 2012; K. Khoshelham, S. O. Elberink, "Accuracy and
@@ -280,6 +283,13 @@ class PhotometricNoiseConfig:
         motion_blur_px: length of a linear motion-blur kernel at a random angle, pixels;
             0 or 1 = off.
         jpeg_quality: JPEG quality 1-100 of a compress/decompress round trip; None = off.
+        exposure_ev: the exposure is off by e stops, e uniform in [-exposure_ev, exposure_ev]
+            (the image scaled by 2^e before the sensor noise); 0 = off.
+        white_balance_shift: a colour-temperature tilt t uniform in [-shift, shift]: red scaled
+            by 1 + t, blue by 1 - t, after the colour-balance gain, in [0, 1); 0 = off.
+        vignetting: the fall-off of brightness at the image corners, a fraction: the image is
+            scaled by 1 - vignetting (r / r_corner)^2 (r from the image centre), before the
+            sensor noise, in [0, 1); 0 = off.
     """
 
     read_noise_sigma: float = 2.0
@@ -288,6 +298,9 @@ class PhotometricNoiseConfig:
     defocus_sigma_px: float = 0.0
     motion_blur_px: int = 0
     jpeg_quality: int | None = None
+    exposure_ev: float = 0.0
+    white_balance_shift: float = 0.0
+    vignetting: float = 0.0
 
     def __post_init__(self) -> None:
         own = "PhotometricNoiseConfig"
@@ -299,6 +312,12 @@ class PhotometricNoiseConfig:
             raise _field_error(own, "motion_blur_px", "an int in [0, 255] (pixels)", self.motion_blur_px)
         if self.jpeg_quality is not None and not (is_int(self.jpeg_quality) and 1 <= self.jpeg_quality <= 100):
             raise _field_error(own, "jpeg_quality", "None or an int in [1, 100]", self.jpeg_quality)
+        if not (is_real(self.exposure_ev) and math.isfinite(self.exposure_ev) and self.exposure_ev >= 0):
+            raise _field_error(own, "exposure_ev", "a finite number >= 0 (stops)", self.exposure_ev)
+        for name in ("white_balance_shift", "vignetting"):
+            value = getattr(self, name)
+            if not (is_real(value) and 0 <= value < 1):
+                raise _field_error(own, name, "a number in [0, 1)", value)
 
     @classmethod
     def off(cls, **overrides) -> "PhotometricNoiseConfig":
@@ -767,7 +786,8 @@ def _motion_kernel(length: int, angle_rad: float) -> np.ndarray:
 def apply_photometric_noise(
     rgb: np.ndarray, rng: np.random.Generator, config: PhotometricNoiseConfig = PhotometricNoiseConfig()
 ) -> np.ndarray:
-    """Camera-like image noise: blur, read + shot noise, colour balance, JPEG (module docstring).
+    """Camera-like image noise: exposure, vignetting, blur, read + shot noise, colour and white
+    balance, JPEG (module docstring).
 
     Pure: ``rgb`` is not modified; the same ``rng`` state gives the same output.
 
@@ -789,6 +809,15 @@ def apply_photometric_noise(
     _check_config(config, PhotometricNoiseConfig)
     cfg = config
     image = rgb.astype(np.float32)
+    if cfg.exposure_ev > 0:
+        image = image * np.float32(2.0 ** rng.uniform(-cfg.exposure_ev, cfg.exposure_ev))
+    if cfg.vignetting > 0:
+        h, w = image.shape[:2]
+        v, u = np.mgrid[0:h, 0:w].astype(np.float32)
+        r2 = (np.square(u - (w - 1) / 2) + np.square(v - (h - 1) / 2)) / np.float32(
+            ((w - 1) / 2) ** 2 + ((h - 1) / 2) ** 2
+        )
+        image = image * (1.0 - np.float32(cfg.vignetting) * r2)[:, :, None]
     if cfg.defocus_sigma_px > 0:
         image = cv2.GaussianBlur(image, (0, 0), sigmaX=cfg.defocus_sigma_px, borderType=cv2.BORDER_REFLECT)
     if cfg.motion_blur_px > 1:
@@ -800,6 +829,9 @@ def apply_photometric_noise(
     if cfg.channel_gain_sigma > 0:
         gain = 1.0 + cfg.channel_gain_sigma * rng.standard_normal(3)
         image = image * np.maximum(gain, 0).astype(np.float32)
+    if cfg.white_balance_shift > 0:
+        t = rng.uniform(-cfg.white_balance_shift, cfg.white_balance_shift)
+        image = image * np.array([1.0 + t, 1.0, 1.0 - t], np.float32)
     out = np.clip(np.rint(image), 0, 255).astype(np.uint8)
     if cfg.jpeg_quality is not None:
         ok, buffer = cv2.imencode(
