@@ -377,6 +377,23 @@ def test_systematic_depth_error_is_the_formula_on_measured_pixels():
         SensorNoiseConfig(depth_scale_error=-1.0)
 
 
+def test_dark_surfaces_drop_out_by_their_luminance():
+    depth = np.full((100, 120), 0.8, np.float32)
+    K = _K(100, 120)
+    rgb = np.full((100, 120, 3), 200, np.uint8)
+    rgb[:, :40] = 0  # black: p = 0.6
+    rgb[:, 40:80] = 20  # Y = 20 of the threshold 40: p = 0.6 * 0.5
+    cfg = SensorNoiseConfig.off(dark_dropout_prob=0.6, dark_threshold_dn=40.0)
+    out = apply_depth_noise(depth, K, np.random.default_rng(0), cfg, rgb=rgb)
+    missing = out == 0
+    assert abs(missing[:, :40].mean() - 0.6) < 0.05 and abs(missing[:, 40:80].mean() - 0.3) < 0.05
+    assert not missing[:, 80:].any()
+    with pytest.raises(ValueError, match="dark_dropout_prob > 0 needs rgb"):
+        apply_depth_noise(depth, K, np.random.default_rng(0), cfg)
+    with pytest.raises(ValueError, match="rgb must be uint8"):
+        apply_depth_noise(depth, K, np.random.default_rng(0), cfg, rgb=rgb[:50])
+
+
 def test_depth_noise_stats_hand_case():
     clean = np.array([[1.0, 1.0, 1.0, 1.0, 2.0, 2.0, 2.0, 0.0]], np.float32)
     noisy = np.array([[1.001, 0.999, 1.003, 0.0, 2.01, 2.01, 2.01, 1.0]], np.float32)
@@ -502,6 +519,7 @@ def test_depth_input_errors():
         ("flying_pixel_prob", 1.2, "flying_pixel_prob must be a probability in"),
         ("projector_offset_m", math.inf, "projector_offset_m must be a finite number"),
         ("depth_bias_m", "1mm", "depth_bias_m must be a finite number"),
+        ("dark_threshold_dn", 0.0, "dark_threshold_dn must be a number in"),
     ],
 )
 def test_sensor_config_errors_name_the_field(field, value, message):

@@ -429,7 +429,7 @@ class _SceneWriter:
             view = render_view(self.renderer, layout, self.K, cam.width, cam.height, R_w2c, t_w2c, light, rng)
             rgb, depth = view.rgb, view.depth_m
             if split.domain == "sensor":
-                depth = apply_depth_noise(depth, self.K, rng, cfg.depth_noise)
+                depth = apply_depth_noise(depth, self.K, rng, cfg.depth_noise, rgb=rgb)  # the clean image
                 rgb = apply_photometric_noise(rgb, rng, cfg.photometric_noise)
             # what is written is what is read back: quantise once, count valid depth on it
             depth = (np.round(depth.astype(np.float64) / metres_per_unit) * metres_per_unit).astype(np.float32)

@@ -48,6 +48,9 @@ theta the incidence angle between the viewing ray and the surface normal:
 6. Random holes: a uniform count in ``hole_count`` of filled ellipses, semi-axes uniform in
    ``hole_radius_px``, uniform centre and angle (specular or absorbing patches).
 7. Speckle: each pixel goes missing with about ``speckle_prob``.
+   7b. Dark surfaces (off by default): a pixel whose clean luminance Y is under
+   ``dark_threshold_dn`` goes missing with ``dark_dropout_prob`` (1 - Y / threshold); it needs
+   the clean image (``rgb``).
    8a. Systematic depth error (off by default): z' = z + ``depth_bias_m`` +
    ``depth_scale_error`` z + ``depth_bias_quadratic_per_m`` z^2 on every measured pixel, the
    same in every frame (a calibration bias; structured-light error grows with z^2).
@@ -151,6 +154,11 @@ class SensorNoiseConfig:
         depth_bias_m, depth_scale_error, depth_bias_quadratic_per_m: a systematic depth error,
             the same in every frame (a calibration bias): z' = z + bias + scale z + quadratic
             z^2 (metres; scale is relative, > -1); all 0 = off.
+        dark_dropout_prob: dark surfaces return too little light: a pixel whose clean 8-bit
+            luminance Y is under ``dark_threshold_dn`` goes missing with probability
+            ``dark_dropout_prob`` (1 - Y / threshold), [0, 1]; 0 = off. Needs the clean image
+            (``rgb`` of :func:`apply_depth_noise`).
+        dark_threshold_dn: that luminance, in (0, 255].
     """
 
     axial_a_m: float = 0.0012
@@ -182,6 +190,8 @@ class SensorNoiseConfig:
     depth_bias_m: float = 0.0
     depth_scale_error: float = 0.0
     depth_bias_quadratic_per_m: float = 0.0
+    dark_dropout_prob: float = 0.0
+    dark_threshold_dn: float = 40.0
 
     def __post_init__(self) -> None:
         own = "SensorNoiseConfig"
@@ -197,7 +207,13 @@ class SensorNoiseConfig:
             value = getattr(self, name)
             if not (is_real(value) and 0 < value < math.pi / 2):
                 raise _field_error(own, name, "an angle in radians in (0, pi/2)", value)
-        for name in ("edge_dropout_prob", "grazing_dropout_prob", "speckle_prob", "flying_pixel_prob"):
+        for name in (
+            "edge_dropout_prob",
+            "grazing_dropout_prob",
+            "speckle_prob",
+            "flying_pixel_prob",
+            "dark_dropout_prob",
+        ):
             value = getattr(self, name)
             if not (is_real(value) and 0 <= value <= 1):
                 raise _field_error(own, name, "a probability in [0, 1]", value)
@@ -226,6 +242,10 @@ class SensorNoiseConfig:
             value = getattr(self, name)
             if not (is_real(value) and math.isfinite(value)):
                 raise _field_error(own, name, "a finite number", value)
+        if not (is_real(self.dark_threshold_dn) and 0 < self.dark_threshold_dn <= 255):
+            raise _field_error(
+                own, "dark_threshold_dn", "a number in (0, 255] (8-bit luminance)", self.dark_threshold_dn
+            )
         if not self.depth_scale_error > -1:
             raise _field_error(own, "depth_scale_error", "a number > -1 (a relative error)", self.depth_scale_error)
         if not (is_real(self.min_depth_m) and math.isfinite(self.min_depth_m) and self.min_depth_m >= 0):
@@ -607,6 +627,7 @@ def apply_depth_noise(
     rng: np.random.Generator,
     config: SensorNoiseConfig = SensorNoiseConfig(),
     normals: np.ndarray | None = None,
+    rgb: np.ndarray | None = None,
 ) -> np.ndarray:
     """Make an exact depth map look like a structured-light / ToF sensor's (module docstring).
 
@@ -620,6 +641,7 @@ def apply_depth_noise(
         normals: optional (H, W, 3) camera-frame normals of the clean surface (any length,
             either orientation; 0 = unknown); without them the incidence angle comes from the
             depth.
+        rgb: optional (H, W, 3) uint8 clean image of the same view, for ``dark_dropout_prob``.
 
     Returns:
         (H, W) float32 noisy depth, metres, 0 = missing; a new array.
@@ -630,6 +652,14 @@ def apply_depth_noise(
     _check_config(config, SensorNoiseConfig)
     if normals is not None:
         normals = _check_normals(normals, depth_m.shape)
+    if config.dark_dropout_prob > 0:
+        if rgb is None:
+            raise ValueError("SensorNoiseConfig.dark_dropout_prob > 0 needs rgb, the clean image of the view")
+        rgb = np.asarray(rgb)
+        if rgb.shape != depth_m.shape + (3,) or rgb.dtype != np.uint8:
+            raise ValueError(
+                f"rgb must be uint8 {depth_m.shape + (3,)} (the depth's size), got {rgb.dtype} {rgb.shape}"
+            )
     cfg = config
     h, w = depth_m.shape
     valid = np.isfinite(depth_m) & (depth_m > 0)
@@ -737,6 +767,13 @@ def apply_depth_noise(
     if cfg.speckle_prob > 0:
         count = rng.binomial(h * w, cfg.speckle_prob)
         missing.ravel()[rng.integers(0, h * w, size=count)] = True
+
+    # 7b. dark surfaces: too little light returns
+    if cfg.dark_dropout_prob > 0:
+        luma = rgb.astype(np.float32) @ np.array([0.299, 0.587, 0.114], np.float32)
+        index = np.flatnonzero(luma < cfg.dark_threshold_dn)
+        p_drop = cfg.dark_dropout_prob * (1.0 - luma.ravel()[index] / np.float32(cfg.dark_threshold_dn))
+        missing.ravel()[index[rng.random(index.size) < p_drop]] = True
 
     # 8a. systematic depth error (a calibration bias, the same every frame)
     if cfg.depth_bias_m or cfg.depth_scale_error or cfg.depth_bias_quadratic_per_m:
