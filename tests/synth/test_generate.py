@@ -7,6 +7,7 @@ import dataclasses
 import filecmp
 import json
 import math
+import shutil
 from pathlib import Path
 
 import cv2
@@ -25,6 +26,7 @@ from uni6d.synth.generate import (
     generate_dataset,
     synth_preset,
 )
+from uni6d.synth.noise import SensorNoiseConfig
 from uni6d.synth.objects import default_object_set
 from uni6d.synth.scene import (
     CameraConfig,
@@ -273,6 +275,28 @@ def test_a_folder_of_another_dataset_is_refused(dataset, objects, tmp_path):
     (tmp_path / "other" / "notes.txt").write_text("mine")
     with pytest.raises(ValueError, match="not empty"):
         generate_dataset(tmp_path / "other", small_config(), objects=objects, progress=False)
+
+
+def test_a_dataset_written_before_the_new_noise_fields_resumes(dataset, objects, tmp_path):
+    # synth_config.json of an older version lacks the noise fields added since (each off by
+    # default): the same config with them at their defaults resumes; another value is refused
+    root, _ = dataset
+    out = tmp_path / "older"
+    shutil.copytree(root, out)
+    record = json.loads((out / "synth_config.json").read_text())
+    for section, names in (
+        ("depth_noise", ("flying_pixel_prob", "projector_offset_m", "dark_dropout_prob", "dark_threshold_dn")),
+        ("photometric_noise", ("exposure_ev", "vignetting")),
+    ):
+        for name in names:
+            del record["config"][section][name]
+    (out / "synth_config.json").write_text(json.dumps(record))
+    again = generate_dataset(out, small_config(), objects=objects, progress=False)
+    assert again.frames_generated == 0 and again.complete
+    (out / "synth_config.json").write_text(json.dumps(record))
+    harsher = dataclasses.replace(small_config(), depth_noise=SensorNoiseConfig(flying_pixel_prob=0.1))
+    with pytest.raises(ValueError, match="different config"):
+        generate_dataset(out, harsher, objects=objects, progress=False)
 
 
 # --------------------------------------------------------------------------------------

@@ -491,8 +491,42 @@ def _objects_record(objects: Sequence[SynthObject]) -> list[dict[str, Any]]:
     ]
 
 
+# fields added to the noise models after datasets were written without them (2026-12-22, issue
+# 24's effects, each off by default): a synth_config.json that lacks one holds its default
+_ADDED_FIELDS = {
+    SensorNoiseConfig: (
+        "flying_pixel_prob",
+        "projector_offset_m",
+        "depth_bias_m",
+        "depth_scale_error",
+        "depth_bias_quadratic_per_m",
+        "dark_dropout_prob",
+        "dark_threshold_dn",
+    ),
+    PhotometricNoiseConfig: ("exposure_ev", "white_balance_shift", "vignetting"),
+}
+_ADDED_DEFAULTS = {name: _jsonable(getattr(cls(), name)) for cls, names in _ADDED_FIELDS.items() for name in names}
+
+
+def _same_record(old: Any, new: Any) -> bool:
+    """``old == new`` for JSON records, except that a key of ``_ADDED_DEFAULTS`` missing from
+    ``old`` (written before the field existed) matches its default in ``new``."""
+    if isinstance(old, dict) and isinstance(new, dict):
+        for key, value in new.items():
+            if key in old:
+                if not _same_record(old[key], value):
+                    return False
+            elif not (key in _ADDED_DEFAULTS and _ADDED_DEFAULTS[key] == value):
+                return False
+        return all(key in new for key in old)
+    if isinstance(old, list) and isinstance(new, list):
+        return len(old) == len(new) and all(_same_record(a, b) for a, b in zip(old, new))
+    return old == new
+
+
 def _check_config_file(root: Path, record: dict[str, Any]) -> None:
-    """Refuse a folder holding another dataset; an empty or new folder is fine."""
+    """Refuse a folder holding another dataset; an empty or new folder is fine. A config written
+    before a noise field existed matches when the field keeps its default (``_ADDED_FIELDS``)."""
     path = root / CONFIG_FILE
     if path.is_file():
         try:
@@ -500,7 +534,7 @@ def _check_config_file(root: Path, record: dict[str, Any]) -> None:
         except (OSError, json.JSONDecodeError) as exc:
             raise ValueError(f"out_dir {root} holds an unreadable {CONFIG_FILE} ({exc}); use a new folder") from None
         for key in ("config", "objects"):
-            if old.get(key) != record[key]:
+            if not _same_record(old.get(key), record[key]):
                 raise ValueError(
                     f"out_dir {root} holds a dataset generated with a different {key} ({path}); "
                     f"rerun with the same preset, seed and objects to resume, or use a new folder"
