@@ -33,7 +33,8 @@ What it optimises, for one instance (:func:`fit_pose_depth`):
 3. **Candidates.** The best ``rescore`` grid rotations and the network's own pose take three
    point-to-plane steps on 100 observed points (``prerefine_iterations``: a grid rotation ~7 deg
    from the truth can otherwise score worse than an exactly aligned wrong one, such as a mug
-   turned end over end about its handle) and are scored again with more points; equivalents under the object's listed symmetries
+   turned end over end about its handle) and are scored again with more points; equivalents
+   under the object's listed symmetries
    (:meth:`uni6d.models3d.ObjectModel.symmetry_transformations`) are collapsed (non-maximum
    suppression in the symmetry-aware angle), and the best ``icp_candidates`` distinct ones are
    refined together by point-to-plane Gauss-Newton steps whose correspondences are looked up
@@ -363,7 +364,8 @@ def _refine_batch(
 
     The same linearised step as :func:`uni6d.refine.refine_pose_icp` (Huber weights, back faces
     dropped) for (C, 3, 3), (C, 3) poses on (M, 3) observed points, vectorised over the
-    candidates; the winner is then refined by that ICP itself. Returns the refined R, t.
+    candidates; the winner is then refined by that ICP itself. Returns the refined R (each
+    projected back onto SO(3)) and t.
     """
     R, t = R.copy(), t.copy()
     rays = (p / np.linalg.norm(p, axis=1, keepdims=True))[None]
@@ -386,7 +388,7 @@ def _refine_batch(
         x = np.linalg.solve(A, b)[..., 0]
         R = np.matmul(R, _rodrigues_batch(x[:, :3]).transpose(0, 2, 1))  # R' = R Rd^T (refine_pose_icp)
         t = t - np.matmul(R, x[:, 3:, None])[..., 0]  # t' = t - R' delta
-    return R, t
+    return np.stack([project_to_so3(r) for r in R]), t
 
 
 def _rodrigues_batch(w: np.ndarray) -> np.ndarray:
@@ -464,7 +466,6 @@ def fit_pose_depth(
     if cfg.prerefine_iterations:
         few = _subsample(p, cfg.prerefine_points, rng)
         pool_R, pool_t = _refine_batch(model, pool_R, pool_t, few, cfg.prerefine_iterations, cfg.icp.huber_m)
-        pool_R = np.stack([project_to_so3(r) for r in pool_R])
     order = np.argsort(model.score(pool_R, pool_t, fine, depth, K), kind="stable")
 
     ordered = pool_R[order]
@@ -481,7 +482,6 @@ def fit_pose_depth(
     #    score refined by the ICP of uni6d.refine and kept if it scores no worse
     icp_points = _subsample(p, cfg.icp.max_points, rng)
     R_c, t_c = _refine_batch(model, pool_R[chosen], pool_t[chosen], icp_points, cfg.batch_iterations, cfg.icp.huber_m)
-    R_c = np.stack([project_to_so3(r) for r in R_c])
     batch_scores = model.score(R_c, t_c, fine, depth, K)
     k = int(np.argmin(batch_scores))
     res = refine_pose_icp(R_c[k], t_c[k], p, model.surface, cfg.icp, seed=seed)
