@@ -604,21 +604,17 @@ def projector_shadow(depth_m: np.ndarray, K: np.ndarray, offset_m: float) -> np.
     Missing pixels (0) neither cast nor receive a shadow.
     """
     z = np.asarray(depth_m, np.float64)
+    if offset_m < 0:  # the mirror image: a projector on the left is one on the right of the flipped rows
+        return projector_shadow(z[:, ::-1], K, -offset_m)[:, ::-1]
     valid = np.isfinite(z) & (z > 0)
     h, w = z.shape
-    f = float(K[0, 0])
     u = np.arange(w, dtype=np.float64)[None, :]
     with np.errstate(divide="ignore"):
-        u_p = u - f * offset_m / np.where(valid, z, np.inf)
-    if offset_m > 0:  # occluders to the right: the least projector column of the pixels right of u
-        u_p = np.where(valid, u_p, np.inf)
-        right = np.minimum.accumulate(u_p[:, ::-1], axis=1)[:, ::-1]
-        beyond = np.concatenate([right[:, 1:], np.full((h, 1), np.inf)], axis=1)
-        return valid & (beyond < u_p - 0.5)
-    u_p = np.where(valid, u_p, -np.inf)
-    left = np.maximum.accumulate(u_p, axis=1)
-    beyond = np.concatenate([np.full((h, 1), -np.inf), left[:, :-1]], axis=1)
-    return valid & (beyond > u_p + 0.5)
+        u_p = np.where(valid, u - float(K[0, 0]) * offset_m / np.where(valid, z, np.inf), np.inf)
+    # occluders lie to the right: the least projector column of the pixels right of u
+    right = np.minimum.accumulate(u_p[:, ::-1], axis=1)[:, ::-1]
+    beyond = np.concatenate([right[:, 1:], np.full((h, 1), np.inf)], axis=1)
+    return valid & (beyond < u_p - 0.5)
 
 
 def apply_depth_noise(
