@@ -134,6 +134,46 @@ def _gram_schmidt(d6: Tensor) -> Tensor:
     return torch.stack([b1, b2, b3], dim=-1)
 
 
+def _write_instance_graph(
+    graph: nn.Module,
+    args: tuple[Tensor, Tensor, Tensor],
+    path: str | Path,
+    images: str,
+    outputs: list[str],
+    min_side: int,
+) -> Path:
+    """Write a graph of ``(images, boxes, labels)`` per instance to ``path`` with the
+    ``torch.export``-based exporter: the instance count dynamic (1-1024) and the images' height
+    and width too (``min_side``-2048 px); ``images`` names the first input."""
+    from uni6d.files import atomic_write
+
+    n = torch.export.Dim("n", min=1, max=1024)
+    height, width = torch.export.Dim("h", min=min_side, max=2048), torch.export.Dim("w", min=min_side, max=2048)
+    with torch.no_grad():
+        program = torch.onnx.export(
+            graph,
+            args,
+            dynamo=True,
+            opset_version=OPSET,
+            input_names=[images, "boxes", "labels"],
+            output_names=outputs,
+            dynamic_shapes={images: {0: n, 2: height, 3: width}, "boxes": {0: n}, "labels": {0: n}},
+        )
+    path = Path(path)
+    with atomic_write(path, "wb") as f:
+        f.write(program.model_proto.SerializeToString())
+    return path
+
+
+def _instance_feeds(images: str, values: np.ndarray, boxes: np.ndarray, labels: np.ndarray) -> dict[str, np.ndarray]:
+    """The onnxruntime inputs of a :func:`_write_instance_graph` graph."""
+    return {
+        images: np.ascontiguousarray(values, np.float32),
+        "boxes": np.ascontiguousarray(boxes, np.float32),
+        "labels": np.ascontiguousarray(labels, np.int64),
+    }
+
+
 def export_pose_onnx(net: nn.Module, path: str | Path, crop_side: int, check: bool = True) -> Path:
     """Write the image-level step-2 network ``net`` to ``path`` (ONNX, dynamic instance count).
 
@@ -143,8 +183,6 @@ def export_pose_onnx(net: nn.Module, path: str | Path, crop_side: int, check: bo
         check: run the file with onnxruntime on 3 random crops and compare with PyTorch
             (raises ``RuntimeError`` beyond 1e-3 in R or 1e-4 m in t).
     """
-    from uni6d.files import atomic_write
-
     graph = PoseCropGraph(net).eval()
     n_classes = net.rt_head.num_classes
     g = torch.Generator().manual_seed(0)
@@ -152,21 +190,7 @@ def export_pose_onnx(net: nn.Module, path: str | Path, crop_side: int, check: bo
     margin = crop_side * 0.1
     boxes = torch.tensor([[margin, margin, crop_side - margin, crop_side - margin]]).repeat(3, 1)
     labels = (torch.arange(3) % n_classes + 1).to(torch.int64)
-    path = Path(path)
-    batch = torch.export.Dim("n", min=1, max=1024)
-    height, width = torch.export.Dim("h", min=32, max=2048), torch.export.Dim("w", min=32, max=2048)
-    with torch.no_grad():
-        program = torch.onnx.export(
-            graph,
-            (images, boxes, labels),
-            dynamo=True,
-            opset_version=OPSET,
-            input_names=["images", "boxes", "labels"],
-            output_names=["R", "t_out"],
-            dynamic_shapes={"images": {0: batch, 2: height, 3: width}, "boxes": {0: batch}, "labels": {0: batch}},
-        )
-    with atomic_write(path, "wb") as f:
-        f.write(program.model_proto.SerializeToString())
+    path = _write_instance_graph(graph, (images, boxes, labels), path, "images", ["R", "t_out"], min_side=32)
     if check:
         with torch.no_grad():
             R_ref, t_ref = graph(images, boxes, labels)
@@ -186,12 +210,7 @@ class OnnxPoseNet:
 
     def run(self, images: np.ndarray, boxes: np.ndarray, labels: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """(N, C, S, S) float32 crops, (N, 4) boxes, (N,) int64 labels 1..K -> R (N, 3, 3), t_out (N, 3)."""
-        feeds = {
-            "images": np.ascontiguousarray(images, np.float32),
-            "boxes": np.ascontiguousarray(boxes, np.float32),
-            "labels": np.ascontiguousarray(labels, np.int64),
-        }
-        R, t = self.session.run(["R", "t_out"], feeds)
+        R, t = self.session.run(["R", "t_out"], _instance_feeds("images", images, boxes, labels))
         return R, t
 
 
@@ -221,8 +240,6 @@ def export_xyz_branch_onnx(branch: nn.Module, path: str | Path, check: bool = Tr
     """Write :class:`XYZWindowGraph` of ``branch`` to ``path`` (ONNX, dynamic window count and
     size, 16-2048 px). ``check``: run it with onnxruntime on 3 random windows and compare with
     PyTorch (raises ``RuntimeError`` beyond 1e-3 in R)."""
-    from uni6d.files import atomic_write
-
     graph = XYZWindowGraph(branch).eval()
     g = torch.Generator().manual_seed(0)
     depth = 0.5 + 0.3 * torch.rand((3, 1, 40, 48), generator=g)
@@ -230,21 +247,7 @@ def export_xyz_branch_onnx(branch: nn.Module, path: str | Path, check: bool = Tr
     dxy[:, :, :4] = 0.0  # off the mask
     boxes = torch.tensor([[6.0, 6.0, 42.0, 36.0]]).repeat(3, 1)
     labels = (torch.arange(3) % branch.num_classes + 1).to(torch.int64)
-    n = torch.export.Dim("n", min=1, max=1024)
-    height, width = torch.export.Dim("h", min=16, max=2048), torch.export.Dim("w", min=16, max=2048)
-    with torch.no_grad():
-        program = torch.onnx.export(
-            graph,
-            (dxy, boxes, labels),
-            dynamo=True,
-            opset_version=OPSET,
-            input_names=["dxy", "boxes", "labels"],
-            output_names=["R"],
-            dynamic_shapes={"dxy": {0: n, 2: height, 3: width}, "boxes": {0: n}, "labels": {0: n}},
-        )
-    path = Path(path)
-    with atomic_write(path, "wb") as f:
-        f.write(program.model_proto.SerializeToString())
+    path = _write_instance_graph(graph, (dxy, boxes, labels), path, "dxy", ["R"], min_side=16)
     if check:
         with torch.no_grad():
             ref = graph(dxy, boxes, labels).numpy()
@@ -264,12 +267,7 @@ class OnnxXYZBranch:
 
     def run(self, dxy: np.ndarray, boxes: np.ndarray, labels: np.ndarray) -> np.ndarray:
         """(N, 3, h, w) float32 windows, (N, 4) boxes, (N,) int64 labels 1..K -> R (N, 3, 3)."""
-        feeds = {
-            "dxy": np.ascontiguousarray(dxy, np.float32),
-            "boxes": np.ascontiguousarray(boxes, np.float32),
-            "labels": np.ascontiguousarray(labels, np.int64),
-        }
-        return self.session.run(["R"], feeds)[0]
+        return self.session.run(["R"], _instance_feeds("dxy", dxy, boxes, labels))[0]
 
 
 def xyz_branch_onnx_path(path: str | Path) -> Path:
