@@ -18,7 +18,10 @@ for the ``reference`` fixture or calls :func:`reference_path` (module level: :da
 
 from __future__ import annotations
 
+import contextlib
+import importlib
 import os
+import sys
 from pathlib import Path
 
 import pytest
@@ -30,6 +33,20 @@ import pytest
 _WORKERS = int(os.environ.get("PYTEST_XDIST_WORKER_COUNT", "1"))
 if _WORKERS > 1 and "OMP_NUM_THREADS" not in os.environ:
     os.environ["OMP_NUM_THREADS"] = os.environ["MKL_NUM_THREADS"] = str(max(1, (os.cpu_count() or 1) // _WORKERS))
+
+STUDY_SCRIPTS = Path(__file__).resolve().parents[1] / "benchmarks" / "study"
+
+
+@contextlib.contextmanager
+def study_script(name: str):
+    """The script ``benchmarks/study/NAME.py`` imported as a module, its folder on ``sys.path``
+    meanwhile (so that it, and the test, import its neighbours such as ``repro_report``)."""
+    sys.path.insert(0, str(STUDY_SCRIPTS))
+    try:
+        yield importlib.import_module(name)
+    finally:
+        sys.path.remove(str(STUDY_SCRIPTS))
+
 
 # a tiny network that still has every part (fast on one core); the same parts as the `tiny`
 # presets, narrower

@@ -2,27 +2,19 @@
 
 from __future__ import annotations
 
-import sys
-from pathlib import Path
-
 import numpy as np
 import pytest
 from scipy.spatial import cKDTree
 
 from uni6d.structures import Instance, RGBDFrame
 
-BENCHMARKS = Path(__file__).resolve().parents[1] / "benchmarks" / "study"
+from conftest import study_script  # tests/conftest.py
 
 
 @pytest.fixture(scope="module")
 def mug_handle():
-    sys.path.insert(0, str(BENCHMARKS))
-    try:
-        import mug_handle
-
-        yield mug_handle
-    finally:
-        sys.path.remove(str(BENCHMARKS))
+    with study_script("mug_handle") as module:
+        yield module
 
 
 def _mug_points(rng, side: float) -> np.ndarray:

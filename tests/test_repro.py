@@ -4,23 +4,16 @@ in the store, and resumes from the store alone once its working folder is gone."
 
 import json
 import shutil
-import sys
-from pathlib import Path
 
 import pytest
 
-BENCHMARKS = Path(__file__).resolve().parents[1] / "benchmarks" / "study"
+from conftest import study_script  # tests/conftest.py
 
 
 @pytest.fixture(scope="module")
 def repro():
-    sys.path.insert(0, str(BENCHMARKS))
-    try:
-        import repro
-
-        yield repro
-    finally:
-        sys.path.remove(str(BENCHMARKS))
+    with study_script("repro") as module:
+        yield module
 
 
 def test_dependencies_and_stage_order(repro, tmp_path):

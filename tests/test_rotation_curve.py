@@ -3,26 +3,17 @@
 from __future__ import annotations
 
 import json
-import sys
-from pathlib import Path
 
 import numpy as np
 import pytest
 
-from conftest import SMALL_XYZ  # tests/conftest.py
-
-BENCHMARKS = Path(__file__).resolve().parents[1] / "benchmarks" / "study"
+from conftest import SMALL_XYZ, study_script  # tests/conftest.py
 
 
 @pytest.fixture(scope="module")
 def curve():
-    sys.path.insert(0, str(BENCHMARKS))
-    try:
-        import rotation_curve
-
-        yield rotation_curve
-    finally:
-        sys.path.remove(str(BENCHMARKS))
+    with study_script("rotation_curve") as module:
+        yield module
 
 
 def _rot_z(deg: float) -> np.ndarray:

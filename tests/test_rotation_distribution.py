@@ -3,24 +3,17 @@
 from __future__ import annotations
 
 import json
-import sys
-from pathlib import Path
 
 import numpy as np
 import pytest
 
-BENCHMARKS = Path(__file__).resolve().parents[1] / "benchmarks" / "study"
+from conftest import study_script  # tests/conftest.py
 
 
 @pytest.fixture(scope="module")
 def distribution():
-    sys.path.insert(0, str(BENCHMARKS))
-    try:
-        import rotation_distribution
-
-        yield rotation_distribution
-    finally:
-        sys.path.remove(str(BENCHMARKS))
+    with study_script("rotation_distribution") as module:
+        yield module
 
 
 def _rot_x(deg: float) -> np.ndarray:

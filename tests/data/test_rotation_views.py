@@ -156,6 +156,17 @@ def test_scene_crops_are_views_of_the_annotated_instances(tiny_data):
         assert np.median(surfaces[v.obj_id].query((pts - v.t_m2c) @ (v.R_m2c @ _rot_x(0.35)))[0]) > np.median(dist)
 
 
+class _Counted:
+    """Scene crops that count the views drawn from them."""
+
+    def __init__(self, scenes) -> None:
+        self.scenes, self.obj_ids, self.drawn = scenes, scenes.obj_ids, 0
+
+    def view(self, rng):
+        self.drawn += 1
+        return self.scenes.view(rng)
+
+
 def test_the_mix_draws_scene_crops_at_its_share_and_none_at_zero(tiny_data):
     from uni6d.data.rotation_views import MixedViewSource
 
@@ -168,19 +179,12 @@ def test_the_mix_draws_scene_crops_at_its_share_and_none_at_zero(tiny_data):
         assert np.array_equal(mixed.view(np.random.default_rng((1, i))).images, v.images)
 
     # share 0.5: a view is a scene crop exactly when its rng's first draw is under the share
-    class Spy:
-        obj_ids = scenes.obj_ids
-        drawn = 0
-
-        def view(self, rng):
-            Spy.drawn += 1
-            return scenes.view(rng)
-
-    half = MixedViewSource(renders, Spy(), 0.5)
+    spy = _Counted(scenes)
+    half = MixedViewSource(renders, spy, 0.5)
     for i in range(30):
         half.view(np.random.default_rng((2, i)))
     expected = sum(np.random.default_rng((2, i)).random() < 0.5 for i in range(30))
-    assert Spy.drawn == expected and 8 < expected < 22
+    assert spy.drawn == expected and 8 < expected < 22
     with pytest.raises(ValueError, match="scene_share must be in"):
         MixedViewSource(renders, scenes, 1.5)
     set_ = RotationViewSet(half, sorted(renders.obj_ids), 4, seed=0)
@@ -193,17 +197,10 @@ def test_the_mix_keeps_renders_alone_before_its_first_scene_epoch(tiny_data):
     _, scenes = _scenes(tiny_data)
     renders = _source(tiny_data)
 
-    class Spy:
-        obj_ids = scenes.obj_ids
-        drawn = 0
-
-        def view(self, rng):
-            Spy.drawn += 1
-            return scenes.view(rng)
-
     # share 1 from epoch 2: epochs 0 and 1 are the renders alone, view for view; the set passes
     # its epoch on to the mix
-    later = MixedViewSource(renders, Spy(), 1.0, from_epoch=2)
+    spy = _Counted(scenes)
+    later = MixedViewSource(renders, spy, 1.0, from_epoch=2)
     set_ = RotationViewSet(later, sorted(renders.obj_ids), 3, seed=4)
     plain = RotationViewSet(renders, sorted(renders.obj_ids), 3, seed=4)
     for epoch in (0, 1):
@@ -211,11 +208,11 @@ def test_the_mix_keeps_renders_alone_before_its_first_scene_epoch(tiny_data):
         plain.set_epoch(epoch)
         for i in range(3):
             assert torch.equal(set_[i]["images"], plain[i]["images"])
-    assert Spy.drawn == 0
+    assert spy.drawn == 0
     set_.set_epoch(2)
     for i in range(3):
         set_[i]
-    assert Spy.drawn == 3 and later.epoch == 2
+    assert spy.drawn == 3 and later.epoch == 2
     for bad in (-1, 1.5, True):
         with pytest.raises(ValueError, match="from_epoch must be an int >= 0"):
             MixedViewSource(renders, scenes, 0.5, from_epoch=bad)
