@@ -80,26 +80,30 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--handle-mm", type=float, default=48.0, help="distance from the body axis that is handle")
     ap.add_argument("evals", nargs="+", help="folders of uni6d evaluate --out, each as DIR or NAME=DIR")
     args = ap.parse_args(argv)
-    counts: dict[tuple[str, str], int] = {}  # (split, frame_id/gt_id) -> handle px
+    counts: dict[tuple[str, str, int], int] = {}  # (split, frame_id, gt_id) -> handle px
+    datasets: dict[str, object] = {}
+    model = handle = None  # the mug and its handle's surface, the same in every split: built once
     rows = []
     for arg in args.evals:
         name, _, ev = arg.rpartition("=")
         r = json.loads((Path(ev) / "results.json").read_text())
         split = r["split"]
         mugs = [i for i in r["instances"] if i["obj_id"] == MUG]
-        ds = open_dataset(args.data, split=split)
-        model = ds.models()[MUG]
-        handle = handle_surface(model, args.handle_mm / 1000.0)
+        if split not in datasets:
+            datasets[split] = open_dataset(args.data, split=split)
+        ds = datasets[split]
+        if handle is None:
+            model = ds.models()[MUG]
+            handle = handle_surface(model, args.handle_mm / 1000.0)
         for m in mugs:
-            key = (split, f"{m['frame_id']}/{m['gt_id']}")
+            key = (split, m["frame_id"], int(m["gt_id"]))
             if key not in counts:
                 frame = ds.load_frame(m["frame_id"])
-                inst = frame.instances[int(m["gt_id"])]
-                counts[key] = handle_pixels(frame, inst, handle)
+                counts[key] = handle_pixels(frame, frame.instances[key[2]], handle)
         diameter = model.diameter
         label = f"{name or Path(ev).name} ({split}, {r['oracle'] or 'step-1 detections'}, refine {r['refine']})"
         for lo, hi, shown in BINS:
-            sel = [m for m in mugs if lo <= counts[(split, f"{m['frame_id']}/{m['gt_id']}")] <= hi]
+            sel = [m for m in mugs if lo <= counts[(split, m["frame_id"], int(m["gt_id"]))] <= hi]
             if not sel:
                 continue
             re = np.array([180.0 if m["missed"] else m["re_deg"] for m in sel])
