@@ -285,11 +285,13 @@ def test_a_dataset_written_before_the_new_noise_fields_resumes(dataset, objects,
     shutil.copytree(root, out)
     record = json.loads((out / "synth_config.json").read_text())
     for section, names in (
-        ("depth_noise", ("flying_pixel_prob", "projector_offset_m", "dark_dropout_prob", "dark_threshold_dn")),
+        ("depth_noise", ("flying_pixel_prob", "projector_offset_m", "dark_dropout_prob", "multipath_gain")),
         ("photometric_noise", ("exposure_ev", "vignetting")),
+        ("light", ("temperature_shift",)),
     ):
         for name in names:
             del record["config"][section][name]
+    del record["config"]["hard"]  # the hard domain came later too
     (out / "synth_config.json").write_text(json.dumps(record))
     again = generate_dataset(out, small_config(), objects=objects, progress=False)
     assert again.frames_generated == 0 and again.complete
@@ -353,7 +355,7 @@ def test_fully_hidden_objects_are_dropped_from_the_frame(objects):
 # configs, presets, CLI
 # --------------------------------------------------------------------------------------
 def test_presets_and_config_errors():
-    assert SYNTH_PRESETS == ("tiny", "demo", "lite")
+    assert SYNTH_PRESETS == ("tiny", "demo", "lite", "lite_hard")
     for name in ("tiny", "lite"):
         config = synth_preset(name)
         assert [s.name for s in config.splits] == ["train_pbr", "train_real", "test", "test_far"]

@@ -20,7 +20,7 @@
                | --rgb DIR --depth DIR --camera JSON) [--out DIR] [--show] [--max-frames N] [--refine none|icp|fit]
                [--rotation-from rt|abc]
     uni6d export --checkpoint FILE --out FILE [--format pth|onnx] [--half]
-    uni6d synth [--preset {tiny,demo,lite}] --out DIR [--models DIR --unit mm] [--workers N] [--seed S]
+    uni6d synth [--preset {tiny,demo,lite,lite_hard}] --out DIR [--models DIR --unit mm] [--workers N] [--seed S]
 
 Every sub-command is a thin shell over a library call; user mistakes exit with status 2 and a
 one-line message, never a traceback.
@@ -286,7 +286,12 @@ def build_parser() -> argparse.ArgumentParser:
         "synth", help="generate the synthetic RGB-D benchmark (BOP format; resumes an interrupted run)"
     )
     # the names of uni6d.synth.generate.SYNTH_PRESETS, spelled out so `uni6d --help` imports nothing heavy
-    synth.add_argument("--preset", choices=("tiny", "demo", "lite"), default="lite", help="dataset size (default lite)")
+    synth.add_argument(
+        "--preset",
+        choices=("tiny", "demo", "lite", "lite_hard"),
+        default="lite",
+        help="dataset size (default lite; lite_hard adds the hard domain's two splits to lite)",
+    )
     synth.add_argument("--out", required=True, help="output folder (new, empty, or an interrupted run to resume)")
     synth.add_argument("--models", help="folder of PLY/OBJ meshes to use instead of the default objects")
     synth.add_argument(

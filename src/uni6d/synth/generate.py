@@ -15,7 +15,10 @@ One scene is one settled arrangement (:mod:`uni6d.synth.scene`) seen by ``views_
 random cameras. Each split has a domain: ``clean`` writes the exact render; ``sensor`` passes
 depth through :func:`uni6d.synth.noise.apply_depth_noise` and RGB through
 :func:`~uni6d.synth.noise.apply_photometric_noise`, while masks, poses and visibility still
-come from the clean render (``px_count_valid`` counts the depth actually written).
+come from the clean render (``px_count_valid`` counts the depth actually written). ``hard``
+[ours, issue 24] is a harsher "real" domain that the clean renders do not cover: its own
+scenes (:class:`HardDomainConfig`: other supports, more distractors, other light), materials
+and cast shadows (:mod:`uni6d.synth.appearance`), and its own, harsher noise models.
 
 Seeds. Scene ``s`` of split ``name`` draws everything from
 ``SeedSequence(seed, spawn_key=(crc32(name), s))`` (view ``k`` from its ``k + 1``-th child), so
@@ -25,7 +28,9 @@ made in one run or after a resume.
 Atomic scenes and resume. A scene is written into ``SPLIT/.tmp-SSSSSS`` and renamed to
 ``SPLIT/SSSSSS`` once complete, so a scene folder either is complete or does not exist. A run
 into a folder that already holds the same config (``synth_config.json``) skips complete scenes
-and removes stale temporary folders; a different config is refused.
+and removes stale temporary folders; a config that only appends splits to the recorded one
+(``lite_hard`` into a ``lite`` folder) generates just those and records the longer config; any
+other config is refused.
 """
 
 from __future__ import annotations
@@ -48,6 +53,7 @@ import numpy as np
 
 from uni6d.files import write_text_atomic
 from uni6d.geometry.checks import check_choice, is_int
+from uni6d.synth.appearance import AppearanceConfig, SceneLooks, draw_scene_looks
 from uni6d.synth.noise import (
     PhotometricNoiseConfig,
     SensorNoiseConfig,
@@ -61,6 +67,7 @@ __all__ = [
     "DOMAINS",
     "SYNTH_PRESETS",
     "CONFIG_FILE",
+    "HardDomainConfig",
     "SplitConfig",
     "SynthConfig",
     "SplitSummary",
@@ -71,8 +78,8 @@ __all__ = [
     "generate_dataset",
 ]
 
-DOMAINS = ("clean", "sensor")
-SYNTH_PRESETS = ("tiny", "demo", "lite")
+DOMAINS = ("clean", "sensor", "hard")
+SYNTH_PRESETS = ("tiny", "demo", "lite", "lite_hard")
 CONFIG_FILE = "synth_config.json"
 _CONFIG_FORMAT = "uni6d-synth/1"
 
@@ -90,7 +97,8 @@ class SplitConfig:
 
     Attributes:
         name: split folder name (``train_pbr``, ``train_real``, ``test``, ``test_far``).
-        domain: ``"clean"`` (exact depth and colour) or ``"sensor"`` (noise.py models).
+        domain: ``"clean"`` (exact depth and colour), ``"sensor"`` (noise.py models) or
+            ``"hard"`` (:class:`HardDomainConfig`).
         n_scenes: physics scenes.
         views_per_scene: camera views (images) per scene.
         first_scene_id: id of the first scene; the scenes are ``first_scene_id + 0 .. n - 1``.
@@ -143,6 +151,113 @@ class SplitConfig:
         return "test_targets_bop19.json" if self.name == "test" else f"{self.name}_targets_bop19.json"
 
 
+def _harsh_depth() -> SensorNoiseConfig:
+    return SensorNoiseConfig(
+        edge_dropout_prob=0.6,
+        hole_count=(1, 6),
+        speckle_prob=0.005,
+        quantisation="disparity",
+        disparity_baseline_m=0.05,
+        flying_pixel_prob=0.5,
+        projector_offset_m=0.05,
+        depth_bias_m=0.002,
+        depth_scale_error=0.004,
+        depth_bias_quadratic_per_m=0.003,
+        dark_dropout_prob=0.8,
+        dark_threshold_dn=50.0,
+        multipath_gain=3.0,
+    )
+
+
+def _harsh_image() -> PhotometricNoiseConfig:
+    return PhotometricNoiseConfig(
+        read_noise_sigma=3.0,
+        shot_noise_gain=0.08,
+        channel_gain_sigma=0.05,
+        defocus_sigma_px=0.7,
+        motion_blur_px=3,
+        jpeg_quality=75,
+        exposure_ev=1.0,
+        white_balance_shift=0.15,
+        vignetting=0.3,
+    )
+
+
+def _harsh_light() -> LightConfig:
+    return LightConfig(
+        max_angle_rad=math.radians(80.0),
+        ambient=(0.1, 0.9),
+        diffuse=(0.2, 1.2),
+        specular=(0.0, 0.5),
+        tint=0.4,
+        temperature_shift=0.3,
+    )
+
+
+def _harsh_scene() -> SceneConfig:
+    return SceneConfig(n_distractors=(3, 8), support_cells=64, distractor_size_m=(0.02, 0.15))
+
+
+def _harsh_looks() -> AppearanceConfig:
+    return AppearanceConfig(
+        hue_shift_deg=25.0,
+        saturation_scale=(0.6, 1.3),
+        value_scale=(0.6, 1.3),
+        texture_prob=0.5,
+        gloss_prob=0.5,
+        gloss_dropout_prob=0.7,
+        shadow_strength=(0.3, 0.7),
+    )
+
+
+@dataclass(frozen=True)
+class HardDomainConfig:
+    """What the ``hard`` domain's splits use instead of the clean and sensor settings [ours].
+
+    The defaults are the harsh domain of issue 24; each effect is switched off by its own
+    value (0, or ``(1, 1)`` for a scale, as its config class documents), and
+    ``HardDomainConfig(depth_noise=SensorNoiseConfig(), ...)`` gives the sensor domain's
+    models back one by one.
+
+    Attributes:
+        scene: its scenes' supports, distractors and physics (own pools of supports and
+            distractors: :class:`uni6d.synth.scene.SceneAssets` ``pool=1``). Default: 3-8
+            distractors of 2-15 cm, supports of 64 x 64 cells (finer prints).
+        light: its light. Default: up to 80 deg off the camera axis (long shadows), ambient
+            0.1-0.9, diffuse 0.2-1.2, specular up to 0.5, tint 0.4, colour temperature +-0.3.
+        appearance: materials, prints, gloss and cast shadows
+            (:class:`uni6d.synth.appearance.AppearanceConfig`). Default: hue +-25 deg,
+            saturation and value x0.6-1.3, prints on half the meshes, gloss on half (its
+            highlights lose depth with p 0.7), shadows darkened by 0.3-0.7.
+        depth_noise: its depth model. Default: the sensor model with disparity quantisation
+            (5 cm baseline, 1/8 px), flying pixels (0.5), a projector shadow (5 cm), a bias of
+            2 mm + 0.4 % + 3 mm/m^2, dark dropouts (p 0.8 under 50 DN), multipath (gain 3),
+            1-6 holes, speckle 0.005, edge dropouts 0.6.
+        photometric_noise: its image model. Default: read noise 3 DN, shot gain 0.08, colour
+            gains 0.05, defocus 0.7 px, motion blur 3 px, exposure +-1 stop, white balance
+            +-0.15, vignetting 0.3, JPEG quality 75.
+    """
+
+    scene: SceneConfig = field(default_factory=_harsh_scene)
+    light: LightConfig = field(default_factory=_harsh_light)
+    appearance: AppearanceConfig = field(default_factory=_harsh_looks)
+    depth_noise: SensorNoiseConfig = field(default_factory=_harsh_depth)
+    photometric_noise: PhotometricNoiseConfig = field(default_factory=_harsh_image)
+
+    def __post_init__(self) -> None:
+        for name, cls in (
+            ("scene", SceneConfig),
+            ("light", LightConfig),
+            ("appearance", AppearanceConfig),
+            ("depth_noise", SensorNoiseConfig),
+            ("photometric_noise", PhotometricNoiseConfig),
+        ):
+            if not isinstance(getattr(self, name), cls):
+                raise TypeError(
+                    f"HardDomainConfig.{name} must be a {cls.__name__}, got {type(getattr(self, name)).__name__}"
+                )
+
+
 @dataclass(frozen=True)
 class SynthConfig:
     """Everything that fixes a generated dataset (saved as ``synth_config.json``).
@@ -155,6 +270,7 @@ class SynthConfig:
         splits: the splits, written in this order.
         depth_noise: the sensor domain's depth model.
         photometric_noise: the sensor domain's image model.
+        hard: what the ``hard`` domain's splits use (:class:`HardDomainConfig`).
         depth_scale_mm: mm per depth-PNG unit (0.1 like ycbv: 0.1 mm steps, up to 6.5 m).
         targets_min_visib_fract: instances at least this visible count in the targets files
             (BOP19: 0.1).
@@ -167,6 +283,7 @@ class SynthConfig:
     splits: tuple[SplitConfig, ...] = ()
     depth_noise: SensorNoiseConfig = field(default_factory=SensorNoiseConfig)
     photometric_noise: PhotometricNoiseConfig = field(default_factory=PhotometricNoiseConfig)
+    hard: HardDomainConfig = field(default_factory=HardDomainConfig)
     depth_scale_mm: float = 0.1
     targets_min_visib_fract: float = 0.1
 
@@ -179,6 +296,7 @@ class SynthConfig:
             ("light", LightConfig),
             ("depth_noise", SensorNoiseConfig),
             ("photometric_noise", PhotometricNoiseConfig),
+            ("hard", HardDomainConfig),
         ):
             if not isinstance(getattr(self, name), cls):
                 raise TypeError(
@@ -232,6 +350,10 @@ def synth_preset(name: str, seed: int | None = None) -> SynthConfig:
     - ``demo``: the first scenes of ``lite`` (same seed, so the same frames): 400 ``train_pbr``,
       200 ``train_real`` and 100 ``test`` frames, no ``test_far``; the full ``uni6d demo``
       generates it in about a minute.
+    - ``lite_hard``: ``lite`` (the same four splits and frames) followed by the ``hard``
+      domain's ``train_real_hard`` (400 frames) and ``test_hard`` (200 frames, with targets),
+      at ``lite``'s near distances (:class:`HardDomainConfig`, issue 24). Generated into a
+      ``lite`` folder it adds the two splits.
     """
     check_choice(name, "preset", SYNTH_PRESETS)
     near = ViewConfig(distance_m=(0.45, 0.85))
@@ -260,6 +382,13 @@ def synth_preset(name: str, seed: int | None = None) -> SynthConfig:
         if name == "demo":
             scenes = {"train_pbr": 40, "train_real": 20, "test": 10}
             splits = tuple(dataclasses.replace(s, n_scenes=scenes[s.name]) for s in splits if s.name in scenes)
+        elif name == "lite_hard":
+            splits += (
+                SplitConfig("train_real_hard", "hard", n_scenes=40, views_per_scene=10, first_scene_id=4000, view=near),
+                SplitConfig(
+                    "test_hard", "hard", n_scenes=20, views_per_scene=10, first_scene_id=5000, view=near, targets=True
+                ),
+            )
         config = SynthConfig(seed=2, splits=splits)
     return config if seed is None else dataclasses.replace(config, seed=seed)
 
@@ -339,13 +468,14 @@ class SynthSummary:
 
     def format(self) -> str:
         """A plain-text table of the run."""
+        width = max([12, *(len(s.name) for s in self.splits)])
         lines = [
             f"synthetic dataset {self.root} ({'complete' if self.complete else 'INCOMPLETE'})",
-            "split        domain  scenes  frames  instances  new frames",
+            f"{'split':<{width}} domain  scenes  frames  instances  new frames",
         ]
         for s in self.splits:
             lines.append(
-                f"{s.name:<12} {s.domain:<6} {s.scenes:>7} {s.frames:>7} {s.instances:>10} {s.frames_generated:>11}"
+                f"{s.name:<{width}} {s.domain:<6} {s.scenes:>7} {s.frames:>7} {s.instances:>10} {s.frames_generated:>11}"
             )
         lines.append(
             f"{self.frames_generated} frames in {self.seconds:.1f} s = {self.frames_per_s:.2f} frames/s "
@@ -390,9 +520,16 @@ class _SceneWriter:
         self.simulator = SceneSimulator(self.assets)
         self.renderer = PybulletRenderer()
         self.assets.register(self.renderer)
+        self.hard_assets = self.hard_simulator = None
+        if any(s.domain == "hard" for s in config.splits):  # its own supports and distractors
+            self.hard_assets = SceneAssets(objects, config.hard.scene, config.seed, pool=1)
+            self.hard_simulator = SceneSimulator(self.hard_assets)
+            self.hard_assets.register(self.renderer)
 
     def close(self) -> None:
         self.simulator.close()
+        if self.hard_simulator is not None:
+            self.hard_simulator.close()
         self.renderer.close()
 
     def run(self, task: _Task) -> _SceneResult:
@@ -411,8 +548,16 @@ class _SceneWriter:
         cam = cfg.camera
         metres_per_unit = cfg.depth_scale_mm * 1e-3
         seq = scene_seed_sequence(cfg.seed, split.name, task.scene_id)
-        children = seq.spawn(1 + split.views_per_scene)
-        layout = self.simulator.simulate(np.random.default_rng(children[0]))
+        hard = split.domain == "hard"
+        # a hard scene draws its materials from one more child, after its views' children
+        children = seq.spawn(1 + split.views_per_scene + hard)
+        simulator = self.hard_simulator if hard else self.simulator
+        layout = simulator.simulate(np.random.default_rng(children[0]))
+        looks = None
+        if hard and cfg.hard.appearance.active:
+            ids = [pm.mesh_id for pm in (*layout.objects, *layout.distractors, layout.support)]
+            drawn = draw_scene_looks(np.random.default_rng(children[-1]), ids, cfg.hard.appearance)
+            looks = SceneLooks(cfg.hard.appearance, drawn, self.hard_assets.face_normals())
 
         split_dir = Path(task.split_dir)
         final = split_dir / f"{task.scene_id:06d}"
@@ -422,15 +567,21 @@ class _SceneWriter:
         tmp.mkdir(parents=True)
         scene_camera, scene_gt, scene_gt_info = {}, {}, {}
         n_instances = hidden = 0
-        for im_id, child in enumerate(children[1:]):
+        for im_id, child in enumerate(children[1 : 1 + split.views_per_scene]):
             rng = np.random.default_rng(child)
             R_w2c, t_w2c = sample_view(rng, layout.centre_m, split.view)
-            light = sample_light(rng, cfg.light)
-            view = render_view(self.renderer, layout, self.K, cam.width, cam.height, R_w2c, t_w2c, light, rng)
+            light = sample_light(rng, cfg.hard.light if hard else cfg.light)
+            view = render_view(
+                self.renderer, layout, self.K, cam.width, cam.height, R_w2c, t_w2c, light, rng, looks=looks
+            )
             rgb, depth = view.rgb, view.depth_m
-            if split.domain == "sensor":
-                depth = apply_depth_noise(depth, self.K, rng, cfg.depth_noise, rgb=rgb)  # the clean image
-                rgb = apply_photometric_noise(rgb, rng, cfg.photometric_noise)
+            if split.domain != "clean":
+                depth_noise = cfg.hard.depth_noise if hard else cfg.depth_noise
+                image_noise = cfg.hard.photometric_noise if hard else cfg.photometric_noise
+                depth = apply_depth_noise(depth, self.K, rng, depth_noise, rgb=rgb)  # the noise-free image
+                if view.depth_dropout is not None:
+                    depth[view.depth_dropout] = 0.0  # specular highlights
+                rgb = apply_photometric_noise(rgb, rng, image_noise)
             # what is written is what is read back: quantise once, count valid depth on it
             depth = (np.round(depth.astype(np.float64) / metres_per_unit) * metres_per_unit).astype(np.float32)
             write_png(bop_image_path(tmp, "rgb", im_id), rgb)
@@ -491,8 +642,9 @@ def _objects_record(objects: Sequence[SynthObject]) -> list[dict[str, Any]]:
     ]
 
 
-# fields added to the noise models after datasets were written without them (2026-12-22, issue
-# 24's effects, each off by default): a synth_config.json that lacks one holds its default
+# fields added to the configs after datasets were written without them (2026-12-22, issue 24's
+# effects, each off by default, and the hard domain): a synth_config.json that lacks one holds
+# its default
 _ADDED_FIELDS = {
     SensorNoiseConfig: (
         "flying_pixel_prob",
@@ -502,10 +654,19 @@ _ADDED_FIELDS = {
         "depth_bias_quadratic_per_m",
         "dark_dropout_prob",
         "dark_threshold_dn",
+        "multipath_gain",
+        "multipath_radius_px",
     ),
     PhotometricNoiseConfig: ("exposure_ev", "white_balance_shift", "vignetting"),
+    LightConfig: ("temperature_shift",),
+    SynthConfig: ("hard",),
 }
-_ADDED_DEFAULTS = {name: _jsonable(getattr(cls(), name)) for cls, names in _ADDED_FIELDS.items() for name in names}
+_ADDED_DEFAULTS = {
+    name: _jsonable(dataclasses.asdict(value) if dataclasses.is_dataclass(value) else value)
+    for cls, names in _ADDED_FIELDS.items()
+    for name in names
+    for value in (getattr(cls(), name),)
+}
 
 
 def _same_record(old: Any, new: Any) -> bool:
@@ -524,9 +685,25 @@ def _same_record(old: Any, new: Any) -> bool:
     return old == new
 
 
+def _adds_splits(old: Any, new: Any) -> bool:
+    """Whether config record ``new`` is ``old`` with more splits after ``old``'s own (and, when
+    ``old`` has no ``hard`` split, any ``hard`` settings: none of its frames used them)."""
+    if not (isinstance(old, dict) and isinstance(new, dict)):
+        return False
+    old_splits, new_splits = old.get("splits"), new.get("splits")
+    if not (isinstance(old_splits, list) and isinstance(new_splits, list) and len(old_splits) < len(new_splits)):
+        return False
+    trimmed = dict(new, splits=new_splits[: len(old_splits)])
+    if not any(isinstance(s, dict) and s.get("domain") == "hard" for s in old_splits):
+        old = {k: v for k, v in old.items() if k != "hard"}
+        trimmed.pop("hard", None)
+    return _same_record(old, trimmed)
+
+
 def _check_config_file(root: Path, record: dict[str, Any]) -> None:
     """Refuse a folder holding another dataset; an empty or new folder is fine. A config written
-    before a noise field existed matches when the field keeps its default (``_ADDED_FIELDS``)."""
+    before a noise field existed matches when the field keeps its default (``_ADDED_FIELDS``),
+    and a config that appends splits to the recorded one extends it (``lite_hard`` into ``lite``)."""
     path = root / CONFIG_FILE
     if path.is_file():
         try:
@@ -534,7 +711,9 @@ def _check_config_file(root: Path, record: dict[str, Any]) -> None:
         except (OSError, json.JSONDecodeError) as exc:
             raise ValueError(f"out_dir {root} holds an unreadable {CONFIG_FILE} ({exc}); use a new folder") from None
         for key in ("config", "objects"):
-            if not _same_record(old.get(key), record[key]):
+            if not _same_record(old.get(key), record[key]) and not (
+                key == "config" and _adds_splits(old[key], record[key])
+            ):
                 raise ValueError(
                     f"out_dir {root} holds a dataset generated with a different {key} ({path}); "
                     f"rerun with the same preset, seed and objects to resume, or use a new folder"

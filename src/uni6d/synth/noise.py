@@ -54,6 +54,13 @@ theta the incidence angle between the viewing ray and the surface normal:
    8a. Systematic depth error (off by default): z' = z + ``depth_bias_m`` +
    ``depth_scale_error`` z + ``depth_bias_quadratic_per_m`` z^2 on every measured pixel, the
    same in every frame (a calibration bias; structured-light error grows with z^2).
+   8b. Multipath (off by default): light that bounces twice inside a concave part (an inner
+   corner, the inside of a mug, where an object meets the table) arrives late, so a ToF camera
+   measures such surfaces too far. A pixel whose clean depth lies behind the mean of its
+   connected neighbours within ``multipath_radius_px`` (neighbours not across a
+   discontinuity, by the test of step 4 scaled to their distance) is pushed back by
+   ``multipath_gain`` times that difference: 0 on planes and convex surfaces, largest in
+   creases. No draw.
 8. Quantisation: ``"mm"`` rounds to ``quantisation_step_m`` (1 mm, the uint16-mm file format
    of most RGB-D datasets); ``"disparity"`` rounds the disparity d = f B / z to
    ``disparity_step_px`` (Kinect-v1-like B = 7.5 cm and 1/8 px; Khoshelham & Elberink 2012
@@ -103,6 +110,7 @@ __all__ = [
     "incidence_angles",
     "depth_noise_stats",
     "projector_shadow",
+    "concavity",
 ]
 
 _QUANTISATIONS = ("mm", "disparity", "none")
@@ -159,6 +167,8 @@ class SensorNoiseConfig:
             ``dark_dropout_prob`` (1 - Y / threshold), [0, 1]; 0 = off. Needs the clean image
             (``rgb`` of :func:`apply_depth_noise`).
         dark_threshold_dn: that luminance, in (0, 255].
+        multipath_gain: the multipath bias per metre of concavity (step 8b), >= 0; 0 = off.
+        multipath_radius_px: the neighbourhood of the concavity, pixels, in [1, 32].
     """
 
     axial_a_m: float = 0.0012
@@ -192,6 +202,8 @@ class SensorNoiseConfig:
     depth_bias_quadratic_per_m: float = 0.0
     dark_dropout_prob: float = 0.0
     dark_threshold_dn: float = 40.0
+    multipath_gain: float = 0.0
+    multipath_radius_px: int = 4
 
     def __post_init__(self) -> None:
         own = "SensorNoiseConfig"
@@ -242,6 +254,10 @@ class SensorNoiseConfig:
             value = getattr(self, name)
             if not (is_real(value) and math.isfinite(value)):
                 raise _field_error(own, name, "a finite number", value)
+        if not (is_real(self.multipath_gain) and math.isfinite(self.multipath_gain) and self.multipath_gain >= 0):
+            raise _field_error(own, "multipath_gain", "a finite number >= 0", self.multipath_gain)
+        if not (is_int(self.multipath_radius_px) and 1 <= self.multipath_radius_px <= 32):
+            raise _field_error(own, "multipath_radius_px", "an int in [1, 32] (pixels)", self.multipath_radius_px)
         if not (is_real(self.dark_threshold_dn) and 0 < self.dark_threshold_dn <= 255):
             raise _field_error(
                 own, "dark_threshold_dn", "a number in (0, 255] (8-bit luminance)", self.dark_threshold_dn
@@ -592,6 +608,42 @@ def _across(z: np.ndarray, valid: np.ndarray) -> np.ndarray:
     return best
 
 
+def concavity(
+    depth_m: np.ndarray, K: np.ndarray, radius_px: int, edge_angle_rad: float = math.radians(85.0)
+) -> np.ndarray:
+    """(H, W) float32 metres: how far each pixel's depth lies behind the mean of its opposite
+    neighbour pairs in the (2 r + 1)^2 window (0 where it lies in front, or is missing).
+
+    A pair (the pixels at +d and -d) counts when both are connected to the centre: a depth that
+    differs by less than ``z |d| tan(edge_angle) / f`` (f the mean focal length), the
+    discontinuity test of :func:`apply_depth_noise` scaled to their distance, so a surface
+    across an occluding edge does not count. Pairs keep the mean symmetric, so the result is
+    exactly 0 where the depth is linear in the pixel coordinates, also at the image border
+    and next to missing pixels, and positive in a crease.
+    """
+    z = np.asarray(depth_m, np.float64)
+    valid = np.isfinite(z) & (z > 0)
+    z = np.where(valid, z, 0.0)
+    h, w = z.shape
+    r = int(radius_px)
+    slope = math.tan(edge_angle_rad) / (0.5 * (float(K[0, 0]) + float(K[1, 1])))
+    pad = np.pad(z, r)
+    total = np.zeros_like(z)
+    count = np.zeros_like(z)
+    for dy in range(0, r + 1):
+        for dx in range(-r, r + 1):
+            if dy == 0 and dx <= 0:  # each pair once
+                continue
+            limit = z * math.hypot(dx, dy) * slope
+            a = pad[r + dy : r + dy + h, r + dx : r + dx + w]
+            b = pad[r - dy : r - dy + h, r - dx : r - dx + w]
+            ok = (a > 0) & (b > 0) & (np.abs(a - z) < limit) & (np.abs(b - z) < limit)
+            total += np.where(ok, 0.5 * (a + b), 0.0)
+            count += ok
+    behind = np.where(valid & (count > 0), z - total / np.maximum(count, 1), 0.0)
+    return np.maximum(behind, 0.0).astype(np.float32)
+
+
 def projector_shadow(depth_m: np.ndarray, K: np.ndarray, offset_m: float) -> np.ndarray:
     """(H, W) bool: the pixels a structured-light projector cannot light, for a projector
     ``offset_m`` along the camera's +x axis (rectified, the camera's intrinsics).
@@ -782,6 +834,11 @@ def apply_depth_noise(
             + np.float32(cfg.depth_bias_quadratic_per_m) * np.square(out),
             out,
         ).astype(np.float32, copy=False)
+
+    # 8b. multipath: creases measured too far (no draw; from the clean depth)
+    if cfg.multipath_gain > 0:
+        bias = np.float32(cfg.multipath_gain) * concavity(z, K, cfg.multipath_radius_px, cfg.edge_angle_rad)
+        out = np.where(out > 0, out + bias, out).astype(np.float32, copy=False)
 
     # 8. quantisation
     if cfg.quantisation == "mm":

@@ -30,6 +30,7 @@ from __future__ import annotations
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import numpy as np
 
@@ -37,6 +38,9 @@ from uni6d.geometry import matrix_to_quaternion, quaternion_to_matrix, random_ro
 from uni6d.geometry.checks import check_rng, is_int, is_real
 from uni6d.render import Light, PybulletRenderer
 from uni6d.synth.objects import SynthObject
+
+if TYPE_CHECKING:
+    from uni6d.synth.appearance import SceneLooks
 
 __all__ = [
     "CameraConfig",
@@ -58,9 +62,12 @@ __all__ = [
 
 GRAVITY_M_S2 = 9.81
 
-# Mesh ids of the unannotated meshes in a renderer (annotated objects use their obj_id >= 1).
+# Mesh ids of the unannotated meshes in a renderer (annotated objects use their obj_id >= 1);
+# pool p (SceneAssets) shifts them by -p * _POOL_ID_STRIDE.
 _SUPPORT_ID0 = -1000
 _DISTRACTOR_ID0 = -2000
+_POOL_ID_STRIDE = 10_000
+_MAX_POOLS = 16
 
 _DISTRACTOR_KINDS = ("box", "cylinder", "sphere", "capsule", "cone")
 _DISTRACTOR_DENSITY_KG_M3 = 600.0
@@ -167,6 +174,9 @@ class LightConfig:
             -z axis (the headlight), uniform in angle and azimuth.
         ambient, diffuse, specular: (min, max) of the Phong coefficients, uniform.
         tint: each colour channel is ``1 - tint * U(0, 1)``, then scaled so the largest is 1.
+        temperature_shift: a colour temperature, after the tint: red times ``1 + s``, blue
+            times ``1 - s``, s uniform in [-shift, shift] (warm or cool light), then scaled so
+            the largest channel is 1, [0, 1); 0 = off (no draw).
     """
 
     max_angle_rad: float = math.radians(60.0)
@@ -174,9 +184,11 @@ class LightConfig:
     diffuse: tuple[float, float] = (0.3, 0.6)
     specular: tuple[float, float] = (0.0, 0.15)
     tint: float = 0.25
+    temperature_shift: float = 0.0
 
     def __post_init__(self) -> None:
         _number("LightConfig", "max_angle_rad", self.max_angle_rad, 0.0, math.radians(89.0))
+        _number("LightConfig", "temperature_shift", self.temperature_shift, 0.0, 0.99)
         for name in ("ambient", "diffuse", "specular"):
             object.__setattr__(self, name, _range("LightConfig", name, getattr(self, name), 0.0, 4.0))
         _number("LightConfig", "tint", self.tint, 0.0, 1.0)
@@ -321,12 +333,16 @@ class RenderedView:
         depth_m: (H, W) float32 metres, 0 where nothing is hit.
         instances: the objects with at least one visible pixel, in layout order.
         n_hidden: objects of the layout dropped because no pixel of theirs is visible.
+        depth_dropout: (H, W) bool pixels whose depth a sensor would lose to a highlight
+            (:mod:`uni6d.synth.appearance`), or None when no looks were applied; ``depth_m``
+            itself stays exact.
     """
 
     rgb: np.ndarray
     depth_m: np.ndarray
     instances: tuple[ViewInstance, ...]
     n_hidden: int
+    depth_dropout: np.ndarray | None = None
 
 
 # --------------------------------------------------------------------------------------
@@ -424,9 +440,12 @@ class SceneAssets:
         objects: the annotated objects (distinct obj_ids >= 1).
         config: the scene config (pool sizes, support size, distractor sizes).
         seed: seed of the pools; the same seed gives the same pools in every process.
+        pool: which pools: 0 is the clean scenes'; another number draws other supports and
+            distractors (from its own seed stream, with their own mesh ids, so the pools of
+            two domains can share one renderer), from its own ``config``.
     """
 
-    def __init__(self, objects: Sequence[SynthObject], config: SceneConfig, seed: int) -> None:
+    def __init__(self, objects: Sequence[SynthObject], config: SceneConfig, seed: int, pool: int = 0) -> None:
         if not isinstance(config, SceneConfig):
             raise TypeError(f"config must be a SceneConfig, got {type(config).__name__}")
         if isinstance(objects, (str, bytes)) or not isinstance(objects, Sequence) or not objects:
@@ -439,16 +458,21 @@ class SceneAssets:
             raise ValueError(f"objects must have distinct obj_ids, got {ids}")
         if not is_int(seed):
             raise TypeError(f"seed must be an int, got {type(seed).__name__}")
+        if not (is_int(pool) and 0 <= pool < _MAX_POOLS):
+            raise ValueError(f"pool must be an int in [0, {_MAX_POOLS}), got {pool!r}")
         self.config = config
+        self.pool = int(pool)
+        offset = _POOL_ID_STRIDE * int(pool)
         self.objects: dict[int, _Asset] = {
             int(o.obj_id): _make_asset(o.obj_id, o.model.vertices, o.model.faces, o.vertex_colors, o.mass_kg)
             for o in objects
         }
-        rng = np.random.default_rng(np.random.SeedSequence(int(seed), spawn_key=(0x5C3E,)))
+        key = (0x5C3E,) if pool == 0 else (0x5C3E, int(pool))
+        rng = np.random.default_rng(np.random.SeedSequence(int(seed), spawn_key=key))
         self.supports: list[_Asset] = []
         for k in range(config.support_variants):
             v, f, c = _support_mesh(config.support_size_m, config.support_cells, rng)
-            self.supports.append(_make_asset(_SUPPORT_ID0 - k, v, f, c, 0.0))
+            self.supports.append(_make_asset(_SUPPORT_ID0 - offset - k, v, f, c, 0.0))
         self.distractors: list[_Asset] = []
         lo, hi = config.distractor_size_m
         for k in range(config.distractor_variants):
@@ -456,12 +480,23 @@ class SceneAssets:
             v, f, volume = _distractor_mesh(kind, float(rng.uniform(lo, hi)), rng)
             colour = rng.integers(0, 256, size=3)
             c = np.clip(colour + rng.normal(0.0, 10.0, size=(len(v), 3)), 0, 255).astype(np.uint8)
-            self.distractors.append(_make_asset(_DISTRACTOR_ID0 - k, v, f, c, volume * _DISTRACTOR_DENSITY_KG_M3))
+            self.distractors.append(
+                _make_asset(_DISTRACTOR_ID0 - offset - k, v, f, c, volume * _DISTRACTOR_DENSITY_KG_M3)
+            )
         self._by_id = {a.mesh_id: a for a in (*self.objects.values(), *self.supports, *self.distractors)}
+        self._normals: dict[int, np.ndarray] | None = None
 
     def asset(self, mesh_id: int) -> _Asset:
         """The asset of a mesh id (object, support or distractor)."""
         return self._by_id[int(mesh_id)]
+
+    def face_normals(self) -> dict[int, np.ndarray]:
+        """Per mesh id, its (F, 3) unit model-frame face normals (computed once)."""
+        if self._normals is None:
+            from uni6d.synth.appearance import face_normals
+
+            self._normals = {i: face_normals(a.vertices, a.faces) for i, a in self._by_id.items()}
+        return self._normals
 
     def register(self, renderer: PybulletRenderer) -> None:
         """Register every mesh (objects, supports, distractors) in ``renderer`` (once)."""
@@ -727,6 +762,9 @@ def sample_light(rng: np.random.Generator, config: LightConfig) -> Light:
     azimuth = float(rng.uniform(0.0, 2.0 * math.pi))
     direction = (math.sin(angle) * math.cos(azimuth), math.sin(angle) * math.sin(azimuth), -math.cos(angle))
     colour = 1.0 - config.tint * rng.uniform(0.0, 1.0, size=3)
+    if config.temperature_shift > 0:
+        shift = float(rng.uniform(-config.temperature_shift, config.temperature_shift))
+        colour = colour * np.array([1.0 + shift, 1.0, 1.0 - shift])
     colour = colour / colour.max()
     return Light(
         direction=direction,
@@ -766,6 +804,7 @@ def render_view(
     t_w2c: np.ndarray,
     light: Light,
     rng: np.random.Generator,
+    looks: "SceneLooks | None" = None,
 ) -> RenderedView:
     """Render one frame of a layout with its annotations (module docstring, step 4).
 
@@ -775,7 +814,10 @@ def render_view(
         K: (3, 3) intrinsics, pixels. width, height: image size, pixels.
         R_w2c: (3, 3) world -> camera rotation. t_w2c: (3,) metres.
         light: the frame's light.
-        rng: draws the background colours.
+        rng: draws the background colours (then the looks' shadow and dropouts).
+        looks: the scene's materials and the view's cast shadows
+            (:class:`uni6d.synth.appearance.SceneLooks`), applied to the render before the
+            background is filled; None (or an inactive config) renders as before.
 
     Returns:
         The clean :class:`RenderedView`.
@@ -793,11 +835,30 @@ def render_view(
 
     annotated = [to_camera(pm) for pm in layout.objects]
     scene = annotated + [to_camera(pm) for pm in layout.distractors] + [to_camera(layout.support)]
-    out = renderer.render(K, width, height, scene, rgb=True, light=light)
+    styled = looks is not None and looks.config.active
+    out = renderer.render(K, width, height, scene, rgb=True, face_ids=styled, light=light)
     rgb = out.rgb.copy()
     nothing = out.instance < 0
     if nothing.any():
         rgb[nothing] = _background(rng, height, width)[nothing]
+    dropout = None
+    if styled:
+        from uni6d.synth.appearance import apply_looks
+
+        styled_rgb, dropout = apply_looks(
+            out.rgb,
+            out.depth_m,
+            out.instance,
+            out.face,
+            scene,
+            looks.looks,
+            looks.normals_of,
+            K,
+            light,
+            rng,
+            looks.config,
+        )
+        rgb = np.where(nothing[..., None], rgb, styled_rgb)
 
     # every object alone on a canvas three times the image, the image in its middle
     K_big = np.array(K, dtype=np.float64, copy=True)
@@ -828,4 +889,6 @@ def render_view(
                 bbox_obj=_bop_box(alone, width, height),
             )
         )
-    return RenderedView(rgb=rgb, depth_m=out.depth_m, instances=tuple(instances), n_hidden=hidden)
+    return RenderedView(
+        rgb=rgb, depth_m=out.depth_m, instances=tuple(instances), n_hidden=hidden, depth_dropout=dropout
+    )
