@@ -352,3 +352,31 @@ def test_recorded_runs_are_not_retrained_once_their_models_are_gone(repro, tmp_p
         ("uni6d_real10", None),
         ("uni6d_real10", "det"),
     ]
+
+
+def test_the_hard_domain_study_reads_and_trains_on_the_hard_splits(repro, tmp_path):
+    from uni6d.config import PoseConfig, SegConfig, load_config
+
+    sensor = repro.Study(tmp_path / "out", tmp_path / "store", tmp_path / "weights")
+    hard = repro.Study(tmp_path / "out", tmp_path / "store", tmp_path / "weights", domain="hard")
+    assert sensor.domain_overrides() == [] and sensor.split("test_far") == "test_far"
+    assert [hard.split(s) for s in ("test", "test_far")] == ["test_hard", "test_far_hard"]
+    for cls, step in ((SegConfig, "seg"), (PoseConfig, "pose")):
+        cfg = load_config(cls, step, "tiny", ["data.real_share=0.1", *hard.domain_overrides()])
+        assert (cfg.data.real_split, cfg.data.real_share, cfg.data.val_split) == ("train_real_hard", 0.1, "test_hard")
+    # the same runs; the Table-9 step-2 runs also on GT masks (step 2's own gap)
+    runs = {r.name: r for r in repro.domain_runs("hard")}
+    assert list(runs) == [r.name for r in repro.RUNS] and repro.domain_runs("sensor") == repro.RUNS
+    assert [e.name for e in runs["v2_real0"].evals] == ["det", "gt"]
+    assert runs["seg_rgbd_real0"].evals == repro._by_name()["seg_rgbd_real0"].evals
+    assert runs["v2"] == repro._by_name()["v2"]
+    selected = repro.select(["uni6d_real0"], repro.domain_runs("hard"))
+    stages = [(r.name, None if e is None else e.name) for r, e in repro._stages(selected, hard)]
+    assert stages[-2:] == [("uni6d_real0", "det"), ("uni6d_real0", "gt")]
+    with pytest.raises(SystemExit, match="domain"):
+        repro.domain_runs("real")
+
+
+def test_the_hard_domain_study_refuses_data_without_its_splits(repro, tiny_data, tmp_path):
+    with pytest.raises(SystemExit, match="no train_real_hard, test_hard, test_far_hard split.*lite_hard"):
+        repro.main(["--out", str(tmp_path / "out"), "--data", str(tiny_data), "--domain", "hard", "--preset", "tiny"])

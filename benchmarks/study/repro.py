@@ -10,6 +10,9 @@
     # the committed study (docs/results.md): resumes from its records and stored weights
     python benchmarks/study/repro.py --out outputs/repro --store benchmarks/study/repro_results --weights weights/study
 
+    # the same study on the hard domain (issue 24: lite_hard's train_real_hard / test_hard)
+    python benchmarks/study/repro.py --domain hard --out outputs/repro_hard --store benchmarks/study/repro_results_hard
+
 What it does, in :data:`RUNS` order (the most informative comparisons first):
 
 1. generates the ``lite`` frames into ``OUT/data`` (or uses ``--data``);
@@ -44,11 +47,19 @@ GT boxes and masks (the paper's recipe). Their "based on DT" rows use the step-1
 Uni6D uses its own detections. The Table-9 rows (p % of the sensor-domain frames) have a step-1
 run of their own share, ``seg_rgbd_realP`` (``Run.seg``), for their detections: a step 1 that saw
 every sensor-domain frame would lend them what the row takes away.
+
+``--domain hard`` [ours, issue 24] runs the same study with the hard domain as "real": every run
+trains on ``train_pbr`` plus ``train_real_hard`` (Table 9: a share of it), and each evaluation
+reads the hard split of its own (``test_hard``, ``test_far_hard``; :data:`DOMAIN_SPLITS`). Its
+data is the ``lite_hard`` preset, and its Table-9 step-2 runs are also evaluated on GT masks
+(:func:`domain_runs`): step 2's own gap, without step 1's misses. It has no timing run (Table 4
+does not depend on the domain).
 """
 
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import datetime
 import os
 import sys
@@ -56,7 +67,7 @@ import time
 from dataclasses import dataclass
 from pathlib import Path
 
-__all__ = ["Eval", "KEEP", "Run", "RUNS", "Study", "main"]
+__all__ = ["DOMAIN_SPLITS", "Eval", "KEEP", "Run", "RUNS", "Study", "domain_runs", "main"]
 
 
 @dataclass(frozen=True)
@@ -177,6 +188,26 @@ RUNS: tuple[Run, ...] = (
 )
 
 
+# the frames of each domain of "real" frames: its training split, and the split each evaluation
+# of the sensor study reads instead (Eval.split)
+DOMAIN_SPLITS = {
+    "sensor": {"train": "train_real", "test": "test", "test_far": "test_far"},
+    "hard": {"train": "train_real_hard", "test": "test_hard", "test_far": "test_far_hard"},
+}
+
+
+def domain_runs(domain: str) -> tuple[Run, ...]:
+    """The runs of a domain's study: :data:`RUNS`, and in ``hard`` the Table-9 step-2 runs
+    (``*_realP``) also evaluated on GT masks."""
+    if domain not in DOMAIN_SPLITS:
+        raise SystemExit(f"--domain must be one of {sorted(DOMAIN_SPLITS)}, got {domain!r}")
+    if domain == "sensor":
+        return RUNS
+    return tuple(
+        dataclasses.replace(r, evals=(*r.evals, GT)) if r.step == "pose" and "_real" in r.name else r for r in RUNS
+    )
+
+
 # the runs whose fp16 inference copies are published (weights/ in the repository), and their files
 KEEP = {"seg_rgbd": "seg_lite.pth", "v2": "uni6dv2_lite.pth", "uni6d": "uni6d_lite.pth"}
 RECORDS = ("results.json", "tables.md", "rotation_spread.json", "seg_results.json", "seg_results.md")
@@ -193,6 +224,17 @@ class Study:
     preset: str = "lite"  # the synth, seg and pose presets (tests: "tiny")
     threads: int = 0  # torch intra-op threads of this worker (0: torch's default)
     overrides: tuple[str, ...] = ()  # appended to every run's (--set; tests: a shorter run)
+    domain: str = "sensor"  # the "real" frames: DOMAIN_SPLITS
+
+    def split(self, name: str) -> str:
+        """The split an evaluation of split ``name`` (the sensor study's) reads in this domain."""
+        return DOMAIN_SPLITS[self.domain].get(name, name)
+
+    def domain_overrides(self) -> list[str]:
+        """Every run's config overrides for the domain (none for the sensor study's)."""
+        if self.domain == "sensor":
+            return []
+        return [f"data.real_split={DOMAIN_SPLITS[self.domain]['train']}", f"data.val_split={self.split('test')}"]
 
     def run_dir(self, name: str) -> Path:
         return self.out / "runs" / name
@@ -271,8 +313,8 @@ def _detector(run: Run, ev: Eval) -> str | None:
     return ev.seg if run.step == "pose" and method_needs_detections(run.method) and ev.oracle == "none" else None
 
 
-def _by_name() -> dict[str, Run]:
-    return {r.name: r for r in RUNS}
+def _by_name(runs: tuple[Run, ...] = RUNS) -> dict[str, Run]:
+    return {r.name: r for r in runs}
 
 
 def _dependencies(run: Run) -> list[str]:
@@ -283,11 +325,12 @@ def _dependencies(run: Run) -> list[str]:
     return list(dict.fromkeys([run.seg, *detectors]))
 
 
-def select(names: list[str] | None) -> list[Run]:
-    """The runs named (all when None) and the runs they depend on, in :data:`RUNS` order."""
-    runs = _by_name()
+def select(names: list[str] | None, study_runs: tuple[Run, ...] = RUNS) -> list[Run]:
+    """The runs named (all when None) and the runs they depend on, in :data:`RUNS` order
+    (``study_runs``: the runs of a domain, :func:`domain_runs`)."""
+    runs = _by_name(study_runs)
     if not names:
-        return list(RUNS)
+        return list(study_runs)
     unknown = [n for n in names if n not in runs]
     if unknown:
         raise SystemExit(f"--only: unknown runs {unknown}; the runs are {list(runs)}")
@@ -298,7 +341,7 @@ def select(names: list[str] | None) -> list[Run]:
         if name not in wanted:
             wanted.add(name)
             todo += _dependencies(runs[name])
-    return [r for r in RUNS if r.name in wanted]
+    return [r for r in study_runs if r.name in wanted]
 
 
 def _copy(src: Path, dst: Path) -> None:
@@ -362,13 +405,15 @@ def _train(run: Run, study: Study, data: Path) -> None:
         resume = (run_dir / "last.pth").is_file()
         start = time.perf_counter()
         if run.step == "seg":
-            cfg = load_config(SegConfig, "seg", study.preset, [*run.config_overrides(study.threads), *study.overrides])
+            overrides = [*run.config_overrides(study.threads), *study.domain_overrides(), *study.overrides]
+            cfg = load_config(SegConfig, "seg", study.preset, overrides)
             run_seg_training(cfg, run_dir, data_path=str(data), resume=resume)
         else:
             overrides = [
                 f"method={run.method}",
                 f"seg_checkpoint={study.model(run.seg).resolve()}",
                 *run.config_overrides(study.threads),
+                *study.domain_overrides(),
                 *study.overrides,
             ]
             cfg = load_config(PoseConfig, "pose", study.preset, overrides)
@@ -416,14 +461,14 @@ def _evaluate(run: Run, ev: Eval, study: Study, data: Path) -> None:
 
     target = study.run_dir(run.name) / f"eval_{ev.name}"
     if run.step == "seg":
-        evaluate_seg_checkpoint(study.model(run.name), target, data_path=str(data), split=ev.split)
+        evaluate_seg_checkpoint(study.model(run.name), target, data_path=str(data), split=study.split(ev.split))
     else:
         seg = _detector(run, ev)
         results = evaluate_checkpoint(
             study.model(run.name),
             target,
             data_path=str(data),
-            split=ev.split,
+            split=study.split(ev.split),
             seg_checkpoint=None if seg is None else str(study.model(seg)),
             oracle=ev.oracle,
         )
@@ -541,6 +586,12 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--store", help="records of the finished evaluations (default OUT/store)")
     parser.add_argument("--weights", help="folder of the kept runs' fp16 weights (default OUT/weights)")
     parser.add_argument("--preset", default="lite", help="synth / seg / pose preset (default lite; tiny for a check)")
+    parser.add_argument(
+        "--domain",
+        choices=sorted(DOMAIN_SPLITS),
+        default="sensor",
+        help="the 'real' frames: sensor (the first study) or hard (issue 24; data: the lite_hard preset)",
+    )
     parser.add_argument("--report", metavar="FILE.md", help="write the study's tables from the finished runs")
     parser.add_argument(
         "--set",
@@ -566,21 +617,23 @@ def main(argv: list[str] | None = None) -> int:
         args.preset,
         args.threads,
         tuple(args.set),
+        args.domain,
     )
-    runs = select(args.only)
+    study_runs = domain_runs(args.domain)
+    runs = select(args.only, study_runs)
     if args.list:
         print(_list(runs, study))
         return 0
     if args.report:
         from repro_report import write_report
 
-        pending = any(stage for stage in _stages(list(RUNS), study))
+        pending = any(stage for stage in _stages(list(study_runs), study))
         write_report(
             study,
             Path(args.report),
-            RUNS,
+            study_runs,
             data=Path(args.data) if args.data else out / "data",
-            status=_list(list(RUNS), study) if pending else "",
+            status=_list(list(study_runs), study) if pending else "",
         )
         print(f"wrote {args.report}")
         return 0
@@ -592,17 +645,27 @@ def main(argv: list[str] | None = None) -> int:
     if args.threads:
         torch.set_num_threads(args.threads)
     data = Path(args.data) if args.data else out / "data"
+    needed = ["train_pbr", *DOMAIN_SPLITS[args.domain].values()]
     if not args.data:
-        from uni6d.synth.generate import generate_dataset, synth_preset
+        from uni6d.synth.generate import SYNTH_PRESETS, generate_dataset, synth_preset
 
+        preset = args.preset if args.domain == "sensor" else f"{args.preset}_{args.domain}"
+        if preset not in SYNTH_PRESETS:
+            raise SystemExit(f"--domain {args.domain} --preset {args.preset}: no synth preset {preset}; give --data")
         while not study.claim("data"):  # another worker is generating it
             time.sleep(10)
         try:
-            generate_dataset(data, synth_preset(args.preset), workers=2)
+            generate_dataset(data, synth_preset(preset), workers=2)
         finally:
             study.release("data")
     elif not (data / "train_pbr").is_dir():
         raise SystemExit(f"--data {data}: not a uni6d synthetic dataset (no train_pbr)")
+    missing = [name for name in needed if not (data / name).is_dir()]
+    if args.data and missing and args.domain != "sensor":
+        raise SystemExit(
+            f"--data {data}: no {', '.join(missing)} split (--domain {args.domain} needs them: "
+            f"uni6d synth --preset lite_{args.domain} --out {data} adds them to a lite folder)"
+        )
     total = len(_stages(runs, study))
     with tqdm(total=total, desc="repro", unit="stage", dynamic_ncols=True, position=0) as bar:
         while True:
@@ -627,7 +690,8 @@ def main(argv: list[str] | None = None) -> int:
         print(f"{len(stages)} stages left to other workers: " + ", ".join(_label(r, e) for r, e in stages))
     timing = study.store / "timing.md"
     if (
-        study.trained("v2")
+        args.domain == "sensor"
+        and study.trained("v2")
         and study.trained("uni6d")
         and not timing.is_file()
         and _alone(study)

@@ -336,8 +336,11 @@ def test_the_lite_hard_preset_is_lite_and_two_hard_splits():
     lite, hard = synth_preset("lite"), synth_preset("lite_hard")
     assert hard.splits[:4] == lite.splits and dataclasses.replace(hard, splits=lite.splits) == lite
     extra = {s.name: s for s in hard.splits[4:]}
-    assert sorted(extra) == ["test_hard", "train_real_hard"]
+    assert sorted(extra) == ["test_far_hard", "test_hard", "train_real_hard"]
     assert {s.domain for s in extra.values()} == {"hard"} and extra["test_hard"].targets
-    assert extra["test_hard"].view == lite.split("test").view
+    assert (
+        extra["test_hard"].view == lite.split("test").view
+        and extra["test_far_hard"].view == lite.split("test_far").view
+    )
     with pytest.raises(TypeError, match="HardDomainConfig.appearance"):
         HardDomainConfig(appearance=LightConfig())

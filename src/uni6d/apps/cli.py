@@ -290,7 +290,7 @@ def build_parser() -> argparse.ArgumentParser:
         "--preset",
         choices=("tiny", "demo", "lite", "lite_hard"),
         default="lite",
-        help="dataset size (default lite; lite_hard adds the hard domain's two splits to lite)",
+        help="dataset size (default lite; lite_hard adds the hard domain's three splits to lite)",
     )
     synth.add_argument("--out", required=True, help="output folder (new, empty, or an interrupted run to resume)")
     synth.add_argument("--models", help="folder of PLY/OBJ meshes to use instead of the default objects")

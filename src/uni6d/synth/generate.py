@@ -351,9 +351,9 @@ def synth_preset(name: str, seed: int | None = None) -> SynthConfig:
       200 ``train_real`` and 100 ``test`` frames, no ``test_far``; the full ``uni6d demo``
       generates it in about a minute.
     - ``lite_hard``: ``lite`` (the same four splits and frames) followed by the ``hard``
-      domain's ``train_real_hard`` (400 frames) and ``test_hard`` (200 frames, with targets),
-      at ``lite``'s near distances (:class:`HardDomainConfig`, issue 24). Generated into a
-      ``lite`` folder it adds the two splits.
+      domain's ``train_real_hard`` (400 frames) and ``test_hard`` (200 frames, with targets)
+      at ``lite``'s near distances, and ``test_far_hard`` (100 frames) at its far ones
+      (:class:`HardDomainConfig`, issue 24). Generated into a ``lite`` folder it adds them.
     """
     check_choice(name, "preset", SYNTH_PRESETS)
     near = ViewConfig(distance_m=(0.45, 0.85))
@@ -387,6 +387,15 @@ def synth_preset(name: str, seed: int | None = None) -> SynthConfig:
                 SplitConfig("train_real_hard", "hard", n_scenes=40, views_per_scene=10, first_scene_id=4000, view=near),
                 SplitConfig(
                     "test_hard", "hard", n_scenes=20, views_per_scene=10, first_scene_id=5000, view=near, targets=True
+                ),
+                SplitConfig(
+                    "test_far_hard",
+                    "hard",
+                    n_scenes=10,
+                    views_per_scene=10,
+                    first_scene_id=6000,
+                    view=far,
+                    targets=True,
                 ),
             )
         config = SynthConfig(seed=2, splits=splits)
