@@ -5,6 +5,7 @@ exact answer is known, each one off leaves the frame as rendered and draws nothi
 from __future__ import annotations
 
 import dataclasses
+import json
 import math
 
 import cv2
@@ -344,3 +345,23 @@ def test_the_lite_hard_preset_is_lite_and_two_hard_splits():
     )
     with pytest.raises(TypeError, match="HardDomainConfig.appearance"):
         HardDomainConfig(appearance=LightConfig())
+
+
+def test_cli_synth_set_changes_the_recorded_config_and_names_a_bad_key(tmp_path, capsys):
+    from uni6d.apps.cli import main
+
+    out = tmp_path / "tiny"
+    args = ["synth", "--preset", "tiny", "--out", str(out), "--set", "light.temperature_shift=0.2"]
+    assert main([*args, "--set", "hard.appearance.hue_shift_deg=0"]) == 0
+    config = json.loads((out / CONFIG_FILE).read_text())["config"]
+    assert config["light"]["temperature_shift"] == 0.2 and config["hard"]["appearance"]["hue_shift_deg"] == 0
+    assert config["hard"]["appearance"]["texture_prob"] == HardDomainConfig().appearance.texture_prob
+    capsys.readouterr()
+    for bad, words in (
+        ("hard.appearance.hue=3", ["--set", "unknown key 'hard.appearance.hue'", "hue_shift_deg"]),
+        ("depth_noise.speckle_prob=2", ["--set", "speckle_prob", "[0, 1]", "2.0"]),
+    ):
+        assert main(["synth", "--preset", "tiny", "--out", str(tmp_path / "bad"), "--set", bad]) == 2
+        err = capsys.readouterr().err.strip()
+        assert len(err.splitlines()) == 1 and all(w in err for w in words), err
+    assert not (tmp_path / "bad").exists()

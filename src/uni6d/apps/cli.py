@@ -20,7 +20,7 @@
                | --rgb DIR --depth DIR --camera JSON) [--out DIR] [--show] [--max-frames N] [--refine none|icp|fit]
                [--rotation-from rt|abc]
     uni6d export --checkpoint FILE --out FILE [--format pth|onnx] [--half]
-    uni6d synth [--preset {tiny,demo,lite,lite_hard}] --out DIR [--models DIR --unit mm] [--workers N] [--seed S]
+    uni6d synth [--preset {tiny,demo,lite,lite_hard}] [--set KEY=VALUE] --out DIR [--models DIR --unit mm] [--workers N] [--seed S]
 
 Every sub-command is a thin shell over a library call; user mistakes exit with status 2 and a
 one-line message, never a traceback.
@@ -299,6 +299,14 @@ def build_parser() -> argparse.ArgumentParser:
     )
     synth.add_argument("--workers", type=int, default=1, help="worker processes (default 1)")
     synth.add_argument("--seed", type=int, help="dataset seed (default: the preset's)")
+    synth.add_argument(
+        "--set",
+        action="append",
+        default=[],
+        metavar="KEY=VALUE",
+        help="a config value over the preset's, e.g. hard.appearance.hue_shift_deg=0 or "
+        "depth_noise.quantisation=disparity (keys: uni6d.synth.generate.SynthConfig; repeatable)",
+    )
     return parser
 
 
@@ -823,6 +831,16 @@ def _run_synth(args: argparse.Namespace) -> int:
     if (args.models is None) != (args.unit is None):
         raise ValueError("--models and --unit go together (e.g. --models meshes/ --unit mm)")
     config = synth_preset(args.preset, seed=args.seed)
+    if args.set:
+        import dataclasses
+
+        from uni6d.config.core import ConfigError, apply_overrides
+        from uni6d.synth.generate import SynthConfig
+
+        try:
+            config = apply_overrides(SynthConfig, dataclasses.asdict(config), args.set)
+        except ConfigError as exc:
+            raise ConfigError(f"--set: {exc}") from None
     objects = None
     if args.models is not None:
         from uni6d.synth.objects import load_object_folder
