@@ -149,7 +149,9 @@ def _write_instance_graph(
 
     n = torch.export.Dim("n", min=1, max=1024)
     height, width = torch.export.Dim("h", min=min_side, max=2048), torch.export.Dim("w", min=min_side, max=2048)
-    with torch.no_grad():
+    with torch.no_grad(), warnings.catch_warnings():
+        # the three inputs share the instance axis "n" on purpose; torch says it names it once
+        warnings.filterwarnings("ignore", message=r".*axis name: n will not be used", category=UserWarning)
         program = torch.onnx.export(
             graph,
             args,
