@@ -1,5 +1,7 @@
 """benchmarks/study/hard_domain_effects.py: the variants' data and the record's table."""
 
+import dataclasses
+
 import pytest
 
 from conftest import study_script  # tests/conftest.py
@@ -50,3 +52,15 @@ def test_the_table_lists_each_variant_per_network_and_input(effects):
     assert table[0] == "| variant | v2 det: ADD-S / ADD(S) AUC, missed | v2 gt: ADD-S / ADD(S) AUC, missed |"
     assert table[2] == "| all off | 83.7 / 63.9, 10/211 | 40.0 / 30.0, 98/223 |"
     assert table[3] == "| light | 40.0 / 30.0, 98/223 | 83.7 / 63.9, 10/211 |"
+
+
+def test_a_sweep_sets_one_value_on_every_effect_off(effects):
+    from hard_domain_grid import variants
+
+    off = dict(variants())["all off"]
+    swept = effects.sweep_variants("depth_noise.depth_scale_error=0,0.02")
+    assert [label for label, _ in swept] == ["depth_noise.depth_scale_error=0", "depth_noise.depth_scale_error=0.02"]
+    assert swept[0][1] == off and swept[1][1].depth_noise.depth_scale_error == 0.02
+    assert dataclasses.replace(swept[1][1], depth_noise=off.depth_noise) == off
+    with pytest.raises(SystemExit, match="KEY=V1,V2"):
+        effects.sweep_variants("depth_noise.depth_scale_error")

@@ -6,8 +6,13 @@
         --results benchmarks/study/hard_domain_results/lite_2026-12-22.json \\
         --picture docs/images/hard_domain_effects.png
 
+    # a curve: one value of the hard domain swept from "every effect off", GT masks only
+    python benchmarks/study/hard_domain_effects.py --out /tmp/hard_bias --checkpoint ... \
+        --sweep depth_noise.depth_scale_error=0,0.01,0.02,0.04 --inputs gt
+
 For each panel of ``hard_domain_grid.variants`` (every effect off, each group alone, the whole
-domain) it generates the first ``--scenes`` scenes of ``lite_hard``'s ``test_hard`` split (the
+domain), or each value of ``--sweep`` (a ``HardDomainConfig`` key set on "every effect off"), it
+generates the first ``--scenes`` scenes of ``lite_hard``'s ``test_hard`` split (the
 same arrangements and cameras in every variant: the seed depends on the split and scene only)
 and evaluates the networks on them, with their detections and with GT masks. The table and
 the picture give ADD-S AUC, ADD(S) AUC and step 1's misses per variant: the drop from "all off"
@@ -26,7 +31,7 @@ from hard_domain_grid import variants
 
 from uni6d.synth.generate import generate_dataset, synth_preset
 
-__all__ = ["variant_config", "summarise", "format_table", "main"]
+__all__ = ["variant_config", "sweep_variants", "summarise", "format_table", "main"]
 
 
 def variant_config(hard, scenes: int, views: int):
@@ -34,6 +39,22 @@ def variant_config(hard, scenes: int, views: int):
     lite = synth_preset("lite_hard")
     split = dataclasses.replace(lite.split("test_hard"), n_scenes=scenes, views_per_scene=views)
     return dataclasses.replace(lite, splits=(split,), hard=hard)
+
+
+def sweep_variants(sweep: str) -> list[tuple[str, object]]:
+    """``KEY=V1,V2,...`` -> (label, config): "every effect off" with ``KEY`` (a
+    ``HardDomainConfig`` key, e.g. ``depth_noise.depth_bias_m``) set to each value."""
+    from uni6d.config.core import apply_overrides
+    from uni6d.synth.generate import HardDomainConfig
+
+    key, _, values = sweep.partition("=")
+    if not key or not values:
+        raise SystemExit(f"--sweep {sweep!r}: expected KEY=V1,V2,... (e.g. depth_noise.depth_bias_m=0,0.01)")
+    off = dict(variants())["all off"]
+    return [
+        (f"{key}={v}", apply_overrides(HardDomainConfig, dataclasses.asdict(off), [f"{key}={v}"]))
+        for v in values.split(",")
+    ]
 
 
 def summarise(results: dict) -> dict:
@@ -90,7 +111,8 @@ def _picture(record: dict, path: Path) -> None:
     ax.set_xticks(range(len(labels)), labels, rotation=20, ha="right")
     ax.set_ylabel("ADD-S AUC (%)")
     ax.set_ylim(0, 100)
-    ax.set_title(f"The hard domain one group at a time ({record['frames']} test_hard frames each)")
+    what = "one group at a time" if labels[0] == "all off" else "one value swept from every effect off"
+    ax.set_title(f"The hard domain, {what} ({record['frames']} test_hard frames each)")
     ax.legend(fontsize=8, loc="lower left")
     ax.grid(axis="y", alpha=0.3)
     fig.tight_layout()
@@ -110,6 +132,16 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--name-b", default="b")
     parser.add_argument("--scenes", type=int, default=8, help="test_hard scenes per variant (default 8)")
     parser.add_argument("--views", type=int, default=5, help="views per scene (default 5)")
+    parser.add_argument(
+        "--sweep", metavar="KEY=V1,V2,...", help="a curve of one HardDomainConfig value instead of the groups"
+    )
+    parser.add_argument(
+        "--inputs",
+        nargs="+",
+        choices=("det", "gt"),
+        default=["det", "gt"],
+        help="step-1 detections, GT masks (default both)",
+    )
     parser.add_argument("--results", help="write the record here (JSON)")
     parser.add_argument("--picture", help="write the bar chart here (PNG)")
     args = parser.parse_args(argv)
@@ -124,14 +156,16 @@ def main(argv: list[str] | None = None) -> int:
         "command": "python benchmarks/study/hard_domain_effects.py " + " ".join(sys.argv[1:] if argv is None else argv),
         "frames": args.scenes * args.views,
         "variants": [],
-        "networks": {name: {"det": {}, "gt": {}} for name, _, _ in nets},
+        "networks": {name: {masks: {} for masks in args.inputs} for name, _, _ in nets},
     }
-    for k, (label, hard) in enumerate(variants()):
+    for k, (label, hard) in enumerate(sweep_variants(args.sweep) if args.sweep else variants()):
         root = out / f"data_{k}"
         generate_dataset(root, variant_config(hard, args.scenes, args.views), workers=1, progress=False)
         record["variants"].append(label)
         for name, checkpoint, seg in nets:
             for masks, oracle in (("det", "none"), ("gt", "masks")):
+                if masks not in args.inputs:
+                    continue
                 results = evaluate_checkpoint(
                     checkpoint,
                     out / f"eval_{k}_{name}_{masks}",
@@ -145,7 +179,7 @@ def main(argv: list[str] | None = None) -> int:
         print(
             f"{label}: "
             + ", ".join(
-                f"{n} {m} {record['networks'][n][m][label]['adds_auc']:.1f}" for n, _, _ in nets for m in ("det", "gt")
+                f"{n} {m} {record['networks'][n][m][label]['adds_auc']:.1f}" for n, _, _ in nets for m in args.inputs
             ),
             flush=True,
         )
