@@ -91,30 +91,41 @@ def format_table(record: dict) -> str:
 
 
 def _picture(record: dict, path: Path) -> None:
+    """Bars per group of effects; for a sweep (labels ``KEY=VALUE``), ADD-S and ADD(S) AUC
+    against the value."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
     labels = record["variants"]
-    fig, ax = plt.subplots(figsize=(10, 4.2))
     series = [(net, masks) for net in record["networks"] for masks in ("det", "gt") if masks in record["networks"][net]]
-    width = 0.8 / len(series)
-    for k, (net, masks) in enumerate(series):
-        values = [record["networks"][net][masks][label]["adds_auc"] for label in labels]
-        ax.bar(
-            [i + (k - (len(series) - 1) / 2) * width for i in range(len(labels))],
-            values,
-            width,
-            label=f"{net}, {'GT masks' if masks == 'gt' else 'step-1 detections'}",
-        )
-    ax.set_xticks(range(len(labels)), labels, rotation=20, ha="right")
-    ax.set_ylabel("ADD-S AUC (%)")
-    ax.set_ylim(0, 100)
-    what = "one group at a time" if labels[0] == "all off" else "one value swept from every effect off"
-    ax.set_title(f"The hard domain, {what} ({record['frames']} test_hard frames each)")
+    name = lambda net, masks: f"{net}, {'GT masks' if masks == 'gt' else 'step-1 detections'}"  # noqa: E731
+    fig, ax = plt.subplots(figsize=(10, 4.2))
+    if labels[0] == "all off":
+        width = 0.8 / len(series)
+        for k, (net, masks) in enumerate(series):
+            values = [record["networks"][net][masks][label]["adds_auc"] for label in labels]
+            offsets = [i + (k - (len(series) - 1) / 2) * width for i in range(len(labels))]
+            ax.bar(offsets, values, width, label=name(net, masks))
+        ax.set_xticks(range(len(labels)), labels, rotation=20, ha="right")
+        ax.set_ylim(0, 100)
+        ax.set_ylabel("ADD-S AUC (%)")
+        ax.set_title(f"The hard domain one group at a time ({record['frames']} test_hard frames each)")
+    else:
+        key = labels[0].split("=", 1)[0]
+        x = [float(label.split("=", 1)[1]) for label in labels]
+        for net, masks in series:
+            rows = [record["networks"][net][masks][label] for label in labels]
+            line = ax.plot(x, [r["adds_auc"] for r in rows], "o-", label=f"{name(net, masks)}: ADD-S")[0]
+            ax.plot(
+                x, [r["add_s_auc"] for r in rows], "s--", color=line.get_color(), label=f"{name(net, masks)}: ADD(S)"
+            )
+        ax.set_xlabel(key)
+        ax.set_ylabel("AUC (%)")
+        ax.set_title(f"The hard domain: {key} on every effect off ({record['frames']} test_hard frames each)")
     ax.legend(fontsize=8, loc="lower left")
-    ax.grid(axis="y", alpha=0.3)
+    ax.grid(alpha=0.3)
     fig.tight_layout()
     path.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(path, dpi=110)
