@@ -286,7 +286,14 @@ def test_each_hard_effect_changes_only_what_it_should(hard_off, objects, tmp_pat
         assert (_read(hard_off, "depth")[cv2.imread(str(mask), cv2.IMREAD_UNCHANGED) > 0] > 0).all()
     looks = dataclasses.replace(ALL_OFF, appearance=dataclasses.replace(_hard_looks(), gloss_dropout_prob=0.0))
     noisy = dataclasses.replace(ALL_OFF, depth_noise=HardDomainConfig().depth_noise)
-    for name, hard, changed in (("looks", looks, {"rgb"}), ("depth", noisy, {"depth"})):
+    image = dataclasses.replace(ALL_OFF, photometric_noise=HardDomainConfig().photometric_noise)
+    light = dataclasses.replace(ALL_OFF, light=HardDomainConfig().light)
+    for name, hard, changed in (
+        ("looks", looks, {"rgb"}),
+        ("depth", noisy, {"depth"}),
+        ("image", image, {"rgb"}),
+        ("light", light, {"rgb"}),
+    ):
         root = tmp_path / name
         generate_dataset(root, _hard_config(hard), objects=objects, progress=False)
         for kind in ("rgb", "depth", "mask_visib"):
@@ -365,3 +372,20 @@ def test_cli_synth_set_changes_the_recorded_config_and_names_a_bad_key(tmp_path,
         err = capsys.readouterr().err.strip()
         assert len(err.splitlines()) == 1 and all(w in err for w in words), err
     assert not (tmp_path / "bad").exists()
+
+
+def test_the_hard_scenes_have_their_own_pools_of_supports_and_distractors(objects):
+    from uni6d.synth.scene import SceneAssets
+
+    clean = SceneAssets(objects[:2], SCENE, seed=3)
+    hard = SceneAssets(objects[:2], SCENE, seed=3, pool=1)
+    again = SceneAssets(objects[:2], SCENE, seed=3, pool=1)
+    ids = lambda a: [m.mesh_id for m in (*a.supports, *a.distractors)]  # noqa: E731
+    assert not set(ids(clean)) & set(ids(hard)) and ids(hard) == ids(again)
+    assert sorted(clean.objects) == sorted(hard.objects) == [1, 2]  # the same annotated objects
+    # other colours and shapes, the same in every process
+    assert not np.array_equal(clean.supports[0].colors, hard.supports[0].colors)
+    assert not np.allclose(clean.distractors[0].vertices, hard.distractors[0].vertices)
+    assert np.array_equal(hard.supports[0].colors, again.supports[0].colors)
+    with pytest.raises(ValueError, match="pool"):
+        SceneAssets(objects[:2], SCENE, seed=3, pool=-1)
