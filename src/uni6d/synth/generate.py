@@ -559,7 +559,7 @@ class _SceneWriter:
         seq = scene_seed_sequence(cfg.seed, split.name, task.scene_id)
         hard = split.domain == "hard"
         # a hard scene draws its materials from one more child, after its views' children
-        children = seq.spawn(1 + split.views_per_scene + hard)
+        children = seq.spawn(1 + split.views_per_scene + int(hard))
         simulator = self.hard_simulator if hard else self.simulator
         layout = simulator.simulate(np.random.default_rng(children[0]))
         looks = None
