@@ -380,3 +380,78 @@ def test_the_hard_domain_study_reads_and_trains_on_the_hard_splits(repro, tmp_pa
 def test_the_hard_domain_study_refuses_data_without_its_splits(repro, tiny_data, tmp_path):
     with pytest.raises(SystemExit, match="no train_real_hard, test_hard, test_far_hard split.*lite_hard"):
         repro.main(["--out", str(tmp_path / "out"), "--data", str(tiny_data), "--domain", "hard", "--preset", "tiny"])
+
+
+def _record(adds: float, add_s: float, re_deg: dict[str, float]) -> dict:
+    per = [{"obj_id": k + 1, "name": n, "median_re_or_re_sym_deg": v} for k, (n, v) in enumerate(re_deg.items())]
+    return {"pooled": {"add_s_auc": adds, "add_or_add_s_auc": add_s}, "per_object": per}
+
+
+def _put(store, run, ev, record):
+    folder = store / "runs" / run / f"eval_{ev}"
+    folder.mkdir(parents=True, exist_ok=True)
+    name = "seg_results.json" if run.startswith("seg") else "results.json"
+    (folder / name).write_text(json.dumps(record))
+
+
+def test_the_hard_report_reads_the_gap_against_the_goal_and_the_spread(tmp_path):
+    with study_script("repro_report") as report:
+        with study_script("repro") as repro:
+            hard = repro.Study(tmp_path / "out", tmp_path / "hard", tmp_path / "w", domain="hard")
+        sensor = tmp_path / "sensor"
+        res = {"duck": 25.0, "mug": 60.0, "bunny": 14.0}
+        # the hard study: Uni6Dv2 loses 30 points through the pipeline from 100 % to 0 %, Uni6D 20;
+        # on GT masks both within a point
+        for run, det, gt in (
+            ("v2", 70.0, 89.0),
+            ("v2_real0", 40.0, 88.6),
+            ("uni6d", 72.0, 88.0),
+            ("uni6d_real0", 52.0, 87.5),
+        ):
+            _put(hard.store, run, "det", _record(det, det - 20, res))
+            _put(hard.store, run, "gt", _record(gt, gt - 20, res))
+        _put(hard.store, "seg_rgbd", "test", {"summary": {"mask_ap": 50.0}})
+        # the sensor study's seeds give the spread (the hard study has none yet): sd 0.2
+        for run, value in (
+            ("v2", 83.3),
+            ("v2_seed1", 83.5),
+            ("v2_seed2", 83.1),
+            ("uni6d", 83.2),
+            ("uni6d_seed1", 83.4),
+            ("uni6d_seed2", 83.0),
+        ):
+            _put(sensor, run, "det", _record(value, 64.0, res))
+        path = report.write_hard_report(hard, tmp_path / "hard.md", sensor)
+        text = path.read_text()
+    assert (
+        "| 100 % | 70.0 / 50.0 | 72.0 / 52.0 | 89.0 / 69.0 | 88.0 / 68.0 | 50.0 | 83.3 / 64.0; 83.2 / 64.0 | 96.77 / 91.51; 95.18 / 88.83 |"
+        in text
+    )
+    assert (
+        "| 0 % | 40.0 / 20.0 | 52.0 / 32.0 | 88.6 / 68.6 | 87.5 / 67.5 | pending | pending; pending | 93.63 / 84.19; 73.52 / 54.71 |"
+        in text
+    )
+    assert "seed sd 0.20 ADD-S AUC, from the sensor study's seeds" in text
+    assert (
+        "Uni6Dv2, based on DT: -30.0 ADD-S AUC from 100 % to 0 % hard frames (holds as a loss; the goal, a loss of at least 10 points: meets it)"
+        in text
+    )
+    assert (
+        "Uni6Dv2, based on GT: -0.4 ADD-S AUC" in text
+        and "(within noise as a loss; the goal, a loss of at least 10 points: misses it)" in text
+    )
+    # Uni6Dv2 loses 10 more than Uni6D: beyond the margin of 4 sd = 0.80, so the paper's claim is reversed
+    assert (
+        "Uni6Dv2 loses more than Uni6D by 10.0 points" in text and '"Uni6Dv2 loses less": reversed (margin 0.80' in text
+    )
+    assert "| v2_real0 | 25 / 60 / 14 | 25 / 60 / 14 |" in text and "| v2_real10 | pending | pending |" in text
+
+
+def test_repro_report_of_the_hard_domain_is_the_hard_report(repro, tmp_path, capsys):
+    out = tmp_path / "hard.md"
+    assert repro.main(["--out", str(tmp_path / "o"), "--domain", "hard", "--report", str(out)]) == 0
+    text = out.read_text()
+    assert text.startswith("# The hard domain: Table 9 rerun") and "## Status of the runs" in text
+    assert "The gap: pending" in text and "| 100 % | pending |" in text
+    # beside the first study's committed records
+    assert "| 100 % | pending | pending | pending | pending | pending | 83.3 /" in text

@@ -625,9 +625,14 @@ def main(argv: list[str] | None = None) -> int:
         print(_list(runs, study))
         return 0
     if args.report:
-        from repro_report import write_report
+        from repro_report import write_hard_report, write_report
 
         pending = any(stage for stage in _stages(list(study_runs), study))
+        if args.domain == "hard":  # beside the first study's committed records
+            status = _list(list(study_runs), study) if pending else ""
+            write_hard_report(study, Path(args.report), Path(__file__).parent / "repro_results", status=status)
+            print(f"wrote {args.report}")
+            return 0
         write_report(
             study,
             Path(args.report),
