@@ -5,7 +5,7 @@ import cv2
 import numpy as np
 import pytest
 
-from uni6d.geometry.normals import depth_m_to_mm, depth_normals, depth_normals_mm
+from uni6d.geometry.normals import depth_m_to_mm, depth_normals, depth_normals_mm, mesh_face_normals
 
 from conftest import REFERENCE, reference_path  # tests/conftest.py
 
@@ -317,3 +317,11 @@ def test_rejects_bad_inputs():
         depth_normals_mm(np.ones((H, W), np.uint16), FX, -1.0)
     with pytest.raises(TypeError, match="max_depth_mm"):
         depth_normals_mm(np.ones((H, W), np.uint16), FX, FY, max_depth_mm=2.0)
+
+
+def test_mesh_face_normals_are_unit_outward_and_zero_for_a_degenerate_face():
+    vertices = np.array([[0, 0, 0], [1, 0, 0], [0, 1, 0], [0, 0, 1], [2, 0, 0]], float)
+    faces = np.array([[0, 2, 1], [0, 1, 3], [1, 2, 3], [0, 1, 4]])  # the last one is flat: a line
+    n = mesh_face_normals(vertices, faces)
+    np.testing.assert_allclose(n[:3], [[0, 0, -1], [0, -1, 0], np.ones(3) / np.sqrt(3)], atol=1e-12)
+    np.testing.assert_array_equal(n[3], 0.0)

@@ -44,7 +44,7 @@ import numpy as np
 from uni6d.config.core import field_choices
 from uni6d.config.pose import PoseLossConfig
 from uni6d.files import atomic_write
-from uni6d.geometry import depth_normals
+from uni6d.geometry import depth_normals, mesh_face_normals
 from uni6d.geometry.checks import check_choice, check_intrinsics
 from uni6d.models3d import ObjectModel
 from uni6d.render import MeshRenderer
@@ -248,10 +248,7 @@ def _mesh_normals(
     """(3, h, w) unit normals of the faces seen at the visible pixels, camera frame, facing the camera."""
     if face is None:
         raise ValueError("normals='mesh' needs a renderer that returns face ids (render(..., face_ids=True))")
-    tri = model.vertices[model.faces]
-    n_model = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
-    length = np.linalg.norm(n_model, axis=1, keepdims=True)
-    n_model = np.divide(n_model, length, out=np.zeros_like(n_model), where=length > 0)
+    n_model = mesh_face_normals(model.vertices, model.faces)
     out = np.zeros((3,) + visible.shape)
     ids = face[visible]
     if ids.size == 0:

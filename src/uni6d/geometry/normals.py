@@ -32,6 +32,9 @@ off by up to 0.87); ``median=False`` gives unit vectors.
 Note two reference quirks, kept on purpose for bit-exactness: a hole (d = 0) is a valid
 centre whose normal is 0 unless a neighbour lies below the threshold in mm (then it is
 (nx, ny, 0)); and a fit with det = 0 but a non-zero gradient gives (nx, ny, 0).
+
+The exact normals of a mesh's faces (:func:`mesh_face_normals`) are here too: what the
+renderer shades with, the NRM* targets of ``normals='mesh'`` and the hard domain's gloss use.
 """
 
 from __future__ import annotations
@@ -41,7 +44,7 @@ import numpy as np
 
 from uni6d.geometry.checks import check_depth_m, check_intrinsics, is_int, is_real
 
-__all__ = ["depth_normals", "depth_normals_mm", "depth_m_to_mm"]
+__all__ = ["depth_normals", "depth_normals_mm", "depth_m_to_mm", "mesh_face_normals"]
 
 # Metres -> whole mm truncates like FFB6D's ``(depth / 10).astype(np.uint16)``, but after
 # adding this much (mm) so that a float32 metre value meant as a whole number of mm (e.g.
@@ -322,3 +325,12 @@ def _positive_float32(value: float, name: str) -> np.float32:
     if not (is_real(value) and np.isfinite(value) and value > 0):
         raise ValueError(f"{name} must be a positive focal length in pixels, got {value!r}")
     return np.float32(value)
+
+
+def mesh_face_normals(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
+    """(F, 3) float64 unit outward normals of counter-clockwise faces, model frame (0 for
+    degenerate faces)."""
+    tri = np.asarray(vertices, np.float64)[np.asarray(faces, np.int64)]
+    normals = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
+    length = np.linalg.norm(normals, axis=1, keepdims=True)
+    return np.divide(normals, length, out=np.zeros_like(normals), where=length > 0)

@@ -45,6 +45,7 @@ import cv2
 import numpy as np
 
 from uni6d.geometry.checks import check_int, check_integer, check_intrinsics, check_point_set, check_positive_int
+from uni6d.geometry.normals import mesh_face_normals
 from uni6d.render import Light, RenderObject, RenderOutput
 
 __all__ = ["NEAR_M", "FAR_M", "PybulletRenderer"]
@@ -218,9 +219,7 @@ class PybulletRenderer:
             color_atlas[rows, cols] = np.rint(colors[faces].astype(np.float64).mean(axis=1)).astype(np.uint8)
 
         tri = vertices[faces]  # (F, 3, 3)
-        normals = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
-        length = np.linalg.norm(normals, axis=1, keepdims=True)
-        normals = np.divide(normals, length, out=np.zeros_like(normals), where=length > 0)
+        normals = mesh_face_normals(vertices, faces)
 
         # pybullet reads textures and OBJ files from disk, into memory, when they are loaded: the
         # files live only as long as this call, so no folder is left behind by a process that ends

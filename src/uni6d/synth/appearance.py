@@ -58,7 +58,6 @@ __all__ = [
     "draw_scene_looks",
     "apply_looks",
     "cast_shadows",
-    "face_normals",
 ]
 
 
@@ -180,7 +179,7 @@ class SceneLooks:
 
     Attributes:
         config: the domain's appearance. looks: per mesh id (:func:`draw_scene_looks`).
-        normals_of: per mesh id, its (F, 3) model-frame face normals (:func:`face_normals`).
+        normals_of: per mesh id, its (F, 3) model-frame face normals (:func:`uni6d.geometry.mesh_face_normals`).
     """
 
     config: AppearanceConfig
@@ -216,14 +215,6 @@ def draw_scene_looks(
             shininess = float(rng.uniform(*config.gloss_shininess))
         looks[int(mesh_id)] = MeshLook(hue, sat, val, waves, phases, weight, strength, shininess)
     return looks
-
-
-def face_normals(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
-    """(F, 3) float64 unit outward normals of counter-clockwise faces (0 for degenerate ones)."""
-    tri = np.asarray(vertices, np.float64)[np.asarray(faces, np.int64)]
-    n = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
-    length = np.linalg.norm(n, axis=1, keepdims=True)
-    return np.divide(n, length, out=np.zeros_like(n), where=length > 0)
 
 
 def _back_project(depth_m: np.ndarray, K: np.ndarray) -> np.ndarray:
@@ -296,7 +287,7 @@ def apply_looks(
             (-1 = nothing). face: (H, W) int face index of that mesh.
         objects: the ``(mesh_id, R_m2c, t_m2c)`` rendered.
         looks: per mesh id (:func:`draw_scene_looks`); meshes without one stay as rendered.
-        normals_of: per mesh id, its (F, 3) model-frame face normals (:func:`face_normals`).
+        normals_of: per mesh id, its (F, 3) model-frame face normals (:func:`uni6d.geometry.mesh_face_normals`).
         K: (3, 3) intrinsics. light: the view's light. rng: draws the shadow's darkening and
             the gloss dropouts.
         config: the domain's appearance.

@@ -34,7 +34,7 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
-from uni6d.geometry import matrix_to_quaternion, quaternion_to_matrix, random_rotations
+from uni6d.geometry import matrix_to_quaternion, mesh_face_normals, quaternion_to_matrix, random_rotations
 from uni6d.geometry.checks import check_rng, is_int, is_real
 from uni6d.render import Light, PybulletRenderer
 from uni6d.synth.objects import SynthObject
@@ -493,9 +493,7 @@ class SceneAssets:
     def face_normals(self) -> dict[int, np.ndarray]:
         """Per mesh id, its (F, 3) unit model-frame face normals (computed once)."""
         if self._normals is None:
-            from uni6d.synth.appearance import face_normals
-
-            self._normals = {i: face_normals(a.vertices, a.faces) for i, a in self._by_id.items()}
+            self._normals = {i: mesh_face_normals(a.vertices, a.faces) for i, a in self._by_id.items()}
         return self._normals
 
     def register(self, renderer: PybulletRenderer) -> None:
