@@ -50,6 +50,7 @@ import numpy as np
 
 from uni6d.geometry.checks import check_rng, is_int, is_real
 from uni6d.render import Light
+from uni6d.synth.scene import _error, _range  # the synth configs' own checks
 
 __all__ = [
     "AppearanceConfig",
@@ -61,18 +62,7 @@ __all__ = [
 ]
 
 
-def _error(name: str, expected: str, value) -> ValueError:
-    return ValueError(f"AppearanceConfig.{name} must be {expected}, got {value!r}")
-
-
-def _pair(name: str, value, lo: float, hi: float) -> tuple[float, float]:
-    try:
-        a, b = value
-    except (TypeError, ValueError):
-        raise _error(name, f"two numbers (min, max) in [{lo}, {hi}]", value) from None
-    if not (is_real(a) and is_real(b) and lo <= a <= b <= hi):
-        raise _error(name, f"two numbers (min, max) with {lo} <= min <= max <= {hi}", value)
-    return float(a), float(b)
+_OWN = "AppearanceConfig"
 
 
 @dataclass(frozen=True)
@@ -115,11 +105,11 @@ class AppearanceConfig:
 
     def __post_init__(self) -> None:
         if not (is_real(self.hue_shift_deg) and 0 <= self.hue_shift_deg <= 180):
-            raise _error("hue_shift_deg", "a number in [0, 180] (degrees)", self.hue_shift_deg)
+            raise _error(_OWN, "hue_shift_deg", "a number in [0, 180] (degrees)", self.hue_shift_deg)
         for name in ("texture_prob", "gloss_prob", "gloss_dropout_prob"):
             value = getattr(self, name)
             if not (is_real(value) and 0 <= value <= 1):
-                raise _error(name, "a probability in [0, 1]", value)
+                raise _error(_OWN, name, "a probability in [0, 1]", value)
         for name, lo, hi in (
             ("saturation_scale", 0.0, 4.0),
             ("value_scale", 0.0, 4.0),
@@ -129,15 +119,15 @@ class AppearanceConfig:
             ("gloss_shininess", 1.0, 1000.0),
             ("shadow_strength", 0.0, 1.0),
         ):
-            object.__setattr__(self, name, _pair(name, getattr(self, name), lo, hi))
+            object.__setattr__(self, name, _range(_OWN, name, getattr(self, name), lo, hi))
         if not (is_real(self.gloss_dropout_level) and 0 < self.gloss_dropout_level <= 4):
-            raise _error("gloss_dropout_level", "a number in (0, 4]", self.gloss_dropout_level)
+            raise _error(_OWN, "gloss_dropout_level", "a number in (0, 4]", self.gloss_dropout_level)
         for name in ("shadow_distance_m", "shadow_thickness_m"):
             value = getattr(self, name)
             if not (is_real(value) and math.isfinite(value) and value > 0):
-                raise _error(name, "a finite number > 0 (metres)", value)
+                raise _error(_OWN, name, "a finite number > 0 (metres)", value)
         if not (is_int(self.shadow_steps) and 1 <= self.shadow_steps <= 256):
-            raise _error("shadow_steps", "an int in [1, 256]", self.shadow_steps)
+            raise _error(_OWN, "shadow_steps", "an int in [1, 256]", self.shadow_steps)
 
     @property
     def active(self) -> bool:

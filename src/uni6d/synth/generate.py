@@ -151,6 +151,15 @@ class SplitConfig:
         return "test_targets_bop19.json" if self.name == "test" else f"{self.name}_targets_bop19.json"
 
 
+def _check_sections(config, sections: tuple[tuple[str, type], ...]) -> None:
+    """Each ``(field, class)`` of ``sections`` holds an instance of that class (a
+    ``SynthConfig(scene=LightConfig())`` is refused, naming the field)."""
+    for name, cls in sections:
+        value = getattr(config, name)
+        if not isinstance(value, cls):
+            raise TypeError(f"{type(config).__name__}.{name} must be a {cls.__name__}, got {type(value).__name__}")
+
+
 def _harsh_depth() -> SensorNoiseConfig:
     return SensorNoiseConfig(
         edge_dropout_prob=0.6,
@@ -245,17 +254,16 @@ class HardDomainConfig:
     photometric_noise: PhotometricNoiseConfig = field(default_factory=_harsh_image)
 
     def __post_init__(self) -> None:
-        for name, cls in (
-            ("scene", SceneConfig),
-            ("light", LightConfig),
-            ("appearance", AppearanceConfig),
-            ("depth_noise", SensorNoiseConfig),
-            ("photometric_noise", PhotometricNoiseConfig),
-        ):
-            if not isinstance(getattr(self, name), cls):
-                raise TypeError(
-                    f"HardDomainConfig.{name} must be a {cls.__name__}, got {type(getattr(self, name)).__name__}"
-                )
+        _check_sections(
+            self,
+            (
+                ("scene", SceneConfig),
+                ("light", LightConfig),
+                ("appearance", AppearanceConfig),
+                ("depth_noise", SensorNoiseConfig),
+                ("photometric_noise", PhotometricNoiseConfig),
+            ),
+        )
 
 
 @dataclass(frozen=True)
@@ -290,18 +298,17 @@ class SynthConfig:
     def __post_init__(self) -> None:
         if not (is_int(self.seed) and 0 <= self.seed < 2**63):
             raise ValueError(f"SynthConfig.seed must be an int in [0, 2^63), got {self.seed!r}")
-        for name, cls in (
-            ("camera", CameraConfig),
-            ("scene", SceneConfig),
-            ("light", LightConfig),
-            ("depth_noise", SensorNoiseConfig),
-            ("photometric_noise", PhotometricNoiseConfig),
-            ("hard", HardDomainConfig),
-        ):
-            if not isinstance(getattr(self, name), cls):
-                raise TypeError(
-                    f"SynthConfig.{name} must be a {cls.__name__}, got {type(getattr(self, name)).__name__}"
-                )
+        _check_sections(
+            self,
+            (
+                ("camera", CameraConfig),
+                ("scene", SceneConfig),
+                ("light", LightConfig),
+                ("depth_noise", SensorNoiseConfig),
+                ("photometric_noise", PhotometricNoiseConfig),
+                ("hard", HardDomainConfig),
+            ),
+        )
         splits = tuple(self.splits)
         for k, split in enumerate(splits):
             if not isinstance(split, SplitConfig):
