@@ -27,18 +27,11 @@ import datetime
 import sys
 from pathlib import Path
 
-from hard_domain_grid import variants
+from hard_domain_grid import variant_config, variants
 
-from uni6d.synth.generate import generate_dataset, synth_preset
+from uni6d.synth.generate import generate_dataset
 
-__all__ = ["variant_config", "sweep_variants", "summarise", "format_table", "main"]
-
-
-def variant_config(hard, scenes: int, views: int):
-    """``lite_hard`` with only its ``test_hard`` split, cut to ``scenes`` scenes of ``views`` views."""
-    lite = synth_preset("lite_hard")
-    split = dataclasses.replace(lite.split("test_hard"), n_scenes=scenes, views_per_scene=views)
-    return dataclasses.replace(lite, splits=(split,), hard=hard)
+__all__ = ["sweep_variants", "summarise", "format_table", "main"]
 
 
 def sweep_variants(sweep: str) -> list[tuple[str, object]]:

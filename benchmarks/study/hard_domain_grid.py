@@ -25,13 +25,21 @@ from uni6d.synth.generate import HardDomainConfig, SynthConfig, generate_dataset
 from uni6d.synth.noise import PhotometricNoiseConfig, SensorNoiseConfig
 from uni6d.synth.scene import LightConfig
 
-__all__ = ["variants", "main"]
+__all__ = ["LOOK_GROUPS", "variants", "variant_config", "main"]
+
+
+# the groups of the hard domain's appearance, each drawn alone: its AppearanceConfig fields
+LOOK_GROUPS = {
+    "colours": ("hue_shift_deg", "saturation_scale", "value_scale"),
+    "prints": ("texture_prob", "texture_contrast", "texture_period_m"),
+    "gloss": ("gloss_prob", "gloss_strength", "gloss_shininess", "gloss_dropout_level", "gloss_dropout_prob"),
+    "cast shadows": ("shadow_strength", "shadow_distance_m", "shadow_steps", "shadow_thickness_m"),
+}
 
 
 def variants(hard: HardDomainConfig | None = None) -> list[tuple[str, HardDomainConfig]]:
     """(label, config): every effect off, each group of ``hard`` alone, then ``hard`` whole."""
     hard = HardDomainConfig() if hard is None else hard
-    looks = hard.appearance
     off = dataclasses.replace(
         hard,
         light=LightConfig(),
@@ -39,56 +47,13 @@ def variants(hard: HardDomainConfig | None = None) -> list[tuple[str, HardDomain
         depth_noise=SensorNoiseConfig.off(quantisation="mm"),
         photometric_noise=PhotometricNoiseConfig.off(),
     )
-    alone = lambda **fields: dataclasses.replace(AppearanceConfig(), **fields)  # noqa: E731
+    looks = [
+        (label, dataclasses.replace(AppearanceConfig(), **{f: getattr(hard.appearance, f) for f in fields}))
+        for label, fields in LOOK_GROUPS.items()
+    ]
     return [
         ("all off", off),
-        (
-            "colours",
-            dataclasses.replace(
-                off,
-                appearance=alone(
-                    hue_shift_deg=looks.hue_shift_deg,
-                    saturation_scale=looks.saturation_scale,
-                    value_scale=looks.value_scale,
-                ),
-            ),
-        ),
-        (
-            "prints",
-            dataclasses.replace(
-                off,
-                appearance=alone(
-                    texture_prob=looks.texture_prob,
-                    texture_contrast=looks.texture_contrast,
-                    texture_period_m=looks.texture_period_m,
-                ),
-            ),
-        ),
-        (
-            "gloss",
-            dataclasses.replace(
-                off,
-                appearance=alone(
-                    gloss_prob=looks.gloss_prob,
-                    gloss_strength=looks.gloss_strength,
-                    gloss_shininess=looks.gloss_shininess,
-                    gloss_dropout_level=looks.gloss_dropout_level,
-                    gloss_dropout_prob=looks.gloss_dropout_prob,
-                ),
-            ),
-        ),
-        (
-            "cast shadows",
-            dataclasses.replace(
-                off,
-                appearance=alone(
-                    shadow_strength=looks.shadow_strength,
-                    shadow_distance_m=looks.shadow_distance_m,
-                    shadow_steps=looks.shadow_steps,
-                    shadow_thickness_m=looks.shadow_thickness_m,
-                ),
-            ),
-        ),
+        *((label, dataclasses.replace(off, appearance=alone)) for label, alone in looks),
         ("light", dataclasses.replace(off, light=hard.light)),
         ("depth model", dataclasses.replace(off, depth_noise=hard.depth_noise)),
         ("image model", dataclasses.replace(off, photometric_noise=hard.photometric_noise)),
@@ -96,9 +61,13 @@ def variants(hard: HardDomainConfig | None = None) -> list[tuple[str, HardDomain
     ]
 
 
-def _scene_config(hard: HardDomainConfig, scene_id: int) -> SynthConfig:
+def variant_config(hard: HardDomainConfig, scenes: int, views: int, first_scene_id: int | None = None) -> SynthConfig:
+    """``lite_hard`` with only its ``test_hard`` split, cut to ``scenes`` scenes of ``views``
+    views from ``first_scene_id`` (default: the split's first), and ``hard`` as its domain."""
     lite = synth_preset("lite_hard")
-    split = dataclasses.replace(lite.split("test_hard"), n_scenes=1, views_per_scene=2, first_scene_id=scene_id)
+    split = lite.split("test_hard")
+    first = split.first_scene_id if first_scene_id is None else first_scene_id
+    split = dataclasses.replace(split, n_scenes=scenes, views_per_scene=views, first_scene_id=first)
     return dataclasses.replace(lite, splits=(split,), hard=hard)
 
 
@@ -124,7 +93,7 @@ def main(argv: list[str] | None = None) -> int:
     with tempfile.TemporaryDirectory(prefix="uni6d_hard_grid_") as tmp:
         for k, (label, hard) in enumerate(variants()):
             root = Path(tmp) / f"v{k}"
-            generate_dataset(root, _scene_config(hard, args.scene), workers=1, progress=False)
+            generate_dataset(root, variant_config(hard, 1, 2, args.scene), workers=1, progress=False)
             panels.append(_panel(root / "test_hard" / f"{args.scene:06d}", label))
             print(f"{label}: done", file=sys.stderr)
     blank = np.zeros_like(panels[0])
