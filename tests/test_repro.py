@@ -421,7 +421,8 @@ def test_the_hard_report_reads_the_gap_against_the_goal_and_the_spread(tmp_path)
             ("uni6d_seed2", 83.0),
         ):
             _put(sensor, run, "det", _record(value, 64.0, res))
-        path = report.write_hard_report(hard, tmp_path / "hard.md", sensor)
+        first = repro.Study(tmp_path / "out", sensor, tmp_path / "w")
+        path = report.write_hard_report(hard, tmp_path / "hard.md", first)
         text = path.read_text()
     assert (
         "| 100 % | 70.0 / 50.0 | 72.0 / 52.0 | 89.0 / 69.0 | 88.0 / 68.0 | 50.0 | 83.3 / 64.0; 83.2 / 64.0 | 96.77 / 91.51; 95.18 / 88.83 |"

@@ -630,7 +630,8 @@ def main(argv: list[str] | None = None) -> int:
         pending = any(stage for stage in _stages(list(study_runs), study))
         if args.domain == "hard":  # beside the first study's committed records
             status = _list(list(study_runs), study) if pending else ""
-            write_hard_report(study, Path(args.report), Path(__file__).parent / "repro_results", status=status)
+            first = Study(out, Path(__file__).parent / "repro_results", out / "weights")
+            write_hard_report(study, Path(args.report), first if first.store.is_dir() else None, status=status)
             print(f"wrote {args.report}")
             return 0
         write_report(

@@ -900,16 +900,6 @@ def write_report(study, path: Path, runs, data: Path | None = None, status: str 
 ROTATION_OBJECTS = ("duck", "mug", "bunny")
 
 
-class _Store:
-    """The records of another study's store (the sensor study's, beside the hard one)."""
-
-    def __init__(self, store: Path) -> None:
-        self.store = Path(store)
-
-    def record_dir(self, name: str) -> Path:
-        return self.store / "runs" / name
-
-
 def _auc_cell(record: dict | None, key: str = "add_s_auc") -> float | None:
     return None if record is None else record["pooled"][key]
 
@@ -954,11 +944,11 @@ def hard_gap(study, sd: float | None) -> list[str]:
     return lines
 
 
-def write_hard_report(study, path: Path, sensor_store: Path | None = None, status: str = "") -> Path:
+def write_hard_report(study, path: Path, sensor=None, status: str = "") -> Path:
     """Write the hard-domain study's Markdown (``repro.py --domain hard --report FILE``): Table 9
     with the hard domain as "real", beside the first (sensor) study's and the paper's; the gap and
-    its verdicts; step 2's own gap on GT masks; and the per-object rotation errors."""
-    sensor = _Store(sensor_store) if sensor_store is not None and Path(sensor_store).is_dir() else None
+    its verdicts; step 2's own gap on GT masks; and the per-object rotation errors. ``sensor``:
+    the first study (a ``repro.Study`` of its store), or None."""
     sd = seed_sd(study, "add_s_auc")
     sd_note = "the hard study's seeds"
     if sd is None and sensor is not None:
