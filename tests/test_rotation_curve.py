@@ -7,6 +7,8 @@ import json
 import numpy as np
 import pytest
 
+from uni6d.geometry import axis_angle_to_matrix
+
 from conftest import SMALL_XYZ, study_script  # tests/conftest.py
 
 
@@ -17,8 +19,7 @@ def curve():
 
 
 def _rot_z(deg: float) -> np.ndarray:
-    a = np.deg2rad(deg)
-    return np.array([[np.cos(a), -np.sin(a), 0.0], [np.sin(a), np.cos(a), 0.0], [0.0, 0.0, 1.0]])
+    return axis_angle_to_matrix(np.deg2rad(deg) * np.array([0.0, 0.0, 1.0]))
 
 
 def test_scene_crops_and_their_errors_per_object(curve, tiny_data):

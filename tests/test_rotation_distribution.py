@@ -7,6 +7,8 @@ import json
 import numpy as np
 import pytest
 
+from uni6d.geometry import axis_angle_to_matrix
+
 from conftest import study_script  # tests/conftest.py
 
 
@@ -17,8 +19,7 @@ def distribution():
 
 
 def _rot_x(deg: float) -> np.ndarray:
-    a = np.deg2rad(deg)
-    return np.array([[1.0, 0.0, 0.0], [0.0, np.cos(a), -np.sin(a)], [0.0, np.sin(a), np.cos(a)]])
+    return axis_angle_to_matrix(np.deg2rad(deg) * np.array([1.0, 0.0, 0.0]))
 
 
 def test_scene_tilts_are_the_angles_of_the_model_z_from_the_world_z(distribution, tmp_path):

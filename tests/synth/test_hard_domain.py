@@ -185,15 +185,11 @@ def test_cast_shadows_fall_where_the_ray_to_the_light_meets_the_occluder():
     assert not shadow[card].any()  # the card faces the light
     # darkening by the drawn strength, off leaves the image alone and draws nothing
     rgb = np.full((H, W, 3), 200, np.uint8)
-    out, _ = apply_looks(
-        rgb,
-        depth,
-        np.zeros((H, W), np.int32),
-        np.zeros((H, W), np.int32),
-        [(7, np.eye(3), np.zeros(3))],
-        {},
-        {},
-        K,
+    flat = np.zeros((H, W), np.int32)
+    shade = lambda light, rng, config: apply_looks(  # noqa: E731  one mesh everywhere, no looks
+        rgb, depth, flat, flat, [(7, np.eye(3), np.zeros(3))], {}, {}, K, light, rng, config
+    )[0]
+    out = shade(
         Light(direction=tuple(to_light)),
         np.random.default_rng(0),
         AppearanceConfig(shadow_strength=(0.5, 0.5), shadow_distance_m=0.4, shadow_steps=64),
@@ -201,19 +197,7 @@ def test_cast_shadows_fall_where_the_ray_to_the_light_meets_the_occluder():
     assert abs(float(np.median(out[exact][:, 0])) - 100) <= 1 and (out[~shadow & ~card] == 200).mean() > 0.97
     rng = np.random.default_rng(0)
     before = _state(rng)
-    same, _ = apply_looks(
-        rgb,
-        depth,
-        np.zeros((H, W), np.int32),
-        np.zeros((H, W), np.int32),
-        [(7, np.eye(3), np.zeros(3))],
-        {},
-        {},
-        K,
-        Light(),
-        rng,
-        AppearanceConfig(),
-    )
+    same = shade(Light(), rng, AppearanceConfig())
     assert np.array_equal(same, rgb) and _state(rng) == before
 
 
