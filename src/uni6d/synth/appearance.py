@@ -48,6 +48,7 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
+from uni6d.geometry import depth_to_points
 from uni6d.geometry.checks import check_rng, is_int, is_real
 from uni6d.render import Light
 from uni6d.synth.scene import _error, _range  # the synth configs' own checks
@@ -207,15 +208,6 @@ def draw_scene_looks(
     return looks
 
 
-def _back_project(depth_m: np.ndarray, K: np.ndarray) -> np.ndarray:
-    h, w = depth_m.shape
-    u, v = np.meshgrid(np.arange(w, dtype=np.float64), np.arange(h, dtype=np.float64))
-    z = depth_m.astype(np.float64)
-    x = (u - K[0, 2] - K[0, 1] * (v - K[1, 2]) / K[1, 1]) / K[0, 0] * z
-    y = (v - K[1, 2]) / K[1, 1] * z
-    return np.stack([x, y, z], axis=-1)
-
-
 def cast_shadows(
     depth_m: np.ndarray,
     K: np.ndarray,
@@ -236,7 +228,7 @@ def cast_shadows(
     h, w = z.shape
     direction = np.asarray(light_direction, np.float64)
     direction = direction / np.linalg.norm(direction)
-    points = _back_project(np.where(valid, z, 0.0), K)[valid]  # (N, 3)
+    points = depth_to_points(np.where(valid, z, 0.0), K)[valid]  # (N, 3)
     shadow = np.zeros(len(points), bool)
     # the first step clears the surface itself: a pixel's footprint and the z-buffer's rounding
     for k in range(1, steps + 1):
@@ -289,7 +281,7 @@ def apply_looks(
     check_rng(rng)
     image = rgb.astype(np.float32)
     dropout = np.zeros(depth_m.shape, bool)
-    points = _back_project(np.where(depth_m > 0, depth_m, 0.0), K)
+    points = depth_to_points(np.where(depth_m > 0, depth_m, 0.0), K)
     to_light = np.asarray(light.direction, np.float64)
     to_light = to_light / np.linalg.norm(to_light)
     colour = np.asarray(light.color, np.float32)
