@@ -57,10 +57,10 @@ theta the incidence angle between the viewing ray and the surface normal:
    8b. Multipath (off by default): light that bounces twice inside a concave part (an inner
    corner, the inside of a mug, where an object meets the table) arrives late, so a ToF camera
    measures such surfaces too far. A pixel whose clean depth lies behind the mean of its
-   connected neighbours within ``multipath_radius_px`` (neighbours not across a
-   discontinuity, by the test of step 4 scaled to their distance) is pushed back by
-   ``multipath_gain`` times that difference: 0 on planes and convex surfaces, largest in
-   creases. No draw.
+   opposite neighbour pairs within ``multipath_radius_px`` (pairs not across a
+   discontinuity, by the test of step 4 scaled to their distance; :func:`concavity`) is pushed
+   back by ``multipath_gain`` times that difference: 0 on planes and convex surfaces, largest
+   in creases. No draw.
 8. Quantisation: ``"mm"`` rounds to ``quantisation_step_m`` (1 mm, the uint16-mm file format
    of most RGB-D datasets); ``"disparity"`` rounds the disparity d = f B / z to
    ``disparity_step_px`` (Kinect-v1-like B = 7.5 cm and 1/8 px; Khoshelham & Elberink 2012
